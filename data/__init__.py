@@ -1,0 +1,1 @@
+"""Shipped data: the default spine, sample data sets and tables (installed as spinectl.data)."""

@@ -1,0 +1,1 @@
+"""Identification of the flux-linkage model and torque lookup tables from data."""

@@ -1,0 +1,74 @@
+"""Compile CasADi Functions to native code with the system C compiler, cached on disk.
+
+:func:`compiled` generates C for a Function, builds a shared library once (keyed
+by a hash of the C source, so a changed model recompiles and an unchanged one
+loads instantly) and returns it as a CasADi ``external``. Without a C compiler,
+or with ``SPINECTL_COMPILE=0``, the Function is returned as it is and runs in
+CasADi's virtual machine: slower, same numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+_LOADED: dict[str, ca.Function] = {}
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries live: ``$SPINECTL_CACHE`` or ``~/.cache/spinectl``."""
+    d = Path(os.environ.get("SPINECTL_CACHE", Path.home() / ".cache" / "spinectl"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def compiler() -> str | None:
+    """The C compiler in use (``$CC``, else cc or gcc on PATH), or None."""
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def compile_enabled() -> bool:
+    """True when native compilation is on (a compiler exists and SPINECTL_COMPILE != 0)."""
+    return os.environ.get("SPINECTL_COMPILE", "1") != "0" and compiler() is not None
+
+
+def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+    """Return ``f`` compiled to a shared library (cached), or ``f`` itself as a fallback."""
+    if not compile_enabled():
+        return f
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = f"{f.name()}.c"
+        cg = ca.CodeGenerator(cname, {"with_header": False})
+        cg.add(f)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, cname).read_text()
+    key = hashlib.sha256((src + " ".join(flags)).encode()).hexdigest()[:20]
+    if key in _LOADED:
+        return _LOADED[key]
+    lib = cache_dir() / f"{f.name()}_{key}.so"
+    if not lib.exists():
+        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+            c_file = Path(tmp, cname)
+            c_file.write_text(src)
+            out = Path(tmp, lib.name)
+            cmd = [compiler(), *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"]
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0:
+                warnings.warn(f"C compilation of {f.name()} failed, using the CasADi VM: "
+                              f"{r.stderr.strip().splitlines()[-1] if r.stderr else r.returncode}",
+                              stacklevel=2)
+                return f
+            os.replace(out, lib)  # atomic: a concurrent build never sees half a library
+    ext = ca.external(f.name(), str(lib))
+    _LOADED[key] = ext
+    return ext

@@ -1,0 +1,271 @@
+"""Flux linkage, co-energy and torque of one coil (eq 15-19), and the left/right mirror.
+
+The Fröhlich flux model of one coil (eq 16)::
+
+    lambda(theta, i) = alpha(theta) i / (beta(theta) + i)
+
+with alpha, beta polynomials in the joint angle theta [rad] (highest power first,
+as in the paper). Every other quantity is derived from this one expression with
+CasADi: the incremental inductance d lambda / d i, the motional coefficient
+d lambda / d theta, the co-energy W' = int_0^i lambda di (eq 18) and the torque
+tau = dW'/d theta (eq 19). The numpy functions below evaluate the same CasADi
+Functions, so the fit, the model and the controllers share one formula.
+
+The fitted coil is the *left* coil (coil 1); its gap closes toward +theta, so it
+produces positive torque. The right coil is its mirror image:
+lambda_R(theta, i) = lambda_L(-theta, i) and tau_R(theta, i) = -tau_L(-theta, i).
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .errors import DomainError
+
+COILS = ("left", "right")
+
+
+@dataclass(frozen=True)
+class FluxCoeffs:
+    """Coefficients of alpha(theta) [Wb] and beta(theta) [A], highest power first.
+
+    Parameters
+    ----------
+    alpha, beta : tuple of float
+        Polynomial coefficients in theta [rad]; both of the same length (degree + 1).
+    current_valid_A : float
+        Current up to which the fit is trusted [A].
+    alpha_se, beta_se : tuple of float, optional
+        Standard errors of the coefficients, where a fit provides them.
+    theta_range_rad, current_range_A : tuple of float, optional
+        Range of the data the coefficients were fitted on.
+    source : str
+        Where the coefficients come from (a paper, a fit of a CSV file, ...).
+    """
+
+    alpha: tuple[float, ...]
+    beta: tuple[float, ...]
+    current_valid_A: float = 5.0
+    alpha_se: tuple[float, ...] | None = None
+    beta_se: tuple[float, ...] | None = None
+    theta_range_rad: tuple[float, float] | None = None
+    current_range_A: tuple[float, float] | None = None
+    source: str = ""
+    stats: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "alpha", tuple(float(a) for a in self.alpha))
+        object.__setattr__(self, "beta", tuple(float(b) for b in self.beta))
+        if len(self.alpha) != len(self.beta) or len(self.alpha) < 1:
+            raise DomainError(
+                f"flux coefficients: alpha has {len(self.alpha)} and beta {len(self.beta)} "
+                "coefficients; expected the same number (degree + 1)"
+            )
+
+    @property
+    def degree(self) -> int:
+        """Polynomial degree of alpha and beta."""
+        return len(self.alpha) - 1
+
+    @property
+    def vector(self) -> np.ndarray:
+        """``[alpha..., beta...]`` as one array (the order the fit and the model use)."""
+        return np.array(self.alpha + self.beta)
+
+    @classmethod
+    def from_vector(cls, v, **kw) -> FluxCoeffs:
+        """Inverse of :attr:`vector`."""
+        v = np.asarray(v, dtype=float).ravel()
+        n = v.size // 2
+        return cls(alpha=tuple(v[:n]), beta=tuple(v[n:]), **kw)
+
+    def alpha_at(self, theta):
+        """alpha(theta) [Wb] (eq 16)."""
+        return np.polyval(self.alpha, np.asarray(theta, dtype=float))
+
+    def beta_at(self, theta):
+        """beta(theta) [A] (eq 16)."""
+        return np.polyval(self.beta, np.asarray(theta, dtype=float))
+
+    def positive_range(self, lo: float, hi: float) -> bool:
+        """True when alpha > 0 and beta > 0 on all of [lo, hi] (and so for both coils
+        on [-max(|lo|, |hi|), max(|lo|, |hi|)] when lo = -hi)."""
+        return _poly_positive(self.alpha, lo, hi) and _poly_positive(self.beta, lo, hi)
+
+
+def _poly_positive(c, lo, hi) -> bool:
+    if np.polyval(c, lo) <= 0 or np.polyval(c, hi) <= 0:
+        return False
+    for r in np.roots(c) if len(c) > 1 else []:
+        if abs(r.imag) < 1e-12 and lo <= r.real <= hi:
+            return False
+    # also guard interior minima that touch zero without a clean real root
+    t = np.linspace(lo, hi, 201)
+    return bool(np.all(np.polyval(c, t) > 0))
+
+
+def polyval(c, x):
+    """Horner evaluation of a polynomial with coefficients ``c`` (highest power first);
+    works for floats, numpy arrays and CasADi expressions alike."""
+    out = c[0] * 1.0
+    for ck in c[1:]:
+        out = out * x + ck
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def coil_function(degree: int) -> ca.Function:
+    """CasADi Function of one (left) coil for polynomial ``degree``.
+
+    Inputs ``theta`` [rad], ``i`` [A], ``alpha`` (degree+1), ``beta`` (degree+1);
+    outputs ``flux`` [Wb], ``dflux_di`` [H], ``dflux_dtheta`` [Wb/rad],
+    ``coenergy`` [J], ``torque`` [N m].
+    """
+    th = ca.SX.sym("theta")
+    i = ca.SX.sym("i")
+    a_c = ca.SX.sym("alpha", degree + 1)
+    b_c = ca.SX.sym("beta", degree + 1)
+    a = polyval([a_c[k] for k in range(degree + 1)], th)
+    b = polyval([b_c[k] for k in range(degree + 1)], th)
+    lam = a * i / (b + i)  # eq 16
+    coenergy = a * (i - b * ca.log(1 + i / b))  # eq 18: W' = int_0^i lambda di
+    torque = ca.gradient(coenergy, th)  # eq 19: tau = dW'/dtheta at fixed current
+    return ca.Function(
+        "coil",
+        [th, i, a_c, b_c],
+        [lam, ca.gradient(lam, i), ca.gradient(lam, th), coenergy, torque],
+        ["theta", "i", "alpha", "beta"],
+        ["flux", "dflux_di", "dflux_dtheta", "coenergy", "torque"],
+    )
+
+
+@functools.lru_cache(maxsize=None)
+def current_function(degree: int) -> ca.Function:
+    """CasADi Function inverting eq 16 for the current: i = beta lambda / (alpha - lambda).
+
+    Inputs ``flux`` [Wb], ``theta`` [rad], ``alpha``, ``beta``; output ``i`` [A].
+    """
+    lam = ca.SX.sym("flux")
+    th = ca.SX.sym("theta")
+    a_c = ca.SX.sym("alpha", degree + 1)
+    b_c = ca.SX.sym("beta", degree + 1)
+    a = polyval([a_c[k] for k in range(degree + 1)], th)
+    b = polyval([b_c[k] for k in range(degree + 1)], th)
+    return ca.Function(
+        "coil_current", [lam, th, a_c, b_c], [b * lam / (a - lam)],
+        ["flux", "theta", "alpha", "beta"], ["i"],
+    )
+
+
+def mirror(coil: str) -> float:
+    """Sign s with which a coil sees the joint angle: lambda_coil(theta) = lambda_L(s theta)."""
+    if coil not in COILS:
+        raise DomainError(f"coil: expected one of {COILS}, got {coil!r}")
+    return 1.0 if coil == "left" else -1.0
+
+
+def coil_symbolic(theta, i, alpha, beta, coil: str = "left"):
+    """Symbolic (CasADi) flux, dflux/di, dflux/dtheta, co-energy and torque of one coil.
+
+    ``alpha`` and ``beta`` may be numbers or CasADi symbols (the fit uses symbols).
+    The derivatives and the torque are with respect to the joint angle, so the
+    mirror's chain rule is applied for the right coil.
+    """
+    s = mirror(coil)
+    deg = (alpha.numel() if hasattr(alpha, "numel") else len(alpha)) - 1
+    lam, li, lth, w, tau = coil_function(deg)(s * theta, i, alpha, beta)
+    return lam, li, s * lth, w, s * tau
+
+
+def check_domain(theta, current, coeffs: FluxCoeffs, on_error: str = "raise", what="flux model"):
+    """Check that eq 16 is evaluated where it holds.
+
+    alpha > 0 and beta > 0 at every angle and i >= 0 are required (``on_error``
+    = "raise" raises :class:`DomainError`, "warn" warns); a current above
+    ``coeffs.current_valid_A`` only warns (the fit is not trusted there).
+    """
+    theta = np.asarray(theta, dtype=float)
+    current = np.asarray(current, dtype=float)
+    problems = []
+    if np.any(current < 0):
+        problems.append(f"current {current.min():.4g} A < 0")
+    if theta.size:
+        a = coeffs.alpha_at(theta)
+        b = coeffs.beta_at(theta)
+        if np.any(a <= 0):
+            problems.append(f"alpha(theta) <= 0 at theta = {theta.ravel()[np.argmin(a)]:.4g} rad")
+        if np.any(b <= 0):
+            problems.append(f"beta(theta) <= 0 at theta = {theta.ravel()[np.argmin(b)]:.4g} rad")
+    if problems:
+        msg = f"{what} outside its domain: " + "; ".join(problems)
+        if on_error == "raise":
+            raise DomainError(msg)
+        warnings.warn(msg, stacklevel=3)
+    if current.size and current.max() > coeffs.current_valid_A:
+        warnings.warn(
+            f"{what}: current {current.max():.3g} A above the fit's validity "
+            f"({coeffs.current_valid_A:g} A)", stacklevel=3,
+        )
+
+
+def _evaluate(theta, current, coeffs: FluxCoeffs, coil: str, out: int, check: str):
+    theta, current = np.broadcast_arrays(np.asarray(theta, float), np.asarray(current, float))
+    s = mirror(coil)
+    if check != "off":
+        check_domain(s * theta, current, coeffs, on_error=check)
+    n = theta.size
+    if n == 0:
+        return np.zeros(theta.shape)
+    f = coil_function(coeffs.degree).map(n)
+    res = f(s * theta.ravel()[None, :], current.ravel()[None, :], coeffs.alpha, coeffs.beta)
+    val = np.asarray(res[out]).reshape(theta.shape)
+    if out in (2, 4):  # d/dtheta picks up the mirror sign
+        val = s * val
+    return val if val.ndim else float(val)
+
+
+def flux_linkage(theta, current, coeffs: FluxCoeffs, coil: str = "left", check: str = "raise"):
+    """Flux linkage lambda(theta, i) [Wb] of one coil (eq 16); numpy broadcasting."""
+    return _evaluate(theta, current, coeffs, coil, 0, check)
+
+
+def incremental_inductance(theta, current, coeffs, coil="left", check="raise"):
+    """d lambda / d i [H] at fixed angle (eq 17): alpha beta / (beta + i)^2."""
+    return _evaluate(theta, current, coeffs, coil, 1, check)
+
+
+def motional_coefficient(theta, current, coeffs, coil="left", check="raise"):
+    """d lambda / d theta [Wb/rad] at fixed current (eq 17, the back-emf per rad/s)."""
+    return _evaluate(theta, current, coeffs, coil, 2, check)
+
+
+def coenergy(theta, current, coeffs, coil="left", check="raise"):
+    """Magnetic co-energy W'(theta, i) [J] (eq 18)."""
+    return _evaluate(theta, current, coeffs, coil, 3, check)
+
+
+def torque(theta, current, coeffs: FluxCoeffs, coil: str = "left", check: str = "raise"):
+    """Electromagnetic torque tau(theta, i) = dW'/dtheta [N m] of one coil (eq 19)."""
+    return _evaluate(theta, current, coeffs, coil, 4, check)
+
+
+def current_from_flux(flux, theta, coeffs: FluxCoeffs, coil: str = "left"):
+    """Coil current i(lambda, theta) [A], the closed-form inverse of eq 16."""
+    flux, theta = np.broadcast_arrays(np.asarray(flux, float), np.asarray(theta, float))
+    s = mirror(coil)
+    n = flux.size
+    f = current_function(coeffs.degree).map(max(n, 1))
+    res = f(flux.ravel()[None, :], s * theta.ravel()[None, :], coeffs.alpha, coeffs.beta)
+    val = np.asarray(res).reshape(flux.shape)
+    return val if val.ndim else float(val)
+
+
+def field_energy(theta, current, coeffs, coil="left", check="raise"):
+    """Stored magnetic field energy W = lambda i - W' [J]."""
+    return (flux_linkage(theta, current, coeffs, coil, check) * np.asarray(current, float)
+            - coenergy(theta, current, coeffs, coil, check))

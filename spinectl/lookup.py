@@ -1,0 +1,112 @@
+"""Torque lookup table at 1 A (eq 20): |tau_e| = tau_lookup(theta, 1 A) i^2.
+
+The table is 1-D over the joint angle of the *left* coil (coil 1) with linear
+interpolation; the right coil reads it mirrored, tau_lookup_R(theta) =
+tau_lookup(-theta). It comes from FEA or bench torque data (see
+``identification``) or from the flux model (eq 19, :meth:`TorqueTable.from_coeffs`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from . import flux as fx
+from .errors import DataError
+
+
+@dataclass(frozen=True)
+class TorqueTable:
+    """Normalised torque of the left coil at 1 A over angle.
+
+    Parameters
+    ----------
+    theta_rad : tuple of float
+        Increasing grid of joint angles [rad].
+    torque_Nm_per_A2 : tuple of float
+        tau(theta, 1 A) / (1 A)^2 [N m / A^2], positive.
+    source : str
+    """
+
+    theta_rad: tuple[float, ...]
+    torque_Nm_per_A2: tuple[float, ...]
+    source: str = ""
+
+    def __post_init__(self):
+        th = np.asarray(self.theta_rad, dtype=float)
+        tv = np.asarray(self.torque_Nm_per_A2, dtype=float)
+        if th.ndim != 1 or th.shape != tv.shape or th.size < 2:
+            raise DataError(f"torque table {self.source}: expected two equal-length 1-D arrays "
+                            f"of at least 2 points, got {th.shape} and {tv.shape}")
+        if np.any(np.diff(th) <= 0):
+            raise DataError(f"torque table {self.source}: angles must increase strictly")
+        if not (np.all(np.isfinite(tv)) and np.all(tv > 0)):
+            raise DataError(f"torque table {self.source}: normalised torques must be positive "
+                            "and finite")
+        object.__setattr__(self, "theta_rad", tuple(map(float, th)))
+        object.__setattr__(self, "torque_Nm_per_A2", tuple(map(float, tv)))
+
+    @classmethod
+    def from_coeffs(cls, coeffs: fx.FluxCoeffs, theta_max_rad: float, points: int = 37,
+                    current_A: float = 1.0) -> TorqueTable:
+        """Table from the flux model (eq 19) at ``current_A`` over [-theta_max, theta_max]."""
+        th = np.linspace(-theta_max_rad, theta_max_rad, points)
+        tau = fx.torque(th, current_A, coeffs) / current_A**2
+        return cls(tuple(th), tuple(tau), source=f"eq 19 at {current_A:g} A")
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> TorqueTable:
+        """Read a table CSV with columns ``theta_rad`` (or ``theta_deg``) and
+        ``torque_Nm_per_A2``."""
+        path = Path(path)
+        try:
+            df = pd.read_csv(path)
+        except FileNotFoundError:
+            raise DataError(f"{path}: no such file") from None
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+            raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+        if "theta_rad" in df.columns:
+            th = pd.to_numeric(df["theta_rad"], errors="coerce").to_numpy()
+        elif "theta_deg" in df.columns:
+            th = np.deg2rad(pd.to_numeric(df["theta_deg"], errors="coerce").to_numpy())
+        else:
+            raise DataError(f"{path}: missing column 'theta_rad' (or 'theta_deg')")
+        if "torque_Nm_per_A2" not in df.columns:
+            raise DataError(f"{path}: missing column 'torque_Nm_per_A2'")
+        tv = pd.to_numeric(df["torque_Nm_per_A2"], errors="coerce").to_numpy()
+        for name, arr in (("theta", th), ("torque_Nm_per_A2", tv)):
+            if np.isnan(arr).any():
+                row = int(np.argmax(np.isnan(arr))) + 2
+                raise DataError(f"{path}: row {row}, column '{name}': expected a number")
+        return cls(tuple(th), tuple(tv), source=str(path))
+
+    def to_csv(self, path: str | Path) -> None:
+        pd.DataFrame({"theta_rad": self.theta_rad,
+                      "torque_Nm_per_A2": self.torque_Nm_per_A2}).to_csv(path, index=False)
+
+    def __call__(self, theta, coil: str = "left"):
+        """Normalised torque [N m/A^2] at ``theta`` (clamped to the table's ends)."""
+        return np.interp(fx.mirror(coil) * np.asarray(theta, dtype=float),
+                         self.theta_rad, self.torque_Nm_per_A2)
+
+    def casadi(self) -> ca.Function:
+        """CasADi linear interpolant ``theta -> tau_lookup`` (left coil, clamped at the ends)."""
+        th = list(self.theta_rad)
+        tv = list(self.torque_Nm_per_A2)
+        # pad with flat segments so that angles past the ends clamp instead of extrapolating
+        span = th[-1] - th[0]
+        return ca.interpolant("tau_lookup", "linear", [[th[0] - span] + th + [th[-1] + span]],
+                              [tv[0]] + tv + [tv[-1]])
+
+    def current_for_torque(self, theta, torque_Nm):
+        """Coil current [A] for |torque| at ``theta`` by eq 20: i = sqrt(|tau| / tau_lookup),
+        on the coil whose sign matches: returns (i_left, i_right)."""
+        theta = np.asarray(theta, dtype=float)
+        tau = np.asarray(torque_Nm, dtype=float)
+        i_l = np.sqrt(np.maximum(tau, 0) / self(theta, "left"))
+        i_r = np.sqrt(np.maximum(-tau, 0) / self(theta, "right"))
+        return i_l, i_r

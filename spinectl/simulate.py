@@ -1,0 +1,387 @@
+"""Simulation: the plant step, sensors and a controller rolled over time.
+
+Everything that happens in one plant sample — sensors, controller, coil and joint
+dynamics, contacts — is one CasADi Function (:func:`loop_step`). A run rolls it
+over time with ``mapaccum`` in compiled chunks (:data:`CHUNK` samples per call),
+so there is no per-sample Python work. A controller that cannot be written in
+CasADi (NMPC) implements :class:`PyController` and steps the same plant chunk
+Function from Python at its own sample time (:func:`run_python`).
+
+Open-loop runs use :class:`OpenLoop`, a controller that passes the scenario's duty
+cycles through.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from .codegen import compiled
+from .errors import SimulationError
+from .model import Spine
+from .params import SpineParams
+from .scenarios import Scenario
+
+#: Plant samples per compiled call.
+CHUNK = 1000
+
+
+class Controller:
+    """A controller written in CasADi, rolled together with the plant.
+
+    Subclasses set :attr:`name`, :attr:`nxc` (controller state size) and
+    :attr:`aux_names` (logged signals), and implement :meth:`build` returning
+    ``(xc, meas, cmd, pc) -> (xc_next, u, aux)`` evaluated once per plant sample,
+    where ``meas = [theta (N), i_left (N), i_right (N)]`` after the sensor model,
+    ``cmd`` is the scenario's command (references, or duties for open loop), and
+    ``pc`` is :meth:`pvec` (numeric controller parameters, symbolic in the Function
+    so that gains change without recompiling).
+    """
+
+    name = "controller"
+    nxc = 0
+    aux_names: tuple[str, ...] = ()
+    command = "reference"  # which scenario signal feeds ``cmd``: "reference" or "duty"
+
+    def build(self, model: Spine) -> ca.Function:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def pvec(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def xc0(self, model: Spine, x0: np.ndarray) -> np.ndarray:
+        return np.zeros(self.nxc)
+
+    def cache_key(self) -> str:
+        """Identifies the structure of :meth:`build` (not its numeric parameters)."""
+        return type(self).__name__
+
+
+class OpenLoop(Controller):
+    """Passes the scenario's duty cycles (2N channels) straight to the converters."""
+
+    name = "open-loop"
+    command = "duty"
+
+    def build(self, model: Spine) -> ca.Function:
+        n = model.n
+        xc, meas, cmd, pc = (ca.SX.sym(k, m) for k, m in
+                             (("xc", 0), ("meas", 3 * n), ("cmd", 2 * n), ("pc", 0)))
+        u = ca.fmin(ca.fmax(cmd, 0), 1)
+        return ca.Function("open_loop", [xc, meas, cmd, pc], [xc, u, ca.SX(0, 1)])
+
+
+class PyController:
+    """A controller stepped from Python every :attr:`dt_s` seconds (e.g. NMPC).
+
+    :meth:`step` gets the time [s], the measurement ``[theta, i_left, i_right]``
+    and the reference trajectory over the controller's preview (rows: samples of
+    ``dt_s`` from now on, columns: joints) and returns the duty cycles (2N) to
+    hold until the next call, plus a dict of statistics to log (numbers only).
+    """
+
+    name = "python"
+    dt_s = 1e-3
+    preview = 1  # reference samples handed to step()
+
+    def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
+        pass
+
+    def step(self, t: float, meas: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, dict]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """Sensor models: encoder resolution [rad] (0: ideal) and current noise [A] (std)."""
+
+    encoder_rad: float = 0.0
+    current_noise_A: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class SimResult:
+    """One run: time series (a DataFrame with units in the column names) and metadata."""
+
+    data: pd.DataFrame
+    scenario: str
+    controller: str
+    dt_s: float
+    wall_s: float
+    meta: dict = field(default_factory=dict)
+    stats: pd.DataFrame | None = None  # per controller call (Python-side controllers)
+    events: list = field(default_factory=list)
+
+    def __repr__(self):
+        last = self.data.iloc[-1]
+        n = sum(c.startswith("theta") for c in self.data.columns)
+        th = ", ".join(f"{np.rad2deg(last[f'theta{j + 1}_rad']):.2f}" for j in range(n))
+        return (f"SimResult({self.controller} on {self.scenario}: {len(self.data)} samples of "
+                f"{self.dt_s:g} s, final angles [{th}] deg, wall {self.wall_s:.2f} s)")
+
+
+def _log_names(model: Spine, ctrl: Controller) -> list[str]:
+    n = model.n
+    j = range(1, n + 1)
+    return ([f"i_left{k}_A" for k in j] + [f"i_right{k}_A" for k in j] + [f"tau{k}_Nm" for k in j]
+            + ["copper_W", "power_W"] + [f"tau_contact{k}_Nm" for k in j]
+            + model.layout.u_names() + list(ctrl.aux_names))
+
+
+_STEPS: dict = {}
+_CHUNKS: dict = {}
+
+
+def _build_loop_step(model: Spine, ctrl: Controller) -> ca.Function:
+    n = model.n
+    lay = model.layout
+    c_fun = ctrl.build(model)
+    nr = c_fun.size1_in(2)
+    npc = c_fun.size1_in(3)
+    nz = lay.nx + n + ctrl.nxc
+    z = ca.SX.sym("z", nz)
+    r = ca.SX.sym("cmd", nr)
+    w = ca.SX.sym("w", n)
+    noise = ca.SX.sym("noise", 2 * n)
+    p = ca.SX.sym("p", lay.np)
+    pc = ca.SX.sym("pc", npc)
+    sens = ca.SX.sym("sens", 1)
+    dt = ca.SX.sym("dt")
+    x, s, xc = z[:lay.nx], z[lay.nx:lay.nx + n], z[lay.nx + n:]
+    i_l, i_r, _, _, _ = model.outputs(x, ca.DM.zeros(lay.nu), p)
+    q = sens[0]
+    th = x[:n]
+    th_meas = ca.if_else(q > 0, q * ca.floor(th / ca.fmax(q, 1e-300) + 0.5), th)
+    meas = ca.vertcat(th_meas, i_l + noise[:n], i_r + noise[n:])
+    xc_next, u, aux = c_fun(xc, meas, r, pc)
+    x_next, s_next, tau_c = model.step(x, s, u, w, p, dt)
+    _, _, tau, copper, power = model.outputs(x, u, p)
+    log = ca.vertcat(i_l, i_r, tau, copper, power, tau_c, u, aux)
+    outs = ca.cse([ca.vertcat(x_next, s_next, xc_next), log])  # merge repeated subexpressions
+    return ca.Function("loop_step", [z, r, w, noise, p, pc, sens, dt], outs,
+                       ["z", "cmd", "w", "noise", "p", "pc", "sens", "dt"], ["z_next", "log"])
+
+
+def loop_step(model: Spine, ctrl: Controller) -> ca.Function:
+    """One plant sample with sensors and controller: ``(z, cmd, w, noise, p, pc, sens, dt)
+    -> (z_next, log)`` where ``z = [x, s, xc]`` and ``log`` follows the result columns."""
+    key = (model, ctrl.cache_key())
+    if key not in _STEPS:
+        _STEPS[key] = _build_loop_step(model, ctrl)
+    return _STEPS[key]
+
+
+def chunk_function(model: Spine, ctrl: Controller, length: int = CHUNK, native: bool = True):
+    """``loop_step`` rolled over ``length`` samples (compiled when ``native``)."""
+    key = (model, ctrl.cache_key(), length, native)
+    if key not in _CHUNKS:
+        f = loop_step(model, ctrl).mapaccum(f"loop_{length}", length, [0], [0])
+        _CHUNKS[key] = compiled(f) if native else f
+    return _CHUNKS[key]
+
+
+def _signals(model: Spine, sc: Scenario, t: np.ndarray, command: str):
+    n = model.n
+    zeros = np.zeros((t.size, n))
+    w = sc.torque.sample(t) if sc.torque is not None else zeros
+    if command == "duty":
+        cmd = sc.duty.sample(t) if sc.duty is not None else np.zeros((t.size, 2 * n))
+    else:
+        cmd = sc.reference.sample(t) if sc.reference is not None else zeros
+    for name, arr, width in (("torque", w, n), (command, cmd, 2 * n if command == "duty" else n)):
+        if arr.shape[1] != width:
+            raise SimulationError(f"scenario {sc.name}: signal '{name}' has {arr.shape[1]} "
+                                  f"channels, expected {width}")
+    return cmd, w
+
+
+def _initial(model: Spine, sc: Scenario):
+    x0 = model.x0(sc.theta0)
+    return x0, np.zeros(model.n)
+
+
+def _check_finite(z, log, t, names):
+    bad = ~np.isfinite(z)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise SimulationError(f"simulation diverged at t = {t[k]:.6g} s: state '{names[j]}' = "
+                              f"{z[k, j]}")
+    badl = ~np.isfinite(log)
+    if badl.any():
+        k, j = np.argwhere(badl)[0]
+        raise SimulationError(f"simulation diverged at t = {t[k]:.6g} s: signal "
+                              f"'{names[len(z[0]) + j] if len(names) > len(z[0]) + j else j}' "
+                              "is not finite")
+
+
+def _frame(model: Spine, ctrl: Controller, t, z, log, cmd, sc: Scenario) -> pd.DataFrame:
+    n = model.n
+    lay = model.layout
+    cols = {"t_s": t}
+    xn = lay.x_names()
+    for k in range(lay.nx):
+        cols[xn[k]] = z[:, k]
+    for k in range(n):
+        cols[f"contact{k + 1}"] = z[:, lay.nx + k].round().astype(int)
+    for name, col in zip(_log_names(model, ctrl), log.T, strict=True):
+        cols[name] = col
+    if ctrl.command == "reference" and sc.reference is not None:
+        for k in range(n):
+            cols[f"ref{k + 1}_rad"] = cmd[:, k]
+    return pd.DataFrame(cols)
+
+
+def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
+        params: SpineParams | None = None, sensors: Sensors = Sensors(),
+        native: bool = True, dt_s: float | None = None) -> SimResult:
+    """Run a scenario with a CasADi controller (default: open loop) in compiled chunks.
+
+    Parameters
+    ----------
+    model : Spine
+    scenario : Scenario
+    controller : Controller, optional
+        Default :class:`OpenLoop` (the scenario's duty cycles).
+    params : SpineParams, optional
+        Numeric parameters (default the model's); same N and flux degree.
+    sensors : Sensors
+        Encoder resolution and current noise (seeded).
+    native : bool
+        Compile to C when a compiler is present (else the CasADi VM).
+    dt_s : float, optional
+        Plant sample time (default ``params.timing.plant_dt_s``).
+
+    Returns
+    -------
+    SimResult
+    """
+    ctrl = controller or OpenLoop()
+    par = params or model.params
+    dt = dt_s or par.timing.plant_dt_s
+    steps = int(round(scenario.duration_s / dt))
+    t = np.arange(steps) * dt
+    cmd, w = _signals(model, scenario, t, ctrl.command)
+    noise = _noise(model.n, steps, sensors)
+    p = model.pvec(par, scenario.load_kg)
+    x0, s0 = _initial(model, scenario)
+    z = np.concatenate([x0, s0, ctrl.xc0(model, x0)])
+    pc = ctrl.pvec()
+    sens = [sensors.encoder_rad]
+    f = chunk_function(model, ctrl, CHUNK, native)
+    tail = None
+    zs, logs = [], []
+    t0 = time.perf_counter()
+    for k0 in range(0, steps, CHUNK):
+        m = min(CHUNK, steps - k0)
+        if m < CHUNK:
+            tail = tail or chunk_function(model, ctrl, m, False)
+            g = tail
+        else:
+            g = f
+        sl = slice(k0, k0 + m)
+        zk, lk = g(z, cmd[sl].T, w[sl].T, noise[sl].T, p, pc, sens, dt)
+        zk = np.asarray(zk).T
+        lk = np.asarray(lk).T
+        prev = np.vstack([z[None, :], zk[:-1]])  # log the state at the start of each sample
+        zs.append(prev)
+        logs.append(lk)
+        z = zk[-1]
+        if not (np.isfinite(zk).all() and np.isfinite(lk).all()):
+            break
+    wall = time.perf_counter() - t0
+    zs = np.vstack(zs)
+    logs = np.vstack(logs)
+    _check_finite(zs, logs, t, model.layout.x_names() + [f"contact{k + 1}" for k in range(model.n)])
+    if not np.isfinite(z).all():
+        _check_finite(z[None, :], logs[-1:], t[-1:] + dt, model.layout.x_names())
+    df = _frame(model, ctrl, t[: len(zs)], zs, logs, cmd, scenario)
+    return SimResult(df, scenario.name, ctrl.name, dt, wall,
+                     meta={"load_kg": scenario.load_kg, "native": native, **scenario.meta})
+
+
+def _noise(n: int, steps: int, sensors: Sensors) -> np.ndarray:
+    if sensors.current_noise_A <= 0:
+        return np.zeros((steps, 2 * n))
+    rng = np.random.default_rng(sensors.seed)
+    return rng.normal(0.0, sensors.current_noise_A, (steps, 2 * n))
+
+
+def run_python(model: Spine, scenario: Scenario, controller: PyController,
+               params: SpineParams | None = None, sensors: Sensors = Sensors(),
+               native: bool = True, dt_s: float | None = None, progress: bool = False
+               ) -> SimResult:
+    """Run a scenario with a Python-side controller stepping the same plant.
+
+    Every ``controller.dt_s`` the controller gets the sensed measurement and the
+    reference preview and returns duties, held over the next ``dt_s / dt``
+    plant samples, which run as one compiled call.
+    """
+    par = params or model.params
+    dt = dt_s or par.timing.plant_dt_s
+    ratio = int(round(controller.dt_s / dt))
+    if ratio < 1 or abs(ratio * dt - controller.dt_s) > 1e-12:
+        raise SimulationError(f"controller {controller.name}: dt_s = {controller.dt_s} s is not a "
+                              f"whole multiple of the plant sample time {dt} s")
+    steps = int(round(scenario.duration_s / dt))
+    steps -= steps % ratio
+    t = np.arange(steps) * dt
+    ref, w = _signals(model, scenario, t, "reference")
+    t_prev = np.arange(steps // ratio + controller.preview) * controller.dt_s
+    ref_ctrl = (scenario.reference.sample(t_prev) if scenario.reference is not None
+                else np.zeros((t_prev.size, model.n)))
+    noise = _noise(model.n, steps, sensors)
+    p = model.pvec(par, scenario.load_kg)
+    x0, s0 = _initial(model, scenario)
+    z = np.concatenate([x0, s0])
+    ol = OpenLoop()
+    f = chunk_function(model, ol, ratio, native)
+    meas_fn = model.outputs
+    controller.reset(model, x0, p)
+    zs, logs, stats = [], [], []
+    sens = [sensors.encoder_rad]
+    n = model.n
+    t0 = time.perf_counter()
+    it = range(0, steps, ratio)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc=controller.name, unit="call")
+    for c, k0 in enumerate(it):
+        x = z[:model.layout.nx]
+        i_l, i_r, *_ = meas_fn(x, np.zeros(model.layout.nu), p)
+        th = x[:n]
+        q = sensors.encoder_rad
+        th_m = q * np.floor(th / q + 0.5) if q > 0 else th
+        meas = np.concatenate([th_m, np.asarray(i_l).ravel() + noise[k0, :n],
+                               np.asarray(i_r).ravel() + noise[k0, n:]])
+        tc = time.perf_counter()
+        u, info = controller.step(t[k0], meas, ref_ctrl[c:c + controller.preview])
+        info = {"t_s": t[k0], "wall_s": time.perf_counter() - tc, **(info or {})}
+        stats.append(info)
+        u = np.clip(np.asarray(u, dtype=float).ravel(), 0.0, 1.0)
+        sl = slice(k0, k0 + ratio)
+        zk, lk = f(z, u, w[sl].T, noise[sl].T, p, [], sens, dt)
+        zk = np.asarray(zk).T
+        zs.append(np.vstack([z[None, :], zk[:-1]]))
+        logs.append(np.asarray(lk).T)
+        z = zk[-1]
+        if not np.isfinite(z).all():
+            break
+    wall = time.perf_counter() - t0
+    zs = np.vstack(zs)
+    logs = np.vstack(logs)
+    _check_finite(zs, logs, t, model.layout.x_names() + [f"contact{k + 1}" for k in range(n)])
+
+    class _Named(OpenLoop):
+        name = controller.name
+
+    df = _frame(model, _Named(), t[: len(zs)], zs, logs, ref, scenario)
+    for k in range(n):
+        df[f"ref{k + 1}_rad"] = ref[: len(zs), k]
+    return SimResult(df, scenario.name, controller.name, dt, wall,
+                     meta={"load_kg": scenario.load_kg, "native": native, **scenario.meta},
+                     stats=pd.DataFrame(stats), events=list(getattr(controller, "events", [])))
