@@ -118,7 +118,7 @@ def polyval(c, x):
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def coil_function(degree: int) -> ca.Function:
     """CasADi Function of one (left) coil for polynomial ``degree``.
 
@@ -144,7 +144,7 @@ def coil_function(degree: int) -> ca.Function:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def current_function(degree: int) -> ca.Function:
     """CasADi Function inverting eq 16 for the current: i = beta lambda / (alpha - lambda).
 

@@ -66,7 +66,7 @@ def _chain(theta, omega, mp):
     return points
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mechanics_function(n: int) -> ca.Function:
     """CasADi Function ``(theta, omega, mech) -> (M, c, g, T, V)`` for ``n`` joints.
 
@@ -99,7 +99,7 @@ def mechanics_function(n: int) -> ca.Function:
                        ["theta", "omega", "mech"], ["M", "c", "g", "T", "V"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def gravity_paper_function(n: int) -> ca.Function:
     """Eq 21 as printed, ``(theta, mech) -> g`` [N m], for comparison only.
 
@@ -146,7 +146,8 @@ def gravity_torque(theta, params: SpineParams, load_kg: float = 0.0) -> np.ndarr
 def gravity_torque_paper(theta, params: SpineParams, load_kg: float = 0.0) -> np.ndarray:
     """Gravity torques as printed in eq 21 (approximate load term), shape (N,)."""
     theta = np.asarray(theta, dtype=float).ravel()
-    return np.asarray(gravity_paper_function(theta.size)(theta, mech_vector(params, load_kg))).ravel()
+    g = gravity_paper_function(theta.size)(theta, mech_vector(params, load_kg))
+    return np.asarray(g).ravel()
 
 
 def energy(theta, omega, params: SpineParams, load_kg: float = 0.0) -> tuple[float, float]:

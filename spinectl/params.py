@@ -266,8 +266,9 @@ def validate(p: SpineParams, where: str | None = None) -> None:
     if m.gravity_mps2 < 0:
         bad("mechanics.gravity_mps2", "a number >= 0", m.gravity_mps2)
     if m.inertia_com_kgm2 < 0:
-        bad("mechanics.module_inertia_kgm2", f">= m l_c^2 = {m.module_mass_kg * m.com_distance_m**2:.4g}"
-            " kg m^2 (inertia about the joint)", m.module_inertia_kgm2)
+        ml2 = m.module_mass_kg * m.com_distance_m**2
+        bad("mechanics.module_inertia_kgm2",
+            f">= m l_c^2 = {ml2:.4g} kg m^2 (inertia about the joint)", m.module_inertia_kgm2)
     if m.com_distance_m > m.link_length_m:
         bad("mechanics.com_distance_m", f"<= link_length_m = {m.link_length_m}", m.com_distance_m)
     if len(m.springs_Nm_per_rad) != m.joints:
@@ -299,7 +300,8 @@ def validate(p: SpineParams, where: str | None = None) -> None:
     for key in ("inner_dt_s", "outer_dt_s"):
         ratio = getattr(t, key) / t.plant_dt_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            bad(f"timing.{key}", f"a whole multiple of plant_dt_s = {t.plant_dt_s}", getattr(t, key))
+            bad(f"timing.{key}", f"a whole multiple of plant_dt_s = {t.plant_dt_s}",
+                getattr(t, key))
     lim = m.joint_limit_rad
     if not p.flux.positive_range(-lim, lim):
         bad("mechanics.joint_limit_rad",
