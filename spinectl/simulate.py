@@ -180,9 +180,43 @@ def chunk_function(model: Spine, ctrl: Controller, length: int = CHUNK, native: 
     """``loop_step`` rolled over ``length`` samples (compiled when ``native``)."""
     key = (model, ctrl.cache_key(), length, native)
     if key not in _CHUNKS:
-        f = loop_step(model, ctrl).mapaccum(f"loop_{length}", length, [0], [0])
-        _CHUNKS[key] = compiled(f) if native else f
+        step = loop_step(model, ctrl)
+        acc = step.mapaccum(f"loop_{length}", length, [0], [0])
+        # constant inputs (p, pc, sens, dt) enter once and are broadcast inside
+        ins = [ca.MX.sym(step.name_in(k), step.size1_in(k), length if k in (1, 2, 3) else 1)
+               for k in range(step.n_in())]
+        outs = acc(*[a if k in (0, 1, 2, 3) else ca.repmat(a, 1, length)
+                     for k, a in enumerate(ins)])
+        f = ca.Function(f"chunk_{length}", ins, outs, step.name_in(), step.name_out())
+        _CHUNKS[key] = _Caller(compiled(f) if native else f)
     return _CHUNKS[key]
+
+
+class _Caller:
+    """Calls a chunk Function through preallocated numpy buffers (no DM conversions).
+
+    CasADi is column-major, so a C-ordered numpy array of shape (length, rows) is
+    exactly a (rows x length) CasADi matrix.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self.length = f.size2_in(1)
+
+    def __call__(self, z, cmd, w, noise, p, pc, sens, dt):
+        """Inputs as arrays of shape (length, width) for cmd, w, noise; returns
+        ``(z_after_each_sample, log)`` as arrays of shape (length, width)."""
+        buf, run = self.f.buffer()
+        args = [np.ascontiguousarray(a, dtype=float) for a in
+                (z, cmd, w, noise, p, pc, sens, np.atleast_1d(dt))]
+        for k, a in enumerate(args):
+            buf.set_arg(k, memoryview(a))
+        zs = np.empty((self.length, self.f.size1_out(0)))
+        logs = np.empty((self.length, self.f.size1_out(1)))
+        buf.set_res(0, memoryview(zs))
+        buf.set_res(1, memoryview(logs))
+        run()
+        return zs, logs
 
 
 def _signals(model: Spine, sc: Scenario, t: np.ndarray, command: str):
@@ -284,9 +318,7 @@ def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
         else:
             g = f
         sl = slice(k0, k0 + m)
-        zk, lk = g(z, cmd[sl].T, w[sl].T, noise[sl].T, p, pc, sens, dt)
-        zk = np.asarray(zk).T
-        lk = np.asarray(lk).T
+        zk, lk = g(z, cmd[sl], w[sl], noise[sl], p, pc, sens, dt)
         prev = np.vstack([z[None, :], zk[:-1]])  # log the state at the start of each sample
         zs.append(prev)
         logs.append(lk)
@@ -364,10 +396,9 @@ def run_python(model: Spine, scenario: Scenario, controller: PyController,
         stats.append(info)
         u = np.clip(np.asarray(u, dtype=float).ravel(), 0.0, 1.0)
         sl = slice(k0, k0 + ratio)
-        zk, lk = f(z, u, w[sl].T, noise[sl].T, p, [], sens, dt)
-        zk = np.asarray(zk).T
+        zk, lk = f(z, np.broadcast_to(u, (ratio, u.size)), w[sl], noise[sl], p, [], sens, dt)
         zs.append(np.vstack([z[None, :], zk[:-1]]))
-        logs.append(np.asarray(lk).T)
+        logs.append(lk)
         z = zk[-1]
         if not np.isfinite(z).all():
             break
