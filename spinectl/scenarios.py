@@ -107,6 +107,15 @@ def fig9(n: int = 5, duration_s: float = 3.0) -> Scenario:
                     description="constant joint torques of Fig 9 applied directly (no coils)")
 
 
+def constant_torque(n: int, torque_Nm, duration_s: float = 1.0) -> Scenario:
+    """Open loop with constant external joint torques [N m] (scalar broadcast), no coils."""
+    tau = np.broadcast_to(np.asarray(torque_Nm, dtype=float), (n,))
+    if not np.all(np.isfinite(tau)):
+        raise DataError(f"joint torques: expected finite values, got {tau.tolist()}")
+    return Scenario("torque", duration_s, torque=Signal.constant(tau),
+                    description="constant joint torques applied directly (no coils)")
+
+
 def constant_duty(n: int, duty_left, duty_right=0.0, duration_s: float = 1.0) -> Scenario:
     """Open loop with constant duty cycles per coil (scalars broadcast over joints)."""
     d = np.concatenate([np.broadcast_to(duty_left, (n,)), np.broadcast_to(duty_right, (n,))])
