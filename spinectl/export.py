@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import hashlib
+import importlib.metadata
 import json
 import math
 import os
@@ -602,8 +603,6 @@ def generate_sources(controller: Controller, model: Spine, folder: str | Path, *
     dict
         Description written later to ``export.json`` (sizes, parameters, xc0, ...).
     """
-    from . import __version__
-
     if precision not in PRECISIONS:
         raise ConfigError(f"precision: expected one of {sorted(PRECISIONS)}, got {precision!r}")
     if not _IDENT.match(name):
@@ -627,18 +626,19 @@ def generate_sources(controller: Controller, model: Spine, folder: str | Path, *
     cg.generate(str(folder) + os.sep)
     core_c = folder / f"{name}_core.c"
     core_c.write_text(_mark_unused_parameters(core_c.read_text()))
+    work = _work_sizes((folder / f"{name}_core.h").read_text(), f"{name}_core", core)
     dt = model.params.timing.plant_dt_s
     every = _every(controller, model, "outer")
     inner_every = _every(controller, model, "inner")
     fields = dict(
-        name=name, NAME=name.upper(), title=title or controller.name, version=__version__,
+        name=name, NAME=name.upper(), title=title or controller.name, version=_version(),
         command=command or f"spinectl export-c ... (controller {controller.name})",
         ctype=ctype, itype=itype, precision=precision, n=n, nxc=controller.nxc, naux=naux,
         npc=pc.size, nxc_alloc=max(controller.nxc, 1), naux_alloc=max(naux, 1),
         npc_alloc=max(pc.size, 1), nmeas=3 * n, nu=2 * n, dt_s=float(dt), dt_us=dt * 1e6,
         outer_every=every, outer_dt_us=every * dt * 1e6, inner_every=inner_every,
-        sz_arg=max(core.sz_arg(), 4), sz_res=max(core.sz_res(), 3),
-        sz_iw_alloc=max(core.sz_iw(), 1), sz_w_alloc=max(core.sz_w(), 1),
+        sz_arg=max(work["arg"], 4), sz_res=max(work["res"], 3),
+        sz_iw_alloc=max(work["iw"], 1), sz_w_alloc=max(work["w"], 1),
         pc_values=_c_array(pc), xc0_values=_c_array(xc0),
         math_include="#include <math.h>\n" if not np.all(np.isfinite(np.r_[pc, xc0])) else "",
     )
@@ -646,18 +646,30 @@ def generate_sources(controller: Controller, model: Spine, folder: str | Path, *
     (folder / f"{name}.c").write_text(WRAPPER_C.format(**fields))
     return {
         "name": name, "title": fields["title"], "controller": controller.name,
-        "cache_key": controller.cache_key(), "spinectl_version": __version__,
+        "cache_key": controller.cache_key(), "spinectl_version": fields["version"],
         "casadi_version": ca.__version__, "precision": precision, "n_joints": n,
         "nxc": controller.nxc, "naux": naux, "npc": int(pc.size), "dt_s": float(dt),
         "outer_every": every, "inner_every": inner_every,
-        "work": {"arg": core.sz_arg(), "res": core.sz_res(), "iw": core.sz_iw(),
-                 "w": core.sz_w()},
+        "work": work,
         "xc_names": _names(controller, "xc_names", controller.nxc, "xc"),
         "aux_names": _names(controller, "aux_names", naux, "aux"),
         "pc_names": _names(controller, "pc_names", pc.size, "pc"),
         "pc": pc.tolist(), "xc0": xc0.tolist(), "command": fields["command"],
         "pc_sha256": hashlib.sha256(pc.tobytes()).hexdigest()[:16],
     }
+
+
+def _work_sizes(header: str, fname: str, f: ca.Function) -> dict:
+    """Work-vector sizes of the generated code from CasADi's ``FNAME_SZ_*`` macros (they
+    can be smaller than the VM's ``Function.sz_w()``: generated code keeps scalars in
+    local variables); the Function's own sizes where a macro is missing."""
+    out = {"arg": f.sz_arg(), "res": f.sz_res(), "iw": f.sz_iw(), "w": f.sz_w()}
+    for key in out:
+        m = re.search(rf"^#define {re.escape(fname)}_SZ_{key.upper()} (\d+)\s*$", header,
+                      re.MULTILINE)
+        if m:
+            out[key] = int(m.group(1))
+    return out
 
 
 def _readme(meta: dict, res: ExportResult) -> str:
@@ -688,6 +700,13 @@ def _readme(meta: dict, res: ExportResult) -> str:
 
 
 # ------------------------------------------------------------------ host build
+def _version() -> str:
+    try:
+        return importlib.metadata.version("spinectl")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source checkout
+        return "unknown"
+
+
 def _run(cmd, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, cwd=cwd)
 
@@ -742,8 +761,8 @@ def object_size(folder: str | Path, meta: dict | None = None, cc: str | None = N
 
 def undefined_symbols(folder: str | Path, meta: dict | None = None,
                       cc: str | None = None) -> set[str]:
-    """External symbols the exported objects need (``nm -u``): the C library functions
-    the target must provide. Returns an empty set when ``nm`` is missing."""
+    """External symbols the exported objects need together (``nm``): the C library
+    functions the target must provide. Returns an empty set when ``nm`` is missing."""
     folder = Path(folder)
     meta = meta or _meta(folder)
     cc = cc or require_compiler()
@@ -751,6 +770,7 @@ def undefined_symbols(folder: str | Path, meta: dict | None = None,
     if nm is None:
         return set()
     out: set[str] = set()
+    defined: set[str] = set()
     with tempfile.TemporaryDirectory() as tmp:
         for src in (f"{meta['name']}.c", f"{meta['name']}_core.c"):
             obj = Path(tmp, src[:-2] + ".o")
@@ -760,7 +780,9 @@ def undefined_symbols(folder: str | Path, meta: dict | None = None,
                 raise _compile_error(folder, cmd, r)
             out |= {ln.split()[-1] for ln in _run([nm, "-u", obj]).stdout.splitlines()
                     if ln.strip()}
-    return out
+            defined |= {ln.split()[-1] for ln in
+                        _run([nm, "--defined-only", obj]).stdout.splitlines() if ln.strip()}
+    return out - defined
 
 
 class HostController:

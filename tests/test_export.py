@@ -1,0 +1,314 @@
+"""C export of the closed-loop controllers (spinectl.export).
+
+The generated C is compiled with the system compiler and driven with the inputs a
+closed-loop simulation recorded (the measurement the controller saw at sample k is
+the state logged at the start of sample k, with ideal sensors); its duty cycles and
+logged signals must equal the simulator's controller step by step.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from spinectl import export, simulate
+from spinectl.codegen import compiler
+from spinectl.errors import ConfigError, OutputExistsError, SpinectlError
+from spinectl.model import Spine
+from spinectl.params import load_params
+from spinectl.scenarios import Scenario, Signal
+
+CC = compiler()
+needs_cc = pytest.mark.skipif(
+    CC is None, reason="no C compiler ($CC, cc, gcc or clang) on PATH: the exported C "
+    "cannot be compiled and compared on this host")
+
+#: Single-precision tolerance, relative to max(|value|, the signal's full scale).
+RTOL_SINGLE = 1e-4
+#: Double-precision tolerance (absolute on duties; relative to full scale on aux).
+TOL_DOUBLE = 1e-9
+
+
+# ------------------------------------------------------------------ a small test controller
+class ToyPI(simulate.Controller):
+    """A small cascaded PI written for these tests: outer PI every ``every`` samples with
+    a kp scheduled over the measured angle (parametric interpolant), coil selection by
+    the sign of the torque demand, square-root torque-to-current map, inner P on the
+    current, duty saturation and conditional-integration anti-windup."""
+
+    name = "toy-pi"
+
+    def __init__(self, n, every=10):
+        self.n = n
+        self.r_outer = every
+        self.nxc = 2 * n + 1
+        self.grid = [-0.08, 0.0, 0.08]
+        self.aux_names = tuple(f"iref{j + 1}_A" for j in range(n))
+
+    def pvec(self):
+        # kp over the grid, ki, inner kp, current limit, outer ratio, outer dt
+        return np.array([3.0, 2.0, 1.0, 30.0, 0.2, 3.0, self.r_outer, 1e-3])
+
+    def cache_key(self):
+        return f"ToyPI{self.n}"
+
+    def build(self, model):
+        n, ng = self.n, len(self.grid)
+        xc, meas, cmd = ca.SX.sym("xc", self.nxc), ca.SX.sym("meas", 3 * n), ca.SX.sym("cmd", n)
+        pc = ca.SX.sym("pc", ng + 5)
+        kpv, ki, kpi, imax, every, dto = (pc[:ng], pc[ng], pc[ng + 1], pc[ng + 2], pc[ng + 3],
+                                          pc[ng + 4])
+        th, il, ir = meas[:n], meas[n:2 * n], meas[2 * n:]
+        integ, iref_h, cnt = xc[:n], xc[n:2 * n], xc[2 * n]
+        sched = ca.interpolant("kp_sched", "linear", [self.grid])
+        e = cmd - th
+        kp = ca.vertcat(*[sched(th[j], kpv) for j in range(n)])
+        tau = kp * e + integ
+        upd = cnt < 0.5
+        tau_c = ca.fmin(ca.fmax(tau, -0.5), 0.5)
+        integ_n = ca.if_else(upd, integ + ca.if_else(ca.fabs(tau) > 0.5, 0, ki * dto * e), integ)
+        iref_n = ca.if_else(upd, ca.fmin(ca.sqrt(ca.fabs(tau_c) / 0.05), imax), iref_h)
+        cnt_n = ca.if_else(cnt + 1 >= every, 0, cnt + 1)
+        il_ref = ca.if_else(tau_c > 0, iref_n, 0)
+        ir_ref = ca.if_else(tau_c > 0, 0, iref_n)
+        u = ca.fmin(ca.fmax(ca.vertcat(kpi * (il_ref - il), kpi * (ir_ref - ir)), 0), 1)
+        return ca.Function("toy", [xc, meas, cmd, pc],
+                           [ca.vertcat(integ_n, iref_n, cnt_n), u, iref_n])
+
+
+def step_scenario(n, duration=0.6):
+    """Steps of the top joint (2 deg, -1 deg, 3 deg) and a 1 deg step of joint 1."""
+    t = [0.0, 0.05, 0.25, 0.4]
+    r = np.zeros((4, n))
+    r[1:, -1] = np.deg2rad([2.0, -1.0, 3.0])
+    r[2:, 0] = np.deg2rad(1.0)
+    return Scenario("steps", duration, reference=Signal.from_arrays(t, r))
+
+
+def recorded(res: simulate.SimResult, n: int, aux_names):
+    """Controller inputs and outputs as the simulation logged them."""
+    d = res.data
+
+    def cols(fmt):
+        return d[[fmt.format(j + 1) for j in range(n)]].to_numpy()
+
+    ins = (cols("theta{}_rad"), cols("i_left{}_A"), cols("i_right{}_A"), cols("ref{}_rad"))
+    duty = np.hstack([cols("duty_left{}"), cols("duty_right{}")])
+    aux = d[list(aux_names)].to_numpy() if aux_names else np.zeros((len(d), 0))
+    return ins, duty, aux
+
+
+def assert_matches(c, py, precision, what):
+    """Exported against simulated: 1e-9 (double) or 1e-4 relative (single), relative to
+    max(|value|, the column's full scale over the run, 1e-3) for ``what`` = aux signals and
+    absolute on duty cycles (full scale 1)."""
+    assert c.shape == py.shape, what
+    if what == "duty":
+        scale = np.ones(py.shape[1])
+    else:
+        scale = np.maximum(np.abs(py).max(axis=0), 1e-3)
+    err = np.abs(c - py) / np.maximum(np.abs(py), scale)
+    tol = TOL_DOUBLE if precision == "double" else RTOL_SINGLE
+    k, j = np.unravel_index(np.argmax(err), err.shape) if err.size else (0, 0)
+    assert err.size == 0 or err.max() <= tol, (
+        f"{what}: step {k}, column {j}: C {c[k, j]!r} vs CasADi {py[k, j]!r} "
+        f"(scaled error {err.max():.3g} > {tol:g})")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return Spine(load_params())
+
+
+@pytest.fixture(scope="module")
+def toy_run(model):
+    ctrl = ToyPI(model.n)
+    res = simulate.run(model, step_scenario(model.n), ctrl, sensors=simulate.Sensors())
+    return ctrl, res
+
+
+@pytest.fixture(scope="module")
+def toy_exports(model, tmp_path_factory):
+    ctrl = ToyPI(model.n)
+    root = tmp_path_factory.mktemp("toy")
+    return {prec: export.export_c(ctrl, model, root / prec, precision=prec, build=False)
+            for prec in ("double", "single")}
+
+
+# ------------------------------------------------------------------ generation and compile
+@needs_cc
+@pytest.mark.parametrize("precision", ["double", "single"])
+@pytest.mark.parametrize("opt", ["-O0", "-O2", "-Os"])
+def test_generated_code_compiles_strict(toy_exports, precision, opt, tmp_path):
+    folder = toy_exports[precision].folder
+    for src in ("spine_ctrl.c", "spine_ctrl_core.c"):
+        r = subprocess.run([CC, *export.STRICT_FLAGS, opt, "-c", str(folder / src), "-o",
+                            str(tmp_path / (src + ".o"))], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+
+
+@needs_cc
+def test_firmware_style_program_uses_only_the_header(toy_exports, tmp_path):
+    """A user program that includes only spine_ctrl.h, keeps the state in static storage,
+    links both objects and steps the controller: a positive error on joint 1 drives
+    only its left coil (positive torque), a negative one only its right coil."""
+    folder = toy_exports["double"].folder
+    main = tmp_path / "main.c"
+    main.write_text("""
+#include <stdio.h>
+#include "spine_ctrl.h"
+static spine_ctrl_state ctrl;
+int main(void) {
+  spine_ctrl_real th[SPINE_CTRL_N_JOINTS] = {0}, il[SPINE_CTRL_N_JOINTS] = {0};
+  spine_ctrl_real ir[SPINE_CTRL_N_JOINTS] = {0}, ref[SPINE_CTRL_N_JOINTS] = {0};
+  spine_ctrl_real dl[SPINE_CTRL_N_JOINTS], dr[SPINE_CTRL_N_JOINTS];
+  if (spine_ctrl_init(&ctrl)) return 1;
+  ref[0] = 0.02;
+  if (spine_ctrl_step(&ctrl, th, il, ir, ref, dl, dr)) return 2;
+  printf("%.17g %.17g\\n", (double)dl[0], (double)dr[0]);
+  spine_ctrl_init(&ctrl);
+  ref[0] = -0.02;
+  if (spine_ctrl_step(&ctrl, th, il, ir, ref, dl, dr)) return 3;
+  printf("%.17g %.17g\\n", (double)dl[0], (double)dr[0]);
+  return 0;
+}
+""")
+    exe = tmp_path / "ctrl_demo"
+    r = subprocess.run([CC, *export.STRICT_FLAGS, "-O2", f"-I{folder}", str(main),
+                        str(folder / "spine_ctrl.c"), str(folder / "spine_ctrl_core.c"),
+                        "-o", str(exe), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    dl_pos, dr_pos, dl_neg, dr_neg = map(float, out)
+    assert dl_pos > 0 and dr_pos == 0
+    assert dr_neg > 0 and dl_neg == 0
+
+
+@needs_cc
+def test_no_dynamic_allocation_and_no_mutable_static_data(toy_exports):
+    for prec, res in toy_exports.items():
+        ext = export.undefined_symbols(res.folder)
+        assert not ext & {"malloc", "calloc", "realloc", "free", "printf", "abort"}, (prec, ext)
+        # libm, and what C compilers may call even for freestanding code
+        allowed = {"sqrt", "fabs", "fmin", "fmax", "fmod", "floor", "ceil", "sqrtf", "fabsf",
+                   "fminf", "fmaxf", "fmodf", "floorf", "ceilf", "memset", "memcpy", "memmove"}
+        assert ext <= allowed, (prec, ext - allowed)
+        size = export.object_size(res.folder)
+        assert size["text"] > 0
+        assert size["data"] == 0 and size["bss"] == 0, (prec, size)  # state is caller-owned
+
+
+@needs_cc
+def test_static_work_arrays_are_checked_against_the_codegen_sizes(toy_exports, tmp_path):
+    """Shrinking the state's work array below CasADi's work-size macro breaks the build."""
+    folder = toy_exports["double"].folder
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in folder.iterdir():
+        (bad / f.name).write_text(f.read_text())
+    hdr = bad / "spine_ctrl.h"
+    text = hdr.read_text()
+    need = int(next(ln.split()[2] for ln in (folder / "spine_ctrl_core.h").read_text()
+                    .splitlines() if ln.startswith("#define spine_ctrl_core_SZ_W")))
+    assert f"#define SPINE_CTRL_SZ_W {need}" in text
+    hdr.write_text(text.replace(f"#define SPINE_CTRL_SZ_W {need}",
+                                f"#define SPINE_CTRL_SZ_W {need - 1}"))
+    r = subprocess.run([CC, *export.STRICT_FLAGS, "-c", str(bad / "spine_ctrl.c"), "-o",
+                        str(tmp_path / "x.o")], capture_output=True, text=True)
+    assert r.returncode != 0
+
+
+def test_unused_parameters_are_marked_and_used_ones_left_alone():
+    src = ("static int f(const double** arg, double** res, int* iw, double* w, int mem) {\n"
+           "  res[0][0] = arg[0][0] + w[0];\n  return 0;\n}\n"
+           "void g(int mem) {\n}\n")
+    out = export._mark_unused_parameters(src)
+    assert "(void)iw;" in out and "(void)mem;" in out
+    assert "(void)arg;" not in out and "(void)w;" not in out and "(void)res;" not in out
+    assert out.count("(void)mem;") == 2
+
+
+def test_parameters_and_initial_state_are_embedded(toy_exports, model):
+    ctrl = ToyPI(model.n)
+    meta = export._meta(toy_exports["double"].folder)
+    assert meta["pc"] == ctrl.pvec().tolist()
+    assert meta["xc0"] == ctrl.xc0(model, model.x0()).tolist()
+    assert meta["outer_every"] == ctrl.r_outer
+    readme = (toy_exports["double"].folder / "README.md").read_text()
+    for word in ("spine_ctrl_init", "spine_ctrl_step", "rad", "every 10 calls", "100 us"):
+        assert word in readme
+
+
+def test_non_reference_controller_is_refused(model, tmp_path):
+    with pytest.raises(ConfigError, match="reference"):
+        export.export_c(simulate.OpenLoop(), model, tmp_path / "ol", build=False)
+    assert not (tmp_path / "ol").exists()
+
+
+# ------------------------------------------------------------------ equivalence (toy)
+@needs_cc
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_toy_export_equals_the_simulated_controller(model, toy_run, toy_exports, precision):
+    ctrl, res = toy_run
+    ins, duty, aux = recorded(res, model.n, ctrl.aux_names)
+    assert duty[:, :model.n].max() > 0.05 and duty[:, model.n:].max() > 0.05  # both coils
+    host = export.compile_host(toy_exports[precision].folder)
+    duty_c, xc_c, aux_c = host.run(*ins)
+    assert_matches(duty_c, duty, precision, "duty")
+    assert_matches(aux_c, aux, precision, "aux")
+    # the CasADi Function evaluated from Python (VM) gives the same trajectory, state included
+    duty_vm, xc_vm, aux_vm = export.casadi_reference(ctrl, model, *ins)
+    np.testing.assert_allclose(duty_vm, duty, atol=TOL_DOUBLE, rtol=0)
+    assert_matches(xc_c, xc_vm, precision, "xc")
+    # one-step comparison from the CasADi state: exact up to the precision, every step
+    xc_prev = np.vstack([ctrl.xc0(model, model.x0())[None, :], xc_vm[:-1]])
+    duty_1, xc_1, _ = host.run(*ins, xc=xc_prev)
+    assert_matches(duty_1, duty_vm, precision, "duty")
+    assert_matches(xc_1, xc_vm, precision, "xc")
+
+
+@needs_cc
+def test_export_reports_sizes_timing_and_self_check(model, tmp_path):
+    res = export.export_c(ToyPI(model.n), model, tmp_path / "c", check_steps=500)
+    assert res.check_error is not None and res.check_error <= TOL_DOUBLE
+    assert res.step_ns is not None and res.step_ns > 0
+    assert res.object_bytes["text"] > 0 and res.state_bytes > 0
+    text = str(res)
+    assert "host time per step" in text and "object code" in text
+    for f in ("spine_ctrl.h", "spine_ctrl.c", "spine_ctrl_core.c", "spine_ctrl_core.h"):
+        assert res.source_bytes[f] == (tmp_path / "c" / f).stat().st_size
+    with pytest.raises(OutputExistsError):
+        export.export_c(ToyPI(model.n), model, tmp_path / "c", build=False)
+
+
+# ------------------------------------------------------------------ missing compiler
+def test_missing_compiler_is_a_clear_error(model, tmp_path, monkeypatch, capsys):
+    empty = tmp_path / "empty_bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(SpinectlError, match="no C compiler"):
+        export.export_c(ToyPI(model.n), model, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    from spinectl.cli import main
+    rc = main(["export-c", "--arch", "pi-current", "--out", str(tmp_path / "cli")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "no C compiler" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "cli").exists()
+    # sources alone need no compiler
+    res = export.export_c(ToyPI(model.n), model, tmp_path / "src", build=False)
+    assert (res.folder / "spine_ctrl_core.c").exists() and res.step_ns is None
+
+
+def test_cli_help_teaches():
+    r = subprocess.run([sys.executable, "-m", "spinectl.cli", "export-c", "--help"],
+                       capture_output=True, text=True, cwd=Path(__file__).parents[1])
+    assert r.returncode == 0
+    for word in ("--arch", "--gains", "--precision", "--out", "--force", "examples"):
+        assert word in r.stdout
