@@ -184,3 +184,137 @@ def from_csv(path: str | Path, n: int, name: str | None = None) -> Scenario:
                     torque=None if tau is None else Signal.from_arrays(t, tau),
                     reference=None if ref is None else Signal.from_arrays(t, ref),
                     description=f"time series from {path.name}")
+
+
+# --------------------------------------------------------------------------- closed loop
+
+#: Tip load of the paper's Table III test [kg] (sourced: the 1 lb dumbbell, 0.458 kg).
+TABLE3_LOAD_KG = 0.458
+#: The step amplitudes of the paper's Fig 16 and the angles of Table III [deg] (sourced).
+FIG16_STEPS_DEG = (1.0, 2.0, 3.0, 4.0)
+TABLE3_ANGLES_DEG = (0.0, 1.0, 2.0, 3.0, 4.0)
+
+
+def _ramp(n: int, target_rad, t0: float, ramp_s: float, dt: float = 1e-3) -> Signal:
+    """Reference from 0 to ``target_rad`` (N values): held at 0 until ``t0``, then a
+    straight ramp over ``ramp_s`` (sampled every ``dt``; a step when ``ramp_s`` is 0)."""
+    target = np.broadcast_to(np.asarray(target_rad, dtype=float), (n,))
+    times, vals = [0.0], [np.zeros(n)]
+    if ramp_s > 0:
+        k = max(1, int(round(ramp_s / dt)))
+        for m in range(1, k + 1):
+            times.append(t0 + (m - 1) * ramp_s / k)
+            vals.append(target * m / k)
+    else:
+        times.append(t0)
+        vals.append(target.copy())
+    if t0 <= 0:  # the first break time must be 0
+        times, vals = times[1:], vals[1:]
+        times[0] = 0.0
+    return Signal.from_arrays(times, np.array(vals))
+
+
+def fig16(n: int = 5, step_deg: float = 1.0, joint: int = 5, t_step_s: float = 0.2,
+          duration_s: float = 2.0, imbalance_Nm: float = 0.0) -> Scenario:
+    """Paper Fig 16: a position step of one joint (default joint 5) with the others at 0.
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    step_deg : float
+        Step amplitude [deg] (the paper: 1, 2, 3, 4).
+    joint : int
+        Stepped joint, 1-based (joint 5 is the top one).
+    t_step_s, duration_s : float
+        Step time and simulated time [s].
+    imbalance_Nm : float
+        Optional constant torque on every joint [N m] standing in for the slight
+        spring imbalance of the paper's hardware (which made coil 2 hold the spine at
+        0 before the steps); default 0 (the model's springs are balanced).
+    """
+    if not 1 <= joint <= n:
+        raise DataError(f"scenario fig16: joint {joint} outside 1..{n}")
+    target = np.zeros(n)
+    target[joint - 1] = np.deg2rad(step_deg)
+    return Scenario(
+        f"fig16-{step_deg:g}deg-j{joint}", duration_s, reference=_ramp(n, target, t_step_s, 0.0),
+        torque=Signal.constant(np.full(n, float(imbalance_Nm))) if imbalance_Nm else None,
+        description=f"step of joint {joint} to {step_deg:g} deg at {t_step_s:g} s, the other "
+        "joints held at 0 (paper Fig 16)",
+        meta={"experiment": "fig16", "amplitude_deg": float(step_deg), "joint": int(joint),
+              "load_kg": 0.0, "t_step_s": float(t_step_s)})
+
+
+def fig16_steps(n: int = 5, steps_deg=FIG16_STEPS_DEG, **kw) -> list[Scenario]:
+    """The four Fig 16 steps (1, 2, 3, 4 deg of joint 5), one scenario each."""
+    return [fig16(n, step_deg=s, **kw) for s in steps_deg]
+
+
+def table3(n: int = 5, angle_deg: float = 2.0, load_kg: float = TABLE3_LOAD_KG,
+           t_start_s: float = 0.1, ramp_s: float = 0.5, duration_s: float = 3.0) -> Scenario:
+    """Paper Table III: every joint to ``angle_deg`` with the tip load.
+
+    The references ramp from the upright over ``ramp_s`` (the hardware moved the
+    whole loaded spine gently, not as one step); the steady input power is read
+    over the end of the run (:func:`spinectl.metrics.compute`).
+    """
+    return Scenario(
+        f"table3-{angle_deg:g}deg", duration_s,
+        reference=_ramp(n, np.deg2rad(angle_deg), t_start_s, ramp_s), load_kg=float(load_kg),
+        description=f"all joints to {angle_deg:g} deg with a {load_kg:g} kg tip load "
+        "(paper Table III)",
+        meta={"experiment": "table3", "amplitude_deg": float(angle_deg), "joint": 0,
+              "load_kg": float(load_kg), "t_step_s": float(t_start_s)})
+
+
+def table3_angles(n: int = 5, angles_deg=TABLE3_ANGLES_DEG, **kw) -> list[Scenario]:
+    """The five Table III runs (0, 1, 2, 3, 4 deg on every joint)."""
+    return [table3(n, angle_deg=a, **kw) for a in angles_deg]
+
+
+def tip_disturbance(n: int = 5, torque_Nm: float = 0.02, angle_deg: float = 2.0,
+                    t_on_s: float = 1.0, t_off_s: float = 1.5, duration_s: float = 2.5,
+                    load_kg: float = 0.0, ramp_s: float = 0.3) -> Scenario:
+    """Hold every joint at ``angle_deg`` and apply a pure torque to the top link.
+
+    A pure torque T [N m] on the top module does virtual work T d(phi_N) with
+    phi_N = theta_1 + ... + theta_N, so it is the generalised torque T on every
+    joint. It acts from ``t_on_s`` to ``t_off_s``.
+    """
+    if t_off_s <= t_on_s or t_on_s <= 0:
+        raise DataError(f"scenario tip-torque: need 0 < t_on_s < t_off_s, got {t_on_s}, "
+                        f"{t_off_s}")
+    w = Signal.from_arrays([0.0, t_on_s, t_off_s],
+                           np.array([np.zeros(n), np.full(n, float(torque_Nm)), np.zeros(n)]))
+    return Scenario(
+        f"tip-torque-{torque_Nm:g}Nm", duration_s,
+        reference=_ramp(n, np.deg2rad(angle_deg), 0.1, ramp_s), torque=w, load_kg=float(load_kg),
+        description=f"every joint at {angle_deg:g} deg, a {torque_Nm:g} N m torque on the top "
+        f"link from {t_on_s:g} to {t_off_s:g} s",
+        meta={"experiment": "tip-torque", "amplitude_deg": float(angle_deg), "joint": 0,
+              "load_kg": float(load_kg), "torque_Nm": float(torque_Nm), "t_step_s": 0.1})
+
+
+def reference_from_csv(path: str | Path, n: int, name: str | None = None) -> Scenario:
+    """Closed-loop scenario from a CSV of joint references (``t_s``, ``ref{j}_rad`` or
+    ``ref{j}_deg``, optional ``tau{j}_Nm`` disturbances); see :func:`from_csv`."""
+    sc = from_csv(path, n, name)
+    if sc.reference is None:
+        raise DataError(f"{path}: no reference columns (expected ref1_rad.. or ref1_deg..)")
+    return Scenario(sc.name, sc.duration_s, reference=sc.reference, torque=sc.torque,
+                    description=sc.description,
+                    meta={"experiment": "csv", "joint": 0, "load_kg": 0.0})
+
+
+def closed_loop(name: str, n: int = 5, **kw) -> Scenario:
+    """A closed-loop scenario by name: ``fig16`` (``step_deg``, ``joint``), ``table3``
+    (``angle_deg``, ``load_kg``), ``tip-torque`` (``torque_Nm``, ``angle_deg``), or a
+    path ending in ``.csv`` (references)."""
+    builders = {"fig16": fig16, "table3": table3, "tip-torque": tip_disturbance}
+    if name in builders:
+        return builders[name](n, **kw)
+    if str(name).endswith(".csv"):
+        return reference_from_csv(name, n)
+    raise DataError(f"scenario: unknown closed-loop scenario {name!r} (expected "
+                    f"{', '.join(builders)} or a CSV file)")

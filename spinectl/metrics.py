@@ -1,0 +1,239 @@
+"""Closed-loop performance metrics per run and joint.
+
+:func:`compute` reads a :class:`spinectl.simulate.SimResult` (its time series
+carries the references, angles, coil currents, duties, the copper loss and the
+DC-bus input power) and returns one :class:`JointMetrics` per joint;
+:func:`table` stacks many runs into a DataFrame (one row per run x joint) with
+the units in the column names.
+
+Definitions (``t0`` = the time the joint's reference starts to change, ``r0`` /
+``r1`` the reference before and at the end of the run, ``step = r1 - r0``):
+
+* rise time: from the first 10 % to the first 90 % crossing of the step [s];
+* settling time: from ``t0`` until the angle stays within the band
+  max(2 % |step|, ``settle_abs_rad``) of ``r1`` [s] (NaN if it never does);
+* overshoot: largest excursion past ``r1`` in the step's direction, in % of |step|;
+* steady-state error: mean of ``ref - theta`` over the final part of the run
+  (the last ``tail_fraction`` of it) [rad];
+* peak and RMS coil current (both coils of the joint; RMS of sqrt(i_L^2 + i_R^2)) [A];
+* copper-loss energy R (i_L^2 + i_R^2) integrated over the run [J];
+* steady input power: mean DC-bus input power V_dc (d_L i_L + d_R i_R) over the
+  final part [W] (the run's total, the mean of ``power_W``, is the sum over joints);
+* duty-saturation fraction: share of samples with a coil's duty at 1;
+* stop contacts: number of times the joint reaches an end stop;
+* chattering: repeated stop-to-stop contact (the joint alternates between the
+  two stops at least ``chatter_alternations`` times) or a sustained oscillation
+  (over the final part, peak-to-peak above ``osc_tol_rad`` with at least
+  ``osc_crossings`` crossings of its mean, or stop contacts there).
+
+Rise, settling and overshoot are NaN for a joint whose reference does not change.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+import pandas as pd
+
+from .errors import DataError
+
+#: Defaults of the metric definitions (see the module docstring).
+TAIL_FRACTION = 0.25
+SETTLE_ABS_RAD = float(np.deg2rad(0.05))
+OSC_TOL_RAD = float(np.deg2rad(0.2))
+OSC_CROSSINGS = 6
+CHATTER_ALTERNATIONS = 2
+
+
+@dataclass(frozen=True)
+class JointMetrics:
+    """Metrics of one joint in one run (SI units; the field names carry them)."""
+
+    scenario: str
+    controller: str
+    joint: int
+    step_rad: float
+    rise_time_s: float
+    settling_time_s: float
+    overshoot_pct: float
+    steady_state_error_rad: float
+    peak_current_A: float
+    rms_current_A: float
+    copper_energy_J: float
+    steady_power_W: float
+    duty_saturation_frac: float
+    stop_contacts: int
+    chattering: bool
+
+    def __str__(self):
+        def f(v, scale=1.0, fmt=".3g"):
+            return "  -  " if not np.isfinite(v) else format(v * scale, fmt)
+        return (f"{self.controller} / {self.scenario} joint {self.joint}: "
+                f"step {np.rad2deg(self.step_rad):.3g} deg, rise {f(self.rise_time_s, 1e3)} ms, "
+                f"settle {f(self.settling_time_s, 1e3)} ms, overshoot {f(self.overshoot_pct)} %, "
+                f"ss error {f(self.steady_state_error_rad, 180 / np.pi)} deg, "
+                f"i peak {self.peak_current_A:.3g} A rms {self.rms_current_A:.3g} A, "
+                f"copper {self.copper_energy_J:.3g} J, P {self.steady_power_W:.3g} W, "
+                f"sat {100 * self.duty_saturation_frac:.2g} %, contacts {self.stop_contacts}"
+                + (", CHATTERING" if self.chattering else ""))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _first_crossing(t, y, level, direction):
+    idx = np.nonzero(direction * (y - level) >= 0)[0]
+    return t[idx[0]] if idx.size else np.nan
+
+
+def _contacts(c: np.ndarray) -> tuple[int, int]:
+    """(number of stop arrivals, number of stop-to-stop alternations) of a contact
+    state series in {-1, 0, +1}."""
+    c = np.asarray(c).astype(int)
+    arrivals = int(np.sum((c[1:] != 0) & (c[1:] != c[:-1])))
+    if c.size and c[0] != 0:
+        arrivals += 1
+    seq = c[c != 0]
+    if seq.size == 0:
+        return arrivals, 0
+    changes = seq[1:] != seq[:-1]
+    return arrivals, int(np.sum(changes))
+
+
+def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
+            settle_abs_rad: float = SETTLE_ABS_RAD, osc_tol_rad: float = OSC_TOL_RAD,
+            osc_crossings: int = OSC_CROSSINGS,
+            chatter_alternations: int = CHATTER_ALTERNATIONS) -> list[JointMetrics]:
+    """Metrics of every joint of a run.
+
+    Parameters
+    ----------
+    result : SimResult
+        A closed-loop run (columns ``ref{j}_rad`` are needed for the tracking metrics;
+        without them those are NaN).
+    params : SpineParams, optional
+        Not needed for the numbers (the copper loss and bus power are apportioned
+        from the logged totals ``copper_W`` and ``power_W``); accepted for
+        interface symmetry and checked for the number of joints.
+    tail_fraction : float
+        Share of the run at its end that counts as steady state.
+
+    Returns
+    -------
+    list of JointMetrics
+    """
+    d = result.data
+    n = sum(1 for c in d.columns if c.startswith("theta") and c.endswith("_rad"))
+    if n == 0:
+        raise DataError(f"result {result.scenario}: no theta columns to compute metrics from")
+    if params is not None and params.n != n:
+        raise DataError(f"result {result.scenario}: {n} joints, parameters have {params.n}")
+    t = d["t_s"].to_numpy()
+    dt = result.dt_s
+    tail = t >= t[0] + (1.0 - tail_fraction) * (t[-1] - t[0] + dt)
+    il = np.column_stack([d[f"i_left{j}_A"].to_numpy() for j in range(1, n + 1)])
+    ir = np.column_stack([d[f"i_right{j}_A"].to_numpy() for j in range(1, n + 1)])
+    dl = np.column_stack([d[f"duty_left{j}"].to_numpy() for j in range(1, n + 1)])
+    dr = np.column_stack([d[f"duty_right{j}"].to_numpy() for j in range(1, n + 1)])
+    sq = il**2 + ir**2
+    # apportion the logged totals: copper R (iL^2 + iR^2), bus power V (dL iL + dR iR)
+    share_cu = sq / np.where(sq.sum(1, keepdims=True) > 0, sq.sum(1, keepdims=True), 1.0)
+    di = dl * il + dr * ir
+    share_p = di / np.where(di.sum(1, keepdims=True) > 0, di.sum(1, keepdims=True), 1.0)
+    copper_j = share_cu * d["copper_W"].to_numpy()[:, None]
+    power_j = share_p * d["power_W"].to_numpy()[:, None]
+    out = []
+    for j in range(n):
+        th = d[f"theta{j + 1}_rad"].to_numpy()
+        has_ref = f"ref{j + 1}_rad" in d.columns
+        ref = d[f"ref{j + 1}_rad"].to_numpy() if has_ref else np.full_like(th, np.nan)
+        rise = settle = over = np.nan
+        step = 0.0
+        if has_ref:
+            r0, r1 = ref[0], ref[-1]
+            step = r1 - r0
+            moved = np.nonzero(ref != r0)[0]
+            if moved.size and abs(step) > 0:
+                k0 = moved[0]
+                tt, yy = t[k0:], th[k0:]
+                sgn = np.sign(step)
+                t10 = _first_crossing(tt, yy, r0 + 0.1 * step, sgn)
+                t90 = _first_crossing(tt, yy, r0 + 0.9 * step, sgn)
+                rise = t90 - t10
+                band = max(0.02 * abs(step), settle_abs_rad)
+                outside = np.nonzero(np.abs(yy - r1) > band)[0]
+                if outside.size == 0:
+                    settle = 0.0
+                elif outside[-1] < yy.size - 1:
+                    settle = tt[outside[-1] + 1] - t[k0]
+                over = max(0.0, float(np.max(sgn * (yy - r1)))) / abs(step) * 100.0
+        ess = float(np.mean(ref[tail] - th[tail])) if has_ref else np.nan
+        c = d[f"contact{j + 1}"].to_numpy()
+        arrivals, alternations = _contacts(c)
+        arrivals_tail, _ = _contacts(c[tail])
+        yt = th[tail]
+        p2p = float(np.ptp(yt)) if yt.size else 0.0
+        crossings = int(np.sum(np.diff(np.sign(yt - yt.mean())) != 0)) if yt.size > 1 else 0
+        oscillating = p2p > osc_tol_rad and crossings >= osc_crossings
+        chatter = bool(alternations >= chatter_alternations or oscillating
+                       or arrivals_tail >= 2)
+        out.append(JointMetrics(
+            scenario=result.scenario, controller=result.controller, joint=j + 1,
+            step_rad=float(step), rise_time_s=float(rise), settling_time_s=float(settle),
+            overshoot_pct=float(over), steady_state_error_rad=ess,
+            peak_current_A=float(max(il[:, j].max(), ir[:, j].max())),
+            rms_current_A=float(np.sqrt(np.mean(sq[:, j]))),
+            copper_energy_J=float(np.sum(copper_j[:, j]) * dt),
+            steady_power_W=float(np.mean(power_j[tail, j])),
+            duty_saturation_frac=float(np.mean((dl[:, j] >= 1 - 1e-12)
+                                               | (dr[:, j] >= 1 - 1e-12))),
+            stop_contacts=arrivals, chattering=chatter))
+    return out
+
+
+def steady_power(result, tail_fraction: float = TAIL_FRACTION) -> float:
+    """The run's steady DC-bus input power [W]: mean of ``power_W`` over the final part."""
+    d = result.data
+    t = d["t_s"].to_numpy()
+    tail = t >= t[0] + (1.0 - tail_fraction) * (t[-1] - t[0] + result.dt_s)
+    return float(d["power_W"].to_numpy()[tail].mean())
+
+
+def table(results, params=None, **kw) -> pd.DataFrame:
+    """One row per run x joint.
+
+    Parameters
+    ----------
+    results : iterable
+        SimResults (metrics computed here with ``kw``) or lists of JointMetrics.
+    params : SpineParams, optional
+        Passed to :func:`compute`.
+
+    Returns
+    -------
+    DataFrame
+        The :class:`JointMetrics` fields plus the run-level ``run_steady_power_W``
+        (mean of the total ``power_W`` over the final part) and, from the
+        scenario's labels, ``amplitude_deg`` and ``load_kg`` where present.
+    """
+    rows = []
+    for r in results:
+        if isinstance(r, list | tuple):
+            ms, run_p, meta = list(r), np.nan, {}
+        else:
+            ms = compute(r, params, **kw)
+            run_p = steady_power(r, kw.get("tail_fraction", TAIL_FRACTION))
+            meta = r.meta or {}
+        for m in ms:
+            row = m.as_dict()
+            row["run_steady_power_W"] = run_p
+            for key in ("amplitude_deg", "load_kg"):
+                if key in meta:
+                    row[key] = meta[key]
+            rows.append(row)
+    cols = [f.name for f in fields(JointMetrics)] + ["run_steady_power_W"]
+    df = pd.DataFrame(rows)
+    if df.empty:
+        return pd.DataFrame(columns=cols)
+    return df
