@@ -56,6 +56,7 @@ import casadi as ca
 import numpy as np
 
 from . import io
+from .codegen import compiled
 from .codegen import compiler as _find_compiler
 from .errors import ConfigError, SpinectlError
 from .model import Spine
@@ -875,27 +876,42 @@ def compile_host(folder: str | Path, flags: tuple[str, ...] = ("-O2",),
 
 
 def casadi_reference(controller: Controller, model: Spine, theta, i_left, i_right, ref,
-                     xc=None):
-    """The controller Function itself (CasADi VM) over the same inputs as
-    :meth:`HostController.run`: ``(duty, xc_next, aux)``.
+                     xc=None, native: bool = False, chunk: int = 1000):
+    """The controller Function itself over the same inputs as :meth:`HostController.run`:
+    ``(duty, xc_next, aux)`` (arrays with one row per step).
 
     Free running from ``xc0`` (the state at rest, upright), or with the state set from
-    ``xc`` (steps x NXC) before each step.
+    ``xc`` (steps x NXC) before each step. Rolled in chunks of ``chunk`` steps in the
+    CasADi VM, or compiled like the simulator's loop when ``native``
+    (:func:`spinectl.codegen.compiled`).
     """
     f = controller_function(controller, model)
-    meas = np.hstack([np.atleast_2d(a) for a in (theta, i_left, i_right)]).T
-    cmd = np.atleast_2d(ref).T
+    meas = np.hstack([np.atleast_2d(a) for a in (theta, i_left, i_right)])
+    cmd = np.atleast_2d(ref)
     pc = np.asarray(controller.pvec(), dtype=float)
-    steps = meas.shape[1]
-    if xc is None:
-        roll = f.mapaccum("roll", steps, [0], [0])
-        xc0 = controller.xc0(model, model.x0())
-        xn, u, aux = roll(xc0, meas, cmd, pc)
-    else:
-        mapped = f.map(steps)
-        xn, u, aux = mapped(np.atleast_2d(xc).reshape(steps, -1).T, meas, cmd, pc)
-    return (np.asarray(u).T.reshape(steps, -1), np.asarray(xn).T.reshape(steps, -1),
-            np.asarray(aux).T.reshape(steps, -1))
+    steps = meas.shape[0]
+    nx = controller.nxc
+    xin = None if xc is None else np.asarray(xc, dtype=float).reshape(steps, nx)
+    fns: dict = {}
+
+    def roller(m):
+        if m not in fns:
+            g = f.mapaccum("roll", m, [0], [0]) if xin is None else f.map(m)
+            fns[m] = compiled(g) if native else g
+        return fns[m]
+
+    outs = [[], [], []]
+    x = np.asarray(controller.xc0(model, model.x0()), dtype=float)
+    for k0 in range(0, steps, chunk):
+        m = min(chunk, steps - k0)
+        sl = slice(k0, k0 + m)
+        x_arg = x if xin is None else xin[sl].T
+        xn, u, aux = roller(m)(x_arg, meas[sl].T, cmd[sl].T, pc)
+        for lst, v in zip(outs, (u, xn, aux), strict=True):
+            lst.append(np.asarray(v).T.reshape(m, -1))
+        if xin is None:
+            x = outs[1][-1][-1]
+    return tuple(np.vstack(o) for o in outs)
 
 
 def synthetic_inputs(model: Spine, steps: int, seed: int = 0):
@@ -975,41 +991,119 @@ def export_c(controller: Controller, model: Spine, out: str | Path, *,
 
 # ------------------------------------------------------------------ CLI
 def build_controller(params, arch: str, gains: str | Path | None = None,
-                     table: str | Path | None = None):
+                     table: str | Path | None = None, load_kg: float | None = None):
     """The cascaded PI controller of ``arch`` (``pi-current`` | ``pi-torque``) with fixed
-    gains (default) or the gain schedule file ``gains``, and an optional torque table CSV."""
+    gains (default, ``[control]``) or the gain schedule ``gains`` (a folder or file written
+    by ``spinectl gains``; ``load_kg`` picks one of its tip loads), and an optional torque
+    table CSV."""
     if arch not in ARCHS:
         raise ConfigError(f"--arch: expected one of {', '.join(ARCHS)}, got {arch!r}")
-    try:
-        from . import controllers
-    except ModuleNotFoundError as e:
-        raise SpinectlError("the cascaded PI controllers (spinectl.controllers) are not "
-                            "available in this installation") from e
+    from . import controllers
+
     tab = None
     if table is not None:
         from .lookup import TorqueTable
         tab = TorqueTable.from_csv(table)
     kw = {}
     if gains is not None:
-        kw["outer"], kw["inner"] = _load_schedule(gains, params, arch)
+        kw["outer"], kw["inner"] = load_schedule(gains, ARCHS[arch], load_kg)
     return controllers.CascadedPI(params, arch=ARCHS[arch], table=tab, **kw)
 
 
-def _load_schedule(path, params, arch):
-    """(outer, inner) gains from a schedule file written by ``spinectl gains``."""
-    try:
-        from . import gains as gmod
-    except ModuleNotFoundError as e:
-        raise SpinectlError("--gains: gain schedules (spinectl.gains) are not available in "
-                            "this installation") from e
+_SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_kp", "inner_ki")
+
+
+def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
+    """(outer, inner) :class:`~spinectl.controllers.PIGains` from a gain schedule written
+    by ``spinectl gains``: its output folder, ``schedule.toml`` (checked against ``arch``)
+    or ``schedule.csv``. The table goes through :meth:`spinectl.gains.GainSchedule.gains`.
+    """
+    import tomllib
+
+    import pandas as pd
+
+    from . import gains as gmod
+    from .errors import DataError
+
     path = Path(path)
+    for fn in ("load_schedule", "read_schedule"):  # the gains module's own reader, if any
+        if hasattr(gmod, fn):
+            sched = getattr(gmod, fn)(path)
+            return _pick_load(sched, path, arch, load_kg)
+    if path.is_dir():
+        for cand in ("schedule.toml", "schedule.csv"):
+            if (path / cand).exists():
+                path = path / cand
+                break
+        else:
+            raise ConfigError(f"--gains: {path}: no schedule.toml or schedule.csv in the folder")
     if not path.exists():
         raise ConfigError(f"--gains: {path}: no such file or folder")
-    for fn in ("load_schedule", "read_schedule"):
-        loader = getattr(gmod, fn, None)
-        if loader is not None:
-            return loader(path, params, ARCHS[arch])
-    raise SpinectlError("--gains: spinectl.gains has no schedule loader")
+    file_arch = None
+    if path.suffix == ".toml":
+        try:
+            doc = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise DataError(f"{path}: not valid TOML ({e})") from None
+        file_arch = doc.get("arch")
+        grid = doc.get("theta_grid_rad")
+        blocks = doc.get("schedule")
+        if not isinstance(grid, list) or not isinstance(blocks, list) or not blocks:
+            raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
+        rows = []
+        for b, blk in enumerate(blocks, 1):
+            for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+                if key not in blk:
+                    raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
+            for key in ("outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+                if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
+                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
+                                    f"{len(grid)} numbers (one per theta_grid_rad point)")
+            for k, th in enumerate(grid):
+                rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
+                             **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
+        df = pd.DataFrame(rows)
+    else:
+        try:
+            df = pd.read_csv(path)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+            raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+    for col in _SCHED_COLS:
+        if col not in df.columns:
+            raise DataError(f"{path}: missing column '{col}'")
+        num = pd.to_numeric(df[col], errors="coerce")
+        if num.isna().any():
+            row = int(np.argmax(num.isna().to_numpy())) + 2
+            raise DataError(f"{path}: row {row}, column '{col}': expected a number")
+        df[col] = num
+    if file_arch is not None and file_arch != arch:
+        raise ConfigError(f"--gains: {path} is a schedule for architecture {file_arch!r}, "
+                          f"not {arch!r} (the inner-loop gains differ in units)")
+    df["joint"] = df["joint"].astype(int)
+    sched = gmod.GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None)
+    return _pick_load(sched, path, arch, load_kg)
+
+
+def _pick_load(sched, path, arch, load_kg):
+    if getattr(sched, "arch", arch) != arch:
+        raise ConfigError(f"--gains: {path} is a schedule for architecture {sched.arch!r}, "
+                          f"not {arch!r}")
+    loads = list(sched.loads_kg)
+    if load_kg is None:
+        if len(loads) > 1:
+            raise ConfigError(f"--gains: {path} holds tip loads {loads} kg; choose one with "
+                              "--load-kg")
+        load_kg = loads[0]
+    elif not np.any(np.isclose(loads, load_kg)):
+        raise ConfigError(f"--load-kg: {path} has no designs for {load_kg:g} kg (has {loads})")
+    tab = sched.table[np.isclose(sched.table["load_kg"], load_kg)]
+    grid = np.sort(tab["theta_rad"].unique())
+    for j, g in tab.groupby("joint"):
+        if not np.array_equal(np.sort(g["theta_rad"].to_numpy()), grid):
+            raise ConfigError(f"--gains: {path}: joint {j} is not tabulated on the common "
+                              "angle grid")
+    sched.theta_grid_rad = grid
+    return sched.gains(load_kg)
 
 
 EXPORT_EPILOG = """\
@@ -1043,6 +1137,8 @@ def add_cli(sub) -> None:
                    "pi-torque: position PI -> torque PI (architecture 2)")
     p.add_argument("--gains", type=Path, metavar="SCHEDULE",
                    help="gain schedule written by `spinectl gains` (default: fixed gains)")
+    p.add_argument("--load-kg", type=float, help="tip load [kg] whose designs to take from a "
+                   "schedule that tabulates several")
     p.add_argument("--precision", choices=sorted(PRECISIONS), default="double",
                    help="C floating-point type (default double; single = float)")
     p.add_argument("--params", type=Path, help="spine parameter file (default: shipped P1)")
@@ -1064,10 +1160,12 @@ def _cmd_export(a) -> int:
     if not a.no_build:
         require_compiler()
     par = load_params(a.params)
-    ctrl = build_controller(par, a.arch, a.gains, a.table)
+    ctrl = build_controller(par, a.arch, a.gains, a.table, a.load_kg)
     cmd = ["spinectl export-c", f"--arch {a.arch}"]
     if a.gains:
         cmd.append(f"--gains {a.gains}")
+        if a.load_kg is not None:
+            cmd.append(f"--load-kg {a.load_kg:g}")
     if a.params:
         cmd.append(f"--params {a.params}")
     if a.table:

@@ -312,3 +312,113 @@ def test_cli_help_teaches():
     assert r.returncode == 0
     for word in ("--arch", "--gains", "--precision", "--out", "--force", "examples"):
         assert word in r.stdout
+
+
+# ------------------------------------------------------------------ the cascaded PI controllers
+controllers = pytest.importorskip("spinectl.controllers")
+scenarios = pytest.importorskip("spinectl.scenarios")
+
+
+def scheduled_gains(params, arch):
+    """(outer, inner) gain schedules over the joint angle."""
+    try:
+        from spinectl.gains import default_schedule
+        return default_schedule(params, arch)
+    except (ImportError, ConfigError):
+        pass
+    # until spinectl.gains provides schedules: the fixed gains scaled by 0.5..1.5 over
+    # the joint range (structure of a real schedule: per joint, linear in the angle)
+    outer, inner = controllers.default_gains(params, arch)
+    lim = params.mechanics.joint_limit_rad
+    grid = np.linspace(-lim, lim, 9)
+    f = 1 + 0.5 * np.tanh(grid / lim)[None, :]
+    return tuple(controllers.PIGains(g.kp[:, None] * f, g.ki[:, None] * f, grid)
+                 for g in (outer, inner))
+
+
+_PI_BUILDS: dict = {}
+
+
+def pi_case(model, arch, gains, root):
+    """(controller, {precision: HostController}) for ``arch`` and fixed/scheduled gains."""
+    key = (arch, gains)
+    if key not in _PI_BUILDS:
+        par = model.params
+        kw = {}
+        if gains == "scheduled":
+            kw["outer"], kw["inner"] = scheduled_gains(par, arch)
+        ctrl = controllers.CascadedPI(par, arch, **kw)
+        hosts = {}
+        for prec in ("double", "single"):
+            out = root / f"{arch}_{gains}_{prec}"
+            export.export_c(ctrl, model, out, precision=prec, build=False)
+            hosts[prec] = export.compile_host(out)
+        _PI_BUILDS[key] = ctrl, hosts
+    return _PI_BUILDS[key]
+
+
+@pytest.fixture(scope="module")
+def pi_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("pi")
+
+
+def check_run(model, ctrl, hosts, sc):
+    """Export against the simulator on one scenario: double free-running from init to
+    1e-9; single per step from the CasADi controller's state to 1e-4 relative (a float
+    controller replayed open loop accumulates its own integrator rounding, which the
+    loop corrects on the target but a replay does not)."""
+    res = simulate.run(model, sc, ctrl, sensors=simulate.Sensors())  # ideal sensors
+    ins, duty, aux = recorded(res, model.n, ctrl.aux_names)
+    assert np.isfinite(duty).all() and duty.max() > 0.01, sc.name  # the coils were driven
+    duty_c, _, aux_c = hosts["double"].run(*ins)
+    assert_matches(duty_c, duty, "double", "duty")
+    assert_matches(aux_c, aux, "double", "aux")
+    duty_py, xc_py, aux_py = export.casadi_reference(ctrl, model, *ins, native=True)
+    np.testing.assert_allclose(duty_py, duty, atol=TOL_DOUBLE, rtol=0)
+    xc_prev = np.vstack([ctrl.xc0(model, model.x0())[None, :], xc_py[:-1]])
+    duty_s, xc_s, aux_s = hosts["single"].run(*ins, xc=xc_prev)
+    assert_matches(duty_s, duty, "single", "duty")
+    assert_matches(aux_s, aux, "single", "aux")
+    assert_matches(xc_s, xc_py, "single", "xc")
+    return res
+
+
+@needs_cc
+@pytest.mark.parametrize("gains", ["fixed", "scheduled"])
+@pytest.mark.parametrize("arch", ["current", "torque"])
+def test_pi_export_equals_simulator_fig16_2deg(model, pi_root, arch, gains):
+    ctrl, hosts = pi_case(model, arch, gains, pi_root)
+    res = check_run(model, ctrl, hosts, scenarios.fig16(model.n, step_deg=2.0))
+    # the stepped joint (5) moved toward +2 deg, driven by its left coil (coil 1)
+    assert res.data["theta5_rad"].max() > np.deg2rad(1.0)
+    assert res.data["duty_left5"].max() > 0
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize("gains", ["fixed", "scheduled"])
+@pytest.mark.parametrize("arch", ["current", "torque"])
+def test_pi_export_equals_simulator_full_fig16_and_table3(model, pi_root, arch, gains):
+    ctrl, hosts = pi_case(model, arch, gains, pi_root)
+    runs = scenarios.fig16_steps(model.n) + scenarios.table3_angles(model.n)
+    for sc in runs:
+        if sc.reference is not None and np.any(np.asarray(sc.reference.values)):
+            check_run(model, ctrl, hosts, sc)
+
+
+@needs_cc
+def test_cli_exports_and_reports(tmp_path, capsys):
+    from spinectl.cli import main
+    out = tmp_path / "fw"
+    rc = main(["export-c", "--arch", "pi-torque", "--precision", "single", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "host time per step" in text and "object code" in text and "source:" in text
+    header = (out / "spine_ctrl.h").read_text()
+    assert "typedef float spine_ctrl_real;" in header
+    assert "pi-torque" in (out / "README.md").read_text()
+    assert main(["export-c", "--arch", "pi-torque", "--out", str(out)]) == 2  # no --force
+    assert "--force" in capsys.readouterr().err
+    assert main(["export-c", "--arch", "pi-current", "--out", str(out), "--force",
+                 "--no-build"]) == 0
+    assert "typedef double spine_ctrl_real;" in (out / "spine_ctrl.h").read_text()
