@@ -698,8 +698,7 @@ def describe(controller: Controller) -> str:
         f"- **position PI** per joint, every {r_o} calls: desired joint torque tau* [N m] from "
         f"the angle error ref - theta [rad]; {gains(outer, 'position')};",
         "- **coil selection** by the sign of tau*: the left coil (coil 1) for tau* >= 0, the "
-        "right coil (coil 2) otherwise; the other coil gets no drive and its inner "
-        "integrator is reset;",
+        "right coil (coil 2) otherwise; the other coil gets no drive;",
         f"- tau* limited to what the selected coil gives at {i_max} (torque lookup table "
         f"tau_lookup(theta) at 1 A, {npts} points, linear, mirrored for the right coil);",
     ]
