@@ -31,6 +31,21 @@ brushless robot-joint motor classes: *typical values, not datasheet values*) and
 ``data/design.toml`` (assumptions). SI units and radians throughout; degrees appear only
 in printed summaries and plot axes, and say so.
 
+Result with the shipped data. With the typical motors of ``data/motors.csv`` (G_m =
+0.039-0.041) the crossover in the envelope basis is theta_f = 41.5-43.8 deg, three times the
+paper's 14 deg; at 14 deg the actuator still gives 3.0-3.2 times the motor's torque, and at
+P1's 9 deg 4.7-4.9 times, so the paper's claim (the actuator wins below 14 deg) holds, but
+our crossover is higher. In this basis the crossover depends only on G_m,
+tan(theta_f/4) = 0.0601 / (8 G_m), and 14 deg needs G_m = 0.123. Eq 3 cannot reach that
+with our slot-area reading of a_r, b_r: even without teeth or yoke and with eta cos phi = 1,
+G_m <= 0.107 (crossover >= 16 deg). The paper prints neither its motor inputs (D_is/D_os,
+a_r, b_r, k_cu, B_g1 J_s) nor how it equated the volumes, so the difference is in those
+inputs. Two cautions: near the crossover the gap is wider than the limb (g_nom/a = 1.4;
+g_nom = a at 30.9 deg), where eq 4 ignores fringing and overstates the actuator, so the true
+crossover is lower than eq 9 says. The ``scaled`` basis (P5 proportions at the motor's
+volume) gives 144-158 deg, and no crossover for the servo, because P5's long, flat shape has
+the larger moment arm; at those angles eq 4 means nothing.
+
 Two relations are reconstructions, not printed in the paper, and say so where used:
 the slot area implied by eq 3's bracket (:func:`slot_constants`) and the mean turn length
 of the actuator coil (:attr:`Actuator.mean_turn_m`).
