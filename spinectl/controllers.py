@@ -3,7 +3,7 @@
 Both architectures share the outer loop: a discrete PI position controller per
 joint, sampled every ``outer_dt_s``, turns the position error into a desired
 joint torque tau*. The sign of tau* selects the coil (left coil, coil 1, for
-tau* >= 0; the other coil gets no drive and its inner integrator is reset). The
+tau* >= 0; the other coil gets no drive and its inner integrator is frozen). The
 inner loop, sampled every ``inner_dt_s``, drives the selected coil's buck
 converter with a duty cycle saturated to [0, 1] (conditional-integration
 anti-windup):
@@ -369,10 +369,10 @@ class CascadedPI(Controller):
             x_next[1 + n + j] = tau_ref
             mag = ca.fabs(tau_ref)
             i_sel = ca.if_else(s, i_l[j], i_r[j])
-            i_ref = ca.sqrt(mag / tl)  # eq 20: i* = sqrt(|tau*| / tau_lookup(theta))
+            i_ref = ca.fmin(ca.sqrt(mag / tl), i_max)  # eq 20: i* = sqrt(|tau*| / tau_lookup)
             tau_hat = tl * i_sel**2  # eq 20: torque estimate of the selected coil
             if self.arch == "current":
-                err = ca.fmin(i_ref, i_max) - i_sel
+                err = i_ref - i_sel
             else:
                 err = mag - tau_hat
             # inner loop: PI current / torque controller -> duty of the selected coil
@@ -383,8 +383,9 @@ class CascadedPI(Controller):
             i_int_new = ca.if_else(inner_now, i_int + ok * ki_i[j] * dt_i * err, i_int)
             d_l = ca.if_else(inner_now, s * d, d_held[j])
             d_r = ca.if_else(inner_now, (1 - s) * d, d_held[n + j])
-            x_next[1 + 2 * n + j] = s * i_int_new  # unselected coil: integrator reset
-            x_next[1 + 3 * n + j] = (1 - s) * i_int_new
+            # the unselected coil's integrator is frozen until its coil is selected again
+            x_next[1 + 2 * n + j] = ca.if_else(s, i_int_new, i_in[j])
+            x_next[1 + 3 * n + j] = ca.if_else(s, i_in[n + j], i_int_new)
             x_next[1 + 4 * n + j] = d_l
             x_next[1 + 5 * n + j] = d_r
             u_l.append(d_l)

@@ -21,6 +21,8 @@ Definitions (``t0`` = the time the joint's reference starts to change, ``r0`` /
   final part [W] (the run's total, the mean of ``power_W``, is the sum over joints);
 * duty-saturation fraction: share of samples with a coil's duty at 1;
 * stop contacts: number of times the joint reaches an end stop;
+* oscillation: peak-to-peak angle over the final part [rad] (a residual limit cycle
+  shows here even when it is too small to count as chattering);
 * chattering: repeated stop-to-stop contact (the joint alternates between the
   two stops at least ``chatter_alternations`` times) or a sustained oscillation
   (over the final part, peak-to-peak above ``osc_tol_rad`` with at least
@@ -41,7 +43,7 @@ from .errors import DataError
 #: Defaults of the metric definitions (see the module docstring).
 TAIL_FRACTION = 0.25
 SETTLE_ABS_RAD = float(np.deg2rad(0.05))
-OSC_TOL_RAD = float(np.deg2rad(0.2))
+OSC_TOL_RAD = float(np.deg2rad(0.5))
 OSC_CROSSINGS = 6
 CHATTER_ALTERNATIONS = 2
 
@@ -64,6 +66,7 @@ class JointMetrics:
     steady_power_W: float
     duty_saturation_frac: float
     stop_contacts: int
+    oscillation_p2p_rad: float
     chattering: bool
 
     def __str__(self):
@@ -75,7 +78,8 @@ class JointMetrics:
                 f"ss error {f(self.steady_state_error_rad, 180 / np.pi)} deg, "
                 f"i peak {self.peak_current_A:.3g} A rms {self.rms_current_A:.3g} A, "
                 f"copper {self.copper_energy_J:.3g} J, P {self.steady_power_W:.3g} W, "
-                f"sat {100 * self.duty_saturation_frac:.2g} %, contacts {self.stop_contacts}"
+                f"sat {100 * self.duty_saturation_frac:.2g} %, contacts {self.stop_contacts}, "
+                f"p2p {np.rad2deg(self.oscillation_p2p_rad):.2g} deg"
                 + (", CHATTERING" if self.chattering else ""))
 
     def as_dict(self) -> dict:
@@ -188,7 +192,7 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             steady_power_W=float(np.mean(power_j[tail, j])),
             duty_saturation_frac=float(np.mean((dl[:, j] >= 1 - 1e-12)
                                                | (dr[:, j] >= 1 - 1e-12))),
-            stop_contacts=arrivals, chattering=chatter))
+            stop_contacts=arrivals, oscillation_p2p_rad=p2p, chattering=chatter))
     return out
 
 

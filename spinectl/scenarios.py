@@ -215,7 +215,7 @@ def _ramp(n: int, target_rad, t0: float, ramp_s: float, dt: float = 1e-3) -> Sig
 
 
 def fig16(n: int = 5, step_deg: float = 1.0, joint: int = 5, t_step_s: float = 0.2,
-          duration_s: float = 2.0, imbalance_Nm: float = 0.0) -> Scenario:
+          duration_s: float = 4.0, imbalance_Nm: float = 0.0) -> Scenario:
     """Paper Fig 16: a position step of one joint (default joint 5) with the others at 0.
 
     Parameters
@@ -252,12 +252,14 @@ def fig16_steps(n: int = 5, steps_deg=FIG16_STEPS_DEG, **kw) -> list[Scenario]:
 
 
 def table3(n: int = 5, angle_deg: float = 2.0, load_kg: float = TABLE3_LOAD_KG,
-           t_start_s: float = 0.1, ramp_s: float = 0.5, duration_s: float = 3.0) -> Scenario:
+           t_start_s: float = 0.1, ramp_s: float = 0.5, duration_s: float = 12.0) -> Scenario:
     """Paper Table III: every joint to ``angle_deg`` with the tip load.
 
     The references ramp from the upright over ``ramp_s`` (the hardware moved the
     whole loaded spine gently, not as one step); the steady input power is read
-    over the end of the run (:func:`spinectl.metrics.compute`).
+    over the end of the run (:func:`spinectl.metrics.compute`). The default run is
+    long because the loaded chain's first sway mode is lightly damped and the
+    lower joints' integral action is slow (see the ``[control]`` table).
     """
     return Scenario(
         f"table3-{angle_deg:g}deg", duration_s,
