@@ -368,7 +368,10 @@ def _step_info(closed, t_end):
     if not np.all(np.isfinite(y)):
         return {"RiseTime": np.nan, "SettlingTime": np.nan, "Overshoot": np.nan}
     yf = float(_freq(closed, np.array([0.0]))[0].real)
-    info = control.step_info(y, t, final_output=yf)
+    try:
+        info = control.step_info(y, t, final_output=yf)
+    except (IndexError, ValueError):  # the response never reaches the 90 % level in t
+        return {"RiseTime": np.nan, "SettlingTime": np.nan, "Overshoot": np.nan}
     return {k: float(v) for k, v in info.items()}
 
 
@@ -401,6 +404,7 @@ class LoopModel:
     inner_dt_s: float
     outer_dt_s: float
     delay_samples: float
+    coupled: tuple = dataclasses.field(repr=False, default=())
 
     # measured inner variable m (current, or |tau_hat|) = m_theta dtheta + m_i di
     @property
@@ -418,16 +422,14 @@ class LoopModel:
         return -jp.e_flux, jp.e_duty * jp.i_flux * mi
 
     def _joint(self):
-        jp = self.plant
-        m = jp.inertia
-        a = [[0.0, 1.0, 0.0], [jp.f_theta / m, jp.f_omega / m, jp.f_flux / m],
-             [jp.e_theta, 0.0, jp.e_flux]]
-        b = [[0.0, 0.0], [0.0, 1.0 / m], [jp.e_duty, 0.0]]
+        """The joint as the loops see it: states theta (N), omega (N) of the whole spine and
+        the conducting coil's flux; inputs (duty, tau_ext) of this joint; outputs theta,
+        the inner measurement m and the coil current of this joint."""
+        a, b, c = self.coupled
         mt, mi = self.m_gains
-        # outputs: theta, inner measurement m, current
-        c = [[1.0, 0.0, 0.0], [mt + mi * jp.i_theta, 0.0, mi * jp.i_flux],
-             [jp.i_theta, 0.0, jp.i_flux]]
-        return _block(a, b, c, np.zeros((3, 2)))
+        j = self.plant.joint
+        cm = np.vstack([np.eye(a.shape[0])[j], mt * np.eye(a.shape[0])[j] + mi * c[0], c[0]])
+        return _block(a, b, cm, np.zeros((3, 2)))
 
     def _blocks(self, inner: tuple[float, float], outer: tuple[float, float] | None):
         """Blocks and connections of the cascade; the outer PI is optional (open at tau*)."""
@@ -476,9 +478,12 @@ class LoopModel:
         a, b, c, d = self.closed_loop(inner, outer, ("theta", "m", "i"))
         k = self.plant.joint + 1
         m = "i" if self.arch == "current" else "tau_hat"
-        states = [f"theta{k}_rad", f"omega{k}_radps", f"flux_{self.plant.coil}{k}_Wb",
-                  "pi_inner"] + (["delay_inner"] if self.delay_samples > 0 else []) + [
-                  "pi_outer"] + (["delay_outer"] if self.delay_samples > 0 else [])
+        nj = (self.coupled[0].shape[0] - 1) // 2
+        states = ([f"theta{q + 1}_rad" for q in range(nj)]
+                  + [f"omega{q + 1}_radps" for q in range(nj)]
+                  + [f"flux_{self.plant.coil}{k}_Wb", "pi_inner"])
+        states += (["delay_inner"] if self.delay_samples > 0 else []) + ["pi_outer"]
+        states += ["delay_outer"] if self.delay_samples > 0 else []
         return control.ss(a, b, c, d, states=states,
                           inputs=[f"theta_ref{k}_rad", f"tau_ext{k}_Nm"],
                           outputs=[f"theta{k}_rad", f"{m}{k}", f"i_{self.plant.coil}{k}_A"],
@@ -519,14 +524,42 @@ def loop_models(model, ops, joints, arch, targets: GainTargets, table=None, para
         lin_ops.append(op)
         coils.append(coil)
         cur.append(i_lin)
-    plants = lz.joint_plants(model, lin_ops, joints, params=par, coils=coils)
+    jac = lz.jacobians(model, lin_ops, par)
+    plants = lz.joint_plants(model, lin_ops, joints, jac=jac, params=par, coils=coils)
     sg = np.array([1.0 if c == "left" else -1.0 for c in coils])
     th = np.array([op.theta_rad[j] for op, j in zip(ops, joints, strict=True)])
     lk, slope = _lookup(table, sg * th)
     t = par.timing
     return [LoopModel(jp, arch, float(s), float(f), float(s * g), float(i), t.inner_dt_s,
-                      t.outer_dt_s, targets.delay_samples)
-            for jp, s, f, g, i in zip(plants, sg, lk, slope, cur, strict=True)]
+                      t.outer_dt_s, targets.delay_samples,
+                      _coupled(jac, k, jp.joint, jp.coil, model.n))
+            for k, (jp, s, f, g, i) in enumerate(zip(plants, sg, lk, slope, cur, strict=True))]
+
+
+def _coupled(jac: dict, k: int, j: int, coil: str, n: int):
+    """Joint ``j``'s loop plant inside the whole spine: every joint free, the coil currents
+    of all other coils held fixed (their inner loops), the conducting coil of joint j
+    with its flux dynamics. Returns (A, B, C_i) on the states (theta, omega, flux_j):
+    B columns (duty_j, tau_ext_j), C_i the row of joint j's coil current."""
+    a, b, bw, c = (jac[name][k] for name in ("A", "B", "Bw", "C"))
+    lam_j = 2 * n + j if coil == "left" else 3 * n + j
+    # x_full = T z, z = (theta, omega, flux_j); fixed current: d flux = dflux/dtheta d theta
+    t = np.zeros((4 * n, 2 * n + 1))
+    t[:2 * n, :2 * n] = np.eye(2 * n)
+    t[lam_j, 2 * n] = 1.0
+    for m in range(n):
+        for side in (0, 1):
+            lam = (2 + side) * n + m
+            if lam == lam_j:
+                continue
+            row = (1 + side) * n + m  # that coil's current output
+            t[lam, m] = -c[row, m] / c[row, lam]
+    keep = list(range(2 * n)) + [lam_j]
+    du = j if coil == "left" else n + j
+    az = a[keep] @ t
+    bz = np.column_stack([b[keep, du], bw[keep, j]])
+    i_row = n + j if coil == "left" else 2 * n + j
+    return az, bz, (c[i_row] @ t)[None, :]
 
 
 def with_current(model, op: lz.OperatingPoint, joint: int, coil: str, current: float,
