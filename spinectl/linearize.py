@@ -426,9 +426,8 @@ def linearize(model, op: OperatingPoint, disturbance: bool = True,
         b = np.hstack([b, bw])
         d = np.hstack([d, np.zeros((4 * n, n))])
         inputs = inputs + [f"tau_ext{k + 1}_Nm" for k in range(n)]
-    deg = ",".join(f"{v:.3g}" for v in np.rad2deg(op.theta_rad))
     return control.ss(a, b, c, d, states=lay.x_names(), inputs=inputs,
-                      outputs=output_names(n), name=f"spine_at_[{deg}]deg")
+                      outputs=output_names(n), name="spine_linear")
 
 
 # ------------------------------------------------------------------ single-joint plants
