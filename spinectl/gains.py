@@ -329,7 +329,7 @@ def _freq(sys, w):
     return (r[None, :] / (1j * np.asarray(w)[:, None] - lam[None, :])).sum(axis=1) + d
 
 
-def _step(sys, t_end, npts=500):
+def _step(sys, t_end, npts=400):
     """Unit step response of a SISO (A, B, C, D) from its modal form (stable systems)."""
     lam, r, d = _modal(sys)
     t = np.linspace(0.0, t_end, npts)
@@ -358,7 +358,8 @@ def _bandwidth(sys):
 def _margins(loop):
     """(gm_db, pm_deg, wgc) of a SISO loop (A, B, C, D) from control.stability_margins."""
     sys = control.ss(*loop)
-    gm, pm, _, _, wgc, _ = control.stability_margins(sys)
+    with np.errstate(over="ignore", invalid="ignore"):
+        gm, pm, _, _, wgc, _ = control.stability_margins(sys)
     gm_db = 20 * np.log10(gm) if np.isfinite(gm) and gm > 0 else np.inf
     return float(gm_db), float(pm), float(wgc)
 
@@ -726,7 +727,8 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
         pm, gm = _grid_margins(lw)
         return kp, ki, pm, gm, eligible & (pm >= pm_t - 0.5) & (gm >= gm_t)
 
-    found = best = None
+    found = None
+    pool = []  # every candidate, for the best-effort design when no PI meets the targets
     for wcs in [wc_t * _WC_FACTORS[k:k + 6] for k in range(0, _WC_FACTORS.size, 6)]:
         kp, ki, pm, gm, ok = candidates(wcs)
         rows, cols = np.nonzero(ok)  # preference: crossover order, then least lag
@@ -737,11 +739,18 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
                 k = int(np.argmax(stable))
                 found = (kp[rows[k], cols[k]], ki[rows[k], cols[k]], wcs[rows[k]])
                 break
-        poles = _closed_poles(plant, kp, ki).reshape(kp.shape + (-1,))
-        score = np.where(np.all(poles.real < 0, axis=-1), pm, -np.inf)
-        k = np.unravel_index(int(np.argmax(score)), score.shape)
-        if np.isfinite(score[k]) and (best is None or score[k] > best[0]):
-            best = (score[k], kp[k], ki[k], wcs[k[0]])
+        pool.append((pm.ravel(), kp.ravel(), ki.ravel(), np.repeat(wcs, kp.shape[1])))
+    best = None
+    if found is None:
+        pm, kp, ki, wcs = (np.concatenate(v) for v in zip(*pool, strict=True))
+        order = np.argsort(-pm)
+        for k0 in range(0, order.size, 48):
+            sel = order[k0:k0 + 48]
+            stable = np.all(_closed_poles(plant, kp[sel], ki[sel]).real < 0, axis=1)
+            if stable.any():
+                k = sel[int(np.argmax(stable))]
+                best = (pm[k], kp[k], ki[k], wcs[k])
+                break
     note = ""
     if found is not None:
         kp, ki, wc = found
