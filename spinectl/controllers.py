@@ -107,11 +107,12 @@ class PIGains:
     def fixed(cls, kp, ki, n: int) -> PIGains:
         """Fixed gains; scalars broadcast to ``n`` joints."""
         try:
-            return cls(np.broadcast_to(np.asarray(kp, float), (n,)),
-                       np.broadcast_to(np.asarray(ki, float), (n,)))
+            kp_n = np.broadcast_to(np.asarray(kp, float), (n,))
+            ki_n = np.broadcast_to(np.asarray(ki, float), (n,))
         except ValueError:
             raise ConfigError(f"PI gains: expected a number or {n} values, got kp={kp!r}, "
                               f"ki={ki!r}") from None
+        return cls(kp_n, ki_n)
 
     @property
     def n(self) -> int:
@@ -493,7 +494,7 @@ def available() -> list[str]:
     return out
 
 
-def make(name: str, params: SpineParams, **kw) -> Controller | PyController:
+def make(name: str, params: SpineParams, /, **kw) -> Controller | PyController:
     """Build a controller by name: ``open-loop``, ``pi-current``, ``pi-torque``,
     ``pi-current-sched``, ``pi-torque-sched``, ``nmpc``, ``nmpc-rti``.
 
