@@ -1,0 +1,157 @@
+"""Closed-loop metrics on synthetic runs whose answers are known in closed form."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from spinectl import metrics
+from spinectl.simulate import SimResult
+
+N = 2
+DT = 1e-3
+R = 2.0  # coil resistance of the synthetic runs [ohm]
+V = 40.0  # bus voltage of the synthetic runs [V]
+
+
+def make_run(t, theta, ref, i_left=None, i_right=None, duty_left=None, duty_right=None,
+             contact=None, name="syn"):
+    """A SimResult with the columns the simulator writes, for N joints."""
+    k = t.size
+    z = np.zeros((k, N))
+    il = z if i_left is None else i_left
+    ir = z if i_right is None else i_right
+    dl = z if duty_left is None else duty_left
+    dr = z if duty_right is None else duty_right
+    c = np.zeros((k, N), int) if contact is None else contact
+    cols = {"t_s": t}
+    for j in range(N):
+        cols[f"theta{j + 1}_rad"] = theta[:, j]
+        cols[f"ref{j + 1}_rad"] = ref[:, j]
+        cols[f"i_left{j + 1}_A"] = il[:, j]
+        cols[f"i_right{j + 1}_A"] = ir[:, j]
+        cols[f"duty_left{j + 1}"] = dl[:, j]
+        cols[f"duty_right{j + 1}"] = dr[:, j]
+        cols[f"contact{j + 1}"] = c[:, j]
+    cols["copper_W"] = R * np.sum(il**2 + ir**2, axis=1)
+    cols["power_W"] = V * np.sum(dl * il + dr * ir, axis=1)
+    return SimResult(pd.DataFrame(cols), name, "test", DT, 0.0, meta={"amplitude_deg": 1.0})
+
+
+def first_order(t_end=5.0, tau=0.2, t0=0.5, amp=0.02):
+    t = np.arange(0, t_end, DT)
+    ref = np.where(t >= t0, amp, 0.0)
+    th = np.where(t >= t0, amp * (1 - np.exp(-(t - t0) / tau)), 0.0)
+    return t, np.column_stack([th, np.zeros_like(t)]), np.column_stack([ref, np.zeros_like(t)])
+
+
+def test_first_order_step_rise_and_settling_times():
+    tau = 0.2
+    t, th, ref = first_order(tau=tau)
+    m = metrics.compute(make_run(t, th, ref), settle_abs_rad=0.0)[0]
+    # 10 -> 90 %: tau ln 9; 2 % band: tau ln 50 (sampled on the 1 ms grid)
+    assert m.rise_time_s == pytest.approx(tau * np.log(9), abs=2 * DT)
+    assert m.settling_time_s == pytest.approx(tau * np.log(50), abs=2 * DT)
+    assert m.overshoot_pct == 0.0 and m.step_rad == pytest.approx(0.02)
+    assert abs(m.steady_state_error_rad) < 1e-6
+    assert not m.chattering and m.stop_contacts == 0
+    # the absolute band (default 0.05 deg) is wider than 2 % of a 0.02 rad step: settles earlier
+    wide = metrics.compute(make_run(t, th, ref))[0]
+    band = metrics.SETTLE_ABS_RAD
+    assert wide.settling_time_s == pytest.approx(tau * np.log(0.02 / band), abs=2 * DT)
+
+
+def test_joint_without_a_reference_change_has_no_step_metrics():
+    t, th, ref = first_order()
+    m = metrics.compute(make_run(t, th, ref))[1]
+    assert np.isnan(m.rise_time_s) and np.isnan(m.settling_time_s) and np.isnan(m.overshoot_pct)
+    assert m.step_rad == 0.0
+
+
+def test_underdamped_overshoot_matches_the_second_order_formula():
+    zeta, wn, amp, t0 = 0.3, 20.0, 0.03, 0.1
+    t = np.arange(0, 4, DT)
+    s = np.clip(t - t0, 0, None)
+    wd = wn * np.sqrt(1 - zeta**2)
+    y = amp * (1 - np.exp(-zeta * wn * s) * (np.cos(wd * s) + zeta / np.sqrt(1 - zeta**2)
+                                             * np.sin(wd * s)))
+    th = np.column_stack([y, np.zeros_like(t)])
+    ref = np.column_stack([np.where(t >= t0, amp, 0.0), np.zeros_like(t)])
+    m = metrics.compute(make_run(t, th, ref))[0]
+    expected = 100 * np.exp(-zeta * np.pi / np.sqrt(1 - zeta**2))
+    assert m.overshoot_pct == pytest.approx(expected, rel=0.01)
+    # decaying: neither chattering nor large oscillation at the end
+    assert not m.chattering and m.oscillation_p2p_rad < 1e-5
+
+
+def test_steady_state_error_is_the_mean_offset_over_the_final_part():
+    t, th, ref = first_order()
+    th = th.copy()
+    th[:, 0] -= np.where(t > 4.0, 0.001, 0.0)  # offset over the last 20 % (tail: last 25 %)
+    m = metrics.compute(make_run(t, th, ref), tail_fraction=0.2)[0]
+    assert m.steady_state_error_rad == pytest.approx(0.001, rel=1e-2)
+
+
+def test_currents_copper_energy_and_bus_power_per_joint():
+    t = np.arange(0, 2, DT)
+    k = t.size
+    il = np.column_stack([np.full(k, 1.0), np.zeros(k)])
+    ir = np.column_stack([np.zeros(k), np.where(t < 1, 0.0, 2.0)])
+    dl = np.column_stack([np.full(k, 0.1), np.zeros(k)])
+    dr = np.column_stack([np.zeros(k), np.where(t < 1, 0.0, 0.2)])
+    zero = np.zeros((k, N))
+    ms = metrics.compute(make_run(t, zero, zero, il, ir, dl, dr))
+    a, b = ms
+    assert a.peak_current_A == 1.0 and b.peak_current_A == 2.0
+    assert a.rms_current_A == pytest.approx(1.0) and b.rms_current_A == pytest.approx(np.sqrt(2.0))
+    assert a.copper_energy_J == pytest.approx(R * 1.0 * 2.0, rel=1e-3)  # R i^2 T
+    assert b.copper_energy_J == pytest.approx(R * 4.0 * 1.0, rel=2e-3)
+    assert a.steady_power_W == pytest.approx(V * 0.1 * 1.0)
+    assert b.steady_power_W == pytest.approx(V * 0.2 * 2.0)
+    assert a.duty_saturation_frac == 0.0
+
+
+def test_duty_saturation_fraction():
+    t = np.arange(0, 1, DT)
+    dl = np.column_stack([np.where(t < 0.25, 1.0, 0.5), np.zeros_like(t)])
+    zero = np.zeros((t.size, N))
+    m = metrics.compute(make_run(t, zero, zero, duty_left=dl))[0]
+    assert m.duty_saturation_frac == pytest.approx(0.25, abs=DT)
+
+
+def test_stop_to_stop_contacts_flag_chattering():
+    t = np.arange(0, 2, DT)
+    c = np.zeros((t.size, N), int)
+    for k0, side in ((200, 1), (500, -1), (800, 1), (1100, -1)):  # alternating stops
+        c[k0:k0 + 50, 0] = side
+    c[300:350, 1] = 1  # one contact on joint 2, early: not chattering
+    zero = np.zeros((t.size, N))
+    a, b = metrics.compute(make_run(t, zero, zero, contact=c))
+    assert a.stop_contacts == 4 and a.chattering
+    assert b.stop_contacts == 1 and not b.chattering
+
+
+def test_sustained_oscillation_flags_chattering_and_small_ripple_does_not():
+    t = np.arange(0, 4, DT)
+    big = np.deg2rad(1.0) * np.sin(2 * np.pi * 3 * t)
+    small = np.deg2rad(0.1) * np.sin(2 * np.pi * 3 * t)
+    th = np.column_stack([big, small])
+    a, b = metrics.compute(make_run(t, th, np.zeros_like(th)))
+    assert a.chattering and a.oscillation_p2p_rad == pytest.approx(np.deg2rad(2.0), rel=1e-3)
+    assert not b.chattering and b.oscillation_p2p_rad == pytest.approx(np.deg2rad(0.2), rel=1e-3)
+
+
+def test_table_has_a_row_per_run_and_joint_with_units():
+    t, th, ref = first_order()
+    runs = [make_run(t, th, ref, name="a"), make_run(t, th, ref, name="b")]
+    df = metrics.table(runs)
+    assert len(df) == 2 * N and set(df["scenario"]) == {"a", "b"}
+    for col in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_rad",
+                "peak_current_A", "rms_current_A", "copper_energy_J", "steady_power_W",
+                "duty_saturation_frac", "stop_contacts", "chattering", "run_steady_power_W",
+                "amplitude_deg"):
+        assert col in df.columns
+    row = df[(df.scenario == "a") & (df.joint == 1)].iloc[0]
+    assert row["rise_time_s"] == metrics.compute(runs[0])[0].rise_time_s
+    # already computed metrics pass through
+    assert len(metrics.table([metrics.compute(runs[0])])) == N
+    assert "joint 1" in str(metrics.compute(runs[0])[0])
