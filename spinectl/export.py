@@ -464,17 +464,18 @@ def require_compiler() -> str:
     return cc
 
 
-def _c_number(v: float) -> str:
+def _c_number(v: float, suffix: str = "") -> str:
     if math.isnan(v):
         raise ConfigError("controller parameters: NaN cannot be exported")
     if math.isinf(v):
         return "INFINITY" if v > 0 else "-INFINITY"
     s = repr(float(v))
-    return s if any(c in s for c in ".eE") else s + ".0"
+    return (s if any(c in s for c in ".eE") else s + ".0") + suffix
 
 
-def _c_array(values, per_line: int = 4) -> str:
-    vals = [_c_number(v) for v in np.asarray(values, dtype=float).ravel()] or ["0.0"]
+def _c_array(values, per_line: int = 4, suffix: str = "") -> str:
+    vals = ([_c_number(v, suffix) for v in np.asarray(values, dtype=float).ravel()]
+            or ["0.0" + suffix])
     rows = [", ".join(vals[k:k + per_line]) for k in range(0, len(vals), per_line)]
     return ",\n".join("  " + r for r in rows)
 
@@ -517,6 +518,44 @@ def _mark_unused_parameters(src: str) -> str:
                 out.append(f"  (void){nm};")
         k += 1
     return "\n".join(out)
+
+
+#: C99 <math.h> functions that have a float variant (name + "f").
+_MATH_FUNCS = ("sqrt", "fabs", "fmin", "fmax", "fmod", "floor", "ceil", "round", "trunc",
+               "exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "pow", "hypot", "cbrt",
+               "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh",
+               "asinh", "acosh", "atanh", "erf", "erfc", "copysign", "fdim", "fma")
+_MATH_CALL = re.compile(rf"\b({'|'.join(_MATH_FUNCS)})(\s*\()")
+_FLOAT_LITERAL = re.compile(
+    r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+_NOT_CODE = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\])*"', re.DOTALL)
+
+
+def _to_single(src: str) -> str:
+    """Make generated single-precision code compute in float throughout.
+
+    CasADi writes constants as double literals (``2.*a11``) and calls the double
+    ``<math.h>`` functions even with ``casadi_real = float``, so parts of the step would
+    run in double (software-emulated on a microcontroller with a single-precision FPU).
+    Outside comments and strings, floating literals get an ``f`` suffix (those outside
+    the float range stay as they are) and math calls their float variants (``sqrtf``).
+    """
+    def literal(m):
+        v = abs(float(m.group(1)))
+        if v != 0 and not (1.2e-38 < v < 3.4e38):
+            return m.group(1)
+        return m.group(1) + "f"
+
+    def code(seg):
+        return _MATH_CALL.sub(r"\1f\2", _FLOAT_LITERAL.sub(literal, seg))
+
+    out, pos = [], 0
+    for m in _NOT_CODE.finditer(src):
+        out.append(code(src[pos:m.start()]))
+        out.append(m.group(0))
+        pos = m.end()
+    out.append(code(src[pos:]))
+    return "".join(out)
 
 
 def _dense_copy(f: ca.Function, name: str) -> ca.Function:
@@ -629,6 +668,7 @@ def generate_sources(controller: Controller, model: Spine, folder: str | Path, *
                           f"expected {controller.nxc}")
     naux = core.numel_out(2)
     ctype = PRECISIONS[precision]
+    fsuf = "f" if precision == "single" else ""
     itype = "int"
     cg = ca.CodeGenerator(f"{name}_core.c", {
         "with_header": True, "casadi_real": ctype, "casadi_int": itype, "with_export": False,
@@ -636,7 +676,10 @@ def generate_sources(controller: Controller, model: Spine, folder: str | Path, *
     cg.add(core)
     cg.generate(str(folder) + os.sep)
     core_c = folder / f"{name}_core.c"
-    core_c.write_text(_mark_unused_parameters(core_c.read_text()))
+    core_src = _mark_unused_parameters(core_c.read_text())
+    if precision == "single":
+        core_src = _to_single(core_src)
+    core_c.write_text(core_src)
     work = _work_sizes((folder / f"{name}_core.h").read_text(), f"{name}_core", core)
     dt = model.params.timing.plant_dt_s
     every = _every(controller, model, "outer")
@@ -650,7 +693,7 @@ def generate_sources(controller: Controller, model: Spine, folder: str | Path, *
         outer_every=every, outer_dt_us=every * dt * 1e6, inner_every=inner_every,
         sz_arg=max(work["arg"], 4), sz_res=max(work["res"], 3),
         sz_iw_alloc=max(work["iw"], 1), sz_w_alloc=max(work["w"], 1),
-        pc_values=_c_array(pc), xc0_values=_c_array(xc0),
+        pc_values=_c_array(pc, suffix=fsuf), xc0_values=_c_array(xc0, suffix=fsuf),
         math_include="#include <math.h>\n" if not np.all(np.isfinite(np.r_[pc, xc0])) else "",
     )
     (folder / f"{name}.h").write_text(HEADER_H.format(**fields))
