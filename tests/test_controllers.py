@@ -448,3 +448,47 @@ def test_reference_csv_scenario(tmp_path):
     with pytest.raises(SpinectlError, match="no reference columns"):
         scn.reference_from_csv(g, N)
     assert scn.closed_loop(str(f), N).reference is not None
+
+
+# --------------------------------------------------------------------------- CLI
+
+def test_cli_simulate_closed_loop_writes_the_folder(tmp_path, capsys):
+    import pandas as pd
+
+    from spinectl.cli import main
+
+    out = tmp_path / "run"
+    args = ["simulate", "--controller", "pi-torque", "--scenario", "fig16", "--step-deg", "1",
+            "--duration", "0.5", "--out", str(out)]
+    assert main(args) == 0
+    ts = pd.read_csv(out / "timeseries.csv")
+    mt = pd.read_csv(out / "metrics.csv")
+    assert {"t_s", "theta5_rad", "ref5_rad", "i_left5_A", "i_ref_left5_A"} <= set(ts.columns)
+    assert len(mt) == N and (out / "plot.png").stat().st_size > 1000
+    assert ts["ref5_rad"].iloc[-1] == pytest.approx(DEG)
+    assert main(args) == 2 and "--force" in capsys.readouterr().err  # not overwritten
+    assert main(args + ["--force"]) == 0
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--controller", "pid"], "unknown name"),
+    (["--controller", "pi-current", "--scenario", "fig9"], "open-loop scenario"),
+    (["--controller", "pi-current", "--scenario", "nope"], "unknown closed-loop scenario"),
+    (["--scenario", "fig16"], "closed-loop scenario"),
+])
+def test_cli_simulate_bad_input_is_one_line(args, msg, capsys, tmp_path):
+    from spinectl.cli import main
+
+    assert main(["simulate", *args, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and err.count("\n") == 1 and not (tmp_path / "x").exists()
+
+
+def test_cli_simulate_open_loop_still_writes_a_csv(tmp_path):
+    import pandas as pd
+
+    from spinectl.cli import main
+
+    out = tmp_path / "fig9.csv"
+    assert main(["simulate", "--duration", "0.2", "--out", str(out)]) == 0
+    assert pd.read_csv(out)["theta1_rad"].iloc[-1] > 0
