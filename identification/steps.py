@@ -1,0 +1,237 @@
+"""Flux linkage from blocked-rotor voltage-step experiments.
+
+The standard bench measurement of a reluctance machine's flux linkage: hold the
+rotor at an angle, step the coil voltage, log v(t) and i(t) until the current
+has settled, switch off and log the decay. With the rotor blocked eq 17 reduces
+to d lambda / dt = v - R i, so
+
+    lambda(t) = int_0^t (v - R i) dt
+
+once R is known, and every sample becomes a point (theta, i(t), lambda(t)) for
+the fit of :mod:`identification.fit`.
+
+Coil resistance, per experiment:
+
+* **flux return** (preferred): an experiment that starts and ends de-energised
+  (i = 0) starts and ends at lambda = 0, so int v dt = R int i dt over the whole
+  record: R = int v dt / int i dt.
+* **steady state**: otherwise, from the settled tail, R = mean(v) / mean(i) over
+  the last 10 % of the samples (the current must be flat there).
+
+The pooled estimate is sum(int v) / sum(int i) over the flux-return experiments
+(else the mean of the steady-state ones); its standard error is the spread of the
+per-experiment values over sqrt(count). A known resistance can be passed instead.
+
+Integration: the voltage is held from each sample to the next (zero-order hold,
+how a digital drive applies its duty cycle; ``voltage_hold="linear"`` uses the
+trapezoidal rule instead); the current is integrated with the trapezoidal rule.
+
+Note: lambda(t) is an integral, so its errors are correlated in time; the fit's
+standard errors assume independent residuals and are optimistic for this route.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from spinectl.errors import DataError
+
+from .data import FluxData, StepsData, read_steps_csv
+from .fit import FitResult, fit_flux
+
+#: A current below this fraction of an experiment's peak counts as de-energised.
+ZERO_CURRENT_FRACTION = 0.02
+#: Fraction of the samples that form the settled tail (steady-state method).
+TAIL_FRACTION = 0.10
+HOLDS = ("zoh", "linear")
+#: Samples below this fraction of their experiment's peak current are not used as
+#: flux points: there the current noise is a large fraction of the current, and as an
+#: error in the regressor it biases the fit (the R estimate still uses every sample).
+MIN_CURRENT_FRACTION = 0.05
+
+
+@dataclass
+class StepsResult:
+    """Coil resistance, flux points and (optionally) the flux fit from voltage steps.
+
+    Attributes
+    ----------
+    resistance_ohm, resistance_se_ohm : float
+        Pooled coil resistance [ohm] and its standard error (NaN with one experiment).
+    resistance_method : str
+        "given", "flux-return" or "steady-state".
+    experiments : pandas.DataFrame
+        Per experiment: experiment, theta_rad, coil, samples, i_max_A, i_end_A,
+        R_ohm, method, end_flux_Wb (lambda left at the end with the pooled R).
+    points : FluxData
+        (theta, i, lambda) points, one per sample with i >= min_fraction x peak.
+    fit : FitResult or None
+    """
+
+    resistance_ohm: float
+    resistance_se_ohm: float
+    resistance_method: str
+    experiments: pd.DataFrame
+    points: FluxData
+    voltage_hold: str = "zoh"
+    source: str = ""
+    sha256: str = ""
+    fit: FitResult | None = field(default=None)
+
+    def __str__(self) -> str:
+        se = (f" +- {self.resistance_se_ohm:.3g}" if np.isfinite(self.resistance_se_ohm) else "")
+        lines = [f"voltage steps from {self.source}: {len(self.experiments)} experiments, "
+                 f"{self.points.n} flux points (voltage hold {self.voltage_hold})",
+                 f"  coil resistance R = {self.resistance_ohm:.5g}{se} ohm "
+                 f"({self.resistance_method})"]
+        for _, e in self.experiments.iterrows():
+            r = f"{e['R_ohm']:.5g} ohm" if np.isfinite(e["R_ohm"]) else "-"
+            lines.append(f"    {str(e['experiment']):<12} theta {e['theta_rad']:+.4f} rad "
+                         f"({e['coil']}), i_max {e['i_max_A']:.3g} A, R {r} ({e['method']}), "
+                         f"end flux {e['end_flux_Wb']:+.2e} Wb")
+        if self.fit is not None:
+            lines.append(str(self.fit))
+        return "\n".join(lines)
+
+    def stats(self) -> dict:
+        return {"coil_resistance_ohm": self.resistance_ohm,
+                "coil_resistance_se_ohm": (self.resistance_se_ohm
+                                           if np.isfinite(self.resistance_se_ohm) else 0.0),
+                "resistance_method": self.resistance_method, "voltage_hold": self.voltage_hold,
+                "experiments": len(self.experiments), "csv": self.source,
+                "csv_sha256": self.sha256}
+
+
+def _integrals(t, v, i, hold):
+    dt = np.diff(t)
+    v_int = v[:-1] * dt if hold == "zoh" else 0.5 * (v[:-1] + v[1:]) * dt
+    i_int = 0.5 * (i[:-1] + i[1:]) * dt
+    return (np.concatenate([[0.0], np.cumsum(v_int)]),
+            np.concatenate([[0.0], np.cumsum(i_int)]))
+
+
+def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
+                voltage_hold: str = "zoh", min_fraction: float = MIN_CURRENT_FRACTION,
+                ) -> StepsResult:
+    """Estimate R and turn every experiment into (theta, i, lambda) points.
+
+    Parameters
+    ----------
+    steps : StepsData or path
+    resistance : float, optional
+        Known coil resistance [ohm]; estimated from the data when omitted.
+    voltage_hold : {"zoh", "linear"}
+    min_fraction : float
+        Points with a current below this fraction of the experiment's peak are dropped.
+
+    Raises
+    ------
+    DataError
+        An experiment with no current, one that does not start de-energised, or no
+        experiment from which R can be estimated (one line naming file, row, column).
+    """
+    if not isinstance(steps, StepsData):
+        steps = read_steps_csv(steps)
+    if voltage_hold not in HOLDS:
+        raise DataError(f"voltage_hold: expected one of {HOLDS}, got {voltage_hold!r}")
+    if resistance is not None and not (np.isfinite(resistance) and resistance > 0):
+        raise DataError(f"resistance: expected a positive number of ohm, got {resistance!r}")
+    src = steps.source
+    rows, series = [], []
+    for name, g in steps.frame.groupby("experiment", sort=False):
+        t, v, i = (g[c].to_numpy(dtype=float) for c in ("t_s", "voltage_V", "current_A"))
+        th = g["theta_rad"].to_numpy(dtype=float)
+        ln = g["line"].to_numpy()
+        tcol = steps.theta_column
+        if np.ptp(th) > 0.01:  # blocked rotor: one angle per experiment
+            k = int(np.argmax(np.abs(th - th[0]) > 0.01))
+            raise DataError(f"{src}: row {ln[k]}, column '{tcol}': experiment {name!r}: the "
+                            f"angle moves by {np.ptp(th):.3g} rad; a blocked-rotor experiment "
+                            "holds one angle")
+        imax = float(i.max())
+        if imax <= 0:
+            raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r}: the "
+                            "current is 0 throughout (no voltage step?)")
+        tol = ZERO_CURRENT_FRACTION * imax
+        if i[0] > tol:
+            raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r} starts "
+                            f"at {i[0]:.3g} A; the flux integral needs a de-energised start "
+                            "(i = 0)")
+        qv, qi = _integrals(t, v, i, voltage_hold)
+        r_k, method = np.nan, "none"
+        if i[-1] <= tol:
+            r_k, method = qv[-1] / qi[-1], "flux-return"
+        else:
+            m = max(3, int(np.ceil(TAIL_FRACTION * t.size)))
+            it, vt = i[-m:], v[-m:]
+            if np.ptp(it) <= 0.02 * np.mean(it) and np.mean(it) > 0:
+                r_k, method = float(np.mean(vt) / np.mean(it)), "steady-state"
+        rows.append({"experiment": name, "theta_rad": float(np.mean(th)),
+                     "coil": g["coil"].iloc[0], "samples": int(t.size), "i_max_A": imax,
+                     "i_end_A": float(i[-1]), "R_ohm": float(r_k), "method": method,
+                     "q_v": qv[-1], "q_i": qi[-1], "first_row": int(ln[0])})
+        series.append((name, th, i, qv, qi, ln, g["coil"].to_numpy()))
+    ex = pd.DataFrame(rows)
+    if resistance is not None:
+        r, r_se, how = float(resistance), np.nan, "given"
+    else:
+        fr = ex[ex["method"] == "flux-return"]
+        ss = ex[ex["method"] == "steady-state"]
+        if len(fr):
+            r = float(fr["q_v"].sum() / fr["q_i"].sum())
+            vals, how = fr["R_ohm"].to_numpy(), "flux-return"
+        elif len(ss):
+            vals, how = ss["R_ohm"].to_numpy(), "steady-state"
+            r = float(np.mean(vals))
+        else:
+            raise DataError(
+                f"{src}: row {ex['first_row'].iloc[0]}, column 'current_A': no experiment "
+                "returns to i = 0 or settles to a flat current, so the coil resistance cannot "
+                "be estimated; pass the resistance (--resistance OHM)")
+        r_se = float(np.std(vals, ddof=1) / np.sqrt(vals.size)) if vals.size > 1 else np.nan
+        if not r > 0:
+            raise DataError(f"{src}: column 'voltage_V': the estimated coil resistance is "
+                            f"{r:.3g} ohm (not positive); check the sign of voltage and current")
+    th_all, i_all, lam_all, ln_all, coil_all = [], [], [], [], []
+    end_flux = []
+    for _name, th, i, qv, qi, ln, coil in series:
+        lam = qv - r * qi  # eq 17 at blocked rotor: lambda = int (v - R i) dt
+        end_flux.append(float(lam[-1]))
+        keep = i >= min_fraction * i.max()
+        th_all.append(th[keep])
+        i_all.append(i[keep])
+        lam_all.append(lam[keep])
+        ln_all.append(ln[keep])
+        coil_all.append(coil[keep])
+    ex["end_flux_Wb"] = end_flux
+    ex = ex.drop(columns=["q_v", "q_i"])
+    # angles are in the left coil's frame already; keep the coil names for the record
+    points = FluxData.from_arrays(np.concatenate(th_all), np.concatenate(i_all),
+                                  np.concatenate(lam_all), source=src,
+                                  lines=np.concatenate(ln_all))
+    points.coil = np.concatenate(coil_all)
+    points.sha256 = steps.sha256
+    points.theta_column = steps.theta_column
+    return StepsResult(r, r_se, how, ex, points, voltage_hold, src, steps.sha256)
+
+
+def fit_steps(steps: StepsData | str | Path, degree: int = 2, resistance: float | None = None,
+              voltage_hold: str = "zoh", min_fraction: float = MIN_CURRENT_FRACTION,
+              **fit_options) -> StepsResult:
+    """Voltage steps -> R and flux points (:func:`flux_points`) -> flux fit
+    (:func:`identification.fit.fit_flux`, keyword options passed on).
+
+    Returns
+    -------
+    StepsResult
+        With ``fit`` set; its coefficient statistics include the resistance.
+    """
+    res = flux_points(steps, resistance, voltage_hold, min_fraction)
+    res.fit = fit_flux(res.points, degree=degree, **fit_options)
+    res.fit.coeffs.stats.update({k: v for k, v in res.stats().items()
+                                 if k.startswith("coil_resistance") or k == "resistance_method"})
+    return res
