@@ -1,0 +1,189 @@
+"""PI designs checked with python-control, schedules, files, and the nonlinear closed loop."""
+
+import tomllib
+
+import control
+import numpy as np
+import pytest
+
+from spinectl import cli
+from spinectl import gains as gn
+from spinectl import linearize as lz
+from spinectl.params import load_params
+
+P = load_params()
+T = gn.GainTargets.from_params(P)
+N = P.n
+DEG = np.pi / 180
+
+
+def _op(joint, deg, load=0.0):
+    th = np.zeros(N)
+    th[joint] = deg * DEG
+    return lz.trim(P, th, load)
+
+
+def _pi_tf(kp, ki):
+    return control.tf([kp, ki], [1, 0])
+
+
+@pytest.mark.parametrize("arch", ["current", "torque"])
+@pytest.mark.parametrize("joint, deg", [(4, 0.0), (4, 1.5), (4, -2.5), (3, 3.0), (1, 1.0)])
+def test_designs_meet_margins_and_crossover_per_python_control(arch, joint, deg):
+    op = _op(joint, deg)
+    outer, inner = gn.design(P, op, joint, arch, T)
+    lm = gn.loop_model(P, op, joint, arch, T)
+    # inner loop: the linearization's duty -> current plant (times the eq-20 gain for the
+    # torque loop), the PI and the sampling delay, assembled here with python-control
+    jp = lz.joint_plant(P, lm_op(lm, op), joint, coil=lm.plant.coil)
+    g = jp.current_plant()
+    if arch == "torque":
+        g = g * (2 * lm.lookup * lm.current_A)
+    delay = control.tf(*control.pade(0.5 * P.timing.inner_dt_s, 1))
+    loop = _pi_tf(inner.kp, inner.ki) * delay * g
+    gm, pm, _, _, wgc, _ = control.stability_margins(loop)
+    assert abs(wgc - T.inner_bandwidth_radps) < 0.05 * T.inner_bandwidth_radps
+    assert pm >= T.inner_phase_margin_deg
+    # outer loop: every gain crossing keeps the phase margin, crossover at the target
+    plant = control.ss(*lm.outer_plant((inner.kp, inner.ki)))[0, 0]  # tau* -> theta
+    gms, pms, _, _, wcs, _ = control.stability_margins(_pi_tf(outer.kp, outer.ki) * plant,
+                                                       returnall=True)
+    assert outer.met
+    assert np.all(pms >= T.outer_phase_margin_deg - 0.5)
+    assert np.any(np.abs(wcs - T.outer_crossover_radps[joint]) < 0.05 * T.outer_crossover_radps[0])
+    assert np.all(20 * np.log10(gms) >= T.outer_gain_margin_db - 0.1)
+    cl = lm.statespace((inner.kp, inner.ki), (outer.kp, outer.ki))
+    assert np.all(cl.poles().real < 0)
+    assert cl.input_labels[0] == f"theta_ref{joint + 1}_rad"
+    info = control.step_info(cl[0, 0])
+    assert info["Overshoot"] <= T.spec_overshoot_pct
+
+
+def lm_op(lm, op):
+    """The operating point the loop model was linearised at (current floored)."""
+    j = lm.plant.joint
+    i0 = op.i_left_A[j] + op.i_right_A[j]
+    if lm.current_A == i0:
+        return op
+    return gn.with_current(P, op, j, lm.plant.coil, lm.current_A)
+
+
+def test_unreachable_target_is_reported_with_the_best_margins():
+    # past ~3.7 deg the eq-20 conversion leaves joint 5 open-loop unstable: no PI gets 60 deg
+    op = _op(4, 4.2)
+    lm = gn.loop_model(P, op, 4, "current", T)
+    plant = lm.outer_plant((1.0, 50.0))
+    assert np.max(np.linalg.eigvals(plant[0]).real) > 0
+    outer, _ = gn.design(P, op, 4, "current", T)
+    assert not outer.met and "cannot be met" in outer.note
+    assert outer.stable  # the best one found still stabilises the linear loop
+    assert f"{outer.phase_margin_deg:.1f}" in outer.note
+    # a crossover beyond reach at a feasible point is moved, and said so
+    hard = T.with_(outer_crossover_radps=200.0)
+    o2, _ = gn.design(P, _op(4, 1.0), 4, "current", hard)
+    assert not o2.met and "moved" in o2.note
+
+
+@pytest.fixture(scope="module")
+def small_schedule():
+    return gn.schedule(P, "current", T.with_(grid_points=7), loads=[0.0, 0.458])
+
+
+def test_schedule_table_gains_and_files(small_schedule, tmp_path):
+    s = small_schedule
+    assert len(s.table) == N * 7 * 2
+    outer, inner = s.gains(0.0)
+    assert outer.kp.shape == (N, 7) and np.allclose(outer.theta_grid_rad, s.theta_grid_rad)
+    assert np.all(inner.kp > 0) and np.all(outer.ki >= 0)
+    # the inner gain follows the inductance: larger near the stops than upright
+    mid = 3
+    assert np.all(inner.kp[:, -1] > inner.kp[:, mid])
+    doc = tomllib.loads(s.to_toml())
+    assert doc["arch"] == "current" and len(doc["schedule"]) == 2 * N
+    assert len(doc["schedule"][0]["outer_kp"]) == 7
+    s.plot(tmp_path / "g.png")
+    assert (tmp_path / "g.png").stat().st_size > 10_000
+    assert "joint 5" in s.summary()
+
+
+def test_default_schedule_is_cached_and_consistent():
+    o1, i1 = gn.default_schedule(P, "current")
+    o2, i2 = gn.default_schedule(P, "pi-current-sched")
+    assert o1 is o2 and i1 is i2
+    assert o1.kp.shape == (N, T.grid_points)
+
+
+def test_targets_validation():
+    from spinectl.errors import ConfigError
+    bad = dict(P.sections)
+    bad["gains"] = dict(bad["gains"], outer_phase_margin_deg=120.0)
+    import dataclasses
+    with pytest.raises(ConfigError, match="gains.outer_phase_margin_deg"):
+        gn.GainTargets.from_params(dataclasses.replace(P, sections=bad))
+    bad["gains"] = {k: v for k, v in P.sections["gains"].items() if k != "grid_points"}
+    with pytest.raises(ConfigError, match="gains.grid_points"):
+        gn.GainTargets.from_params(dataclasses.replace(P, sections=bad))
+
+
+def test_cli_gains(tmp_path, capsys):
+    out = tmp_path / "sched"
+    assert cli.main(["gains", "--arch", "pi-torque", "--points", "5", "--load-kg", "0",
+                     "--out", str(out), "--quiet"]) == 0
+    assert (out / "schedule.csv").exists() and (out / "schedule.toml").exists()
+    assert (out / "gains_load0kg.png").exists()
+    assert cli.main(["gains", "--points", "5", "--out", str(out), "--quiet"]) == 2
+    assert "exists" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ nonlinear closed loop
+
+def _hold_step(th0_deg, th1_deg, joint=5, t_step=1.5, duration=3.5):
+    from spinectl.scenarios import Scenario, Signal
+    r0 = np.zeros(N)
+    r0[joint - 1] = th0_deg * DEG
+    r1 = r0.copy()
+    r1[joint - 1] = th1_deg * DEG
+    return Scenario(f"hold{th0_deg:g}-step{th1_deg:g}", duration,
+                    reference=Signal.from_arrays([0.0, t_step], [r0, r1]), theta0=tuple(r0))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("arch", ["current", "torque"])
+def test_scheduled_gains_meet_the_spec_for_small_steps(arch):
+    from spinectl import controllers as ct
+    from spinectl import metrics as mt
+
+    model = lz.model_for(P)
+    c = ct.make(f"pi-{arch}-sched", P)
+    for th0, th1 in [(0.0, 0.5), (2.0, 2.5), (2.5, 3.0), (-2.0, -2.5)]:
+        r = ct.run(model, _hold_step(th0, th1), c)
+        m = mt.compute(r, P)[4]
+        assert not m.chattering and m.stop_contacts == 0, (th0, th1)
+        assert m.settling_time_s <= T.spec_settling_s, (th0, th1, m.settling_time_s)
+        assert m.overshoot_pct <= T.spec_overshoot_pct, (th0, th1, m.overshoot_pct)
+        assert abs(m.steady_state_error_rad) < 0.02 * DEG
+        others = r.data[[f"theta{j}_rad" for j in range(1, N)]].to_numpy()
+        assert np.max(np.abs(others)) < 0.5 * DEG  # the coupled joints are disturbed a little
+        assert np.max(np.abs(others[-1])) < 0.1 * DEG  # and come back (slowly)
+
+
+@pytest.mark.slow
+def test_schedule_removes_the_chattering_of_architecture_1():
+    """Fig 16 steps of joint 5: with the fixed [control] gains architecture 1 chatters
+    between the stops at 3 and 4 deg; with the gain schedule (inner loop at the
+    [gains] bandwidth, outer PI per angle) the model tracks all four steps."""
+    from spinectl import controllers as ct
+    from spinectl import metrics as mt
+    from spinectl.scenarios import fig16
+
+    model = lz.model_for(P)
+    fixed = ct.make("pi-current", P)
+    sched = ct.make("pi-current-sched", P)
+    for step in (1.0, 2.0, 3.0, 4.0):
+        sc = fig16(N, step_deg=step, duration_s=3.0)
+        mf = mt.compute(ct.run(model, sc, fixed), P)[4]
+        ms = mt.compute(ct.run(model, sc, sched), P)[4]
+        assert mf.chattering == (step >= 3.0), (step, mf)
+        assert not ms.chattering and ms.stop_contacts == 0, (step, ms)
+        assert abs(ms.steady_state_error_rad) < 0.02 * DEG
+        assert ms.settling_time_s < 2.8  # settles within the run (2 % band)
