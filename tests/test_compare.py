@@ -1,0 +1,461 @@
+"""Controller comparison: sweep specs, cached and resumable execution, local vs Dask, report."""
+
+import base64
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from spinectl import cli, controllers, metrics, report, sweep
+from spinectl import scenarios as scn
+from spinectl import simulate as sim
+from spinectl.controllers import CascadedPI, PIGains
+from spinectl.errors import ConfigError, SpinectlError
+from spinectl.model import Spine
+from spinectl.params import load_params
+
+P = load_params()
+ROOT = Path(__file__).resolve().parents[1]
+DUR, T_STEP, RAMP = 0.8, 0.1, 0.2
+
+SPEC = f"""
+[sweep]
+name = "test"
+seeds = [0]
+max_points = 200
+
+[controllers]
+include = ["pi-current", "pi-torque", "test_compare:sluggish"]
+
+[[scenarios]]
+kind = "fig16"
+duration_s = {DUR}
+t_step_s = {T_STEP}
+vary.step_deg = [1, 3]
+
+[[scenarios]]
+kind = "table3"
+duration_s = {DUR}
+ramp_s = {RAMP}
+vary.angle_deg = [0, 2]
+
+[[scenarios]]
+kind = "fig16"
+step_deg = 1
+duration_s = {DUR}
+t_step_s = {T_STEP}
+perturb = true
+controllers = ["pi-current"]
+
+[[perturbations]]
+kind = "coil_resistance"
+scale = [0.8, 1.2]
+
+[report]
+tolerance_deg = 0.1
+"""
+
+
+def sluggish(params, **kw):
+    """pi-current with a quarter of its position gains (a deliberately slower controller)."""
+    outer, inner = controllers.default_gains(params, "current")
+    slow = PIGains(outer.kp / 4, outer.ki / 4)
+    return CascadedPI(params, "current", outer=slow, inner=inner, name="sluggish")
+
+
+def broken(params, **kw):
+    raise SpinectlError("this controller cannot be built here")
+
+
+def write_spec(tmp_path, text=SPEC, name="spec.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("compare")
+    spec = sweep.load_spec(write_spec(tmp))
+    res = sweep.run_sweep(spec, workers=1, cache=tmp / "cache", progress=False)
+    rep = report.write(res, tmp / "report")
+    return res, rep.path
+
+
+class _Cells(HTMLParser):
+    """The <td> attributes of the summary table."""
+
+    def __init__(self):
+        super().__init__()
+        self.inside = False
+        self.cells = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "table" and a.get("id") == "summary-table":
+            self.inside = True
+        elif tag == "td" and self.inside:
+            self.cells.append(a)
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self.inside = False
+
+
+def summary_cells(path):
+    p = _Cells()
+    p.feed((path / "index.html").read_text())
+    return p.cells
+
+
+# ------------------------------------------------------------------ report numbers
+
+def _scenario(name):
+    """The test sweep's scenarios, rebuilt here from spinectl.scenarios directly."""
+    table = {}
+    for s in (1, 3):
+        sc = scn.fig16(P.n, step_deg=s, duration_s=DUR, t_step_s=T_STEP)
+        table[sc.name] = sc
+    for a in (0, 2):
+        sc = scn.table3(P.n, angle_deg=a, duration_s=DUR, ramp_s=RAMP)
+        table[sc.name] = sc
+    return table[name]
+
+
+def test_report_numbers_equal_the_per_run_metrics(swept):
+    res, path = swept
+    runs = pd.read_csv(path / "runs.csv")
+    met = pd.read_csv(path / "metrics.csv")
+    # 3 controllers x 4 scenarios, plus 2 perturbed runs of pi-current (its nominal 1 deg
+    # step is shared with the fig16 entry)
+    assert len(runs) == 3 * 4 + 2 and (runs["status"] == "ok").all()
+    model = Spine(P)
+    sens = controllers.default_sensors(P)
+    fields = [f for f in met.columns if f.endswith(("_s", "_pct", "_rad", "_A", "_J", "_W"))
+              and f not in ("pert_value",)]
+    assert {"settling_time_s", "steady_state_error_rad", "steady_power_W"} <= set(fields)
+    for _, r in runs.iterrows():
+        plant = P if r["perturbation"] == "nominal" else P.with_(
+            coil_resistance_ohm=P.electrical.coil_resistance_ohm * r["pert_value"])
+        ctrl = sluggish(P) if r["controller"] == "test_compare:sluggish" else controllers.make(
+            r["controller"], P)
+        direct = sim.run(model, _scenario(r["scenario"]), ctrl, params=plant,
+                         sensors=sim.Sensors(sens.encoder_rad, sens.current_noise_A, r["seed"]))
+        want = metrics.compute(direct, plant)
+        got = met[met["run_id"] == r["run_id"]].sort_values("joint")
+        assert len(got) == len(want) == P.n
+        np.testing.assert_allclose(got["run_steady_power_W"], metrics.steady_power(direct),
+                                   rtol=1e-12)
+        for m, (_, g) in zip(want, got.iterrows(), strict=True):
+            for f in fields:
+                if f == "run_steady_power_W":
+                    continue
+                np.testing.assert_allclose(g[f], getattr(m, f), rtol=1e-12, atol=0,
+                                           equal_nan=True, err_msg=f"{r['run_id']} {f}")
+            assert bool(g["chattering"]) == m.chattering
+            assert g["stop_contacts"] == m.stop_contacts
+    # the summary cells carry the same numbers (the rank metric of the shown joint)
+    cells = [c for c in summary_cells(path) if c.get("data-value")]
+    assert cells
+    nominal = runs[runs["perturbation"] == "nominal"].set_index(["controller", "scenario"])
+    for c in cells:
+        rid = nominal.loc[(c["data-controller"], c["data-scenario"]), "run_id"]
+        rank = nominal.loc[(c["data-controller"], c["data-scenario"]), "rank_by"]
+        rows = met[met["run_id"] == rid]
+        aj = int(rows["active_joint"].iloc[0])
+        assert aj > 0 or rank.startswith("run_")  # all-joint scenarios rank a run-level value
+        want = rows[rows["joint"] == aj][rank].iloc[0] if aj > 0 else rows[rank].iloc[0]
+        assert float(c["data-value"]) == pytest.approx(want, rel=1e-12)
+
+
+def test_summary_marks_the_right_best_controller(swept):
+    res, path = swept
+    runs = pd.read_csv(path / "runs.csv")
+    met = pd.read_csv(path / "metrics.csv")
+    tol = np.deg2rad(0.1)
+    cells = summary_cells(path)
+    marked = {c["data-scenario"]: c["data-controller"] for c in cells
+              if c.get("data-best") == "true"}
+    nominal = runs[runs["perturbation"] == "nominal"]
+    checked = 0
+    for scen, g in nominal.groupby("scenario"):
+        best, bv = None, math.inf
+        for _, r in g.iterrows():  # controllers in the order the spec lists them
+            rows = met[met["run_id"] == r["run_id"]]
+            aj = int(rows["active_joint"].iloc[0])
+            shown = rows[rows["joint"] == aj] if aj > 0 else rows
+            if shown["chattering"].astype(bool).any():
+                continue
+            if np.abs(shown["steady_state_error_rad"]).max() > tol:
+                continue
+            v = shown[r["rank_by"]].max() if aj > 0 else shown[r["rank_by"]].iloc[0]
+            if np.isfinite(v) and v < bv:
+                best, bv = r["controller"], v
+        assert marked.get(scen) == best, scen
+        checked += best is not None
+    assert checked >= 1  # the test sweep has scenarios with a winner
+    # the deliberately sluggish controller is never faster than pi-current on the 1 deg step
+    s1 = scn.fig16(P.n, step_deg=1, duration_s=DUR, t_step_s=T_STEP).name
+    assert marked.get(s1) != "test_compare:sluggish"
+
+
+def test_best_of_skips_flagged_and_missing_runs():
+    ctrl = ["a", "b", "c", "d"]
+    values = {("a", "s"): 0.5, ("b", "s"): 0.1, ("c", "s"): 0.3, ("d", "s"): float("nan")}
+    flags = {("a", "s"): "", ("b", "s"): "chattering", ("c", "s"): "", ("d", "s"): ""}
+    assert report.best_of(values, flags, ctrl, "s") == "c"
+    flags[("c", "s")] = "off-target"
+    assert report.best_of(values, flags, ctrl, "s") == "a"
+    assert report.best_of(values, {k: "failed" for k in flags}, ctrl, "s") is None
+
+
+def test_report_is_one_self_contained_page(swept):
+    res, path = swept
+    html = (path / "index.html").read_text()
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", html)  # no external assets
+    assert "<script" not in html and "<link" not in html
+    imgs = re.findall(r'<img[^>]*src="([^"]+)"', html)
+    assert len(imgs) >= 5  # 4 scenarios + Table III power (+ sensitivity)
+    for src in imgs:
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(list((path / "png").glob("*.png"))) == len(imgs)
+    for key in ("Table III", "Parameter sensitivity", "Configuration, versions and seeds",
+                "casadi"):
+        assert key in html
+    for ts in (path / "timeseries").glob("*.csv"):
+        df = pd.read_csv(ts)
+        assert 2 <= len(df) <= 201 and df["t_s"].is_monotonic_increasing
+    t3 = pd.read_csv(path / "table3_power.csv", index_col=0)
+    assert list(t3.columns.astype(float)) == [0.0, 2.0] and len(t3) == 3
+
+
+# ------------------------------------------------------------------ keys and caching
+
+def test_task_keys_are_stable_and_depend_on_the_inputs(tmp_path):
+    spec = sweep.load_spec(write_spec(tmp_path))
+    a, b = sweep.expand(spec), sweep.expand(spec)
+    assert [t.key for t in a.tasks] == [t.key for t in b.tasks]
+    assert len({t.key for t in a.tasks}) == len(a.tasks)
+    t = a.tasks[0]
+    import dataclasses
+    changed = dataclasses.replace(t, plant=P.with_(coil_resistance_ohm=2.6))
+    relabelled = dataclasses.replace(t, labels={"group": "other"})
+    assert changed.key != t.key and relabelled.key == t.key
+    # a different seed is a different run
+    assert dataclasses.replace(t, seed=1).key != t.key
+
+
+def test_interrupted_sweep_resumes_and_recomputes_only_missing_tasks(tmp_path, monkeypatch):
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "pi-torque"]')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    total = len(sweep.expand(spec).tasks)
+    real = sweep.run_task
+    calls = []
+
+    def dies_after(k):
+        def run(task, prototype=None):
+            if len(calls) == k:
+                raise KeyboardInterrupt  # the user stops the sweep
+            calls.append(task.key)
+            return real(task, prototype)
+        return run
+
+    monkeypatch.setattr(sweep, "run_task", dies_after(3))
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
+    assert len(calls) == 3
+    first = list(calls)
+    calls.clear()
+    monkeypatch.setattr(sweep, "run_task", dies_after(10**6))
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
+    assert len(calls) == total - 3 and not set(calls) & set(first)
+    assert sorted(res.cached) == sorted(first) and len(res.computed) == total - 3
+    # nothing lost: the resumed sweep equals one run from scratch
+    calls.clear()
+    fresh = sweep.run_sweep(spec, workers=1, cache=tmp_path / "fresh", progress=False)
+    assert len(calls) == total
+    assert _metrics_by_key(res) == _metrics_by_key(fresh)
+    # and a third call computes nothing
+    calls.clear()
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
+    assert calls == [] and len(again.cached) == total
+
+
+def _metrics_by_key(res):
+    return {k: [tuple((f, round(v, 12) if isinstance(v, float) and np.isfinite(v) else str(v))
+                      for f, v in sorted(m.items())) for m in r.metrics]
+            for k, r in res.results.items()}
+
+
+@pytest.mark.slow
+def test_killed_compare_process_resumes(tmp_path):
+    """A `spinectl compare` process killed midway leaves its finished runs in the cache;
+    the restart computes only the rest."""
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "pi-torque"]')
+    text = text.replace(f"duration_s = {DUR}", "duration_s = 3.0")
+    spec_path = write_spec(tmp_path, text)
+    cache = tmp_path / "cache"
+    cmd = [sys.executable, "-m", "spinectl.cli", "compare", "--spec", str(spec_path), "--out",
+           str(tmp_path / "r"), "--cache", str(cache), "--workers", "1", "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            if len(list(cache.glob("??/*.pkl"))) >= 2:
+                break
+            time.sleep(0.05)
+    finally:
+        proc.kill()
+        proc.wait()
+    done = {p.stem for p in cache.glob("??/*.pkl")}
+    assert len(done) >= 2, proc.stderr.read().decode()[-2000:]
+    spec = sweep.load_spec(spec_path)
+    total = len(sweep.expand(spec).tasks)
+    assert len(done) < total, "the process finished before it was killed"
+    res = sweep.run_sweep(spec, workers=1, cache=cache, progress=False)
+    assert set(res.cached) == done and len(res.computed) == total - len(done)
+    assert not (tmp_path / "r").exists()  # the killed run left no half report
+
+
+# ------------------------------------------------------------------ local processes, Dask
+
+def _small(tmp_path):
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "pi-torque"]')
+    return sweep.load_spec(write_spec(tmp_path, text))
+
+
+def test_dask_local_cluster_gives_the_same_metrics(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = _small(tmp_path)
+    local = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c1", progress=False)
+    # loopback only, one in-process worker thread; connected by address as --scheduler does
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  protocol="tcp://", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        dask = sweep.run_sweep(spec, scheduler=cluster.scheduler_address, cache=tmp_path / "c2",
+                               progress=False)
+    assert "Dask" in dask.executor
+    assert len(dask.computed) == len(local.computed) == len(local.plan.tasks)
+    assert _metrics_by_key(dask) == _metrics_by_key(local)
+
+
+@pytest.mark.slow
+def test_local_process_pool_gives_the_same_metrics(tmp_path):
+    spec = _small(tmp_path)
+    serial = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c1", progress=False)
+    pool = sweep.run_sweep(spec, workers=2, cache=tmp_path / "c2", progress=False)
+    assert "2 workers" in pool.executor
+    assert _metrics_by_key(pool) == _metrics_by_key(serial)
+    assert len({r.worker for r in pool.results.values()}) >= 1
+
+
+# ------------------------------------------------------------------ CLI
+
+def test_existing_out_is_not_overwritten_without_force(tmp_path, capsys):
+    spec = write_spec(tmp_path, SPEC.replace(
+        'include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+        'include = ["pi-current"]').replace("vary.step_deg = [1, 3]", "vary.step_deg = [1]"))
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep me")
+    args = ["compare", "--spec", str(spec), "--out", str(out), "--cache", str(tmp_path / "c"),
+            "--workers", "1", "--quiet"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--force" in err and str(out) in err
+    assert (out / "mine.txt").read_text() == "keep me" and not (out / "index.html").exists()
+    assert cli.main(args + ["--force"]) == 0
+    assert (out / "index.html").exists() and not (out / "mine.txt").exists()
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda s: s + "\n[bogus]\nx = 1\n", "bogus"),
+    (lambda s: s.replace("vary.step_deg", "vary.stepdeg"), "scenarios[0].vary.stepdeg"),
+    (lambda s: s.replace('kind = "table3"', 'kind = "table4"'), "scenarios[1].kind"),
+    (lambda s: s.replace("seeds = [0]", 'seeds = "zero"'), "sweep.seeds"),
+    (lambda s: s.replace('kind = "coil_resistance"', 'kind = "coil"'), "perturbations[0].kind"),
+    (lambda s: s.replace("scale = [0.8, 1.2]", "scale = [0.8, -1.2]"),
+     "perturbations[0].scale"),
+    (lambda s: s.replace('"pi-torque", ', '"pi-torq", '), "controllers.include"),
+    (lambda s: s.replace("max_points = 200", "max_points = 2"), "sweep.max_points"),
+    (lambda s: s.replace("duration_s = 0.8\nt_step_s", "duration = 0.8\nt_step_s", 1),
+     "scenarios[0].duration"),
+    (lambda s: s.replace("[sweep]", "[sweep\n"), "not valid TOML"),
+])
+def test_bad_spec_gives_a_one_line_error_naming_the_key(tmp_path, capsys, edit, key):
+    spec = write_spec(tmp_path, edit(SPEC))
+    code = cli.main(["compare", "--spec", str(spec), "--out", str(tmp_path / "r"), "--cache",
+                     str(tmp_path / "c"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1, err
+    assert key in err and str(spec) in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_bad_scenario_value_is_reported_with_its_entry(tmp_path):
+    spec = write_spec(tmp_path, SPEC.replace("vary.step_deg = [1, 3]\n",
+                                             "vary.step_deg = [1, 3]\njoint = 9\n", 1))
+    with pytest.raises(ConfigError, match=r"scenarios\[0\] \(fig16\).*joint 9"):
+        sweep.expand(sweep.load_spec(spec))
+
+
+def test_a_controller_that_cannot_be_built_is_skipped_with_a_note(tmp_path):
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "test_compare:broken"]')
+    text = text.replace("vary.angle_deg = [0, 2]", "vary.angle_deg = [2]")
+    res = sweep.run_sweep(sweep.load_spec(write_spec(tmp_path, text)), workers=1,
+                          cache=tmp_path / "c", progress=False)
+    assert res.controllers["test_compare:broken"].error
+    assert {r.controller for r in res.results.values()} == {"pi-current"}
+    rep = report.write(res, tmp_path / "r")
+    html = (rep.path / "index.html").read_text()
+    assert "test_compare:broken</b> was skipped" in html
+    assert "this controller cannot be built here" in html
+
+
+def test_default_spec_is_valid_and_covers_the_paper_experiments():
+    spec = sweep.load_spec()
+    plan = sweep.expand(spec)
+    names = {t.scenario.name for t in plan.tasks}
+    for s in (1, 2, 3, 4):
+        assert any(n.startswith(f"fig16-{s}deg-j5") for n in names)
+    for a in (0, 1, 2, 3, 4):
+        assert f"table3-{a}deg" in names
+    assert all(t.scenario.load_kg == pytest.approx(0.458) for t in plan.tasks
+               if t.scenario.name.startswith("table3"))
+    kinds = {p.kind for p in spec.perturbations}
+    assert kinds == {"coil_resistance", "springs", "flux", "supply_voltage"}
+    want = [c for c in controllers.available() if c not in spec.exclude]
+    assert [r.name for r in plan.requests] == want
+    # the flux perturbation stays inside the model's domain and changes the torque
+    flux = [t for t in plan.tasks if t.pert_kind == "flux"]
+    assert flux and all(t.plant.flux != P.flux for t in flux)
+
+
+@pytest.mark.slow
+def test_default_compare_reports_every_available_controller(tmp_path):
+    out = tmp_path / "report"
+    assert cli.main(["compare", "--out", str(out), "--cache", str(tmp_path / "c"),
+                     "--quiet"]) == 0
+    html = (out / "index.html").read_text()
+    runs = pd.read_csv(out / "runs.csv")
+    for c in controllers.available():
+        if c == "open-loop":
+            continue
+        assert c in set(runs["controller"]) or f"{c}</b> was skipped" in html, c
