@@ -80,6 +80,28 @@ def python_loop_fused(model, ctrl, sc, steps, dt, native):
     return time.perf_counter() - t0, th
 
 
+def chunk_times(model, ctrl, sc, dt, native):
+    """Per-chunk wall times [s] of the compiled rollout alone (no result assembly): the
+    median says what a busy machine gives, the fastest what an idle core gives."""
+    f = simulate.chunk_function(model, ctrl, simulate.CHUNK, native)
+    steps = int(round(sc.duration_s / dt))
+    t = np.arange(steps) * dt
+    cmd = sc.reference.sample(t)
+    w = np.zeros((steps, model.n))
+    noise = np.zeros((steps, 2 * model.n))
+    p = model.pvec(model.params, sc.load_kg)
+    pc = ctrl.pvec()
+    z = np.concatenate([model.x0(sc.theta0), np.zeros(model.n), ctrl.xc0(model, None)])
+    per = []
+    for k0 in range(0, steps - simulate.CHUNK + 1, simulate.CHUNK):
+        sl = slice(k0, k0 + simulate.CHUNK)
+        t0 = time.perf_counter()
+        zk, _ = f(z, cmd[sl], w[sl], noise[sl], p, pc, [0.0], dt)
+        per.append(time.perf_counter() - t0)
+        z = zk[-1]
+    return np.array(per) / simulate.CHUNK
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
@@ -121,6 +143,7 @@ def main(argv=None):
             if err > 1e-9:
                 raise SystemExit(f"{name} Python loop differs from the rolled run by {err:.3g} rad")
         us = wall / steps * 1e6
+        per = chunk_times(model, ctrl, sc, dt, native) * 1e6
         us_sep, us_fus = t_sep / nb * 1e6, t_fus / nb * 1e6
         instr = simulate.loop_step(model, ctrl).n_instructions()
         cinstr = ctrl.build(model).n_instructions()
@@ -130,6 +153,9 @@ def main(argv=None):
         print(f"  rolled run:   {wall:.3f} s for {a.duration:g} s ({us:.2f} us/sample), "
               f"real-time factor {a.duration / wall:.1f} (target >= 50); end to end with the "
               f"DataFrame {total:.3f} s, RTF {a.duration / total:.1f}")
+        print(f"  compiled chunks alone: median {np.median(per):.2f} us/sample (RTF "
+              f"{1e6 * dt / np.median(per):.0f}), fastest {per.min():.2f} us/sample (RTF "
+              f"{1e6 * dt / per.min():.0f})")
         print(f"  Python loop (a) controller + Spine.step, VM: {us_sep:.1f} us/sample -> "
               f"ratio {us_sep / us:.0f}x")
         print(f"  Python loop (b) fused loop_step, {'compiled' if native else 'VM'}: "
