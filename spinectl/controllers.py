@@ -29,6 +29,16 @@ Function's structure (:meth:`CascadedPI.cache_key`).
 Controller state ``xc`` (length 1 + 6N): sample counter, outer integrators [N m]
 (N), held tau* [N m] (N), inner integrators [duty] of the left then right coils
 (2N), held duty cycles (2N).
+
+What the model shows with the default gains of ``data/spine_p1.toml`` (tests in
+``tests/test_controllers.py``): architecture 1 tracks the 1 and 2 deg steps of joint
+5 on coil 1 and chatters from 3 deg on, snapping into the upper stop again and
+again. The cause is the magnetic negative stiffness d tau/d theta at fixed
+current (4.3 N m/rad at the 3 deg hold point, 9.6 at 4 deg, against a net spring
+stiffness of 1.93): eq 20 compensates it through the measured angle only within
+the current loop's bandwidth, which falls as the coil inductance grows with the
+angle. Architecture 2 holds the same steps: its loop gain d tau_hat/d i =
+2 tau_lookup(theta) i grows with the angle faster than the inductance.
 """
 
 from __future__ import annotations
