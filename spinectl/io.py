@@ -30,6 +30,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], force: bool = 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
         write(Path(tmp))
         os.replace(tmp, path)
     except BaseException:
@@ -43,6 +44,12 @@ def write_text(path: str | Path, text: str, force: bool = False) -> Path:
     return atomic_write(path, lambda p: p.write_text(text), force)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def output_dir(path: str | Path, force: bool = False):
     """Build an output folder atomically: yields a temporary sibling folder that
@@ -50,6 +57,7 @@ def output_dir(path: str | Path, force: bool = False):
     path = check_writable(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
     except BaseException:
