@@ -19,8 +19,8 @@ Ranking: in every scenario column the best controller is the one with the lowest
 rank metric (the entry's ``rank_by``, default :data:`DEFAULT_RANK`; lower is
 better) among the runs that completed, without the chattering/limit-cycle flag and
 on target (steady-state error within ``[report] tolerance_deg``, default
-:data:`TOLERANCE_DEG`); with several seeds the metric is averaged and a flag of
-any seed counts.
+:data:`TOLERANCE_DEG`); controllers that tie are all marked. With several seeds the
+metric is averaged and a flag of any seed counts.
 """
 
 from __future__ import annotations
@@ -205,21 +205,20 @@ class Summary:
     scenarios: list  # (scenario name, rank metric, group)
     values: dict  # (controller, scenario) -> value of the rank metric (mean over seeds)
     flags: dict  # (controller, scenario) -> "chattering" | "failed" | ""
-    best: dict  # scenario -> controller (or None)
+    best: dict  # scenario -> list of the best controllers (empty: none qualifies)
     frame: pd.DataFrame = field(default=None, repr=False)
 
 
-def best_of(values: dict, flags: dict, controllers, scenario) -> str | None:
-    """The best controller of one scenario: the lowest finite value among runs not
-    flagged (failed or chattering); ties go to the controller listed first."""
-    best, bv = None, math.inf
-    for c in controllers:
-        v = values.get((c, scenario))
-        if flags.get((c, scenario)) or v is None or not np.isfinite(v):
-            continue
-        if v < bv:
-            best, bv = c, v
-    return best
+def best_of(values: dict, flags: dict, controllers, scenario, rtol: float = 1e-9) -> list:
+    """The best controllers of one scenario: the lowest finite value among the runs not
+    flagged (failed, chattering, off target); several when they tie (within ``rtol``)."""
+    ok = [(c, values.get((c, scenario))) for c in controllers
+          if not flags.get((c, scenario)) and values.get((c, scenario)) is not None
+          and np.isfinite(values[(c, scenario)])]
+    if not ok:
+        return []
+    low = min(v for _, v in ok)
+    return [c for c, v in ok if v <= low + rtol * max(abs(low), 1e-300)]
 
 
 def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
@@ -255,7 +254,7 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
             if (c, s) in values:
                 rows.append({"controller": c, "scenario": s, "group": grp, "rank_by": rank,
                              "value": values[(c, s)], "flag": flags[(c, s)],
-                             "best": best[s] == c})
+                             "best": c in best[s]})
     return Summary(controllers, scen, values, flags, best, pd.DataFrame(rows))
 
 
@@ -590,7 +589,7 @@ def _summary_rows(s: Summary) -> list[dict]:
             v = s.values.get((c, sc))
             cells.append({"scenario": sc, "present": (c, sc) in s.values,
                           "text": fmt(display(rank, v)) if v is not None else "–",
-                          "flag": s.flags.get((c, sc), ""), "best": s.best.get(sc) == c,
+                          "flag": s.flags.get((c, sc), ""), "best": c in s.best.get(sc, []),
                           "raw": "" if v is None or not np.isfinite(v) else repr(float(v))})
         rows.append({"controller": c, "cells": cells})
     return rows

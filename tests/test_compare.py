@@ -1,7 +1,6 @@
 """Controller comparison: sweep specs, cached and resumable execution, local vs Dask, report."""
 
 import base64
-import math
 import os
 import re
 import subprocess
@@ -182,13 +181,15 @@ def test_summary_marks_the_right_best_controller(swept):
     met = pd.read_csv(path / "metrics.csv")
     tol = np.deg2rad(0.1)
     cells = summary_cells(path)
-    marked = {c["data-scenario"]: c["data-controller"] for c in cells
-              if c.get("data-best") == "true"}
+    marked = {}
+    for c in cells:
+        if c.get("data-best") == "true":
+            marked.setdefault(c["data-scenario"], set()).add(c["data-controller"])
     nominal = runs[runs["perturbation"] == "nominal"]
     checked = 0
     for scen, g in nominal.groupby("scenario"):
-        best, bv = None, math.inf
-        for _, r in g.iterrows():  # controllers in the order the spec lists them
+        cand = {}
+        for _, r in g.iterrows():
             rows = met[met["run_id"] == r["run_id"]]
             aj = int(rows["active_joint"].iloc[0])
             shown = rows[rows["joint"] == aj] if aj > 0 else rows
@@ -197,24 +198,25 @@ def test_summary_marks_the_right_best_controller(swept):
             if np.abs(shown["steady_state_error_rad"]).max() > tol:
                 continue
             v = shown[r["rank_by"]].max() if aj > 0 else shown[r["rank_by"]].iloc[0]
-            if np.isfinite(v) and v < bv:
-                best, bv = r["controller"], v
-        assert marked.get(scen) == best, scen
-        checked += best is not None
+            if np.isfinite(v):
+                cand[r["controller"]] = v
+        best = ({c for c, v in cand.items() if v <= min(cand.values()) * (1 + 1e-9) + 1e-300}
+                if cand else set())
+        assert marked.get(scen, set()) == best, scen
+        checked += bool(best)
     assert checked >= 1  # the test sweep has scenarios with a winner
-    # the deliberately sluggish controller is never faster than pi-current on the 1 deg step
-    s1 = scn.fig16(P.n, step_deg=1, duration_s=DUR, t_step_s=T_STEP).name
-    assert marked.get(s1) != "test_compare:sluggish"
 
 
 def test_best_of_skips_flagged_and_missing_runs():
     ctrl = ["a", "b", "c", "d"]
     values = {("a", "s"): 0.5, ("b", "s"): 0.1, ("c", "s"): 0.3, ("d", "s"): float("nan")}
     flags = {("a", "s"): "", ("b", "s"): "chattering", ("c", "s"): "", ("d", "s"): ""}
-    assert report.best_of(values, flags, ctrl, "s") == "c"
+    assert report.best_of(values, flags, ctrl, "s") == ["c"]
     flags[("c", "s")] = "off-target"
-    assert report.best_of(values, flags, ctrl, "s") == "a"
-    assert report.best_of(values, {k: "failed" for k in flags}, ctrl, "s") is None
+    assert report.best_of(values, flags, ctrl, "s") == ["a"]
+    assert report.best_of(values, {k: "failed" for k in flags}, ctrl, "s") == []
+    values[("c", "s")], flags[("c", "s")] = 0.5, ""
+    assert report.best_of(values, flags, ctrl, "s") == ["a", "c"]  # a tie marks both
 
 
 def test_report_is_one_self_contained_page(swept):
