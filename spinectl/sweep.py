@@ -99,7 +99,8 @@ class Perturbation:
     kind: str
     values: tuple[float, ...]
     field: str = ""
-    rel_se: float | None = None  # flux: relative standard error when params carry none
+    rel_se: tuple[float, ...] | None = None  # flux: relative standard errors when params
+    # carry none: one value for every coefficient, or one per coefficient [alpha..., beta...]
     se_file: str | None = None  # flux: coefficient TOML whose standard errors to use
 
     @property
@@ -383,9 +384,13 @@ def _parse_perturbation(w: _Where, i: int, e: dict, base: Path) -> Perturbation:
     fld = ""
     if kind == "param":
         fld = _get(w, e, "field", pre, str, required=True)
-    rel_se = _get(w, e, "rel_se", pre, float)
-    if rel_se is not None and rel_se <= 0:
-        raise w.err(pre + "rel_se", f"expected a positive number, got {rel_se}")
+    rel_se = None
+    if "rel_se" in e:
+        v = e["rel_se"]
+        rel_se = ((_get(w, e, "rel_se", pre, float),) if not isinstance(v, list)
+                  else _get(w, e, "rel_se", pre, "floats"))
+        if any(r <= 0 for r in rel_se):
+            raise w.err(pre + "rel_se", f"expected positive relative errors, got {v}")
     se_file = _get(w, e, "se_file", pre, str)
     if se_file is not None:
         fp = base / se_file if not Path(se_file).is_absolute() else Path(se_file)
@@ -576,8 +581,13 @@ def _perturbed(params, pert: Perturbation, value: float, where: str):
             if pert.rel_se is None:
                 raise ConfigError("the flux coefficients carry no standard errors: give rel_se "
                                   "or se_file")
-            a_se = tuple(abs(a) * pert.rel_se for a in c.alpha)
-            b_se = tuple(abs(b) * pert.rel_se for b in c.beta)
+            m = len(c.alpha)
+            rel = pert.rel_se * 2 * m if len(pert.rel_se) == 1 else pert.rel_se
+            if len(rel) != 2 * m:
+                raise ConfigError(f"rel_se: expected 1 or {2 * m} values (alpha then beta), "
+                                  f"got {len(rel)}")
+            a_se = tuple(abs(a) * r for a, r in zip(c.alpha, rel[:m], strict=True))
+            b_se = tuple(abs(b) * r for b, r in zip(c.beta, rel[m:], strict=True))
         alpha = np.asarray(c.alpha) + value * np.asarray(a_se)
         beta = np.asarray(c.beta) - value * np.asarray(b_se)
         new = dataclasses.replace(c, alpha=tuple(alpha), beta=tuple(beta),
@@ -1235,7 +1245,7 @@ def _bar(total, desc, progress, initial=0):
 
 def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None = None,
               scheduler=None, cache: ResultCache | str | Path | None = None,
-              progress: bool = True, recompute: bool = False) -> SweepResult:
+              progress: bool = True, recompute: bool = False, executor=None) -> SweepResult:
     """Run a sweep, reusing cached task results.
 
     Parameters
@@ -1252,6 +1262,10 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         Show tqdm progress bars (done/total, ETA) on stderr.
     recompute : bool
         Ignore cached results (they are still written).
+    executor : optional
+        An executor object (:class:`SerialExecutor`, :class:`ProcessExecutor`,
+        :class:`DaskExecutor`) to use instead of ``workers`` / ``scheduler``; the
+        caller closes it.
 
     Returns
     -------
@@ -1274,10 +1288,18 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
     todo = [t for t in plan.tasks if t.key not in results]
     need = {t.controller.name for t in todo}
     infos: dict[str, ControllerInfo] = {}
-    executor = make_executor(workers, scheduler) if todo else SerialExecutor()
+    own = executor is None
+    if own:
+        executor = make_executor(workers, scheduler) if todo else SerialExecutor()
     computed = []
     try:
-        reqs = [r for r in plan.requests if r.name in need]
+        reqs = []
+        for r in plan.requests:  # controllers built before (same request) come from the cache
+            info = cache.get_info(r) if (r.name in need and not recompute) else None
+            if info is not None and info.prototype is not None and not info.error:
+                infos[r.name] = info
+            elif r.name in need:
+                reqs.append(r)
         t1 = time.perf_counter()
         with _bar(len(reqs), "build controllers", progress and bool(reqs)) as bar:
             for req, info, exc in executor.map(prepare_controller, reqs):
@@ -1305,7 +1327,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 computed.append(task.key)
                 bar.update(1)
     finally:
-        executor.close()
+        if own:
+            executor.close()
     # results in plan order
     ordered = {t.key: results[t.key] for t in plan.tasks if t.key in results}
     return SweepResult(plan, ordered, infos, computed, cached, executor.description,
