@@ -976,6 +976,9 @@ def compile_host(folder: str | Path, flags: tuple[str, ...] = ("-O2",),
     return HostController(handle, meta, tuple(flags))
 
 
+_REF_FNS: dict = {}
+
+
 def casadi_reference(controller: Controller, model: Spine, theta, i_left, i_right, ref,
                      xc=None, native: bool = False, chunk: int = 1000):
     """The controller Function itself over the same inputs as :meth:`HostController.run`:
@@ -993,13 +996,12 @@ def casadi_reference(controller: Controller, model: Spine, theta, i_left, i_righ
     steps = meas.shape[0]
     nx = controller.nxc
     xin = None if xc is None else np.asarray(xc, dtype=float).reshape(steps, nx)
-    fns: dict = {}
-
     def roller(m):
-        if m not in fns:
+        key = (model, controller.cache_key(), m, xin is None, native)
+        if key not in _REF_FNS:
             g = f.mapaccum("roll", m, [0], [0]) if xin is None else f.map(m)
-            fns[m] = compiled(g) if native else g
-        return fns[m]
+            _REF_FNS[key] = compiled(g) if native else g
+        return _REF_FNS[key]
 
     outs = [[], [], []]
     x = np.asarray(controller.xc0(model, model.x0()), dtype=float)
@@ -1116,8 +1118,10 @@ _SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_k
 
 def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
     """(outer, inner) :class:`~spinectl.controllers.PIGains` from a gain schedule written
-    by ``spinectl gains``: its output folder, ``schedule.toml`` (checked against ``arch``)
-    or ``schedule.csv``. The table goes through :meth:`spinectl.gains.GainSchedule.gains`.
+    by ``spinectl gains``: its output folder (gains from ``schedule.csv``, exact, and the
+    architecture from ``schedule.toml``), a ``schedule.toml`` (checked against ``arch``;
+    gains to 10 digits) or a ``schedule.csv``. The table goes through
+    :meth:`spinectl.gains.GainSchedule.gains`; ``load_kg`` picks one of several tip loads.
     """
     import tomllib
 
@@ -1131,22 +1135,27 @@ def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
         if hasattr(gmod, fn):
             sched = getattr(gmod, fn)(path)
             return _pick_load(sched, path, arch, load_kg)
+    toml_path = None
     if path.is_dir():
-        for cand in ("schedule.toml", "schedule.csv"):
-            if (path / cand).exists():
-                path = path / cand
-                break
+        toml_path = path / "schedule.toml" if (path / "schedule.toml").exists() else None
+        if (path / "schedule.csv").exists():
+            path = path / "schedule.csv"
+        elif toml_path is not None:
+            path = toml_path
         else:
             raise ConfigError(f"--gains: {path}: no schedule.toml or schedule.csv in the folder")
+    elif path.suffix == ".toml":
+        toml_path = path
     if not path.exists():
         raise ConfigError(f"--gains: {path}: no such file or folder")
     file_arch = None
-    if path.suffix == ".toml":
+    if toml_path is not None:
         try:
-            doc = tomllib.loads(path.read_text())
+            doc = tomllib.loads(toml_path.read_text())
         except tomllib.TOMLDecodeError as e:
-            raise DataError(f"{path}: not valid TOML ({e})") from None
+            raise DataError(f"{toml_path}: not valid TOML ({e})") from None
         file_arch = doc.get("arch")
+    if path.suffix == ".toml":
         grid = doc.get("theta_grid_rad")
         blocks = doc.get("schedule")
         if not isinstance(grid, list) or not isinstance(blocks, list) or not blocks:
