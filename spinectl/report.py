@@ -370,6 +370,7 @@ def plot_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: li
                 a.scatter(x[flag], y[flag], facecolors="none", edgecolors=colors[c], s=30,
                           zorder=3)
             a.axvline(nominal, color="0.6", lw=0.8, ls=":")
+            _min_span(a)
             a.grid(alpha=0.3)
             if jc == 0:
                 a.set_ylabel(label(m), fontsize=8)
@@ -383,6 +384,16 @@ def plot_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: li
                  "the nominal parameters)", fontsize=10)
     fig.tight_layout()
     return _png(fig)
+
+
+def _min_span(ax, rel: float = 0.05):
+    """Keep a panel's y span at least ``rel`` of its level, so that differences of a
+    fraction of a percent do not fill the whole panel."""
+    lo, hi = ax.get_ylim()
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    want = 0.5 * rel * abs(mid)
+    if half < want:
+        ax.set_ylim(mid - want, mid + want)
 
 
 def plot_solve_times(st: pd.DataFrame, colors: dict) -> bytes:

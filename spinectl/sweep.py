@@ -516,23 +516,29 @@ def _strip(obj):
 
 
 _CODE_FP: str | None = None
+#: Modules whose source determines a run's numbers (the model, simulator, controllers and
+#: their design, metrics, this module). Controllers given as module:Class are user code
+#: and not part of the fingerprint: pass --recompute after changing them.
+FINGERPRINT_MODULES = ("flux", "mechanics", "model", "params", "lookup", "scenarios",
+                       "simulate", "codegen", "controllers", "gains", "linearize", "mpc",
+                       "metrics", "sweep")
 
 
 def code_fingerprint() -> str:
-    """Hash of the sources that determine a run's numbers (model, simulator,
-    controllers, metrics, this module) and the shipped data tables."""
+    """Hash of the sources in :data:`FINGERPRINT_MODULES` and the shipped data tables."""
     global _CODE_FP
     if _CODE_FP is None:
         h = hashlib.sha256()
         here = Path(__file__).parent
-        files = sorted(p for p in here.glob("*.py") if p.name not in ("report.py", "cli.py"))
+        files = [here / f"{m}.py" for m in FINGERPRINT_MODULES]
         try:
             files += sorted(_data_path("").glob("*.csv"))
         except Exception:  # pragma: no cover - data package missing
             pass
         for p in files:
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
+            if p.exists():
+                h.update(p.name.encode())
+                h.update(p.read_bytes())
         _CODE_FP = h.hexdigest()[:16]
     return _CODE_FP
 
