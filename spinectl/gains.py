@@ -318,32 +318,44 @@ def _modal(sys):
     """Modal form of a SISO (A, B, C, D): poles, residue factors and feedthrough."""
     a, b, c, d = sys
     lam, v = np.linalg.eig(a)
-    return lam, (c[:1] @ v)[0] * np.linalg.solve(v, b[:, :1])[:, 0], d[0, 0]
+    # elementwise sums, not BLAS: tiny complex matrix-vector products are slow under
+    # OpenBLAS threading on a busy machine
+    cv = np.einsum("j,jk->k", c[0].astype(complex), v)
+    return lam, cv * np.linalg.solve(v, b[:, :1])[:, 0], d[0, 0]
+
+
+def _freq_modal(mod, w):
+    """Frequency response at ``w`` [rad/s] of a modal form from :func:`_modal`."""
+    lam, r, d = mod
+    return (r[None, :] / (1j * np.asarray(w)[:, None] - lam[None, :])).sum(axis=1) + d
 
 
 def _freq(sys, w):
     """Frequency response of a SISO (A, B, C, D) at frequencies ``w`` [rad/s]."""
     if sys[0].shape[0] == 0:
         return np.full(np.shape(w), sys[3][0, 0], dtype=complex)
-    lam, r, d = _modal(sys)
-    return (r[None, :] / (1j * np.asarray(w)[:, None] - lam[None, :])).sum(axis=1) + d
+    return _freq_modal(_modal(sys), w)
 
 
-def _step(sys, t_end, npts=400):
+def _step(sys, t_end, npts=400, mod=None):
     """Unit step response of a SISO (A, B, C, D) from its modal form (stable systems)."""
-    lam, r, d = _modal(sys)
+    lam, r, d = _modal(sys) if mod is None else mod
     t = np.linspace(0.0, t_end, npts)
     with np.errstate(over="ignore", invalid="ignore"):
         e = np.where(np.abs(lam) > 1e-12, np.expm1(np.outer(t, lam)) / np.where(
             np.abs(lam) > 1e-12, lam, 1.0), t[:, None])
-    return t, (e @ r).real + d
+    return t, np.einsum("ij,j->i", e, r).real + d
 
 
-def _bandwidth(sys):
+_W_BW = np.logspace(-3, 6, 1400)
+
+
+def _bandwidth(sys, mod=None):
     """First frequency [rad/s] where |T| falls 3 dB below its DC gain."""
-    dc = abs(_freq(sys, np.array([0.0]))[0])
-    w = np.logspace(-3, 6, 1400)
-    mag = np.abs(_freq(sys, w))
+    mod = _modal(sys) if mod is None else mod
+    dc = abs(_freq_modal(mod, np.array([0.0]))[0])
+    w = _W_BW
+    mag = np.abs(_freq_modal(mod, w))
     below = np.nonzero(mag < dc / np.sqrt(2))[0]
     if not below.size:
         return np.inf
@@ -364,11 +376,12 @@ def _margins(loop):
     return float(gm_db), float(pm), float(wgc)
 
 
-def _step_info(closed, t_end):
-    t, y = _step(closed, t_end)
+def _step_info(closed, t_end, mod=None):
+    mod = _modal(closed) if mod is None else mod
+    t, y = _step(closed, t_end, mod=mod)
     if not np.all(np.isfinite(y)):
         return {"RiseTime": np.nan, "SettlingTime": np.nan, "Overshoot": np.nan}
-    yf = float(_freq(closed, np.array([0.0]))[0].real)
+    yf = float(_freq_modal(mod, np.array([0.0]))[0].real)
     try:
         info = control.step_info(y, t, final_output=yf)
     except (IndexError, ValueError):  # the response never reaches the 90 % level in t
@@ -673,6 +686,36 @@ def _grid_margins(lw):
     return pm.reshape(shape), gm.reshape(shape)
 
 
+def _pi_grid_margins(kp, ki, pw):
+    """:func:`_grid_margins` of the loops (kp + ki / (j w)) P(j w) for arrays of PI gains,
+    P sampled on ``_W`` (``pw``), without forming the loops on the whole grid.
+
+    The crossings are found on real arrays: |L|^2 = (kp^2 + ki^2 / w^2) |P|^2 > 1 reads
+    ki^2 > w^2 / |P|^2 - kp^2 w^2, and Im L = kp Im P - ki Re P / w > 0 reads
+    kp w Im P > ki Re P; the loop itself is formed only at the crossing samples, as
+    :func:`_grid_margins` does there.
+    """
+    shape = np.shape(kp)
+    kp = np.asarray(kp, float).ravel()
+    ki = np.asarray(ki, float).ravel()
+    w2 = _W * _W
+    p2 = pw.real * pw.real + pw.imag * pw.imag
+    with np.errstate(divide="ignore"):
+        u = w2 / p2
+    big = (ki * ki)[:, None] > u[None, :] - np.multiply.outer(kp * kp, w2)
+    r, c = np.nonzero(big[:, :-1] != big[:, 1:])
+    lw = (kp[r] + ki[r] / (1j * _W[c])) * pw[c]
+    pm = np.full(kp.size, np.inf)
+    np.minimum.at(pm, r, np.remainder(np.angle(lw, deg=True), 360.0) - 180.0)
+    up = np.multiply.outer(kp, _W * pw.imag) > np.multiply.outer(ki, pw.real)
+    r, c = np.nonzero(up[:, :-1] != up[:, 1:])
+    lw = (kp[r] + ki[r] / (1j * _W[c])) * pw[c]
+    neg = lw.real < 0
+    gm = np.full(kp.size, np.inf)
+    np.minimum.at(gm, r[neg], -20 * np.log10(np.abs(lw[neg])))
+    return pm.reshape(shape), gm.reshape(shape)
+
+
 def _closed_poles(plant, kp, ki):
     """Closed-loop poles of the outer loop for arrays of PI gains (batched)."""
     a, b, c, d = plant
@@ -680,10 +723,30 @@ def _closed_poles(plant, kp, ki):
     kp = np.asarray(kp, float).ravel()
     ki = np.asarray(ki, float).ravel()
     m = np.zeros((kp.size, n + 1, n + 1))
-    m[:, :n, :n] = a[None] - kp[:, None, None] * (b[:, :1] @ c[:1])[None]
+    m[:, :n, :n] = a[None] - kp[:, None, None] * np.outer(b[:, 0], c[0])[None]
     m[:, :n, n] = ki[:, None] * b[None, :, 0]
     m[:, n, :n] = -c[0]
     return np.linalg.eigvals(m)
+
+
+def _first_stable(plant, kp, ki, first: int = 2) -> int | None:
+    """Index of the first (kp[k], ki[k]) whose outer loop is stable, or None. Checked in
+    growing batches from the front, so a stable candidate early on costs few eigenvalue
+    problems."""
+    k0, size = 0, first
+    while k0 < kp.size:
+        sel = slice(k0, k0 + size)
+        stable = np.all(_closed_poles(plant, kp[sel], ki[sel]).real < 0, axis=1)
+        if stable.any():
+            return k0 + int(np.argmax(stable))
+        k0 += size
+        size *= 4
+    return None
+
+
+#: Rows (crossover candidates, in preference order) searched at once: most designs meet
+#: the targets at the first one.
+_ROW_BLOCKS = (1, 6, 18, 42, _WC_FACTORS.size)
 
 
 def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
@@ -707,50 +770,49 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
     plant = lm.outer_plant(inner_g)
     if plant[3].size and abs(plant[3][0, 0]) > 1e-9:
         raise AssertionError("outer plant must be strictly proper")
-    pw = _freq(plant, _W)
+    mod = _modal(plant)
+    pw = _freq_modal(mod, _W)
     ph_unwrapped = np.rad2deg(np.unwrap(np.angle(pw)))
     lo = np.linspace(0.0, 1.0, 8, endpoint=False)
     hi = np.linspace(0.0, 1.0, 16)
 
-    def candidates(wcs):
-        p_c = _freq(plant, wcs)
-        ph_c = np.interp(np.log(wcs), np.log(_W), ph_unwrapped)
-        first = np.clip(180.0 + ph_c - pm_t, 0.5, max_lag)  # lag that leaves exactly pm_t
-        lags = np.concatenate([first[:, None] + (max_lag - first)[:, None] * hi[None],
-                               0.5 + (first[:, None] - 0.5) * lo[None]], axis=1)
-        eligible = np.zeros(lags.shape, bool)
-        eligible[:, :hi.size] = True
-        tz = np.tan(np.deg2rad(lags))
-        kp = 1.0 / (np.abs(p_c)[:, None] * np.hypot(1.0, tz))
-        ki = kp * wcs[:, None] * tz
-        lw = (kp[..., None] + ki[..., None] / (1j * _W)) * pw
-        pm, gm = _grid_margins(lw)
-        return kp, ki, pm, gm, eligible & (pm >= pm_t - 0.5) & (gm >= gm_t)
+    # candidates: one row of PI lags per crossover (preference: crossover order, then
+    # least lag); the first hi.size lags leave at least the target margin at w_c
+    wcs = wc_t * _WC_FACTORS
+    p_c = _freq_modal(mod, wcs)
+    ph_c = np.interp(np.log(wcs), np.log(_W), ph_unwrapped)
+    first = np.clip(180.0 + ph_c - pm_t, 0.5, max_lag)  # lag that leaves exactly pm_t
+    lags = np.concatenate([first[:, None] + (max_lag - first)[:, None] * hi[None],
+                           0.5 + (first[:, None] - 0.5) * lo[None]], axis=1)
+    tz = np.tan(np.deg2rad(lags))
+    kp_all = 1.0 / (np.abs(p_c)[:, None] * np.hypot(1.0, tz))
+    ki_all = kp_all * wcs[:, None] * tz
+    pm_all = np.empty(kp_all.shape)
+    gm_all = np.empty(kp_all.shape)
 
     found = None
-    pool = []  # every candidate, for the best-effort design when no PI meets the targets
-    for wcs in [wc_t * _WC_FACTORS[k:k + 6] for k in range(0, _WC_FACTORS.size, 6)]:
-        kp, ki, pm, gm, ok = candidates(wcs)
-        rows, cols = np.nonzero(ok)  # preference: crossover order, then least lag
+    r0 = 0
+    for r1 in _ROW_BLOCKS:
+        kp, ki = kp_all[r0:r1], ki_all[r0:r1]
+        pm, gm = _pi_grid_margins(kp, ki, pw)
+        pm_all[r0:r1], gm_all[r0:r1] = pm, gm
+        ok = (pm[:, :hi.size] >= pm_t - 0.5) & (gm[:, :hi.size] >= gm_t)
+        rows, cols = np.nonzero(ok)
         if rows.size:
-            poles = _closed_poles(plant, kp[rows, cols], ki[rows, cols])
-            stable = np.all(poles.real < 0, axis=1)
-            if stable.any():
-                k = int(np.argmax(stable))
-                found = (kp[rows[k], cols[k]], ki[rows[k], cols[k]], wcs[rows[k]])
+            k = _first_stable(plant, kp[rows, cols], ki[rows, cols])
+            if k is not None:
+                found = (kp[rows[k], cols[k]], ki[rows[k], cols[k]], wcs[r0 + rows[k]])
                 break
-        pool.append((pm.ravel(), kp.ravel(), ki.ravel(), np.repeat(wcs, kp.shape[1])))
+        r0 = r1
     best = None
-    if found is None:
-        pm, kp, ki, wcs = (np.concatenate(v) for v in zip(*pool, strict=True))
+    if found is None:  # every candidate, for the best-effort design
+        pm, kp, ki = pm_all.ravel(), kp_all.ravel(), ki_all.ravel()
+        wc_rep = np.repeat(wcs, kp_all.shape[1])
         order = np.argsort(-pm)
-        for k0 in range(0, order.size, 48):
-            sel = order[k0:k0 + 48]
-            stable = np.all(_closed_poles(plant, kp[sel], ki[sel]).real < 0, axis=1)
-            if stable.any():
-                k = sel[int(np.argmax(stable))]
-                best = (pm[k], kp[k], ki[k], wcs[k])
-                break
+        k = _first_stable(plant, kp[order], ki[order], first=8)
+        if k is not None:
+            k = order[k]
+            best = (pm[k], kp[k], ki[k], wc_rep[k])
     note = ""
     if found is not None:
         kp, ki, wc = found
@@ -763,29 +825,36 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
         raise DomainError(f"gains: joint {lm.plant.joint + 1} at "
                           f"{np.rad2deg(lm.plant.theta_rad):.3f} deg: no PI position "
                           "controller found that stabilises the linear model")
+    return _check_outer(lm, plant, mod, inner_g, float(kp), float(ki), float(wc), wc_t,
+                        found is not None, note, targets)
+
+
+def _check_outer(lm, plant, plant_mod, inner_g, kp, ki, wc, wc_t, found, note, targets):
+    """The outer design's report: python-control margins of the loop, closed-loop poles,
+    bandwidth and step response of the linear cascade."""
+    pm_t = targets.outer_phase_margin_deg
+    gm_t = targets.outer_gain_margin_db
     loop = _series(_pi(kp, ki), plant)
     gm, pm, wgc = _margins(loop)
     closed = lm.closed_loop(inner_g, (kp, ki))
-    stable = bool(np.all(np.linalg.eigvals(closed[0]).real < 0))
-    if found is None:
+    cl1 = (closed[0], closed[1][:, :1], closed[2], closed[3][:, :1])
+    mod = _modal(cl1)
+    poles = mod[0]
+    stable = bool(np.all(poles.real < 0))
+    if not found:
         note = (f"targets cannot be met with a PI (the plant the {lm.arch} cascade sees is "
-                + ("open-loop unstable" if _unstable(plant) else "too lightly damped")
+                + ("open-loop unstable" if np.max(plant_mod[0].real) > 0
+                   else "too lightly damped")
                 + f"); best: phase margin {pm:.1f} deg, gain margin {gm:.1f} dB at "
                 f"{wgc:.4g} rad/s")
-    poles = np.linalg.eigvals(closed[0])
     slow = float(np.min(np.abs(poles.real))) if poles.size else 1.0
     t_end = float(np.clip(8.0 / max(slow, 1e-9), 20.0 / wc, 400.0 / wc))
-    cl1 = (closed[0], closed[1][:, :1], closed[2], closed[3][:, :1])
-    step = _step_info(cl1, t_end) if stable else {"RiseTime": np.nan, "SettlingTime": np.nan,
-                                                  "Overshoot": np.nan}
-    met = bool(found is not None and stable and pm >= pm_t - 0.5 and gm >= gm_t - 1e-9
+    step = _step_info(cl1, t_end, mod) if stable else {
+        "RiseTime": np.nan, "SettlingTime": np.nan, "Overshoot": np.nan}
+    met = bool(found and stable and pm >= pm_t - 0.5 and gm >= gm_t - 1e-9
                and abs(wgc - wc_t) <= 0.05 * wc_t)
-    return PIDesign("position", float(kp), float(ki), wc_t, pm_t, wgc, pm, gm, _bandwidth(cl1),
+    return PIDesign("position", kp, ki, wc_t, pm_t, wgc, pm, gm, _bandwidth(cl1, mod),
                     stable, step, met, note)
-
-
-def _unstable(sys) -> bool:
-    return bool(sys[0].size and np.max(np.linalg.eigvals(sys[0]).real) > 0)
 
 
 def design(model, op: lz.OperatingPoint, joint: int, arch: str = "current",
