@@ -58,7 +58,8 @@ DEFAULT_SPEC = "compare_default.toml"
 
 #: Keys of a ``[[scenarios]]`` entry that the sweep itself interprets; every other key
 #: is passed to the scenario builder.
-_ENTRY_KEYS = {"kind", "group", "vary", "controllers", "perturb", "rank_by", "label"}
+_ENTRY_KEYS = {"kind", "group", "vary", "controllers", "exclude_controllers", "perturb",
+               "rank_by", "label"}
 _PERTURBATION_KINDS = ("coil_resistance", "springs", "supply_voltage", "flux", "param")
 _SCALE_FIELD = {"coil_resistance": "coil_resistance_ohm", "springs": "springs_Nm_per_rad",
                 "supply_voltage": "bus_voltage_V"}
@@ -78,6 +79,7 @@ class ScenarioEntry:
     options: dict
     vary: dict
     controllers: tuple[str, ...] | None = None  # None: every controller of the sweep
+    exclude_controllers: tuple[str, ...] = ()
     perturb: bool = False
     rank_by: str | None = None
     label: str = ""
@@ -359,9 +361,11 @@ def _parse_entry(w: _Where, i: int, e: dict, base: Path) -> ScenarioEntry:
             raise w.err(pre + "file", f"no such file {str(fp)!r}")
         opts["file"] = str(fp.resolve())
     ctrls = _get(w, e, "controllers", pre, "strs") if "controllers" in e else None
+    excl = _get(w, e, "exclude_controllers", pre, "strs", ())
     entry = ScenarioEntry(
         index=i, kind=kind, group=_get(w, e, "group", pre, str, kind), options=opts, vary=vary,
-        controllers=ctrls, perturb=_get(w, e, "perturb", pre, bool, False),
+        controllers=ctrls, exclude_controllers=excl,
+        perturb=_get(w, e, "perturb", pre, bool, False),
         rank_by=_get(w, e, "rank_by", pre, str), label=_get(w, e, "label", pre, str, ""))
     return entry
 
@@ -612,15 +616,18 @@ def _find_field(params, name):
     return None
 
 
-def _available_controllers() -> tuple[list[str], str]:
+def _available_controllers() -> tuple[list[str], list[str], str]:
+    """(buildable names, every registered name, a note when the registry is unusable)."""
     try:
         from . import controllers
     except ImportError as e:
-        return [], f"spinectl.controllers could not be imported ({e})"
+        return [], [], f"spinectl.controllers could not be imported ({e})"
     try:
-        return list(controllers.available()), ""
+        avail = list(controllers.available())
     except Exception as e:  # noqa: BLE001 - reported in the page
-        return [], f"controllers.available() failed: {type(e).__name__}: {e}"
+        return [], [], f"controllers.available() failed: {type(e).__name__}: {e}"
+    names = list(controllers.names()) if hasattr(controllers, "names") else list(avail)
+    return avail, names, ""
 
 
 def _sensors(spec: SweepSpec, params) -> tuple[float, float]:
@@ -652,29 +659,38 @@ def expand(spec: SweepSpec) -> Plan:
 
     params = load_params(spec.params_path)
     notes = []
-    avail, why = _available_controllers()
+    avail, registered, why = _available_controllers()
     if why:
         notes.append(why)
+    known = set(avail) | set(registered)
+
+    def check(c, key):
+        if c not in known and not _is_import_path(c):
+            raise ConfigError(f"{spec.source}: key '{key}': unknown controller {c!r} (known: "
+                              f"{', '.join(registered or avail) or 'none'}; or give "
+                              "module:Class)")
+
+    for c in spec.exclude:
+        check(c, "controllers.exclude")
     if spec.controllers is None:
         names = [c for c in avail if c not in spec.exclude]
+        missing = [c for c in registered if c not in avail and c not in spec.exclude]
     else:
-        names = []
         for c in spec.controllers:
-            if c not in avail and not _is_import_path(c):
-                raise ConfigError(f"{spec.source}: key 'controllers.include': unknown controller "
-                                  f"{c!r} (available: {', '.join(avail) or 'none'}; or give "
-                                  "module:Class)")
-            if c not in spec.exclude:
-                names.append(c)
+            check(c, "controllers.include")
+        names = [c for c in spec.controllers if c not in spec.exclude
+                 and (c in avail or _is_import_path(c))]
+        missing = [c for c in spec.controllers if c not in spec.exclude and c not in names]
+    for c in missing:
+        notes.append(f"Controller {c} is not available in this installation (its module is "
+                     "missing or incomplete): not compared.")
     for k in spec.controller_options:
-        if k not in names and k not in avail:
-            raise ConfigError(f"{spec.source}: key 'controllers.options.{k}': not a controller "
-                              f"of this sweep ({', '.join(names) or 'none'})")
+        check(k, f"controllers.options.{k}")
     for e in spec.scenarios:
         for c in e.controllers or ():
-            if c not in avail and c not in names and not _is_import_path(c):
-                raise ConfigError(f"{spec.source}: key 'scenarios[{e.index}].controllers': "
-                                  f"unknown controller {c!r}")
+            check(c, f"scenarios[{e.index}].controllers")
+        for c in e.exclude_controllers:
+            check(c, f"scenarios[{e.index}].exclude_controllers")
     requests = {c: ControllerRequest(c, tuple(sorted(spec.controller_options.get(c, {}).items())),
                                      params, spec.native) for c in names}
     sensors = _sensors(spec, params)
@@ -685,7 +701,8 @@ def expand(spec: SweepSpec) -> Plan:
             perturbed[(pert.name, v)] = _perturbed(params, pert, v, spec.source)
     for e in spec.scenarios:
         built = _build_scenarios(e, params.n, spec.source)
-        ctrls = [c for c in names if e.controllers is None or c in e.controllers]
+        ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
+                 and c not in e.exclude_controllers]
         for (sc, labels), c, seed in itertools.product(built, ctrls, spec.seeds):
             variants = [("nominal", "", None, params)]
             if e.perturb:

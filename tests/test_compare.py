@@ -394,6 +394,8 @@ def test_existing_out_is_not_overwritten_without_force(tmp_path, capsys):
     (lambda s: s.replace("scale = [0.8, 1.2]", "scale = [0.8, -1.2]"),
      "perturbations[0].scale"),
     (lambda s: s.replace('"pi-torque", ', '"pi-torq", '), "controllers.include"),
+    (lambda s: s.replace('controllers = ["pi-current"]', 'controllers = ["pi"]'),
+     "scenarios[2].controllers"),
     (lambda s: s.replace("max_points = 200", "max_points = 2"), "sweep.max_points"),
     (lambda s: s.replace("duration_s = 0.8\nt_step_s", "duration = 0.8\nt_step_s", 1),
      "scenarios[0].duration"),
