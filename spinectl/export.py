@@ -999,7 +999,12 @@ def casadi_reference(controller: Controller, model: Spine, theta, i_left, i_righ
     def roller(m):
         key = (model, controller.cache_key(), m, xin is None, native)
         if key not in _REF_FNS:
-            g = f.mapaccum("roll", m, [0], [0]) if xin is None else f.map(m)
+            acc = f.mapaccum("roll", m, [0], [0]) if xin is None else f.map(m)
+            # pc enters once and is broadcast inside (it can hold long schedule tables)
+            ins = [ca.MX.sym("xc", nx, 1 if xin is None else m),
+                   ca.MX.sym("meas", f.size1_in(1), m), ca.MX.sym("cmd", f.size1_in(2), m),
+                   ca.MX.sym("pc", f.size1_in(3))]
+            g = ca.Function(f"ref_{m}", ins, acc(*ins[:3], ca.repmat(ins[3], 1, m)))
             _REF_FNS[key] = compiled(g) if native else g
         return _REF_FNS[key]
 
