@@ -1225,8 +1225,11 @@ EXPORT_EPILOG = """\
 examples:
   spinectl export-c --arch pi-current --out fw/ctrl
       architecture 1 (position PI -> current PI) with the default fixed gains
-  spinectl export-c --arch pi-torque --gains sched/ --precision single --out fw/ctrl
-      architecture 2 with a gain schedule from `spinectl gains`, float arithmetic
+  spinectl gains --arch pi-torque --out sched/
+  spinectl export-c --arch pi-torque --gains sched/ --load-kg 0 --precision single \
+      --out fw/ctrl
+      architecture 2 with the no-load gain schedule designed by `spinectl gains`, in
+      float arithmetic
   spinectl export-c --arch pi-current --no-build --out fw/ctrl
       only write the sources (no host compiler needed)
 

@@ -197,6 +197,37 @@ int main(void) {
 
 
 @needs_cc
+def test_two_named_controllers_link_into_one_program(model, tmp_path):
+    """--name prefixes every exported symbol: a double and a float controller coexist."""
+    ctrl = ToyPI(model.n)
+    a = export.export_c(ctrl, model, tmp_path / "a", name="ctrl_a", build=False)
+    b = export.export_c(ctrl, model, tmp_path / "b", name="ctrl_b", precision="single",
+                        build=False)
+    main = tmp_path / "main.c"
+    main.write_text("""
+#include "ctrl_a.h"
+#include "ctrl_b.h"
+static ctrl_a_state sa;
+static ctrl_b_state sb;
+int main(void) {
+  ctrl_a_real th[5] = {0}, i0[5] = {0}, r[5] = {0.01, 0, 0, 0, 0}, dl[5], dr[5];
+  ctrl_b_real thf[5] = {0}, i0f[5] = {0}, rf[5] = {0.01f, 0, 0, 0, 0}, dlf[5], drf[5];
+  ctrl_a_init(&sa);
+  ctrl_b_init(&sb);
+  if (ctrl_a_step(&sa, th, i0, i0, r, dl, dr) || ctrl_b_step(&sb, thf, i0f, i0f, rf, dlf, drf))
+    return 1;
+  return (dl[0] > 0 && dlf[0] > 0 && dl[0] - (double)dlf[0] < 1e-6) ? 0 : 2;
+}
+""")
+    exe = tmp_path / "two"
+    srcs = [str(r.folder / f"{r.name}{part}.c") for r in (a, b) for part in ("", "_core")]
+    r = subprocess.run([CC, *export.STRICT_FLAGS, f"-I{a.folder}", f"-I{b.folder}", str(main),
+                        *srcs, "-o", str(exe), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert subprocess.run([str(exe)]).returncode == 0
+
+
+@needs_cc
 def test_no_dynamic_allocation_and_no_mutable_static_data(toy_exports):
     for prec, res in toy_exports.items():
         ext = export.undefined_symbols(res.folder)
@@ -470,9 +501,15 @@ def test_cli_exports_and_reports(tmp_path, capsys):
     assert "pi-torque" in (out / "README.md").read_text()
     assert main(["export-c", "--arch", "pi-torque", "--out", str(out)]) == 2  # no --force
     assert "--force" in capsys.readouterr().err
+    # another torque table travels with the controller (11 points instead of the default)
+    from spinectl.lookup import TorqueTable
+    table = tmp_path / "table.csv"
+    par = load_params()
+    TorqueTable.from_coeffs(par.flux, par.mechanics.joint_limit_rad, points=11).to_csv(table)
     assert main(["export-c", "--arch", "pi-current", "--out", str(out), "--force",
-                 "--no-build"]) == 0
+                 "--no-build", "--table", str(table)]) == 0
     assert "typedef double spine_ctrl_real;" in (out / "spine_ctrl.h").read_text()
+    assert "at 1 A, 11 points" in (out / "README.md").read_text()
 
 
 @pytest.fixture(scope="module")
