@@ -203,20 +203,24 @@ class _Caller:
         self.f = f
         self.length = f.size2_in(1)
 
-    def __call__(self, z, cmd, w, noise, p, pc, sens, dt):
+    def __call__(self, z, cmd, w, noise, p, pc, sens, dt, out=None):
         """Inputs as arrays of shape (length, width) for cmd, w, noise; returns
-        ``(z_after_each_sample, log)`` as arrays of shape (length, width)."""
+        ``(z_after_each_sample, log)`` as arrays of shape (length, width), written into
+        ``out`` (two C-contiguous arrays of those shapes) when given."""
         buf, run = self.f.buffer()
         args = [np.ascontiguousarray(a, dtype=float) for a in
                 (z, cmd, w, noise, p, pc, sens, np.atleast_1d(dt))]
         for k, a in enumerate(args):
             buf.set_arg(k, memoryview(a))
-        zs = np.empty((self.length, self.f.size1_out(0)))
-        logs = np.empty((self.length, self.f.size1_out(1)))
-        buf.set_res(0, memoryview(zs))
-        buf.set_res(1, memoryview(logs))
+        if out is None:
+            out = (np.empty((self.length, self.f.size1_out(0))),
+                   np.empty((self.length, self.f.size1_out(1))))
+        for k, a in enumerate(out):
+            if not a.flags.c_contiguous or a.shape != (self.length, self.f.size1_out(k)):
+                raise ValueError("chunk output buffer of the wrong shape or layout")
+            buf.set_res(k, memoryview(a))
         run()
-        return zs, logs
+        return out
 
 
 def _signals(model: Spine, sc: Scenario, t: np.ndarray, command: str):
@@ -307,30 +311,28 @@ def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
     pc = ctrl.pvec()
     sens = [sensors.encoder_rad]
     f = chunk_function(model, ctrl, CHUNK, native)
-    tail = None
-    zs, logs = [], []
+    # inputs padded to whole chunks; outputs preallocated, written in place by each call
+    blocks = -(-steps // CHUNK)
+    pad = blocks * CHUNK - steps
+    cmd_p, w_p, noise_p = (np.ascontiguousarray(np.pad(a, ((0, pad), (0, 0)), mode="edge"))
+                           for a in (cmd, w, noise))
+    zs = np.empty((blocks * CHUNK + 1, z.size))  # zs[k]: state at the start of sample k
+    zs[0] = z
+    logs = np.empty((blocks * CHUNK, f.f.size1_out(1)))
     t0 = time.perf_counter()
-    for k0 in range(0, steps, CHUNK):
-        m = min(CHUNK, steps - k0)
-        if m < CHUNK:
-            tail = tail or chunk_function(model, ctrl, m, False)
-            g = tail
-        else:
-            g = f
-        sl = slice(k0, k0 + m)
-        zk, lk = g(z, cmd[sl], w[sl], noise[sl], p, pc, sens, dt)
-        prev = np.vstack([z[None, :], zk[:-1]])  # log the state at the start of each sample
-        zs.append(prev)
-        logs.append(lk)
-        z = zk[-1]
-        if not (np.isfinite(zk).all() and np.isfinite(lk).all()):
+    done = 0
+    for b in range(blocks):
+        sl = slice(b * CHUNK, (b + 1) * CHUNK)
+        f(zs[b * CHUNK], cmd_p[sl], w_p[sl], noise_p[sl], p, pc, sens, dt,
+          out=(zs[b * CHUNK + 1:(b + 1) * CHUNK + 1], logs[sl]))
+        done = min((b + 1) * CHUNK, steps)
+        if not np.isfinite(zs[(b + 1) * CHUNK]).all():
             break
     wall = time.perf_counter() - t0
-    zs = np.vstack(zs)
-    logs = np.vstack(logs)
-    _check_finite(zs, logs, t, model.layout.x_names() + [f"contact{k + 1}" for k in range(model.n)])
-    if not np.isfinite(z).all():
-        _check_finite(z[None, :], logs[-1:], t[-1:] + dt, model.layout.x_names())
+    names = model.layout.x_names() + [f"contact{k + 1}" for k in range(model.n)]
+    _check_finite(zs[:done + 1], logs[:done], np.arange(done + 1) * dt, names)
+    zs = zs[:done]
+    logs = logs[:done]
     df = _frame(model, ctrl, t[: len(zs)], zs, logs, cmd, scenario)
     return SimResult(df, scenario.name, ctrl.name, dt, wall,
                      meta={"load_kg": scenario.load_kg, "native": native, **scenario.meta})
