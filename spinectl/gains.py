@@ -686,34 +686,100 @@ def _grid_margins(lw):
     return pm.reshape(shape), gm.reshape(shape)
 
 
-def _pi_grid_margins(kp, ki, pw):
-    """:func:`_grid_margins` of the loops (kp + ki / (j w)) P(j w) for arrays of PI gains,
-    P sampled on ``_W`` (``pw``), without forming the loops on the whole grid.
+def _symdiff(kind_a, s_a, kind_b, s_b, n):
+    """Positions in 0..n-1 that belong to exactly one of two sets A, B, each a suffix
+    [s, n) (kind 0) or a prefix [0, s) (kind 1): as two intervals [lo1, hi1), [lo2, hi2)."""
+    mn, mx = np.minimum(s_a, s_b), np.maximum(s_a, s_b)
+    same = kind_a == kind_b
+    return (np.where(same, mn, 0), np.where(same, mx, mn),
+            np.where(same, 0, mx), np.where(same, 0, n))
 
-    The crossings are found on real arrays: |L|^2 = (kp^2 + ki^2 / w^2) |P|^2 > 1 reads
-    ki^2 > w^2 / |P|^2 - kp^2 w^2, and Im L = kp Im P - ki Re P / w > 0 reads
-    kp w Im P > ki Re P; the loop itself is formed only at the crossing samples, as
-    :func:`_grid_margins` does there.
+
+def _expand(lo, hi):
+    """(interval index, position) of every position of the intervals [lo, hi)."""
+    n = np.maximum(hi - lo, 0).ravel()
+    grp = np.repeat(np.arange(n.size), n)
+    start = np.repeat(lo.ravel() - (np.cumsum(n) - n), n)
+    return grp, start + np.arange(grp.size)
+
+
+def _crossings(kind, split, perm):
+    """(candidate, sample c) of every change of a candidate's set membership between
+    samples c and c + 1, given per group g and sample the set of sorted positions
+    (``kind``, ``split`` of shape (G, nw); see :func:`_symdiff`) and per group the sort
+    permutation ``perm`` (G, n) of the candidates."""
+    g, n = perm.shape
+    nw = kind.shape[1]
+    lo1, hi1, lo2, hi2 = _symdiff(kind[:, :-1], split[:, :-1], kind[:, 1:], split[:, 1:], n)
+    out_k, out_c = [], []
+    for lo, hi in ((lo1, hi1), (lo2, hi2)):
+        grp, pos = _expand(lo, hi)
+        row, c = np.divmod(grp, nw - 1)
+        out_k.append(perm[row, pos])
+        out_c.append(c)
+    return np.concatenate(out_k), np.concatenate(out_c)
+
+
+def _pi_family_margins(wcs, tz, kp, ki, pc2, pw):
+    """:func:`_grid_margins` of the loops L = (kp + ki / (j w)) P(j w), P sampled on ``_W``
+    (``pw``), for the PI family of :func:`design_outer`: per crossover w_c (row) the
+    lags tan(phi) = ``tz`` with kp = 1 / (|P(j w_c)| sqrt(1 + tz^2)), ki = kp w_c tz
+    (``pc2`` = |P(j w_c)|^2). The same crossings as on the whole grid, found without
+    forming every loop:
+
+    * |L|^2 = |P|^2 (w^2 + w_c^2 t) / (|P_c|^2 w^2 (1 + t)) with t = tz^2, so |L| > 1
+      reads t a > b with a = |P|^2 w_c^2 - |P_c|^2 w^2, b = w^2 (|P_c|^2 - |P|^2): at
+      each sample the candidates with |L| > 1 are a prefix or a suffix of the row
+      sorted by t;
+    * Im L = kp (Im P - w_z Re P / w) with w_z = ki / kp = w_c tz, so Im L > 0 reads
+      w_z Re P < w Im P: a prefix or a suffix of all candidates sorted by w_z.
+
+    The loop is formed only at the crossing samples, as :func:`_grid_margins` does.
+    Returns (pm [deg], gm [dB]) shaped like ``tz``.
     """
-    shape = np.shape(kp)
-    kp = np.asarray(kp, float).ravel()
-    ki = np.asarray(ki, float).ravel()
+    rows, n = tz.shape
     w2 = _W * _W
     p2 = pw.real * pw.real + pw.imag * pw.imag
-    with np.errstate(divide="ignore"):
-        u = w2 / p2
-    big = (ki * ki)[:, None] > u[None, :] - np.multiply.outer(kp * kp, w2)
-    r, c = np.nonzero(big[:, :-1] != big[:, 1:])
-    lw = (kp[r] + ki[r] / (1j * _W[c])) * pw[c]
+    kp = kp.ravel()
+    ki = ki.ravel()
+    # gain crossings, per row
+    t = tz * tz
+    perm = np.argsort(t, axis=1, kind="stable")
+    ts = np.take_along_axis(t, perm, axis=1)
+    a = p2[None, :] * (wcs * wcs)[:, None] - pc2[:, None] * w2[None, :]
+    b = w2[None, :] * (pc2[:, None] - p2[None, :])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        th = b / a
+    split = np.empty(a.shape, dtype=np.intp)
+    for r in range(rows):
+        split[r] = np.where(a[r] > 0, np.searchsorted(ts[r], th[r], "right"),
+                            np.searchsorted(ts[r], th[r], "left"))
+    kind = (a < 0).astype(np.int8)  # t > th: suffix; t < th: prefix
+    zero = a == 0
+    split[zero] = np.where(b[zero] < 0, 0, n)  # 0 > b: every candidate
+    kind[zero] = 0
+    k, c = _crossings(kind, split, perm + n * np.arange(rows)[:, None])
+    lw = (kp[k] + ki[k] / (1j * _W[c])) * pw[c]
     pm = np.full(kp.size, np.inf)
-    np.minimum.at(pm, r, np.remainder(np.angle(lw, deg=True), 360.0) - 180.0)
-    up = np.multiply.outer(kp, _W * pw.imag) > np.multiply.outer(ki, pw.real)
-    r, c = np.nonzero(up[:, :-1] != up[:, 1:])
-    lw = (kp[r] + ki[r] / (1j * _W[c])) * pw[c]
+    np.minimum.at(pm, k, np.remainder(np.angle(lw, deg=True), 360.0) - 180.0)
+    # phase crossings, all candidates at once
+    wz = (wcs[:, None] * tz).ravel()
+    perm = np.argsort(wz, kind="stable")
+    wzs = wz[perm]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = _W * pw.imag / pw.real
+    re = pw.real
+    split = np.where(re > 0, np.searchsorted(wzs, g, "left"), np.searchsorted(wzs, g, "right"))
+    kind = (re > 0).astype(np.int8)  # w_z < g: prefix; w_z > g: suffix
+    zero = re == 0
+    split[zero] = np.where(pw.imag[zero] > 0, 0, wz.size)
+    kind[zero] = 0
+    k, c = _crossings(kind[None], split[None], perm[None])
+    lw = (kp[k] + ki[k] / (1j * _W[c])) * pw[c]
     neg = lw.real < 0
     gm = np.full(kp.size, np.inf)
-    np.minimum.at(gm, r[neg], -20 * np.log10(np.abs(lw[neg])))
-    return pm.reshape(shape), gm.reshape(shape)
+    np.minimum.at(gm, k[neg], -20 * np.log10(np.abs(lw[neg])))
+    return pm.reshape(tz.shape), gm.reshape(tz.shape)
 
 
 def _closed_poles(plant, kp, ki):
@@ -787,15 +853,15 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
     tz = np.tan(np.deg2rad(lags))
     kp_all = 1.0 / (np.abs(p_c)[:, None] * np.hypot(1.0, tz))
     ki_all = kp_all * wcs[:, None] * tz
+    pc2 = p_c.real * p_c.real + p_c.imag * p_c.imag
     pm_all = np.empty(kp_all.shape)
-    gm_all = np.empty(kp_all.shape)
 
     found = None
     r0 = 0
     for r1 in _ROW_BLOCKS:
         kp, ki = kp_all[r0:r1], ki_all[r0:r1]
-        pm, gm = _pi_grid_margins(kp, ki, pw)
-        pm_all[r0:r1], gm_all[r0:r1] = pm, gm
+        pm, gm = _pi_family_margins(wcs[r0:r1], tz[r0:r1], kp, ki, pc2[r0:r1], pw)
+        pm_all[r0:r1] = pm
         ok = (pm[:, :hi.size] >= pm_t - 0.5) & (gm[:, :hi.size] >= gm_t)
         rows, cols = np.nonzero(ok)
         if rows.size:

@@ -68,6 +68,32 @@ def lm_op(lm, op):
     return gn.with_current(P, op, j, lm.plant.coil, lm.current_A)
 
 
+@pytest.mark.parametrize("arch", ["current", "torque"])
+def test_candidate_margins_equal_the_loops_evaluated_on_the_grid(arch):
+    """The outer search finds its candidates' gain and phase crossings from thresholds on
+    sorted lags; they must be the crossings of the loops formed on the whole grid."""
+    rng = np.random.default_rng(5)
+    pms = []
+    for joint, deg, load in [(4, 1.0, 0.0), (4, 4.2, 0.0), (2, -3.5, 0.458)]:
+        lm = gn.loop_model(P, _op(joint, deg, load), joint, arch, T)
+        inner = gn.design_inner(lm, T)
+        plant = lm.outer_plant((inner.kp, inner.ki))
+        pw = gn._freq(plant, gn._W)
+        wcs = T.outer_crossover_radps[joint] * np.geomspace(0.05, 20.0, 30)
+        pc = gn._freq(plant, wcs)
+        tz = np.tan(np.deg2rad(rng.uniform(0.5, 45.0, (wcs.size, 24))))
+        tz[:, 3:6] = tz[:, :1]  # equal lags
+        kp = 1.0 / (np.abs(pc)[:, None] * np.hypot(1.0, tz))
+        ki = kp * wcs[:, None] * tz
+        pm, gm = gn._pi_family_margins(wcs, tz, kp, ki, np.abs(pc) ** 2, pw)
+        pm0, gm0 = gn._grid_margins((kp[..., None] + ki[..., None] / (1j * gn._W)) * pw)
+        assert np.array_equal(pm, pm0) and np.array_equal(gm, gm0)
+        assert np.isfinite(pm).all() and np.isfinite(gm).any()
+        pms.append(pm)
+    pms = np.concatenate(pms)  # candidates on both sides of the target
+    assert pms.min() < T.outer_phase_margin_deg < pms.max()
+
+
 def test_unreachable_target_is_reported_with_the_best_margins():
     # past ~3.7 deg the eq-20 conversion leaves joint 5 open-loop unstable: no PI gets 60 deg
     op = _op(4, 4.2)
