@@ -1,17 +1,25 @@
 """Gain-schedule design speed: 5 joints x 41 angles, both architectures.
 
-Prints the wall time of :func:`spinectl.gains.schedule` (trims and Jacobians of all
-points in one mapped CasADi call each, then the python-control checked designs) and
-the ratio against a naive per-point loop that trims, linearizes with central finite
-differences of the ODE and designs each point on its own, in the same process.
+Prints the wall and CPU time of :func:`spinectl.gains.schedule` (trims and Jacobians of
+all points in one mapped CasADi call each, then the outer PI search and the
+python-control checked report of every design) and the ratio against a naive per-point
+loop, in the same process: each point trimmed on its own (scalar root bracketing, then
+:func:`spinectl.linearize.trim`), its Jacobian by central finite differences of the ODE,
+its loop model built and designed on its own.
 
-Usage: ``python benchmarks/bench_gains.py [--points 41] [--baseline-points 8]``
-(the baseline runs on a subset of the points and is scaled per design).
+The machine's load average is printed before and after: on a busy machine the wall time
+exceeds the CPU time, and the figures of several rounds (``--repeat``) are given as
+best / median. Target: a schedule of 5 joints x 41 angles in at most 5 s on 2 cores.
+
+Usage: ``python benchmarks/bench_gains.py [--points 41] [--repeat 3] [--baseline-points 6]``
+(the baseline runs on a subset of the angles and is scaled per design).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import time
 
 import numpy as np
@@ -19,6 +27,8 @@ import numpy as np
 from spinectl import gains as gn
 from spinectl import linearize as lz
 from spinectl.params import load_params
+
+TARGET_S = 5.0
 
 
 def naive_point(params, model, targets, joint, theta, arch):
@@ -50,34 +60,62 @@ def naive_point(params, model, targets, joint, theta, arch):
     return gn.design_outer(lm, inner, targets)
 
 
+def _timed(fn):
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} cores"
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--points", type=int, default=41)
-    ap.add_argument("--baseline-points", type=int, default=6)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--points", type=int, default=41, help="angles per joint (default 41)")
+    ap.add_argument("--repeat", type=int, default=3, help="schedule rounds per architecture")
+    ap.add_argument("--baseline-points", type=int, default=6,
+                    help="angles per joint of the naive baseline (scaled per design)")
     a = ap.parse_args()
     par = load_params()
     targets = gn.GainTargets.from_params(par).with_(grid_points=a.points)
     model = lz.model_for(par)
+    print(f"before: {_load()}")
     gn.schedule(par, "current", targets.with_(grid_points=3), loads=[0.0])  # warm up
+    grid = targets.grid(par)
+    pick = np.linspace(0, grid.size - 1, a.baseline_points).round().astype(int)
     for arch in ("current", "torque"):
-        gn._INNER_CHECKS.clear()
-        t0 = time.perf_counter()
-        s = gn.schedule(par, arch, targets, loads=[0.0])
-        wall = time.perf_counter() - t0
+        walls, cpus = [], []
+        for _ in range(a.repeat):
+            gn._INNER_CHECKS.clear()
+            s, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=[0.0]))
+            walls.append(wall)
+            cpus.append(cpu)
         nd = len(s.table)
-        grid = targets.grid(par)
-        pick = np.linspace(0, grid.size - 1, a.baseline_points).round().astype(int)
-        t1 = time.perf_counter()
-        for j in range(par.n):
-            for k in pick:
-                naive_point(par, model, targets, j, grid[k], arch)
-        per_naive = (time.perf_counter() - t1) / (par.n * pick.size)
+
+        def baseline(arch=arch):
+            for j in range(par.n):
+                for k in pick:
+                    naive_point(par, model, targets, j, grid[k], arch)
+
+        _, bwall, bcpu = _timed(baseline)
+        per_naive = bwall / (par.n * pick.size)
+        best, med = min(walls), statistics.median(walls)
         met = int(s.table.outer_met.sum())
-        print(f"arch {arch}: {nd} designs ({par.n} joints x {a.points} angles) in {wall:.2f} s "
-              f"({1e3 * wall / nd:.1f} ms/design); outer targets met at {met}/{nd}")
-        print(f"  naive per-point loop (FD Jacobian, scalar trims): {1e3 * per_naive:.1f} "
-              f"ms/design -> {per_naive * nd:.2f} s for the schedule; ratio "
-              f"{per_naive * nd / wall:.2f}x")
+        print(f"arch {arch}: {nd} designs ({par.n} joints x {a.points} angles), outer targets "
+              f"met at {met}/{nd}")
+        print(f"  schedule: wall best {best:.2f} s, median {med:.2f} s of {a.repeat} "
+              f"({1e3 * best / nd:.1f} ms/design); CPU best {min(cpus):.2f} s, median "
+              f"{statistics.median(cpus):.2f} s; target <= {TARGET_S:g} s: "
+              f"{'met' if best <= TARGET_S else 'NOT met'}")
+        nb = par.n * pick.size
+        print(f"  naive per-point loop (FD Jacobian, scalar trims, {nb} designs): "
+              f"{1e3 * per_naive:.1f} ms/design (CPU {1e3 * bcpu / nb:.1f}) -> "
+              f"{per_naive * nd:.2f} s for the schedule; ratio {per_naive * nd / best:.2f}x "
+              f"(median {per_naive * nd / med:.2f}x)")
+    print(f"after: {_load()}")
 
 
 if __name__ == "__main__":
