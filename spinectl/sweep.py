@@ -949,8 +949,6 @@ def run_task(task: Task, prototype: bytes | None = None) -> TaskResult:
 
 
 def _run(task: Task, prototype: bytes | None) -> TaskResult:
-    import numpy as np
-
     from . import simulate as sim
     from .errors import SimulationError
 
@@ -977,7 +975,7 @@ def _run(task: Task, prototype: bytes | None) -> TaskResult:
         res.timeseries = _decimate(r.data, task.max_points)
         res.timeseries_csv = csv_bytes(res.timeseries)
         if r.stats is not None and len(r.stats):
-            res.stats = r.stats.select_dtypes(include=[np.number, bool]).copy()
+            res.stats = r.stats.copy()
         res.events = [str(e) for e in r.events][:100]
         res.sim_wall_s, res.samples, res.dt_s = r.wall_s, len(r.data), r.dt_s
     except SimulationError as e:
