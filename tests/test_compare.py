@@ -70,6 +70,31 @@ def sluggish(params, **kw):
     return CascadedPI(params, "current", outer=slow, inner=inner, name="sluggish")
 
 
+class PyP(sim.PyController):
+    """A Python-side proportional duty law (stands in for NMPC: stepped every 1 ms)."""
+
+    name = "py-p"
+    dt_s = 1e-3
+
+    def __init__(self, params, gain=20.0):
+        self.gain = gain
+        self.calls = 0
+
+    def reset(self, model, x0, p):
+        self.calls = 0
+
+    def step(self, t, meas, ref):
+        n = ref.shape[1]
+        e = ref[0] - meas[:n]
+        self.calls += 1
+        u = np.concatenate([np.clip(self.gain * e, 0, 1), np.clip(-self.gain * e, 0, 1)])
+        return u, {"iterations": 1 + self.calls % 3, "success": True}
+
+
+def py_p(params, **kw):
+    return PyP(params, **kw)
+
+
 def broken(params, **kw):
     raise SpinectlError("this controller cannot be built here")
 
@@ -431,6 +456,29 @@ def test_a_controller_that_cannot_be_built_is_skipped_with_a_note(tmp_path):
     html = (rep.path / "index.html").read_text()
     assert "test_compare:broken</b> was skipped" in html
     assert "this controller cannot be built here" in html
+
+
+def test_solve_time_statistics_of_python_side_controllers(tmp_path):
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "test_compare:py_p"]')
+    text = text.replace("vary.angle_deg = [0, 2]", "vary.angle_deg = [2]")
+    res = sweep.run_sweep(sweep.load_spec(write_spec(tmp_path, text)), workers=1,
+                          cache=tmp_path / "c", progress=False)
+    assert res.controllers["test_compare:py_p"].kind == "python"
+    path = report.write(res, tmp_path / "r").path
+    st = pd.read_csv(path / "solve_times.csv")
+    assert set(st["controller"]) == {"test_compare:py_p"}
+    runs = pd.read_csv(path / "runs.csv")
+    mine = runs[(runs.controller == "test_compare:py_p") & (runs.perturbation == "nominal")]
+    # one statistics row per controller call: duration / 1 ms per run
+    assert len(st) == sum(int(round(d / 1e-3)) for d in mine["duration_s"])
+    html = (path / "index.html").read_text()
+    sec = html[html.index('id="solve"'):html.index('id="controllers"')]
+    med = f"{np.median(st['wall_s']) * 1e3:.3g}"
+    p95 = f"{np.percentile(st['wall_s'], 95) * 1e3:.3g}"
+    mean_it = f"{st['iterations'].mean():.3g}"
+    for v in (med, p95, mean_it):
+        assert f"<td>{v}</td>" in sec, v
 
 
 def test_default_spec_is_valid_and_covers_the_paper_experiments():
