@@ -418,6 +418,12 @@ class CascadedPI(Controller):
                 f"table {len(self.table.theta_rad)} points)")
 
 
+def lookup_mode(grid) -> str:
+    """CasADi interpolant index search: floored division on uniform grids, else a scan."""
+    d = np.diff(np.asarray(grid, dtype=float))
+    return "exact" if d.size and np.allclose(d, d[0], rtol=1e-9, atol=0) else "linear"
+
+
 def _gains_at(g: PIGains, pv, th, name: str):
     """Symbolic (kp, ki) per joint: fixed entries of ``pv``, or the schedule interpolated
     linearly in the measured angle (clamped to the grid's ends)."""
@@ -426,7 +432,8 @@ def _gains_at(g: PIGains, pv, th, name: str):
         return [pv[j] for j in range(n)], [pv[n + j] for j in range(n)]
     grid = [float(x) for x in g.theta_grid_rad]
     m = len(grid)
-    interp = ca.interpolant(name, "linear", [grid], 2)  # values parametric: pc entries
+    interp = ca.interpolant(name, "linear", [grid], 2,  # values parametric: pc entries
+                            {"lookup_mode": [lookup_mode(grid)]})
     kp, ki = [], []
     for j in range(n):
         thc = ca.fmin(ca.fmax(th[j], grid[0]), grid[-1])

@@ -96,11 +96,13 @@ class TorqueTable:
     def casadi(self) -> ca.Function:
         """CasADi linear interpolant ``theta -> tau_lookup`` (left coil, clamped at the ends)."""
         th = list(self.theta_rad)
-        tv = list(self.torque_Nm_per_A2)
-        # pad with flat segments so that angles past the ends clamp instead of extrapolating
-        span = th[-1] - th[0]
-        return ca.interpolant("tau_lookup", "linear", [[th[0] - span] + th + [th[-1] + span]],
-                              [tv[0]] + tv + [tv[-1]])
+        d = np.diff(th)
+        mode = "exact" if np.allclose(d, d[0], rtol=1e-9, atol=0) else "linear"
+        interp = ca.interpolant("tau_lookup_grid", "linear", [th], list(self.torque_Nm_per_A2),
+                                {"lookup_mode": [mode]})
+        x = ca.SX.sym("theta")
+        return ca.Function("tau_lookup", [x], [interp(ca.fmin(ca.fmax(x, th[0]), th[-1]))],
+                           ["theta"], ["tau_Nm_per_A2"])
 
     def current_for_torque(self, theta, torque_Nm):
         """Coil current [A] for |torque| at ``theta`` by eq 20: i = sqrt(|tau| / tau_lookup),
