@@ -11,9 +11,27 @@ from pathlib import Path
 
 from .errors import SpinectlError
 
-#: Modules that add subcommands through ``add_cli(subparsers)``.
-PLUGINS = ("identification.cli", "spinectl.linearize", "spinectl.gains", "spinectl.design",
-           "spinectl.sweep", "spinectl.export")
+#: Subcommands added by other modules through ``add_cli(subparsers)``, with the one-line
+#: help shown by ``spinectl --help``. A module is imported only when one of its
+#: commands runs, so the CLI starts fast.
+COMMANDS = {
+    "fit": ("identification.cli", "fit the flux-linkage coefficients alpha(theta), beta(theta)"
+            " to a CSV"),
+    "fit-steps": ("identification.cli", "coil resistance and flux coefficients from "
+                  "blocked-rotor voltage steps"),
+    "table": ("identification.cli", "torque lookup table at 1 A (eq 20) from torque data or a "
+              "flux model"),
+    "trim": ("spinectl.linearize", "steady coil currents and duties that hold target joint "
+             "angles"),
+    "linearize": ("spinectl.linearize", "linear state-space model of the spine at an operating "
+                  "point"),
+    "gains": ("spinectl.gains", "design PI gain schedules of the cascaded controllers"),
+    "design": ("spinectl.design", "Section II sizing: actuator vs geared motors (eq 1-11, "
+               "Figs 5-7)"),
+    "compare": ("spinectl.sweep", "compare controllers over a scenario sweep and write an HTML "
+                "report"),
+    "export-c": ("spinectl.export", "export a cascaded PI controller to standalone C99"),
+}
 
 EPILOG = """\
 examples:
@@ -166,7 +184,16 @@ def _simulate_closed_loop(a, par, model) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
+def _command(argv) -> str | None:
+    for a in argv:
+        if not a.startswith("-"):
+            return a
+    return None
+
+
+def parser(argv=None) -> argparse.ArgumentParser:
+    """The argument parser; only the module of the command in ``argv`` is imported
+    (``argv=None``: all of them, e.g. for documentation)."""
     ap = argparse.ArgumentParser(
         prog="spinectl", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Model-based control and identification of the bioinspired "
@@ -174,19 +201,20 @@ def parser() -> argparse.ArgumentParser:
         "controllers offline.")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     _add_simulate(sub)
-    for name in PLUGINS:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name == name:
-                continue
-            raise
-        mod.add_cli(sub)
+    wanted = _command(argv) if argv is not None else None
+    for cmd, (module, text) in COMMANDS.items():
+        if cmd in sub.choices:
+            continue
+        if argv is None or cmd == wanted:
+            importlib.import_module(module).add_cli(sub)
+        else:
+            sub.add_parser(cmd, help=text)  # placeholder: listed in --help, never run
     return ap
 
 
 def main(argv=None) -> int:
-    ap = parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = parser(argv)
     a = ap.parse_args(argv)
     if not getattr(a, "func", None):
         ap.print_help()

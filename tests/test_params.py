@@ -96,3 +96,11 @@ def test_cli_simulate_writes_csv_and_refuses_overwrite(tmp_path, capsys):
     assert {"t_s", "theta1_rad", "i_left1_A", "contact1"} <= set(df.columns)
     assert cli.main(["simulate", "--duration", "0.1", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
+
+
+def test_every_command_is_registered_by_its_module():
+    ap = cli.parser()  # imports every command's module
+    sub = next(a for a in ap._actions if a.dest == "command")
+    assert set(cli.COMMANDS) | {"simulate"} <= set(sub.choices)
+    for cmd in cli.COMMANDS:
+        assert sub.choices[cmd].get_default("func") is not None, cmd
