@@ -26,7 +26,6 @@ metric is averaged and a flag of any seed counts.
 from __future__ import annotations
 
 import base64
-import importlib
 import io as _io
 import math
 import platform
@@ -353,7 +352,7 @@ def plot_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: li
     perturbation, one line per controller; hollow markers: chattering runs."""
     plt = _plt()
     nr, nc = len(metrics), len(perts)
-    fig, ax = plt.subplots(nr, nc, figsize=(2.9 * nc + 0.6, 2.2 * nr + 0.6), squeeze=False,
+    fig, ax = plt.subplots(nr, nc, figsize=(2.9 * nc + 0.8, 2.2 * nr + 0.9), squeeze=False,
                            sharex="col")
     ch = _chatter_col(data.columns)
     for jc, (pname, nominal, unit) in enumerate(perts):
@@ -380,9 +379,11 @@ def plot_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: li
                 a.set_xlabel(unit, fontsize=8)
             a.tick_params(labelsize=7)
     ax[0, 0].legend(fontsize=7)
+    h = fig.get_figheight()
     fig.suptitle(f"parameter sensitivity: {scenario} (plant perturbed, controller designed on "
-                 "the nominal parameters)", fontsize=10)
-    fig.tight_layout()
+                 "the nominal parameters)", fontsize=10, y=1 - 0.12 / h, va="top")
+    fig.subplots_adjust(left=0.07, right=0.99, top=1 - 0.7 / h,
+                        bottom=0.5 / h, wspace=0.28, hspace=0.12)
     return _png(fig)
 
 
@@ -457,12 +458,13 @@ def versions() -> dict:
     from . import codegen
     out = {"python": sys.version.split()[0], "platform": platform.platform(),
            "spinectl": _own_version()}
-    for mod in ("casadi", "numpy", "scipy", "pandas", "matplotlib", "control", "jinja2",
-                "tqdm", "distributed"):
+    from importlib.metadata import PackageNotFoundError, version
+    for dist in ("casadi", "numpy", "scipy", "pandas", "matplotlib", "control", "jinja2",
+                 "tqdm", "distributed"):
         try:
-            out[mod] = importlib.import_module(mod).__version__
-        except Exception:  # noqa: BLE001 - optional packages
-            out[mod] = "not installed"
+            out[dist] = version(dist)  # the installed distribution, without importing it
+        except PackageNotFoundError:
+            out[dist] = "not installed"
     out["C compiler"] = codegen.compiler() or "none (CasADi VM)"
     out["native code"] = "on" if codegen.compile_enabled() else "off (CasADi VM)"
     return out
