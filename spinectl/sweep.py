@@ -1360,12 +1360,13 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
 
 _EPILOG = """\
 examples:
-  spinectl compare --out report/                  the shipped default sweep (open report/index.html)
+  spinectl compare --out report/         the shipped default sweep; open report/index.html
   spinectl compare --spec my.toml --out r2/ --workers 2
   spinectl compare --spec my.toml --out r2/ --scheduler tcp://10.0.0.5:8786
+                                         the same runs on a Dask cluster
 
 A sweep spec (TOML) lists controllers, [[scenarios]] entries (kind fig16, table3,
-step or csv; lists under 'vary' expand to one run each), [[perturbations]] of
+tip-torque or csv; lists under 'vary' expand to one run each), [[perturbations]] of
 coil resistance, springs, supply voltage and the flux coefficients (within their
 confidence intervals) and seeds; see data/compare_default.toml. Every run is
 cached by a hash of its inputs: an interrupted compare picks up where it stopped.
