@@ -202,10 +202,12 @@ def parser(argv=None) -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     _add_simulate(sub)
     wanted = _command(argv) if argv is not None else None
+    modules = ({m for m, _ in COMMANDS.values()} if argv is None
+               else {COMMANDS[wanted][0]} if wanted in COMMANDS else set())
     for cmd, (module, text) in COMMANDS.items():
         if cmd in sub.choices:
             continue
-        if argv is None or cmd == wanted:
+        if module in modules:
             importlib.import_module(module).add_cli(sub)
         else:
             sub.add_parser(cmd, help=text)  # placeholder: listed in --help, never run

@@ -104,3 +104,11 @@ def test_every_command_is_registered_by_its_module():
     assert set(cli.COMMANDS) | {"simulate"} <= set(sub.choices)
     for cmd in cli.COMMANDS:
         assert sub.choices[cmd].get_default("func") is not None, cmd
+
+
+def test_every_command_parses_its_help(capsys):
+    for cmd in cli.COMMANDS:
+        with pytest.raises(SystemExit) as e:
+            cli.main([cmd, "--help"])
+        assert e.value.code == 0
+        assert cmd in capsys.readouterr().out
