@@ -708,7 +708,7 @@ def _crossings(kind, split, perm):
     samples c and c + 1, given per group g and sample the set of sorted positions
     (``kind``, ``split`` of shape (G, nw); see :func:`_symdiff`) and per group the sort
     permutation ``perm`` (G, n) of the candidates."""
-    g, n = perm.shape
+    n = perm.shape[1]
     nw = kind.shape[1]
     lo1, hi1, lo2, hi2 = _symdiff(kind[:, :-1], split[:, :-1], kind[:, 1:], split[:, 1:], n)
     out_k, out_c = [], []
