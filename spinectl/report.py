@@ -492,9 +492,10 @@ def _uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode()
 
 
-def write(res, out: str | Path, force: bool = False) -> Report:
+def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
     """Write the report folder of a sweep (atomically; refuses to overwrite ``out``
-    without ``force``)."""
+    without ``force``). ``executor``: a local :mod:`spinectl.sweep` executor whose
+    workers render the figures in parallel (default: in this process)."""
     t0 = time.perf_counter()
     out = Path(out)
     sio.check_writable(out, force)
@@ -506,7 +507,7 @@ def write(res, out: str | Path, force: bool = False) -> Report:
     summ = summary(runs, per_run, tol) if len(runs) else None
     ctrl_names = list(dict.fromkeys(runs["controller"])) if len(runs) else []
     colors = _colors(ctrl_names)
-    figures: list[tuple[str, str, bytes]] = []  # (file, caption, png)
+    figures = _Figures()
     ctx: dict = {"title": spec.report.get("title", f"Controller comparison: {spec.name}"),
                  "spec": spec, "res": res, "fmt": fmt, "label": label,
                  "tolerance": float(spec.report.get("tolerance_deg", TOLERANCE_DEG))}
@@ -537,10 +538,9 @@ def write(res, out: str | Path, force: bool = False) -> Report:
         measured = spec.report.get("table3_measured_W", PAPER_TABLE3_W)
         if t3 is not None:
             tab, col = t3
-            png = plot_power(tab, measured, colors)
-            figures.append(("table3_power.png", "Table III: steady input power", png))
+            img = figures.add("table3_power.png", "plot_power", tab, measured, colors)
             tab.to_csv(tmp / "table3_power.csv", float_format="%.6g")
-            ctx["table3"] = {"tab": tab, "metric": col, "img": _uri(png),
+            ctx["table3"] = {"tab": tab, "metric": col, "img": img,
                              "measured": list(measured) if len(measured) == tab.shape[1]
                              else None,
                              "source": spec.report.get("table3_measured_source",
@@ -551,9 +551,8 @@ def write(res, out: str | Path, force: bool = False) -> Report:
         ctx["solve"] = None
         if st is not None:
             st.to_csv(tmp / "solve_times.csv", index=False, float_format="%.6g")
-            png = plot_solve_times(st, colors)
-            figures.append(("solve_times.png", "NMPC solve times", png))
-            ctx["solve"] = {"rows": _solve_rows(st, res, tasks), "img": _uri(png)}
+            img = figures.add("solve_times.png", "plot_solve_times", st, colors)
+            ctx["solve"] = {"rows": _solve_rows(st, res, tasks), "img": img}
         # ---- sensitivity
         ctx["sensitivity"] = _sensitivity(res, runs, per_run, colors, figures)
         # ---- notes, failures, config
@@ -572,10 +571,12 @@ def write(res, out: str | Path, force: bool = False) -> Report:
                                                         if len(runs) else 0)
         ctx["perturbations"] = spec.perturbations
         ctx["generated"] = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-        for f, _, png in figures:
-            (tmp / "png" / f).write_bytes(png)
-        ctx["figures"] = [f for f, _, _ in figures]
+        ctx["figures"] = list(figures.jobs)
         html = _render(ctx)
+        pngs = figures.render(executor)
+        for f, png in pngs.items():
+            (tmp / "png" / f).write_bytes(png)
+            html = html.replace(_Figures.token(f), _uri(png))
         (tmp / "index.html").write_text(html, encoding="utf-8")
     return Report(out, len(runs), ctx["n_failed"], len(figures), time.perf_counter() - t0)
 
@@ -583,6 +584,44 @@ def write(res, out: str | Path, force: bool = False) -> Report:
 def _csv_bytes(df) -> bytes:
     from .sweep import csv_bytes
     return csv_bytes(df)
+
+
+class _Figures:
+    """Figures of the page: collected first (a placeholder goes into the page), then
+    rendered, in parallel when an executor is given, and put in as data URIs."""
+
+    def __init__(self):
+        self.jobs: dict[str, tuple] = {}
+
+    @staticmethod
+    def token(fname: str) -> str:
+        return f"@@figure:{fname}@@"
+
+    def add(self, fname: str, fn: str, *args) -> str:
+        self.jobs[fname] = (fn, args)
+        return self.token(fname)
+
+    def render(self, executor=None) -> dict[str, bytes]:
+        items = list(self.jobs.items())
+        if executor is None or getattr(executor, "workers", 1) < 2 or len(items) < 2:
+            return {f: render_figure(job) for f, job in items}
+        out = {}
+        for (f, job), png, exc in executor.map(_render_item, items):
+            out[f] = png if exc is None else render_figure(job)
+        return out
+
+    def __len__(self):
+        return len(self.jobs)
+
+
+def render_figure(job) -> bytes:
+    """``job = (plot function name, args)`` -> PNG bytes (picklable, for worker processes)."""
+    fn, args = job
+    return globals()[fn](*args)
+
+
+def _render_item(item) -> bytes:
+    return render_figure(item[1])
 
 
 def _render(ctx: dict) -> str:
@@ -635,10 +674,8 @@ def _scenario_sections(res, runs, per_run, tasks, colors, figures) -> list[dict]
         t0 = tasks[g["run_id"].iloc[0]]
         img = None
         if series:
-            png = plot_scenario(sc, series, int(g["active_joint"].iloc[0]), n, colors)
-            fname = f"scenario_{k:02d}_{_slug(sc)}.png"
-            figures.append((fname, sc, png))
-            img = _uri(png)
+            img = figures.add(f"scenario_{k:02d}_{_slug(sc)}.png", "plot_scenario", sc, series,
+                              int(g["active_joint"].iloc[0]), n, colors)
         out.append({"name": sc, "anchor": f"sc{k}", "description": t0.scenario.description,
                     "group": g["group"].iloc[0], "load": t0.scenario.load_kg,
                     "duration": t0.scenario.duration_s, "cols": [label(c) for c in cols],
@@ -698,16 +735,15 @@ def _sensitivity(res, runs, per_run, colors, figures) -> list[dict]:
         g = g[g["seed"] == spec.seeds[0]]
         if not metrics or not len(g):
             continue
-        png = plot_sensitivity(sc, g, metrics, perts, colors)
-        fname = f"sensitivity_{k:02d}_{_slug(sc)}.png"
-        figures.append((fname, f"sensitivity {sc}", png))
+        img = figures.add(f"sensitivity_{k:02d}_{_slug(sc)}.png", "plot_sensitivity", sc, g,
+                          metrics, perts, colors)
         rows = []
         for _, r in g.iterrows():
             rows.append({"controller": r["controller"], "perturbation": r["perturbation"],
                          "value": fmt(r["pert_value"]) if r["perturbation"] != "nominal"
                          else "nominal",
                          "cells": [fmt(display(m, r[m])) for m in metrics]})
-        out.append({"name": sc, "img": _uri(png), "cols": [label(m) for m in metrics],
+        out.append({"name": sc, "img": img, "cols": [label(m) for m in metrics],
                     "rows": rows})
     return out
 

@@ -1404,9 +1404,15 @@ def _cmd_compare(a) -> int:
         raise ConfigError(f"--workers: expected an integer >= 1, got {a.workers}")
     t0 = time.perf_counter()
     spec = load_spec(a.spec)
-    res = run_sweep(spec, workers=a.workers, scheduler=a.scheduler, cache=a.cache,
-                    progress=not a.quiet, recompute=a.recompute)
-    rep = report.write(res, a.out, force=a.force)
+    ex = make_executor(a.workers, a.scheduler)
+    try:
+        res = run_sweep(spec, cache=a.cache, progress=not a.quiet, recompute=a.recompute,
+                        executor=ex)
+        # the local workers, once started, also draw the report's figures
+        plots = ex if isinstance(ex, ProcessExecutor) and res.computed else None
+        rep = report.write(res, a.out, force=a.force, executor=plots)
+    finally:
+        ex.close()
     print(res)
     print(rep)
     print(f"wrote {a.out / 'index.html'} in {time.perf_counter() - t0:.1f} s")
