@@ -388,7 +388,17 @@ def test_local_process_pool_gives_the_same_metrics(tmp_path):
     pool = sweep.run_sweep(spec, workers=2, cache=tmp_path / "c2", progress=False)
     assert "2 workers" in pool.executor
     assert _metrics_by_key(pool) == _metrics_by_key(serial)
-    assert len({r.worker for r in pool.results.values()}) >= 1
+    # the figures drawn by worker processes are the ones drawn here
+    a = report.write(serial, tmp_path / "r1").path
+    ex = sweep.ProcessExecutor(2)
+    try:
+        b = report.write(pool, tmp_path / "r2", executor=ex).path
+    finally:
+        ex.close()
+    pa, pb = sorted((a / "png").glob("*.png")), sorted((b / "png").glob("*.png"))
+    assert [p.name for p in pa] == [p.name for p in pb] and pa
+    assert all(x.read_bytes() == y.read_bytes() for x, y in zip(pa, pb, strict=True))
+    assert "@@figure" not in (b / "index.html").read_text()
 
 
 # ------------------------------------------------------------------ CLI
