@@ -12,10 +12,12 @@ Execution
 ---------
 * Results are cached on disk, one file per task key, written as each task
   finishes: an interrupted sweep restarts and computes only the missing tasks.
-* Before the tasks fan out, every controller is built once per controller (in
-  parallel, one per worker): this compiles its rolled closed-loop chunk to C
-  (:mod:`spinectl.codegen`, cached by source hash), so the workers then only load
-  the shared libraries instead of compiling the same code twice.
+* Before the tasks fan out, every controller is built once (the builds run in
+  parallel, one per worker): this designs it (a gain schedule takes seconds) and
+  compiles its rolled closed-loop chunk to C (:mod:`spinectl.codegen`, cached by
+  source hash). The built controller travels pickled with its tasks, so the
+  workers neither design it again nor compile the same code twice: they load the
+  shared libraries. Built controllers are cached with the results.
 * Default executor: local worker processes (``spawn`` start method, all cores);
   ``workers=1`` runs in this process. With ``scheduler="tcp://HOST:PORT"`` (or a
   ``distributed.Client``) the tasks run on a Dask distributed cluster (the
