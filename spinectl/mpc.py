@@ -865,6 +865,26 @@ class NMPC(PyController):
         return None, info
 
     # ------------------------------------------------------------------ inspection
+    def solve(self, x_hat, ref, sqp_iterations: int = 1) -> tuple[np.ndarray, dict]:
+        """Solve the OCP once from the state ``x_hat`` (4N) for the reference preview
+        ``ref`` (N+1 rows), starting from the current plan without shifting it: IPOPT
+        in converged mode, ``sqp_iterations`` Gauss-Newton SQP steps (each one QP) in
+        RTI mode. Returns the planned inputs (N, 2N) and the last step's statistics;
+        :meth:`plan` gives the states. Open-loop use (plots, tests); after
+        :meth:`reset`.
+        """
+        x_hat = np.asarray(x_hat, dtype=float).ravel()
+        ref = np.clip(np.atleast_2d(np.asarray(ref, dtype=float)), -self.theta_max,
+                      self.theta_max)
+        self.x_hat = x_hat
+        if self.mode == "converged":
+            _, info = self._feedback_ipopt(x_hat, ref)
+        else:
+            for _ in range(max(1, sqp_iterations)):
+                self._prepare(x_hat, self.u_prev, ref, shift=False)
+                _, info = self._feedback_rti(x_hat, ref)
+        return self._ocp.split(self.w)[0], info
+
     def plan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The current plan: node times [s] from now (0..N), states (N+1, 4N) starting at the
         estimate, inputs (N, 2N)."""
