@@ -401,12 +401,12 @@ def plot_solve_times(st: pd.DataFrame, colors: dict) -> bytes:
     """Distribution of the per-call solve time of the Python-side controllers."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 3.2))
-    ms = st["wall_s"].to_numpy() * 1e3
+    ms = st["time_s"].to_numpy() * 1e3
     lo, hi = max(ms[ms > 0].min() if (ms > 0).any() else 1e-3, 1e-3), max(ms.max(), 1e-2)
     bins = np.geomspace(lo, hi * 1.01, 60)
     for c, g in st.groupby("controller", sort=False):
-        ax.hist(g["wall_s"] * 1e3, bins=bins, histtype="step", lw=1.4, color=colors[c],
-                label=f"{c} (median {np.median(g['wall_s']) * 1e3:.3g} ms)")
+        ax.hist(g["time_s"] * 1e3, bins=bins, histtype="step", lw=1.4, color=colors[c],
+                label=f"{c} (median {np.median(g['time_s']) * 1e3:.3g} ms)")
     ax.set_xscale("log")
     ax.set_xlabel("solve time per controller call [ms]")
     ax.set_ylabel("calls")
@@ -689,12 +689,17 @@ def _slug(s: str) -> str:
 
 
 def _solve_times(res, tasks) -> pd.DataFrame | None:
+    """Per-call statistics of the nominal runs of Python-side controllers; ``time_s`` is
+    the controller's own ``solve_time_s`` where it reports one, else the wall time of
+    the call measured by the simulator."""
     parts = []
     for rid, t in tasks.items():
         r = res.results[t.key]
         if r.stats is not None and "wall_s" in r.stats and t.perturbation == "nominal":
-            parts.append(r.stats.assign(controller=t.controller.name, scenario=t.scenario.name,
-                                        run_id=rid))
+            st = r.stats.assign(controller=t.controller.name, scenario=t.scenario.name,
+                                run_id=rid)
+            st["time_s"] = st["solve_time_s"] if "solve_time_s" in st else st["wall_s"]
+            parts.append(st)
     return pd.concat(parts, ignore_index=True) if parts else None
 
 
@@ -708,13 +713,15 @@ def _solve_rows(st: pd.DataFrame, res, tasks) -> list[dict]:
         if t.perturbation == "nominal":
             ev[t.controller.name] = ev.get(t.controller.name, 0) + len(r.events)
     for c, g in st.groupby("controller", sort=False):
-        ms = g["wall_s"].to_numpy() * 1e3
+        ms = g["time_s"].to_numpy() * 1e3
         rows.append({"controller": c, "runs": g["run_id"].nunique(), "calls": len(g),
                      "median": fmt(np.median(ms), 3), "p95": fmt(np.percentile(ms, 95), 3),
                      "p99": fmt(np.percentile(ms, 99), 3), "max": fmt(ms.max(), 3),
                      "mean_iter": fmt(g[it_col].mean(), 3) if it_col else "–",
                      "fail": fmt(float((~g[ok_col].astype(bool)).mean() * 100), 3)
-                     if ok_col else "–", "events": ev.get(c, 0)})
+                     if ok_col else "–",
+                     "fallbacks": int((g["fallback"] > 0).sum()) if "fallback" in g else "–",
+                     "events": ev.get(c, 0)})
     return rows
 
 

@@ -34,6 +34,7 @@ import argparse
 import dataclasses
 import functools
 import hashlib
+import heapq
 import importlib
 import inspect
 import itertools
@@ -701,8 +702,19 @@ def expand(spec: SweepSpec) -> Plan:
     for pert in spec.perturbations:
         for v in pert.values:
             perturbed[(pert.name, v)] = _perturbed(params, pert, v, spec.source)
+    names_seen: dict[str, str] = {}  # scenario name -> key: a name means one scenario
     for e in spec.scenarios:
-        built = _build_scenarios(e, params.n, spec.source)
+        built = []
+        for sc, labels in _build_scenarios(e, params.n, spec.source):
+            key = sc.key()
+            if names_seen.setdefault(sc.name, key) != key:
+                renamed = f"{sc.name} [{e.label or f'{e.group} {e.index}'}]"
+                sc = dataclasses.replace(sc, name=renamed)
+                if names_seen.setdefault(renamed, sc.key()) != sc.key():
+                    raise ConfigError(f"{spec.source}: scenarios[{e.index}]: two different "
+                                      f"scenarios are named {renamed!r}; give the entry a "
+                                      "distinct label")
+            built.append((sc, labels))
         ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
                  and c not in e.exclude_controllers]
         for (sc, labels), c, seed in itertools.product(built, ctrls, spec.seeds):
@@ -747,6 +759,9 @@ class ControllerInfo:
     wall_s: float = 0.0
     prototype: bytes | None = field(default=None, repr=False)  # the pickled controller
     warnings: list = field(default_factory=list)  # warnings raised while building it
+    started: float = 0.0  # epoch time the build started [s]
+    dt_s: float = 0.0  # Python-side controllers: sample time [s]
+    step_s: float = 0.0  # and the measured time of one call [s] (to schedule the runs)
 
     def __repr__(self):
         what = f"error: {self.error}" if self.error else f"{self.kind} {self.cls}"
@@ -774,6 +789,7 @@ class TaskResult:
     error_kind: str = ""  # "simulation" (deterministic, cached) or "build"/"internal"
     worker: str = ""
     warnings: list = field(default_factory=list)  # distinct warning messages of the run
+    started: float = 0.0  # epoch time the run started [s]
 
     def __repr__(self):
         what = f"error: {self.error}" if self.error else f"{len(self.metrics)} joints"
@@ -875,7 +891,7 @@ def prepare_controller(req: ControllerRequest) -> ControllerInfo:
     or the plant chunk a Python-side controller steps), so that later tasks only load
     the compiled libraries from the shared cache. Never raises: a controller that cannot
     be built comes back with ``error`` set."""
-    info = ControllerInfo(req.name)
+    info = ControllerInfo(req.name, started=time.time())
     with _collect_warnings(info.warnings):
         return _prepare(req, info)
 
@@ -891,18 +907,37 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
         if isinstance(c, sim.Controller):
             info.kind = "rolled"
             sim.chunk_function(model, c, sim.CHUNK, req.native)
+            info.prototype = _pickled(c)
         elif isinstance(c, sim.PyController):
             info.kind = "python"
             ratio = int(round(c.dt_s / req.design.timing.plant_dt_s))
             sim.chunk_function(model, sim.OpenLoop(), max(ratio, 1), req.native)
+            info.prototype = _pickled(c)  # before reset: a fresh controller for every task
+            # reset builds (and compiles, cached on disk) what the controller's steps call
+            x0 = model.x0()
+            c.reset(model, x0, model.pvec(req.design))
+            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, x0)
         else:
             raise SpinectlError(f"controllers.make returned a {type(c).__name__}, not a "
                                 "Controller or PyController")
-        info.prototype = _pickled(c)
     except Exception as e:  # noqa: BLE001 - one line in the report
         info.error = _one_line(e)
     info.wall_s = time.perf_counter() - t0
     return info
+
+
+def _time_steps(model, c, x0, calls: int = 5) -> float:
+    """Median time of a few calls of a Python-side controller holding the start [s]."""
+    import numpy as np
+    n = model.n
+    meas = np.concatenate([x0[:n], np.zeros(2 * n)])
+    ref = np.zeros((max(int(getattr(c, "preview", 1)), 1), n))
+    times = []
+    for k in range(calls):
+        t0 = time.perf_counter()
+        c.step(k * c.dt_s, meas, ref)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
 
 
 def _decimate(df, max_points: int):
@@ -944,9 +979,10 @@ def run_task(task: Task, prototype: bytes | None = None) -> TaskResult:
     a failing controller or simulation: the result carries the one-line error.
     ``prototype``: the pickled controller (see :func:`_controller`)."""
     caught: list = []
+    started = time.time()
     with _collect_warnings(caught):
         res = _run(task, prototype)
-    res.warnings = caught
+    res.warnings, res.started = caught, started
     return res
 
 
@@ -991,21 +1027,56 @@ def _run(task: Task, prototype: bytes | None) -> TaskResult:
 # ====================================================================== executors
 
 
-class SerialExecutor:
-    """Runs everything in this process, in order."""
+class _Executor:
+    """Interface: :meth:`submit` work, iterate :meth:`completed` for ``(fn, item, result,
+    exception)`` as it finishes (work submitted while iterating is included); :meth:`map`
+    is both at once."""
 
     workers = 1
-    description = "in-process (1 worker)"
+    description = ""
 
     def map(self, fn, items):
         for it in items:
-            try:
-                yield it, fn(it), None
-            except Exception as e:  # noqa: BLE001 - handed to the caller
-                yield it, None, e
+            self.submit(fn, it)
+        for _, it, r, exc in self.completed():
+            yield it, r, exc
 
     def close(self):
         pass
+
+
+class SerialExecutor(_Executor):
+    """Runs everything in this process, in submission order."""
+
+    description = "in-process (1 worker)"
+
+    def __init__(self):
+        self._queue: list = []
+
+    def submit(self, fn, item, priority: float = 0.0):
+        self._queue.append((fn, item))
+
+    def pending(self) -> int:
+        return len(self._queue)
+
+    def completed(self):
+        while self._queue:
+            fn, item = self._queue.pop(0)
+            try:
+                r = fn(item)
+            except Exception as e:  # noqa: BLE001 - handed to the caller
+                yield fn, item, None, e
+            else:
+                yield fn, item, r, None
+
+
+def _cost(task: Task, info: ControllerInfo) -> float:
+    """Estimated seconds of a run: Python-side controllers pay their measured time per
+    call for every sample; rolled ones about 0.1 s per simulated second."""
+    d = task.scenario.duration_s
+    if info.kind == "python" and info.step_s and info.dt_s:
+        return d / info.dt_s * info.step_s
+    return 0.1 * d + 0.1
 
 
 def _run_item(item) -> TaskResult:
@@ -1019,17 +1090,19 @@ def _worker_init():
         os.environ.setdefault(k, "1")
 
 
-class ProcessExecutor:
+class ProcessExecutor(_Executor):
     """A local pool of ``spawn``-ed worker processes (works the same on every OS).
 
     A worker that dies (killed, out of memory) breaks the pool: the pool is started
-    again and the unfinished items are resubmitted, up to ``retries`` times.
+    again and the unfinished work is submitted again, up to ``retries`` times.
     """
 
     def __init__(self, workers: int, retries: int = 2):
         self.workers = workers
         self.retries = retries
+        self.restarts = 0
         self.description = f"local processes ({workers} workers)"
+        self._pending: dict = {}
         self.pool = self._start()
 
     def _start(self):
@@ -1040,39 +1113,42 @@ class ProcessExecutor:
                                        mp_context=mp.get_context("spawn"),
                                        initializer=_worker_init)
 
-    def map(self, fn, items):
-        from concurrent.futures import as_completed
+    def submit(self, fn, item, priority: float = 0.0):
+        self._pending[self.pool.submit(fn, item)] = (fn, item)
+
+    def pending(self) -> int:
+        return len(self._pending)
+
+    def completed(self):
+        from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
-        pending = list(items)
-        attempt = 0
-        while pending:
-            futs = {self.pool.submit(fn, it): i for i, it in enumerate(pending)}
-            done = set()
-            broken = False
-            try:
-                for f in as_completed(futs):
-                    exc = f.exception()
-                    if isinstance(exc, BrokenProcessPool):
-                        broken = True
-                        break
-                    done.add(futs[f])
-                    yield pending[futs[f]], (None if exc else f.result()), exc
-            finally:
-                for f in futs:
-                    f.cancel()
-            if not broken:
-                return
-            pending = [it for i, it in enumerate(pending) if i not in done]
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.pool = self._start()
-            attempt += 1
-            if attempt > self.retries:
-                for it in pending:
-                    yield it, None, BrokenProcessPool("a worker process died "
-                                                      f"{attempt} times")
-                return
+        while self._pending:
+            done, _ = wait(list(self._pending), return_when=FIRST_COMPLETED)
+            broken = []
+            for f in done:
+                fn, item = self._pending.pop(f)
+                exc = f.exception()
+                if isinstance(exc, BrokenProcessPool):
+                    broken.append((fn, item))
+                    continue
+                yield fn, item, (None if exc else f.result()), exc
+            if broken:
+                broken += list(self._pending.values())  # every pending future fails too
+                self._pending.clear()
+                self.pool.shutdown(wait=False, cancel_futures=True)
+                self.restarts += 1
+                if self.restarts > self.retries:
+                    for fn, item in broken:
+                        yield fn, item, None, BrokenProcessPool(
+                            f"a worker process died {self.restarts} times")
+                    return
+                self.pool = self._start()
+                for fn, item in broken:
+                    self.submit(fn, item)
 
     def close(self):
+        for f in self._pending:
+            f.cancel()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -1092,7 +1168,7 @@ def _single_thread_env():
                 os.environ[k] = v
 
 
-class DaskExecutor:
+class DaskExecutor(_Executor):
     """Tasks on a Dask distributed cluster (``pip install 'spinectl[dask]'``).
 
     A task that raises is retried ``retries`` times; a task whose worker dies is
@@ -1101,7 +1177,7 @@ class DaskExecutor:
 
     def __init__(self, scheduler, retries: int = 2):
         try:
-            from distributed import Client
+            from distributed import Client, as_completed
         except ImportError:
             raise ConfigError("--scheduler: dask.distributed is not installed "
                               "(pip install 'spinectl[dask]')") from None
@@ -1118,25 +1194,35 @@ class DaskExecutor:
         info = self.client.scheduler_info()
         self.workers = max(1, len(info.get("workers", {})))
         self.description = f"Dask cluster {self.client.scheduler.address} ({self.workers} workers)"
+        self._ac = as_completed()
+        self._pending: dict = {}
+        self._futures: list = []
 
-    def map(self, fn, items):
-        from distributed import as_completed
-        items = list(items)
-        keys = [f"spinectl-{fn.__name__}-{_item_key(it)}" for it in items]
-        futs = [self.client.submit(fn, it, key=k, retries=self.retries, pure=False)
-                for it, k in zip(items, keys, strict=True)]
-        by_key = {f.key: it for f, it in zip(futs, items, strict=True)}
-        try:
-            for f in as_completed(futs):
-                it = by_key[f.key]
-                try:
-                    yield it, f.result(), None
-                except Exception as e:  # noqa: BLE001 - KilledWorker, lost data, ...
-                    yield it, None, e
-        finally:
-            self.client.cancel(futs)
+    def submit(self, fn, item, priority: float = 0.0):
+        key = f"spinectl-{fn.__name__}-{_item_key(item)}"
+        f = self.client.submit(fn, item, key=key, retries=self.retries, pure=False,
+                               priority=priority)
+        self._pending[f.key] = (fn, item)
+        self._futures.append(f)
+        self._ac.add(f)
+
+    def pending(self) -> int:
+        return len(self._pending)
+
+    def completed(self):
+        for f in self._ac:
+            fn, item = self._pending.pop(f.key)
+            try:
+                r = f.result()
+            except Exception as e:  # noqa: BLE001 - KilledWorker, lost data, ...
+                yield fn, item, None, e
+            else:
+                yield fn, item, r, None
+            f.release()
 
     def close(self):
+        if self._futures:
+            self.client.cancel(self._futures)
         if self._own:
             self.client.close()
 
@@ -1144,7 +1230,9 @@ class DaskExecutor:
 def _item_key(it) -> str:
     if isinstance(it, tuple) and isinstance(it[0], Task):
         return it[0].key
-    return hashlib.sha256(repr((it.name, it.options)).encode()).hexdigest()[:16]
+    if isinstance(it, ControllerRequest):
+        return request_key(it)
+    return hashlib.sha256(pickle.dumps(it)).hexdigest()[:16]
 
 
 def make_executor(workers: int | None = None, scheduler=None):
@@ -1315,6 +1403,7 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
     if own:
         executor = make_executor(workers, scheduler) if todo else SerialExecutor()
     computed = []
+    prep = 0.0
     try:
         reqs = []
         for r in plan.requests:  # controllers built before (same request) come from the cache
@@ -1324,22 +1413,57 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
             elif r.name in need:
                 reqs.append(r)
         t1 = time.perf_counter()
-        with _bar(len(reqs), "build controllers", progress and bool(reqs)) as bar:
-            for req, info, exc in executor.map(prepare_controller, reqs):
-                infos[req.name] = info if exc is None else ControllerInfo(
-                    req.name, error=f"worker failed: {_one_line(exc)}")
-                if exc is None and not info.error:
+        # List scheduling: every build first; a controller's runs become ready when it is
+        # built; whenever a worker frees up it gets the most expensive ready run (so that
+        # no long run starts last). A few runs more than workers stay queued.
+        ready: list[tuple[float, int, Task]] = []
+        waiting = {}  # controller name -> its tasks not yet ready
+        for t in todo:
+            waiting.setdefault(t.controller.name, []).append(t)
+        limit = 2 * executor.workers + 1
+        order = itertools.count()
+        built_bar = _bar(len(reqs), "build controllers", progress and bool(reqs))
+        run_bar = None
+
+        def release(name) -> int:
+            """Make a built controller's runs ready; returns how many were dropped."""
+            info = infos[name]
+            tasks = waiting.pop(name, [])
+            if info.error:
+                return len(tasks)
+            for t in tasks:
+                heapq.heappush(ready, (-_cost(t, info), next(order), t))
+            return 0
+
+        def fill():
+            while ready and executor.pending() < limit:
+                cost, _, t = heapq.heappop(ready)
+                executor.submit(_run_item, (t, infos[t.controller.name].prototype),
+                                priority=-cost)
+
+        for r in reqs:
+            executor.submit(prepare_controller, r, priority=1e9)
+        for name in list(waiting):
+            if name in infos:
+                release(name)
+        n_runs = sum(len(v) for k, v in waiting.items() if k not in infos) + len(ready)
+        fill()
+        for fn, item, r, exc in executor.completed():
+            if fn is prepare_controller:
+                req, info = item, r
+                if exc is not None:
+                    info = ControllerInfo(req.name, error=f"worker failed: {_one_line(exc)}")
+                infos[req.name] = info
+                if not info.error:
                     cache.put_info(req, info)
-                bar.update(1)
-        prep = time.perf_counter() - t1
-        for req in plan.requests:  # controllers whose runs all came from the cache
-            if req.name not in infos:
-                infos[req.name] = cache.get_info(req) or ControllerInfo(req.name, kind="cached")
-        bad = {n for n, i in infos.items() if i.error}
-        todo = [t for t in todo if t.controller.name not in bad]
-        with _bar(len(todo) + len(cached), "compare", progress, initial=len(cached)) as bar:
-            items = [(t, infos[t.controller.name].prototype) for t in todo]
-            for (task, _), r, exc in executor.map(_run_item, items):
+                built_bar.update(1)
+                if built_bar.n == len(reqs):
+                    prep = time.perf_counter() - t1
+                n_runs -= release(req.name)
+                if run_bar is not None:
+                    run_bar.total = n_runs + len(cached)
+            else:
+                task = item[0]
                 if exc is not None:
                     r = TaskResult(task.key, task.run_id, task.controller.name,
                                    task.scenario.name, [], None, error=_one_line(exc),
@@ -1348,7 +1472,17 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 if r.error_kind in ("", "simulation") and exc is None:
                     cache.put(r)  # deterministic outcomes only
                 computed.append(task.key)
-                bar.update(1)
+                if run_bar is None:
+                    run_bar = _bar(n_runs + len(cached), "compare", progress,
+                                   initial=len(cached))
+                run_bar.update(1)
+            fill()
+        built_bar.close()
+        if run_bar is not None:
+            run_bar.close()
+        for req in plan.requests:  # controllers whose runs all came from the cache
+            if req.name not in infos:
+                infos[req.name] = cache.get_info(req) or ControllerInfo(req.name, kind="cached")
     finally:
         if own:
             executor.close()

@@ -484,6 +484,7 @@ def test_solve_time_statistics_of_python_side_controllers(tmp_path):
     assert len(st) == sum(int(round(d / 1e-3)) for d in mine["duration_s"])
     html = (path / "index.html").read_text()
     sec = html[html.index('id="solve"'):html.index('id="controllers"')]
+    assert (st["time_s"] == st["wall_s"]).all()  # PyP reports no solve time of its own
     med = f"{np.median(st['wall_s']) * 1e3:.3g}"
     p95 = f"{np.percentile(st['wall_s'], 95) * 1e3:.3g}"
     mean_it = f"{st['iterations'].mean():.3g}"
