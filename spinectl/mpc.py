@@ -60,7 +60,9 @@ authority; the preparation therefore lifts the plan's coil flux to at least that
 of ``linearization_current_A`` before linearising (and IPOPT's warm start gets the
 same lift). The current limit enters the QP as a bound on each node's flux, the
 flux of the limit current at the node's planned angle. The initial state is
-eliminated from the QP (HPIPM's first stage has no state), so no equality bounds.
+eliminated from the QP (HPIPM's first stage has no state), so no equality bounds,
+and the QP's variables are scaled to their typical step sizes (1 deg, 0.1 rad/s,
+10 mWb, 0.1 duty), which halves HPIPM's iterations.
 
 State estimate (every sample): theta is the measured angle; the coil flux follows
 from the measured currents (clipped at 0) through eq 16, the expression of
@@ -74,7 +76,10 @@ Robustness: a solver failure (not converged, infeasible, NaN, an exception) neve
 stops the loop. The controller applies the previous successful plan shifted by the
 samples since it was computed; once that is used up, the safe duty 0 (coils off).
 Every failure is appended to :attr:`NMPC.events`; every call returns statistics
-(solve time, iterations, status code, fallback flag) that
+(``solve_time_s``: wall time of the whole call; ``feedback_time_s``: from the
+measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
+``cpu_time_s``; ``iterations``; ``status`` code, see :data:`STATUS`; ``success``;
+``fallback`` code, see :data:`FALLBACK`; ``cost``: the plan's objective) that
 :func:`spinectl.simulate.run_python` collects in ``SimResult.stats``.
 """
 
@@ -107,6 +112,8 @@ FALLBACK = {0: "none", 1: "shifted previous plan", 2: "safe duty (coils off)"}
 
 _N_WTS = 5  # track, terminal, velocity, copper, rate
 _EPS_H = 1e-9  # Hessian regularisation (stage-wise blocks must be positive definite)
+#: Scales of the RTI QP's variables (angle, velocity, flux, duty): typical step sizes.
+_QP_SCALE = (DEG, 0.1, 0.01, 0.1)
 _IPOPT_STATUS = {"Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 1,
                  "Maximum_Iterations_Exceeded": 2, "Maximum_CpuTime_Exceeded": 2,
                  "Maximum_WallTime_Exceeded": 2, "Infeasible_Problem_Detected": 3,
@@ -415,6 +422,12 @@ class _OCP:
         self.prm_sizes = [nx, nu, self.npar, 1, _N_WTS, self.n * (N + 1), 1, 1]
         self.nprm = int(sum(self.prm_sizes))
         self.ng = N * nx + N * 2 * self.n
+        # QP variable scaling dw = S dz: typical sizes of the steps (fewer HPIPM iterations)
+        n = self.n
+        self.scale = np.empty(self.nw)
+        self.scale[self.iu] = _QP_SCALE[3]
+        for j, sl in enumerate((slice(0, n), slice(n, 2 * n), slice(2 * n, nx))):
+            self.scale[self.ix[:, sl]] = _QP_SCALE[j]
 
     def _assemble(self):
         n, nx, nu, N, nw = self.n, self.nx, self.nu, self.N, self.nw
@@ -507,13 +520,17 @@ class _OCP:
             "mpc_qp_at", [W, PRM],
             [h_qp, grad, a_dyn, gaps_s, ab[0], self.node_flux_at.map(N)(X, P, IMAX), f])(
                 wlin, prm_n)
+        sc = ca.DM(self.scale)
+        hq = ca.mtimes(ca.mtimes(ca.diag(sc), hq), ca.diag(sc))  # the QP in scaled variables
+        gq = gq * sc
+        aq = ca.mtimes(aq, ca.diag(sc))
         self.prepare = ca.Function(
             "mpc_prepare", [W, XHAT, UNOW, PRM, SHIFT],
             [x0n, wlin, hq, gq, aq, bq, a0, lmax, fq],
             ["w", "x_hat", "u_now", "p", "shift"],
             ["x0", "w_lin", "H", "grad", "A", "gaps", "A0", "flux_max", "f"])
-        self.H_sp = h_qp.sparsity()
-        self.A_sp = a_dyn.sparsity()
+        self.H_sp = hq.sparsity()
+        self.A_sp = aq.sparsity()
         self.hpipm_struct = {"N": N, "nx": [0] + [nx] * N, "nu": [nu] * N + [0],
                              "ng": [0] * (N + 1)}
 
@@ -723,6 +740,7 @@ class NMPC(PyController):
         if self._ocp is None:
             raise RuntimeError("NMPC.step called before reset()")
         t0 = time.perf_counter()
+        c0 = time.process_time()
         ocp = self._ocp
         ref = np.atleast_2d(np.asarray(ref, dtype=float))
         if ref.shape[0] < ocp.N + 1:  # past the end of a scenario: hold the last row
@@ -754,7 +772,7 @@ class NMPC(PyController):
         self._first = False
         self._k += 1
         info.update(feedback_time_s=t_fb, prep_time_s=t_prep,
-                    solve_time_s=time.perf_counter() - t0)
+                    solve_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
         return u, info
 
     def _apply(self, t, u, info) -> tuple[np.ndarray, dict]:
@@ -840,19 +858,21 @@ class NMPC(PyController):
         b[:ocp.nx] += q["A0"] @ (x_hat - q["x0"])
         grad = q["grad"]
         dref = ref[1:] - q["ref"][1:]
+        sc = ocp.scale
         if np.any(dref):
             grad = grad.copy()
             mult = np.r_[np.ones(N - 1), self.wts[1]]
-            grad[ocp.ix[:, :n]] -= (2 * self.dt_s * self.wts[0] / DEG**2) * mult[:, None] * dref
+            grad[ocp.ix[:, :n]] -= ((2 * self.dt_s * self.wts[0] / DEG**2) * mult[:, None] * dref
+                                    * sc[ocp.ix[:, :n]])
         ubx = self._ubx.copy()
         ubx[ocp.ix[:, 2 * n:]] = np.minimum(ubx[ocp.ix[:, 2 * n:]], q["flux_max"])
-        sol = self._qp(h=q["H"], g=grad, a=q["A"], lba=-b, uba=-b, lbx=self._lbx - wlin,
-                       ubx=ubx - wlin)
+        sol = self._qp(h=q["H"], g=grad, a=q["A"], lba=-b, uba=-b, lbx=(self._lbx - wlin) / sc,
+                       ubx=(ubx - wlin) / sc)
         st = self._qp.stats()
         rs = st.get("return_status", -1)
         ok = bool(st.get("success", False))
         status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
-        dw = np.asarray(sol["x"]).ravel()
+        dw = np.asarray(sol["x"]).ravel() * sc
         info = {"iterations": st.get("iter_count", 0), "status": status, "solver_status": str(rs),
                 "cost": q["f"]}
         if ok and np.all(np.isfinite(dw)):
