@@ -55,7 +55,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -64,6 +63,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import ConfigError, DataError
+from .io import read_toml
 from .params import data_path
 
 #: Vacuum permeability [H/m] (CODATA 2018).
@@ -933,12 +933,7 @@ class DesignSettings:
 def load_settings(path: str | Path | None = None) -> DesignSettings:
     """Read the analysis settings (default: the shipped ``design.toml``)."""
     path = Path(path) if path is not None else data_path(DEFAULT_SETTINGS)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    doc = read_toml(path)
 
     def get(table, key, conv, kind=(int, float)):
         try:

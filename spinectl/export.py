@@ -1128,7 +1128,6 @@ def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
     gains to 10 digits) or a ``schedule.csv``. The table goes through
     :meth:`spinectl.gains.GainSchedule.gains`; ``load_kg`` picks one of several tip loads.
     """
-    import tomllib
 
     import pandas as pd
 
@@ -1155,10 +1154,7 @@ def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
         raise ConfigError(f"--gains: {path}: no such file or folder")
     file_arch = None
     if toml_path is not None:
-        try:
-            doc = tomllib.loads(toml_path.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise DataError(f"{toml_path}: not valid TOML ({e})") from None
+        doc = io.read_toml(toml_path, "schedule file")
         file_arch = doc.get("arch")
     if path.suffix == ".toml":
         grid = doc.get("theta_grid_rad")
@@ -1179,18 +1175,9 @@ def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
                              **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
         df = pd.DataFrame(rows)
     else:
-        try:
-            df = pd.read_csv(path)
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-            raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+        df = io.read_csv(path)
     for col in _SCHED_COLS:
-        if col not in df.columns:
-            raise DataError(f"{path}: missing column '{col}'")
-        num = pd.to_numeric(df[col], errors="coerce")
-        if num.isna().any():
-            row = int(np.argmax(num.isna().to_numpy())) + 2
-            raise DataError(f"{path}: row {row}, column '{col}': expected a number")
-        df[col] = num
+        df[col] = io.numeric_column(df, col, path)
     if file_arch is not None and file_arch != arch:
         raise ConfigError(f"--gains: {path} is a schedule for architecture {file_arch!r}, "
                           f"not {arch!r} (the inner-loop gains differ in units)")

@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import tomllib
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import OutputExistsError
+from .errors import ConfigError, DataError, OutputExistsError
 
 
 def check_writable(path: str | Path, force: bool = False) -> Path:
@@ -66,3 +67,47 @@ def output_dir(path: str | Path, force: bool = False):
     if path.exists():
         shutil.rmtree(path) if path.is_dir() else path.unlink()
     os.replace(tmp, path)
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict:
+    """Parse a TOML file; a missing or malformed file is a one-line :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such {what}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+
+
+def read_csv(path: str | Path, **kw):
+    """Read a CSV with pandas (``#`` lines are comments); a missing or unreadable file
+    is a one-line :class:`DataError`."""
+    import pandas as pd
+
+    path = Path(path)
+    kw.setdefault("comment", "#")
+    try:
+        return pd.read_csv(path, **kw)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+
+
+def numeric_column(df, col: str, path: str | Path, first_row: int = 2):
+    """Column ``col`` as floats; a cell that is not a number is a :class:`DataError`
+    naming the file, the row (``first_row`` is the line of the first data row) and the
+    column."""
+    import numpy as np
+    import pandas as pd
+
+    if col not in df.columns:
+        raise DataError(f"{path}: missing column '{col}'")
+    num = pd.to_numeric(df[col], errors="coerce")
+    bad = num.isna().to_numpy()
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise DataError(f"{path}: row {k + first_row}, column '{col}': expected a number, "
+                        f"got {df[col].iloc[k]!r}")
+    return num.to_numpy(dtype=float)

@@ -17,6 +17,7 @@ import pandas as pd
 
 from . import flux as fx
 from .errors import DataError
+from .io import numeric_column, read_csv
 
 
 @dataclass(frozen=True)
@@ -63,25 +64,14 @@ class TorqueTable:
         """Read a table CSV with columns ``theta_rad`` (or ``theta_deg``) and
         ``torque_Nm_per_A2``."""
         path = Path(path)
-        try:
-            df = pd.read_csv(path)
-        except FileNotFoundError:
-            raise DataError(f"{path}: no such file") from None
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-            raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+        df = read_csv(path)
         if "theta_rad" in df.columns:
-            th = pd.to_numeric(df["theta_rad"], errors="coerce").to_numpy()
+            th = numeric_column(df, "theta_rad", path)
         elif "theta_deg" in df.columns:
-            th = np.deg2rad(pd.to_numeric(df["theta_deg"], errors="coerce").to_numpy())
+            th = np.deg2rad(numeric_column(df, "theta_deg", path))
         else:
             raise DataError(f"{path}: missing column 'theta_rad' (or 'theta_deg')")
-        if "torque_Nm_per_A2" not in df.columns:
-            raise DataError(f"{path}: missing column 'torque_Nm_per_A2'")
-        tv = pd.to_numeric(df["torque_Nm_per_A2"], errors="coerce").to_numpy()
-        for name, arr in (("theta", th), ("torque_Nm_per_A2", tv)):
-            if np.isnan(arr).any():
-                row = int(np.argmax(np.isnan(arr))) + 2
-                raise DataError(f"{path}: row {row}, column '{name}': expected a number")
+        tv = numeric_column(df, "torque_Nm_per_A2", path)
         return cls(tuple(th), tuple(tv), source=str(path))
 
     def to_csv(self, path: str | Path) -> None:

@@ -8,7 +8,6 @@ file and names the field that is wrong in one line.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -17,6 +16,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .flux import FluxCoeffs
+from .io import read_toml
 
 DEFAULT_SPINE = "spine_p1.toml"
 
@@ -164,12 +164,7 @@ def _typed(where: str, key: str, value, kind):
 def load_coeffs(path: str | Path) -> FluxCoeffs:
     """Read flux coefficients from a TOML file with a ``[flux]`` table (as the fit writes)."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such coefficient file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    doc = read_toml(path, "coefficient file")
     if "flux" not in doc:
         raise ConfigError(f"{path}: missing table [flux]")
     return _flux_from_table(doc["flux"], str(path), path.parent)
@@ -219,12 +214,7 @@ def load_params(path: str | Path | None = None) -> SpineParams:
     """
     path = Path(path) if path is not None else data_path(DEFAULT_SPINE)
     where = str(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{where}: no such parameter file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: not valid TOML ({e})") from None
+    doc = read_toml(path, "parameter file")
     recs = {}
     for sec, spec in _SPEC.items():
         tab = doc.get(sec)

@@ -14,9 +14,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from .errors import DataError
+from .io import numeric_column, read_csv
 
 #: The constant joint torques of the paper's Fig 9 test [N m] (sourced).
 FIG9_TORQUES_NM = (0.5751, 0.4224, 0.2748, 0.1434, 0.0445)
@@ -133,22 +133,11 @@ def from_csv(path: str | Path, n: int, name: str | None = None) -> Scenario:
     (references), for j = 1..N; missing channels of a group are 0.
     """
     path = Path(path)
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+    df = read_csv(path)
     if "t_s" not in df.columns:
         raise DataError(f"{path}: missing column 't_s' (time in seconds)")
     for col in df.columns:
-        num = pd.to_numeric(df[col], errors="coerce")
-        bad = num.isna()
-        if bad.any():
-            row = int(np.argmax(bad.to_numpy())) + 2  # header is line 1
-            raise DataError(f"{path}: row {row}, column '{col}': expected a number, "
-                            f"got {df[col].iloc[row - 2]!r}")
-        df[col] = num
+        df[col] = numeric_column(df, col, path)
     t = df["t_s"].to_numpy()
     if t[0] != 0 or np.any(np.diff(t) <= 0):
         raise DataError(f"{path}: column 't_s': expected increasing times starting at 0")
