@@ -1348,10 +1348,10 @@ class SweepResult:
                 f"{len(self.controllers)} controllers, {self.wall_s:.1f} s on {self.executor})")
 
 
-def _bar(total, desc, progress, initial=0):
+def _bar(total, desc, progress, initial=0, position=0, unit="run"):
     from tqdm import tqdm
-    return tqdm(total=total, initial=initial, desc=desc, unit="run", disable=not progress,
-                dynamic_ncols=True, leave=True, file=sys.stderr)
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit, disable=not progress,
+                dynamic_ncols=True, leave=True, file=sys.stderr, position=position)
 
 
 def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None = None,
@@ -1422,8 +1422,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
             waiting.setdefault(t.controller.name, []).append(t)
         limit = 2 * executor.workers + 1
         order = itertools.count()
-        built_bar = _bar(len(reqs), "build controllers", progress and bool(reqs))
-        run_bar = None
+        built_bar = _bar(len(reqs), "build controllers", progress and bool(reqs),
+                         unit="controller")
 
         def release(name) -> int:
             """Make a built controller's runs ready; returns how many were dropped."""
@@ -1447,6 +1447,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
             if name in infos:
                 release(name)
         n_runs = sum(len(v) for k, v in waiting.items() if k not in infos) + len(ready)
+        run_bar = _bar(n_runs + len(cached), "compare", progress, initial=len(cached),
+                       position=1 if reqs else 0)
         fill()
         for fn, item, r, exc in executor.completed():
             if fn is prepare_controller:
@@ -1460,8 +1462,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 if built_bar.n == len(reqs):
                     prep = time.perf_counter() - t1
                 n_runs -= release(req.name)
-                if run_bar is not None:
-                    run_bar.total = n_runs + len(cached)
+                run_bar.total = n_runs + len(cached)
+                run_bar.refresh()
             else:
                 task = item[0]
                 if exc is not None:
@@ -1472,14 +1474,10 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 if r.error_kind in ("", "simulation") and exc is None:
                     cache.put(r)  # deterministic outcomes only
                 computed.append(task.key)
-                if run_bar is None:
-                    run_bar = _bar(n_runs + len(cached), "compare", progress,
-                                   initial=len(cached))
                 run_bar.update(1)
             fill()
         built_bar.close()
-        if run_bar is not None:
-            run_bar.close()
+        run_bar.close()
         for req in plan.requests:  # controllers whose runs all came from the cache
             if req.name not in infos:
                 infos[req.name] = cache.get_info(req) or ControllerInfo(req.name, kind="cached")
