@@ -585,7 +585,8 @@ _OCPS: dict = {}
 
 
 def _ocp(model: Spine, s: MPCSettings) -> _OCP:
-    key = (model, s.horizon, s.substeps, s.integrator)
+    # the model's Functions depend on its structure only (parameters are symbolic inputs)
+    key = (type(model), model.n, model.layout.degree, s.horizon, s.substeps, s.integrator)
     if key not in _OCPS:
         _OCPS[key] = _OCP(model, s.horizon, s.substeps, s.integrator)
     return _OCPS[key]
