@@ -172,6 +172,9 @@ class MPCSettings:
         HPIPM mode: ``speed_abs``, ``speed``, ``balance`` or ``robust``.
     qp_max_iter : int
         QP iteration limit.
+    qp_comp_tol : float
+        HPIPM's complementarity tolerance (``res_m_max``): tight, so that coils that
+        should be off are off (an interior-point duty of 1e-3 would hold 20 mA).
     compile : bool
         Compile the CasADi Functions with the C compiler (cached; VM fallback).
     """
@@ -197,6 +200,7 @@ class MPCSettings:
     qp_solver: str = "hpipm"
     qp_mode: str = "speed"
     qp_max_iter: int = 30
+    qp_comp_tol: float = 1e-9
     compile: bool = True
 
     @classmethod
@@ -260,6 +264,8 @@ class MPCSettings:
                 bad(key, f"expected an integer >= 0, got {getattr(self, key)}")
         if not self.ipopt_tol > 0 or not self.ipopt_mu_init > 0:
             bad("ipopt_tol", "ipopt_tol and ipopt_mu_init must be positive")
+        if not self.qp_comp_tol > 0:
+            bad("qp_comp_tol", f"expected a positive tolerance, got {self.qp_comp_tol}")
 
     def weights(self) -> np.ndarray:
         """The weight vector of the cost, in the order of the compiled Functions."""
@@ -713,7 +719,8 @@ class NMPC(PyController):
         self._prepare_fn = ocp.function("prepare", native)
         if s.qp_solver == "hpipm":
             opts = dict(ocp.hpipm_struct,
-                        hpipm={"mode": s.qp_mode, "iter_max": s.qp_max_iter})
+                        hpipm={"mode": s.qp_mode, "iter_max": s.qp_max_iter,
+                               "res_m_max": s.qp_comp_tol})
         elif s.qp_solver == "osqp":
             opts = {"osqp": {"verbose": False, "max_iter": max(s.qp_max_iter, 1) * 100,
                              "eps_abs": 1e-6, "eps_rel": 1e-6}}
