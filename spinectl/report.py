@@ -721,6 +721,10 @@ def _solve_rows(st: pd.DataFrame, res, tasks) -> list[dict]:
                      "fail": fmt(float((~g[ok_col].astype(bool)).mean() * 100), 3)
                      if ok_col else "–",
                      "fallbacks": int((g["fallback"] > 0).sum()) if "fallback" in g else "–",
+                     "cpu_median": fmt(np.median(g["cpu_time_s"]) * 1e3, 3)
+                     if "cpu_time_s" in g else "–",
+                     "cpu_p95": fmt(np.percentile(g["cpu_time_s"], 95) * 1e3, 3)
+                     if "cpu_time_s" in g else "–",
                      "events": ev.get(c, 0)})
     return rows
 

@@ -1415,12 +1415,13 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         t1 = time.perf_counter()
         # List scheduling: every build first; a controller's runs become ready when it is
         # built; whenever a worker frees up it gets the most expensive ready run (so that
-        # no long run starts last). A few runs more than workers stay queued.
+        # no long run starts last). Locally no more runs than workers are handed out at a
+        # time (a queued run could not be overtaken); Dask orders its queue by priority.
         ready: list[tuple[float, int, Task]] = []
         waiting = {}  # controller name -> its tasks not yet ready
         for t in todo:
             waiting.setdefault(t.controller.name, []).append(t)
-        limit = 2 * executor.workers + 1
+        limit = executor.workers * (2 if isinstance(executor, DaskExecutor) else 1)
         order = itertools.count()
         built_bar = _bar(len(reqs), "build controllers", progress and bool(reqs),
                          unit="controller")
