@@ -887,10 +887,12 @@ def _collect_warnings(into: list):
 
 
 def prepare_controller(req: ControllerRequest) -> ControllerInfo:
-    """Build a controller and compile what its runs need (the rolled closed-loop chunk,
-    or the plant chunk a Python-side controller steps), so that later tasks only load
-    the compiled libraries from the shared cache. Never raises: a controller that cannot
-    be built comes back with ``error`` set."""
+    """Build a controller and compile what its runs need (the rolled closed-loop chunk;
+    for a Python-side controller the plant chunk it steps and, through its ``reset``,
+    its own Functions), so that later tasks only load the compiled libraries from the
+    shared cache. A Python-side controller is also timed over a few calls (to schedule
+    its runs). Never raises: a controller that cannot be built comes back with
+    ``error`` set."""
     info = ControllerInfo(req.name, started=time.time())
     with _collect_warnings(info.warnings):
         return _prepare(req, info)
@@ -927,11 +929,12 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
 
 
 def _time_steps(model, c, x0, calls: int = 5) -> float:
-    """Median time of a few calls of a Python-side controller holding the start [s]."""
+    """Median time of a few calls of a Python-side controller asked for a 2 deg step of
+    every joint from rest [s]."""
     import numpy as np
     n = model.n
     meas = np.concatenate([x0[:n], np.zeros(2 * n)])
-    ref = np.zeros((max(int(getattr(c, "preview", 1)), 1), n))
+    ref = np.full((max(int(getattr(c, "preview", 1)), 1), n), np.deg2rad(2.0))
     times = []
     for k in range(calls):
         t0 = time.perf_counter()
