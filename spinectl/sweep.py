@@ -1044,7 +1044,7 @@ class _Executor:
         for _, it, r, exc in self.completed():
             yield it, r, exc
 
-    def close(self):
+    def close(self, wait: bool = True):
         pass
 
 
@@ -1091,6 +1091,10 @@ def _worker_init():
     # keep every worker single-threaded: the parallelism is across processes
     for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(k, "1")
+    # Ctrl-C reaches the whole process group: a worker leaves at once and quietly (the
+    # parent reports the interruption; finished results are in its cache already)
+    import signal
+    signal.signal(signal.SIGINT, lambda *_: os._exit(130))
 
 
 class ProcessExecutor(_Executor):
@@ -1149,10 +1153,10 @@ class ProcessExecutor(_Executor):
                 for fn, item in broken:
                     self.submit(fn, item)
 
-    def close(self):
+    def close(self, wait: bool = True):
         for f in self._pending:
             f.cancel()
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.pool.shutdown(wait=wait, cancel_futures=True)
 
 
 @contextmanager
@@ -1223,7 +1227,7 @@ class DaskExecutor(_Executor):
                 yield fn, item, r, None
             f.release()
 
-    def close(self):
+    def close(self, wait: bool = True):
         if self._futures:
             self.client.cancel(self._futures)
         if self._own:
@@ -1485,6 +1489,11 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         for req in plan.requests:  # controllers whose runs all came from the cache
             if req.name not in infos:
                 infos[req.name] = cache.get_info(req) or ControllerInfo(req.name, kind="cached")
+    except BaseException:
+        if own:  # interrupted: do not wait for the runs in progress (their results are lost,
+            executor.close(wait=False)  # every finished one is in the cache)
+            own = False
+        raise
     finally:
         if own:
             executor.close()
@@ -1549,7 +1558,10 @@ def _cmd_compare(a) -> int:
         # the local workers, once started, also draw the report's figures
         plots = ex if isinstance(ex, ProcessExecutor) and res.computed else None
         rep = report.write(res, a.out, force=a.force, executor=plots)
-    finally:
+    except BaseException:
+        ex.close(wait=False)
+        raise
+    else:
         ex.close()
     print(res)
     print(rep)
