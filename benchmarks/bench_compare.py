@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -60,17 +61,24 @@ def load() -> str:
 
 
 def compare_cli(out: Path, cache_root: Path, result_cache: Path) -> float:
+    """Wall time of one `spinectl compare` process; prints its CPU time (itself and its
+    worker processes) and what that CPU time would take on otherwise idle cores."""
     env = {**os.environ, "SPINECTL_CACHE": str(cache_root)}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).strip(os.pathsep)
     cmd = [sys.executable, "-m", "spinectl.cli", "compare", "--out", str(out), "--force",
            "--quiet", "--cache", str(result_cache)]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if r.returncode != 0:
         raise SystemExit(f"spinectl compare failed:\n{r.stderr[-3000:]}")
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     last = [ln for ln in r.stdout.splitlines() if ln.startswith("SweepResult")]
     print(f"    {last[0] if last else r.stdout.strip()}")
+    print(f"    CPU {cpu:.1f} s (this process and its workers) = {cpu / wall:.2f} cores busy on "
+          f"average over the wall time")
     return wall
 
 
