@@ -11,9 +11,10 @@
    A third run with both caches warm shows the cost of the report alone.
 
 2. Sweep throughput (scenarios per second, compile cache warm, result cache empty)
-   of a fixed sweep of the two fixed-gain PI controllers on the Fig 16 and Table III
-   scenarios (2 s each): in this process, and with 1 and 2 local worker processes;
-   ratios against the in-process run and 2 workers against 1.
+   of a fixed sweep of the two fixed-gain PI controllers on 17 Fig 16 / Table III
+   scenarios (4 s simulated each, 34 runs): in this process, and with 1 and 2 local
+   worker processes (their start-up included); ratios against the in-process run and
+   2 workers against 1.
 
 The machine may be shared with other work: the load average is printed with every
 figure.
@@ -44,13 +45,14 @@ name = "throughput"
 include = ["pi-current", "pi-torque"]
 [[scenarios]]
 kind = "fig16"
-duration_s = 2.0
-vary.step_deg = [1, 2, 3, 4]
+duration_s = 4.0
+vary.step_deg = [0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4]
 [[scenarios]]
 kind = "table3"
-duration_s = 2.0
-vary.angle_deg = [0, 1, 2, 3, 4]
+duration_s = 4.0
+vary.angle_deg = [0, 0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4]
 """
+DURATION_S = 4.0
 
 
 def load() -> str:
@@ -109,7 +111,8 @@ def bench_throughput(tmp: Path) -> None:
     runs = [("in-process", lambda: sweep.SerialExecutor()),
             ("1 worker process", lambda: sweep.ProcessExecutor(1)),
             ("2 worker processes", lambda: sweep.ProcessExecutor(2))]
-    print(f"sweep throughput: {n} runs of 2 s simulated (10 kHz plant), result cache empty")
+    print(f"sweep throughput: {n} runs of {DURATION_S:g} s simulated (10 kHz plant), result "
+          "cache empty")
     for label, make in runs:
         ex = make()
         try:
@@ -121,7 +124,7 @@ def bench_throughput(tmp: Path) -> None:
         assert len(res.computed) == n
         rates[label] = n / wall
         print(f"  {label:<20} {wall:6.2f} s  {rates[label]:6.2f} scenarios/s  "
-              f"({n * 2.0 / wall:6.1f} s simulated per s)  {load()}")
+              f"({n * DURATION_S / wall:6.1f} s simulated per s)  {load()}")
     base = rates["in-process"]
     print(f"  ratio 1 worker / in-process {rates['1 worker process'] / base:.2f}, "
           f"2 workers / in-process {rates['2 worker processes'] / base:.2f}, "
