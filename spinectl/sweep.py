@@ -1449,6 +1449,7 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 executor.submit(_run_item, (t, infos[t.controller.name].prototype),
                                 priority=-cost)
 
+        n_built = 0
         for r in reqs:
             executor.submit(prepare_controller, r, priority=1e9)
         for name in list(waiting):
@@ -1467,7 +1468,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 if not info.error:
                     cache.put_info(req, info)
                 built_bar.update(1)
-                if built_bar.n == len(reqs):
+                n_built += 1
+                if n_built == len(reqs):
                     prep = time.perf_counter() - t1
                 n_runs -= release(req.name)
                 run_bar.total = n_runs + len(cached)
