@@ -928,18 +928,22 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
     return info
 
 
-def _time_steps(model, c, x0, calls: int = 5) -> float:
-    """Median time of a few calls of a Python-side controller asked for a 2 deg step of
-    every joint from rest [s]."""
+def _time_steps(model, c, x0, calls: int = 5, budget_s: float = 0.3) -> float:
+    """Median time of a few calls (at most ``calls``, stopping once ``budget_s`` is
+    spent) of a Python-side controller asked for a 2 deg step of every joint from rest
+    [s]."""
     import numpy as np
     n = model.n
     meas = np.concatenate([x0[:n], np.zeros(2 * n)])
     ref = np.full((max(int(getattr(c, "preview", 1)), 1), n), np.deg2rad(2.0))
     times = []
+    start = time.perf_counter()
     for k in range(calls):
         t0 = time.perf_counter()
         c.step(k * c.dt_s, meas, ref)
         times.append(time.perf_counter() - t0)
+        if time.perf_counter() - start > budget_s:
+            break
     return float(np.median(times))
 
 
