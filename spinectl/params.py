@@ -22,8 +22,13 @@ DEFAULT_SPINE = "spine_p1.toml"
 
 
 def data_path(name: str) -> Path:
-    """Path of a file shipped in ``data/`` (installed as the package ``spinectl.data``)."""
-    return Path(str(resources.files("spinectl.data").joinpath(name)))
+    """Path of a file shipped in ``data/`` (installed as the package ``spinectl.data``;
+    in a source checkout, the ``data/`` folder beside the package)."""
+    try:
+        base = resources.files("spinectl.data")
+    except ModuleNotFoundError:
+        base = Path(__file__).resolve().parent.parent / "data"
+    return Path(str(base.joinpath(name)))
 
 
 @dataclass(frozen=True)
