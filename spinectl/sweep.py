@@ -137,6 +137,7 @@ class SweepSpec:
     perturbations: tuple[Perturbation, ...]
     report: dict = field(default_factory=dict)
     description: str = ""
+    run_time_limit_s: float | None = None
 
     def __repr__(self):
         return (f"SweepSpec({self.name!r} from {self.source}: {len(self.scenarios)} scenario "
@@ -240,7 +241,10 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
                              "report"))
     sw = _get(w, doc, "sweep", "", dict, {})
     _check_keys(w, "sweep.", sw, ("name", "description", "params", "seeds", "native",
-                                  "max_points"))
+                                  "max_points", "run_time_limit_s"))
+    limit = _get(w, sw, "run_time_limit_s", "sweep.", float)
+    if limit is not None and limit <= 0:
+        raise w.err("sweep.run_time_limit_s", f"expected a positive number, got {limit}")
     params_path = _get(w, sw, "params", "sweep.", str)
     if params_path is not None:
         pp = (base / params_path) if not Path(params_path).is_absolute() else Path(params_path)
@@ -310,7 +314,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
         source=where, text=text, params_path=params_path, seeds=seeds,
         native=_get(w, sw, "native", "sweep.", bool, True), max_points=max_points,
         sensors=sensors, controllers=names, exclude=exclude, controller_options=options,
-        scenarios=entries, perturbations=perts, report=rep)
+        scenarios=entries, perturbations=perts, report=rep, run_time_limit_s=limit)
 
 
 #: Scenario kinds of a [[scenarios]] entry -> builder in spinectl.scenarios.
@@ -493,6 +497,7 @@ class Task:
     perturbation: str = "nominal"  # perturbation name
     pert_kind: str = ""
     pert_value: float | None = None
+    time_limit_s: float | None = None  # Python-side controllers: wall-time limit (not in key)
 
     @functools.cached_property
     def key(self) -> str:
@@ -731,7 +736,7 @@ def expand(spec: SweepSpec) -> Plan:
                 if e.perturb:
                     lab["sensitivity"] = True
                 t = Task(requests[c], sc, plant, seed, sensors, spec.max_points, lab, pname,
-                         pkind, pval)
+                         pkind, pval, spec.run_time_limit_s)
                 k = t.key
                 if k in tasks:  # same run asked for twice: merge the labels
                     old = tasks[k]
@@ -1011,6 +1016,8 @@ def _run(task: Task, prototype: bytes | None) -> TaskResult:
                           seed=task.seed)
     try:
         if isinstance(ctrl, sim.PyController):
+            if task.time_limit_s:
+                ctrl = _TimeLimited(ctrl, task.time_limit_s)
             r = sim.run_python(model, task.scenario, ctrl, params=task.plant, sensors=sensors,
                                native=task.controller.native)
         else:
@@ -1025,10 +1032,42 @@ def _run(task: Task, prototype: bytes | None) -> TaskResult:
         res.sim_wall_s, res.samples, res.dt_s = r.wall_s, len(r.data), r.dt_s
     except SimulationError as e:
         res.error, res.error_kind = _one_line(e), "simulation"
+    except TimeLimitExceeded as e:
+        res.error, res.error_kind = str(e), "time-limit"
     except Exception as e:  # noqa: BLE001
         res.error, res.error_kind = _one_line(e), "internal"
     res.wall_s = time.perf_counter() - t0
     return res
+
+
+class TimeLimitExceeded(SpinectlError):
+    """A run of a Python-side controller went over the sweep's ``run_time_limit_s``."""
+
+
+class _TimeLimited:
+    """Wraps a Python-side controller: a call after ``limit_s`` of wall time since
+    ``reset`` raises :class:`TimeLimitExceeded` (the run is reported, not cached: its
+    outcome depends on the machine)."""
+
+    def __init__(self, inner, limit_s: float):
+        self.inner, self.limit_s = inner, limit_s
+        self.name, self.dt_s, self.preview = inner.name, inner.dt_s, inner.preview
+        self._t0 = time.perf_counter()
+
+    @property
+    def events(self):
+        return getattr(self.inner, "events", [])
+
+    def reset(self, model, x0, p):
+        self.inner.reset(model, x0, p)
+        self._t0 = time.perf_counter()
+
+    def step(self, t, meas, ref):
+        if time.perf_counter() - self._t0 > self.limit_s:
+            raise TimeLimitExceeded(f"stopped at t = {t:.4g} s of the scenario: over the "
+                                    f"sweep's run_time_limit_s = {self.limit_s:g} s of wall "
+                                    "time")
+        return self.inner.step(t, meas, ref)
 
 
 # ====================================================================== executors

@@ -492,6 +492,23 @@ def test_solve_time_statistics_of_python_side_controllers(tmp_path):
         assert f"<td>{v}</td>" in sec, v
 
 
+def test_run_time_limit_stops_python_side_runs_and_is_not_cached(tmp_path):
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "test_compare:py_p"]')
+    text = text.replace("max_points = 200", "max_points = 200\nrun_time_limit_s = 1e-9")
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    py = [r for r in res.results.values() if r.controller == "test_compare:py_p"]
+    pi = [r for r in res.results.values() if r.controller == "pi-current"]
+    assert py and all(r.error_kind == "time-limit" and "run_time_limit_s" in r.error for r in py)
+    assert pi and not any(r.error for r in pi)  # rolled runs are not limited
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert {r.key for r in py} <= set(again.computed)  # a stopped run is never cached
+    assert {r.key for r in pi} <= set(again.cached)
+    html = (report.write(again, tmp_path / "r").path / "index.html").read_text()
+    assert "over the sweep&#39;s run_time_limit_s" in html
+
+
 def test_default_spec_is_valid_and_covers_the_paper_experiments():
     spec = sweep.load_spec()
     plan = sweep.expand(spec)
