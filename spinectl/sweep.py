@@ -252,7 +252,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
             raise w.err("sweep.params", f"no such parameter file {str(pp)!r}")
         params_path = str(pp.resolve())
     seeds = _get(w, sw, "seeds", "sweep.", "ints", (0,))
-    max_points = _get(w, sw, "max_points", "sweep.", int, 1000)
+    max_points = _get(w, sw, "max_points", "sweep.", int, 500)
     if max_points < 10:
         raise w.err("sweep.max_points", f"expected an integer >= 10, got {max_points}")
 
