@@ -24,11 +24,12 @@ current references: the controller then *knows* the coil dynamics, the bus-volta
 limit and the back-emf, needs no inner loop to tune, and the current limit is a
 constraint of the plan instead of a saturation of an inner loop; the price is a
 sample time short enough for the electrical time constants (L/R of 2-40 ms here,
-1 ms default sample).
+2 ms default sample, 40 ms horizon).
 
 The prediction model is the SAME CasADi expression as the simulator's plant:
 :attr:`spinectl.model.Spine.ode` (free joints), integrated over a sample with an
-explicit Runge-Kutta scheme (Heun, 2 substeps by default; ``rk4`` optional). The
+explicit Runge-Kutta scheme (Heun, 4 substeps of 0.5 ms by default; ``rk4``
+optional). The
 plant's contact model (Fig 8) is not smooth; as DESIGN.md 2.6 says, the
 optimisation replaces it with the box constraint ``|theta| <= theta_max`` on every
 node. Two guards keep trial points inside the flux model's domain: the model is
@@ -59,7 +60,9 @@ quadratic in the coil flux, so a linearisation at zero flux sees no control
 authority; the preparation therefore lifts the plan's coil flux to at least that
 of ``linearization_current_A`` before linearising (and IPOPT's warm start gets the
 same lift). The current limit enters the QP as a bound on each node's flux, the
-flux of the limit current at the node's planned angle. The initial state is
+flux of the limit current at the node's planned angle (cheaper than a general
+constraint; it drops the limit's angle dependence, so where the limit is active
+the RTI's fixed point differs slightly from the NLP's optimum). The initial state is
 eliminated from the QP (HPIPM's first stage has no state), so no equality bounds,
 and the QP's variables are scaled to their typical step sizes (1 deg, 0.1 rad/s,
 10 mWb, 0.1 duty), which halves HPIPM's iterations.
@@ -70,7 +73,8 @@ from the measured currents (clipped at 0) through eq 16, the expression of
 omega = omega_pred + observer_gain (theta_meas - theta_pred) / dt, where the
 prediction integrates the model over the last sample with the applied duty
 (gain 1: the finite difference of the measured angles corrected by the model's
-acceleration).
+acceleration); a predicted angle past a stop is put at the stop, at rest, as the
+plant's inelastic contact does.
 
 Robustness: a solver failure (not converged, infeasible, NaN, an exception) never
 stops the loop. The controller applies the previous successful plan shifted by the
@@ -106,7 +110,9 @@ QP_SOLVERS = ("hpipm", "osqp", "qrqp")
 
 #: Status codes in the per-call statistics (``info["status"]``).
 STATUS = {0: "solved", 1: "solved to acceptable level", 2: "iteration limit",
-          3: "infeasible", 4: "solver failure", 5: "exception"}
+          3: "infeasible", 4: "solver failure", 5: "exception",
+          6: "solved with the angle bounds relaxed"}
+_OK = (0, 1, 6)
 #: Fallback codes (``info["fallback"]``): 0 none, 1 shifted previous plan, 2 safe duty.
 FALLBACK = {0: "none", 1: "shifted previous plan", 2: "safe duty (coils off)"}
 
@@ -166,6 +172,9 @@ class MPCSettings:
         the joint range (keeps trial points inside the flux model's domain).
     ipopt_max_iter, ipopt_tol, ipopt_mu_init : int, float, float
         IPOPT options (converged mode).
+    ipopt_acceptable_tol : float
+        IPOPT stops at this tolerance when five successive iterations meet it but not
+        ``ipopt_tol`` (the Gauss-Newton Hessian converges linearly; status 1).
     qp_solver : str
         QP solver of the RTI: ``hpipm`` (structure exploiting), ``osqp`` or ``qrqp``.
     qp_mode : str
@@ -180,8 +189,8 @@ class MPCSettings:
     """
 
     horizon: int = 20
-    dt_s: float = 1e-3
-    substeps: int = 2
+    dt_s: float = 2e-3
+    substeps: int = 4
     integrator: str = "heun"
     track_weight: float = 1.0
     terminal_weight: float = 10.0
@@ -194,9 +203,10 @@ class MPCSettings:
     linearization_current_A: float = 0.01
     omega_bound_radps: float = 50.0
     flux_cap_fraction: float = 0.9
-    ipopt_max_iter: int = 100
+    ipopt_max_iter: int = 300
     ipopt_tol: float = 1e-6
     ipopt_mu_init: float = 1e-5
+    ipopt_acceptable_tol: float = 1e-4
     qp_solver: str = "hpipm"
     qp_mode: str = "speed"
     qp_max_iter: int = 30
@@ -559,7 +569,13 @@ class _OCP:
         # coil flux from the measured currents (eq 16; what Spine.flux_for_current evaluates)
         lam_l = ca.vertcat(*[coil(th[j], i_l[j], a_c, b_c)[0] for j in range(n)])
         lam_r = ca.vertcat(*[coil(-th[j], i_r[j], a_c, b_c)[0] for j in range(n)])
-        om = x_pred[n:2 * n] + gain * (th - x_pred[:n]) / dt
+        # a predicted angle past a stop is at the stop, at rest (the plant's inelastic contact)
+        lim = p[self.i_lim]
+        th_p = x_pred[:n]
+        past = ca.fabs(th_p) >= lim
+        th_p = ca.fmin(ca.fmax(th_p, -lim), lim)
+        om_p = ca.if_else(past, 0, x_pred[n:2 * n])
+        om = om_p + gain * (th - th_p) / dt
         x_hat = ca.vertcat(th, om, lam_l, lam_r)
         self.estimate = ca.Function("mpc_estimate", [meas, xp, up, p, dt, gain, first],
                                     [x_hat, x_pred],
@@ -613,7 +629,7 @@ class NMPC(PyController):
     horizon : int, optional
         Shooting intervals (default: the ``[mpc]`` table, else 20).
     dt_s : float, optional
-        Sample time [s] (default: the ``[mpc]`` table, else 1 ms).
+        Sample time [s] (default: the ``[mpc]`` table, else 2 ms).
     **settings
         Any other field of :class:`MPCSettings` (weights, limits, solver options).
 
@@ -667,8 +683,13 @@ class NMPC(PyController):
         n, N = ocp.n, ocp.N
         lim = float(self.p[ocp.i_lim])
         self.theta_max = lim
-        grid = np.linspace(-lim, lim, 201)
         c = self.params.flux
+        # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's domain
+        wide = np.linspace(0.0, 4 * lim, 801)
+        inside = [c.positive_range(-a, a) for a in wide]
+        dom = wide[np.argmin(inside)] if not all(inside) else wide[-1]
+        self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
+        grid = np.linspace(-lim, lim, 201)
         cap = s.flux_cap_fraction * min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())
         lbw = np.full(ocp.nw, -np.inf)
         ubw = np.full(ocp.nw, np.inf)
@@ -702,7 +723,8 @@ class NMPC(PyController):
         opts = {"ipopt": {"print_level": 0, "sb": "yes", "max_iter": s.ipopt_max_iter,
                           "tol": s.ipopt_tol, "mu_init": s.ipopt_mu_init,
                           "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                          "warm_start_mult_bound_push": 1e-6},
+                          "warm_start_mult_bound_push": 1e-6,
+                          "acceptable_tol": s.ipopt_acceptable_tol, "acceptable_iter": 5},
                 "print_time": False, "error_on_fail": False, "calc_lam_p": False,
                 "no_nlp_grad": True, "grad_f": ocp.function("grad_f", native),
                 "jac_g": ocp.function("jac_g", native), "hess_lag": ocp.function("hess_l", native)}
@@ -786,12 +808,16 @@ class NMPC(PyController):
     def _apply(self, t, u, info) -> tuple[np.ndarray, dict]:
         """Accept a solution or fall back; keep the statistics numeric."""
         status = int(info.get("status", 4))
-        ok = u is not None and status in (0, 1) and np.all(np.isfinite(u))
+        ok = u is not None and status in _OK and np.all(np.isfinite(u))
         fallback = 0
         if ok:
             u = np.clip(u, 0.0, 1.0)
             self._ok_plan = self._plan_u.copy()
             self._age = 0
+            if status == 6:
+                self.events.append({"t_s": float(t), "status": 6,
+                                    "solver_status": str(info.get("solver_status", "")),
+                                    "fallback": 0, "message": info.get("message", STATUS[6])})
         else:
             self._age += 1
             if self._ok_plan is not None and self._age < len(self._ok_plan):
@@ -800,12 +826,12 @@ class NMPC(PyController):
             else:
                 u = np.zeros(self._ocp.nu)
                 fallback = 2
-            self.events.append({"t_s": float(t), "status": status if status not in (0, 1) else 4,
+            self.events.append({"t_s": float(t), "status": status if status not in _OK else 4,
                                 "solver_status": str(info.get("solver_status", "")),
                                 "fallback": fallback,
                                 "message": info.get("message", STATUS.get(status, ""))})
         out = {"iterations": int(info.get("iterations", 0)),
-               "status": status if ok or status not in (0, 1) else 4,
+               "status": status if ok or status not in _OK else 4,
                "success": int(ok), "fallback": fallback,
                "cost": float(info.get("cost", np.nan))}
         return u, out
@@ -825,14 +851,28 @@ class NMPC(PyController):
                                      np.vstack([cu[1:], cu[-1:]]).ravel()])
             lu, lx = ocp.split(lam_x0)
             lam_x0 = ocp.join(np.vstack([lu[1:], lu[-1:]]), np.vstack([lx[1:], lx[-1:]]))
-        sol = self._solver(x0=w0, p=prm, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                           ubg=self._ubg, lam_g0=lam_g0, lam_x0=lam_x0)
+        args = dict(x0=w0, p=prm, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
+                    lam_g0=lam_g0, lam_x0=lam_x0)
+        sol = self._solver(**args)
         st = self._solver.stats()
         status = _IPOPT_STATUS.get(st.get("return_status", ""), 4)
         info = {"iterations": st.get("iter_count", 0), "status": status,
                 "solver_status": st.get("return_status", ""), "cost": float(sol["f"])}
+        if status not in (0, 1):
+            # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            n = ocp.n
+            lbw, ubw = self._lbw.copy(), self._ubw.copy()
+            lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
+            sol2 = self._solver(**dict(args, lbx=lbw, ubx=ubw))
+            st2 = self._solver.stats()
+            info["iterations"] += st2.get("iter_count", 0)
+            if _IPOPT_STATUS.get(st2.get("return_status", ""), 4) in (0, 1):
+                sol = sol2
+                info.update(status=6, cost=float(sol["f"]),
+                            message=f"IPOPT: {st.get('return_status')} with the angle bounds; "
+                            "solved with them relaxed")
         w = np.asarray(sol["x"]).ravel()
-        if status in (0, 1) and np.all(np.isfinite(w)):
+        if info["status"] in _OK and np.all(np.isfinite(w)):
             self.w = w
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
@@ -872,18 +912,21 @@ class NMPC(PyController):
             mult = np.r_[np.ones(N - 1), self.wts[1]]
             grad[ocp.ix[:, :n]] -= ((2 * self.dt_s * self.wts[0] / DEG**2) * mult[:, None] * dref
                                     * sc[ocp.ix[:, :n]])
+        lbx = self._lbx
         ubx = self._ubx.copy()
         ubx[ocp.ix[:, 2 * n:]] = np.minimum(ubx[ocp.ix[:, 2 * n:]], q["flux_max"])
-        sol = self._qp(h=q["H"], g=grad, a=q["A"], lba=-b, uba=-b, lbx=(self._lbx - wlin) / sc,
-                       ubx=(ubx - wlin) / sc)
-        st = self._qp.stats()
-        rs = st.get("return_status", -1)
-        ok = bool(st.get("success", False))
+        dw, ok, rs, iters = self._qp_solve(q, grad, b, lbx, ubx, wlin)
         status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
-        dw = np.asarray(sol["x"]).ravel() * sc
-        info = {"iterations": st.get("iter_count", 0), "status": status, "solver_status": str(rs),
-                "cost": q["f"]}
-        if ok and np.all(np.isfinite(dw)):
+        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": q["f"]}
+        if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[ocp.ix[:, :n]], ubx[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
+            dw, ok, rs2, it2 = self._qp_solve(q, grad, b, lbx, ubx, wlin)
+            info["iterations"] += it2
+            if ok:
+                info.update(status=6, message=f"{self.settings.qp_solver}: return status {rs} "
+                            "with the angle bounds; solved with them relaxed")
+        if ok:
             self.w = wlin + dw
             self._plan_u = ocp.split(self.w)[0]
             self.cost = q["f"]
@@ -891,6 +934,15 @@ class NMPC(PyController):
         self.w = wlin
         info["message"] = f"{self.settings.qp_solver}: return status {rs}"
         return None, info
+
+    def _qp_solve(self, q, grad, b, lbx, ubx, wlin):
+        sc = self._ocp.scale
+        sol = self._qp(h=q["H"], g=grad, a=q["A"], lba=-b, uba=-b, lbx=(lbx - wlin) / sc,
+                       ubx=(ubx - wlin) / sc)
+        st = self._qp.stats()
+        dw = np.asarray(sol["x"]).ravel() * sc
+        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
+        return dw, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
 
     # ------------------------------------------------------------------ inspection
     def solve(self, x_hat, ref, sqp_iterations: int = 1) -> tuple[np.ndarray, dict]:
