@@ -77,8 +77,12 @@ acceleration); a predicted angle past a stop is put at the stop, at rest, as the
 plant's inelastic contact does.
 
 Robustness: a solver failure (not converged, infeasible, NaN, an exception) never
-stops the loop. The controller applies the previous successful plan shifted by the
-samples since it was computed; once that is used up, the safe duty 0 (coils off).
+stops the loop. A problem the solver cannot solve is first solved again with the
+angle bounds relaxed halfway to the edge of the flux model's domain (typically the
+spine heading into a stop faster than the coils can brake it; status 6, recorded as
+an event). If that fails too, the controller applies the previous successful plan
+shifted by the samples since it was computed; once that is used up, the safe duty
+0 (coils off).
 Every failure is appended to :attr:`NMPC.events`; every call returns statistics
 (``solve_time_s``: wall time of the whole call; ``feedback_time_s``: from the
 measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
