@@ -213,6 +213,12 @@ def check_domain(theta, current, coeffs: FluxCoeffs, on_error: str = "raise", wh
         )
 
 
+@functools.lru_cache(maxsize=64)
+def _mapped(builder, degree: int, n: int) -> ca.Function:
+    """``builder(degree)`` mapped over ``n`` points (cached: building a map costs ~0.4 ms)."""
+    return builder(degree).map(n)
+
+
 def _evaluate(theta, current, coeffs: FluxCoeffs, coil: str, out: int, check: str):
     theta, current = np.broadcast_arrays(np.asarray(theta, float), np.asarray(current, float))
     s = mirror(coil)
@@ -221,7 +227,7 @@ def _evaluate(theta, current, coeffs: FluxCoeffs, coil: str, out: int, check: st
     n = theta.size
     if n == 0:
         return np.zeros(theta.shape)
-    f = coil_function(coeffs.degree).map(n)
+    f = _mapped(coil_function, coeffs.degree, n)
     res = f(s * theta.ravel()[None, :], current.ravel()[None, :], coeffs.alpha, coeffs.beta)
     val = np.asarray(res[out]).reshape(theta.shape)
     if out in (2, 4):  # d/dtheta picks up the mirror sign
@@ -259,7 +265,7 @@ def current_from_flux(flux, theta, coeffs: FluxCoeffs, coil: str = "left"):
     flux, theta = np.broadcast_arrays(np.asarray(flux, float), np.asarray(theta, float))
     s = mirror(coil)
     n = flux.size
-    f = current_function(coeffs.degree).map(max(n, 1))
+    f = _mapped(current_function, coeffs.degree, max(n, 1))
     res = f(flux.ravel()[None, :], s * theta.ravel()[None, :], coeffs.alpha, coeffs.beta)
     val = np.asarray(res).reshape(flux.shape)
     return val if val.ndim else float(val)
