@@ -172,11 +172,21 @@ class Spine:
         # inelastic impact: the velocity closest in kinetic energy with omega_j = 0 at the
         # joints that hit a stop (the impulse acts on those joints only)
         om_new = constrained(ca.mtimes(mass, om_new), in_c + hit_up + hit_lo)
-        al_l = ca.vertcat(*[fx.polyval([ac[k] for k in range(d + 1)], th_new[j]) for j in range(n)])
-        al_r = ca.vertcat(*[fx.polyval([ac[k] for k in range(d + 1)], -th_new[j])
-                            for j in range(n)])
-        lam_l_new = ca.fmin(ca.fmax(lam_l + dt * dlam_l, 0), FLUX_CAP * al_l)
-        lam_r_new = ca.fmin(ca.fmax(lam_r + dt * dlam_r, 0), FLUX_CAP * al_r)
+        # the coils' flux guard, and the coils' flux at given currents (eq 16, right mirrored)
+        th_s = ca.SX.sym("theta", n)
+        i_ls, i_rs = ca.SX.sym("i_left", n), ca.SX.sym("i_right", n)
+        cap = [ca.vertcat(*[FLUX_CAP * fx.polyval([ac[k] for k in range(d + 1)], sg * th_s[j])
+                            for j in range(n)]) for sg in (1, -1)]
+        self.flux_cap = ca.Function("flux_cap", [th_s, p], cap, ["theta", "p"],
+                                    ["cap_left", "cap_right"])
+        self.flux_of_current = ca.Function(
+            "flux_of_current", [th_s, i_ls, i_rs, p],
+            [ca.vertcat(*[coil(th_s[j], i_ls[j], ac, bc)[0] for j in range(n)]),
+             ca.vertcat(*[coil(-th_s[j], i_rs[j], ac, bc)[0] for j in range(n)])],
+            ["theta", "i_left", "i_right", "p"], ["flux_left", "flux_right"])
+        cap_l, cap_r = self.flux_cap(th_new, p)
+        lam_l_new = ca.fmin(ca.fmax(lam_l + dt * dlam_l, 0), cap_l)
+        lam_r_new = ca.fmin(ca.fmax(lam_r + dt * dlam_r, 0), cap_r)
         x_new = ca.vertcat(th_new, om_new, lam_l_new, lam_r_new)
         self.step = ca.Function(
             "step", [x, s, u, w, p, dt], [x_new, s_new, tau_c],
@@ -206,8 +216,10 @@ class Spine:
             x[: self.n] = np.asarray(theta, dtype=float)
         return x
 
-    def flux_for_current(self, theta, i_left, i_right) -> tuple[np.ndarray, np.ndarray]:
-        """Flux states [Wb] that give coil currents i_left, i_right [A] at angles theta."""
-        c = self.params.flux
-        return (fx.flux_linkage(theta, i_left, c, "left", check="off"),
-                fx.flux_linkage(theta, i_right, c, "right", check="off"))
+    def flux_for_current(self, theta, i_left, i_right, p=None) -> tuple[np.ndarray, np.ndarray]:
+        """Flux states [Wb] that give coil currents i_left, i_right [A] at angles theta
+        (:attr:`flux_of_current` at the parameter vector ``p``, default :meth:`pvec`)."""
+        p = self.pvec() if p is None else p
+        lam_l, lam_r = self.flux_of_current(np.asarray(theta, float), np.asarray(i_left, float),
+                                            np.asarray(i_right, float), p)
+        return np.asarray(lam_l).ravel(), np.asarray(lam_r).ravel()

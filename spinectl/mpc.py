@@ -100,10 +100,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import flux as fx
 from .codegen import compiled
 from .errors import ConfigError
-from .model import FLUX_CAP, Spine
+from .model import Spine
 from .params import SpineParams
 from .simulate import PyController, SimResult
 
@@ -388,17 +387,13 @@ class _OCP:
         self.i_res = pn.index("coil_resistance_ohm")
         self.i_lim = pn.index("joint_limit_rad")
         self.i_load = pn.index("load_kg")
-        d = lay.degree
-        k_a = pn.index("alpha1")
         x = ca.SX.sym("x", nx)
         u = ca.SX.sym("u", nu)
         p = ca.SX.sym("p", npar)
         dt = ca.SX.sym("dt")
-        acoef = [p[k_a + k] for k in range(d + 1)]
         th = x[:n]
         # the plant's flux guard lam <= FLUX_CAP alpha(theta) (inactive in normal operation)
-        cap_l = FLUX_CAP * ca.vertcat(*[fx.polyval(acoef, th[j]) for j in range(n)])
-        cap_r = FLUX_CAP * ca.vertcat(*[fx.polyval(acoef, -th[j]) for j in range(n)])
+        cap_l, cap_r = model.flux_cap(th, p)
         xg = ca.vertcat(x[:2 * n], ca.fmin(x[2 * n:3 * n], cap_l), ca.fmin(x[3 * n:], cap_r))
         xdot = model.ode(xg, u, ca.DM.zeros(n), p)  # the model's free dynamics (no contact)
         ode = ca.Function("mpc_ode", [x, u, p], [xdot])
@@ -420,17 +415,14 @@ class _OCP:
             [ca.sumsqr(res), 2 * ca.mtimes(jr.T, res), 2 * ca.mtimes(jr.T, jr)])
         # coil flux at a given current and the node's angle (eq 16; right coil mirrored)
         icur = ca.SX.sym("i")
-        al = p[k_a:k_a + d + 1]
-        be = p[k_a + d + 1:k_a + 2 * d + 2]
-        coil = fx.coil_function(d)
-        lam_at = ca.vertcat(*[coil(th[j], icur, al, be)[0] for j in range(n)],
-                            *[coil(-th[j], icur, al, be)[0] for j in range(n)])
+        ones = ca.DM.ones(n)
+        lam_at = ca.vertcat(*model.flux_of_current(th, icur * ones, icur * ones, p))
         self.node_flux_at = ca.Function("mpc_flux_at", [x, p, icur], [lam_at])
         self.node_lift = ca.Function("mpc_lift", [x, p, icur],
                                      [ca.vertcat(x[:2 * n], ca.fmax(x[2 * n:], lam_at))])
         self._indices()
         self._assemble()
-        self._estimator(coil, d)
+        self._estimator(model)
         self._compiled = {}
 
     def _indices(self):
@@ -554,7 +546,7 @@ class _OCP:
         self.hpipm_struct = {"N": N, "nx": [0] + [nx] * N, "nu": [nu] * N + [0],
                              "ng": [0] * (N + 1)}
 
-    def _estimator(self, coil, d):
+    def _estimator(self, model: Spine):
         """``(meas, x_prev, u_prev, p, dt, gain, first) -> (x_hat, x_pred)``."""
         n, nx, nu = self.n, self.nx, self.nu
         meas = ca.MX.sym("meas", 3 * n)
@@ -564,15 +556,12 @@ class _OCP:
         dt = ca.MX.sym("dt")
         gain = ca.MX.sym("gain")
         first = ca.MX.sym("first")
-        k_a = self.npar - 2 * (d + 1)
         x_pred = ca.if_else(first, xp, self.F(xp, up, p, dt))
         th = meas[:n]
         i_l = ca.fmax(meas[n:2 * n], 0)
         i_r = ca.fmax(meas[2 * n:], 0)
-        a_c, b_c = p[k_a:k_a + d + 1], p[k_a + d + 1:]
-        # coil flux from the measured currents (eq 16; what Spine.flux_for_current evaluates)
-        lam_l = ca.vertcat(*[coil(th[j], i_l[j], a_c, b_c)[0] for j in range(n)])
-        lam_r = ca.vertcat(*[coil(-th[j], i_r[j], a_c, b_c)[0] for j in range(n)])
+        # coil flux from the measured currents (eq 16, the model's own Function)
+        lam_l, lam_r = model.flux_of_current(th, i_l, i_r, p)
         # a predicted angle past a stop is at the stop, at rest (the plant's inelastic contact)
         lim = p[self.i_lim]
         th_p = x_pred[:n]
