@@ -1118,7 +1118,6 @@ def build_controller(params, arch: str, gains: str | Path | None = None,
     return controllers.CascadedPI(params, arch=ARCHS[arch], table=tab, **kw)
 
 
-_SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_kp", "inner_ki")
 
 
 def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
@@ -1129,60 +1128,9 @@ def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
     :meth:`spinectl.gains.GainSchedule.gains`; ``load_kg`` picks one of several tip loads.
     """
 
-    import pandas as pd
-
     from . import gains as gmod
-    from .errors import DataError
 
-    path = Path(path)
-    for fn in ("load_schedule", "read_schedule"):  # the gains module's own reader, if any
-        if hasattr(gmod, fn):
-            sched = getattr(gmod, fn)(path)
-            return _pick_load(sched, path, arch, load_kg)
-    toml_path = None
-    if path.is_dir():
-        toml_path = path / "schedule.toml" if (path / "schedule.toml").exists() else None
-        if (path / "schedule.csv").exists():
-            path = path / "schedule.csv"
-        elif toml_path is not None:
-            path = toml_path
-        else:
-            raise ConfigError(f"--gains: {path}: no schedule.toml or schedule.csv in the folder")
-    elif path.suffix == ".toml":
-        toml_path = path
-    if not path.exists():
-        raise ConfigError(f"--gains: {path}: no such file or folder")
-    file_arch = None
-    if toml_path is not None:
-        doc = io.read_toml(toml_path, "schedule file")
-        file_arch = doc.get("arch")
-    if path.suffix == ".toml":
-        grid = doc.get("theta_grid_rad")
-        blocks = doc.get("schedule")
-        if not isinstance(grid, list) or not isinstance(blocks, list) or not blocks:
-            raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
-        rows = []
-        for b, blk in enumerate(blocks, 1):
-            for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
-                if key not in blk:
-                    raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
-            for key in ("outer_kp", "outer_ki", "inner_kp", "inner_ki"):
-                if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
-                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
-                                    f"{len(grid)} numbers (one per theta_grid_rad point)")
-            for k, th in enumerate(grid):
-                rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
-                             **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
-        df = pd.DataFrame(rows)
-    else:
-        df = io.read_csv(path)
-    for col in _SCHED_COLS:
-        df[col] = io.numeric_column(df, col, path)
-    if file_arch is not None and file_arch != arch:
-        raise ConfigError(f"--gains: {path} is a schedule for architecture {file_arch!r}, "
-                          f"not {arch!r} (the inner-loop gains differ in units)")
-    df["joint"] = df["joint"].astype(int)
-    sched = gmod.GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None)
+    sched, path = gmod.read_schedule(path, arch)
     return _pick_load(sched, path, arch, load_kg)
 
 

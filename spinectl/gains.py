@@ -45,7 +45,7 @@ import pandas as pd
 
 from . import linearize as lz
 from .controllers import PIGains
-from .errors import ConfigError, DomainError
+from .errors import ConfigError, DataError, DomainError
 from .lookup import TorqueTable
 from .params import SpineParams, load_params
 
@@ -1170,6 +1170,63 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
 
 
 _SCHEDULES: dict = {}
+
+
+_SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_kp", "inner_ki")
+
+
+def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
+    """Read a schedule written by ``spinectl gains``: its output folder (gains from
+    ``schedule.csv``, exact, and the architecture from ``schedule.toml``), a
+    ``schedule.toml`` (checked against ``arch``; gains to 10 digits) or a
+    ``schedule.csv``. Returns the schedule and the file the gains came from."""
+    from .io import numeric_column, read_csv, read_toml
+
+    path = Path(path)
+    toml_path = None
+    if path.is_dir():
+        toml_path = path / "schedule.toml" if (path / "schedule.toml").exists() else None
+        if (path / "schedule.csv").exists():
+            path = path / "schedule.csv"
+        elif toml_path is not None:
+            path = toml_path
+        else:
+            raise ConfigError(f"--gains: {path}: no schedule.toml or schedule.csv in the folder")
+    elif path.suffix == ".toml":
+        toml_path = path
+    if not path.exists():
+        raise ConfigError(f"--gains: {path}: no such file or folder")
+    file_arch = None
+    if toml_path is not None:
+        doc = read_toml(toml_path, "schedule file")
+        file_arch = doc.get("arch")
+    if path.suffix == ".toml":
+        grid = doc.get("theta_grid_rad")
+        blocks = doc.get("schedule")
+        if not isinstance(grid, list) or not isinstance(blocks, list) or not blocks:
+            raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
+        rows = []
+        for b, blk in enumerate(blocks, 1):
+            for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+                if key not in blk:
+                    raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
+            for key in ("outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+                if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
+                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
+                                    f"{len(grid)} numbers (one per theta_grid_rad point)")
+            for k, th in enumerate(grid):
+                rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
+                             **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
+        df = pd.DataFrame(rows)
+    else:
+        df = read_csv(path)
+    for col in _SCHED_COLS:
+        df[col] = numeric_column(df, col, path)
+    if file_arch is not None and file_arch != arch:
+        raise ConfigError(f"--gains: {path} is a schedule for architecture {file_arch!r}, "
+                          f"not {arch!r} (the inner-loop gains differ in units)")
+    df["joint"] = df["joint"].astype(int)
+    return GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None), path
 
 
 def default_schedule(params: SpineParams, arch: str = "current") -> tuple[PIGains, PIGains]:
