@@ -5,6 +5,14 @@ by a hash of the C source, so a changed model recompiles and an unchanged one
 loads instantly) and returns it as a CasADi ``external``. Without a C compiler,
 or with ``SPINECTL_COMPILE=0``, the Function is returned as it is and runs in
 CasADi's virtual machine: slower, same numbers.
+
+Maps built with ``f.map(n, "openmp")`` inside a Function run on ``threads``
+OpenMP threads when compiled with ``threads > 1`` (the count is written into the
+generated loop, so ``OMP_NUM_THREADS`` does not change it); a compiler without
+OpenMP builds the same code serial. Idle OpenMP threads spin only briefly before
+they sleep (``GOMP_SPINCOUNT`` = 10000 unless set): a controller calls its parallel
+Function once a sample, and a long spin would keep the other core busy between calls
+for no gain (measured: the same wall time at a third of the CPU time).
 """
 
 from __future__ import annotations
@@ -42,8 +50,14 @@ def compile_enabled() -> bool:
     return os.environ.get("SPINECTL_COMPILE", "1") != "0" and compiler() is not None
 
 
-def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
-    """Return ``f`` compiled to a shared library (cached), or ``f`` itself as a fallback."""
+_OMP_LOOP = "#pragma omp parallel for"
+
+
+def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",), threads: int = 1) -> ca.Function:
+    """Return ``f`` compiled to a shared library (cached), or ``f`` itself as a fallback.
+
+    With ``threads > 1`` its OpenMP maps run on that many threads (``-fopenmp``).
+    """
     if not compile_enabled():
         return f
     with tempfile.TemporaryDirectory() as tmp:
@@ -52,6 +66,11 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
         cg.add(f)
         cg.generate(tmp + os.sep)
         src = Path(tmp, cname).read_text()
+    if threads > 1 and _OMP_LOOP in src:
+        src = src.replace(_OMP_LOOP, f"{_OMP_LOOP} num_threads({int(threads)})")
+        if _openmp():
+            flags = (*flags, "-fopenmp")
+            os.environ.setdefault("GOMP_SPINCOUNT", "10000")  # read when libgomp loads
     key = hashlib.sha256((src + " ".join(flags)).encode()).hexdigest()[:20]
     if key in _LOADED:
         return _LOADED[key]
@@ -72,3 +91,36 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
     ext = ca.external(f.name(), str(lib))
     _LOADED[key] = ext
     return ext
+
+
+def parallel_map(f: ca.Function, n: int, threads: int) -> ca.Function:
+    """``f.map(n)``, parallel over ``threads`` OpenMP threads once :func:`compiled` with
+    the same ``threads`` (serial in CasADi's VM)."""
+    if threads <= 1:
+        return f.map(n)
+    # CasADi's own build has no OpenMP and warns (on stderr, from C++) that the VM evaluates
+    # the map serially; that is expected here: the compiled code is the parallel one
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        return f.map(n, "openmp")
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
+_OPENMP: list[bool] = []
+
+
+def _openmp() -> bool:
+    """True when the C compiler builds and links OpenMP code (checked once)."""
+    if not _OPENMP:
+        with tempfile.TemporaryDirectory() as tmp:
+            c_file = Path(tmp, "omp.c")
+            c_file.write_text("#include <omp.h>\nint f(void) { return omp_get_max_threads(); }\n")
+            cmd = [compiler(), "-fopenmp", "-shared", "-fPIC", str(c_file), "-o",
+                   str(Path(tmp, "omp.so"))]
+            _OPENMP.append(subprocess.run(cmd, capture_output=True).returncode == 0)
+    return _OPENMP[0]
