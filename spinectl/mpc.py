@@ -8,11 +8,14 @@ Two modes share one formulation:
 * ``mode="rti"`` (controller name ``nmpc-rti``): the real-time iteration. Every
   sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM through
   CasADi's ``conic`` interface) built around the shifted previous plan. The work is
-  split into a *feedback* phase (from the measurement to the duty cycles: the state
-  estimate, a first-order correction of the prepared QP for the new initial state
-  and reference, one QP solve) and a *preparation* phase done right after the duty
-  cycles are known, for the next sample (shift the plan, predict the next initial
-  state, linearise the model and build the QP: one compiled call).
+  split into a *feedback* phase (from the measurement to the duty cycles: one
+  compiled call for the state estimate and the first-order correction of the
+  prepared QP for the new initial state and reference, then one QP solve) and a
+  *preparation* phase done right after the duty cycles are known, for the next
+  sample (shift the plan, predict the next initial state, linearise the model and
+  build the QP: one compiled call, whose shooting sensitivities run on ``threads``
+  OpenMP threads). The QP's data pass between the calls as CasADi matrices, never
+  through numpy.
 
 Formulation (both modes)
 ------------------------
@@ -28,8 +31,10 @@ sample time short enough for the electrical time constants (L/R of 2-40 ms here,
 
 The prediction model is the SAME CasADi expression as the simulator's plant:
 :attr:`spinectl.model.Spine.ode` (free joints), integrated over a sample with an
-explicit Runge-Kutta scheme (Heun, 4 substeps of 0.5 ms by default; ``rk4``
-optional). The
+explicit Runge-Kutta scheme (Heun, 3 substeps of 0.67 ms by default; ``rk4``
+optional); :meth:`NMPC.reset` checks that the steps are stable for every mode of the
+model's Jacobian (the fastest, an overdamped alternating-velocity mode of the chain,
+is near 1500 1/s) and names ``mpc.substeps`` otherwise. The
 plant's contact model (Fig 8) is not smooth; as DESIGN.md 2.6 says, the
 optimisation replaces it with the box constraint ``|theta| <= theta_max`` on every
 node. Two guards keep trial points inside the flux model's domain: the model is
@@ -100,7 +105,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .codegen import compiled
+from .codegen import compile_enabled, compiled, parallel_map
 from .errors import ConfigError
 from .model import Spine
 from .params import SpineParams
@@ -187,13 +192,19 @@ class MPCSettings:
     qp_comp_tol : float
         HPIPM's complementarity tolerance (``res_m_max``): tight, so that coils that
         should be off are off (an interior-point duty of 1e-3 would hold 20 mA).
+    qp_mu0 : float
+        HPIPM's initial barrier parameter. The QP is scaled and starts at the shifted
+        plan, so its solution is near: a small barrier halves the iterations.
     compile : bool
         Compile the CasADi Functions with the C compiler (cached; VM fallback).
+    threads : int
+        Threads (OpenMP, compiled Functions only) that share the shooting intervals'
+        sensitivities: the RTI preparation and IPOPT's constraint Jacobian.
     """
 
     horizon: int = 20
     dt_s: float = 2e-3
-    substeps: int = 4
+    substeps: int = 3
     integrator: str = "heun"
     track_weight: float = 1.0
     terminal_weight: float = 10.0
@@ -206,15 +217,17 @@ class MPCSettings:
     linearization_current_A: float = 0.01
     omega_bound_radps: float = 50.0
     flux_cap_fraction: float = 0.9
-    ipopt_max_iter: int = 300
+    ipopt_max_iter: int = 600
     ipopt_tol: float = 1e-6
     ipopt_mu_init: float = 1e-5
     ipopt_acceptable_tol: float = 1e-4
     qp_solver: str = "hpipm"
-    qp_mode: str = "speed"
+    qp_mode: str = "speed_abs"
     qp_max_iter: int = 30
     qp_comp_tol: float = 1e-9
+    qp_mu0: float = 1e-6
     compile: bool = True
+    threads: int = 2
 
     @classmethod
     def from_params(cls, params: SpineParams, **overrides) -> MPCSettings:
@@ -272,6 +285,8 @@ class MPCSettings:
             bad("flux_cap_fraction", f"expected a value in (0, 1), got {self.flux_cap_fraction}")
         if not self.omega_bound_radps > 0:
             bad("omega_bound_radps", f"expected a positive bound, got {self.omega_bound_radps}")
+        if not 1 <= self.threads <= 64:
+            bad("threads", f"expected an integer in 1..64, got {self.threads}")
         for key in ("ipopt_max_iter", "qp_max_iter"):
             if getattr(self, key) < 0:
                 bad(key, f"expected an integer >= 0, got {getattr(self, key)}")
@@ -279,6 +294,8 @@ class MPCSettings:
             bad("ipopt_tol", "ipopt_tol and ipopt_mu_init must be positive")
         if not self.qp_comp_tol > 0:
             bad("qp_comp_tol", f"expected a positive tolerance, got {self.qp_comp_tol}")
+        if not self.qp_mu0 > 0:
+            bad("qp_mu0", f"expected a positive barrier parameter, got {self.qp_mu0}")
 
     def weights(self) -> np.ndarray:
         """The weight vector of the cost, in the order of the compiled Functions."""
@@ -288,6 +305,7 @@ class MPCSettings:
 
 _FIELDS = {f.name: f for f in dataclasses.fields(MPCSettings)}
 _KINDS = {"horizon": int, "substeps": int, "ipopt_max_iter": int, "qp_max_iter": int,
+          "threads": int,
           "integrator": str, "qp_solver": str, "qp_mode": str, "compile": bool,
           "current_limit_A": "float?"}
 
@@ -379,9 +397,13 @@ class _OCP:
     so one compiled set serves every perturbation and tuning.
     """
 
-    def __init__(self, model: Spine, horizon: int, substeps: int, method: str):
+    def __init__(self, model: Spine, horizon: int, substeps: int, method: str,
+                 threads: int = 1):
         lay = model.layout
         self.n, self.nx, self.nu, self.N = n, nx, nu, _ = model.n, lay.nx, lay.nu, horizon
+        # the intervals' sensitivities on several threads (compiled code only: CasADi's VM
+        # has no OpenMP)
+        self.threads = threads if compile_enabled() else 1
         self.npar = npar = lay.np
         pn = lay.p_names()
         self.i_res = pn.index("coil_resistance_ohm")
@@ -399,6 +421,8 @@ class _OCP:
         ode = ca.Function("mpc_ode", [x, u, p], [xdot])
         ode_j = ca.Function("mpc_ode_jac", [x, u, p],
                             [xdot, ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
+        self.ode_j = ode_j
+        self.substeps = substeps
         self.F, self.F_sens = _integrators(ode, ode_j, nx, nu, npar, substeps, method)
         i_l, i_r, *_ = model.outputs(x, u, p)
         cur = ca.vertcat(i_l, i_r)
@@ -423,6 +447,7 @@ class _OCP:
         self._indices()
         self._assemble()
         self._estimator(model)
+        self._feedback()
         self._compiled = {}
 
     def _indices(self):
@@ -489,7 +514,7 @@ class _OCP:
                                   [lam_f * ca.triu(h_full)],
                                   ["x", "p", "lam_f", "lam_g"], ["hess"])
         # constraint Jacobian; the dynamics rows in HPIPM's order (x_0 eliminated)
-        xn, a_s, b_s = self.F_sens.map(N)(XS, U, P, DT)
+        xn, a_s, b_s = parallel_map(self.F_sens, N, self.threads)(XS, U, P, DT)
         ab, bb = ca.horzsplit(a_s, nx), ca.horzsplit(b_s, nu)
         minus_i = ca.MX(-ca.DM.eye(nx))
         rows = [ca.horzcat(bb[0], minus_i, ca.MX(nx, nw - nu - nx))]
@@ -522,24 +547,30 @@ class _OCP:
         w_lift = ca.vertcat(*wl)
         self.warm = ca.Function("mpc_warm", [W, PRM, SHIFT], [w_lift],
                                 ["w", "p", "shift"], ["w0"])
-        # RTI preparation: x0 = prediction of the next state, shifted and lifted plan, QP
+        # RTI preparation: the plan after the last QP step (w_lin + S dz), x0 = prediction of
+        # the next state, shifted and lifted plan, QP. The numeric inputs come as one vector
+        # [prm, shift] with u_prev = the duty applied now.
+        sc = ca.DM(self.scale)
+        WLIN = ca.MX.sym("w_lin", nw)
+        DZ = ca.MX.sym("dz", nw)
         XHAT = ca.MX.sym("x_hat", nx)
-        UNOW = ca.MX.sym("u_now", nu)
-        x0n = ca.if_else(SHIFT, self.F(XHAT, UNOW, P, DT), XHAT)
-        prm_n = ca.vertcat(x0n, UNOW, P, DT, WTS, ca.vec(REF), IMAX, ILIN)
-        wlin = self.warm(W, prm_n, SHIFT)
+        NUM = ca.MX.sym("num", self.nprm + 1)
+        prm, shift = NUM[:self.nprm], NUM[self.nprm]
+        _, unow, *rest = ca.vertsplit(prm, np.cumsum([0] + self.prm_sizes).tolist())
+        x0n = ca.if_else(shift, self.F(XHAT, unow, rest[0], rest[1]), XHAT)
+        prm_n = ca.vertcat(x0n, unow, *rest)
+        wlin = self.warm(WLIN + sc * DZ, prm_n, shift)
         hq, gq, aq, bq, a0, lmax, fq = ca.Function(
             "mpc_qp_at", [W, PRM],
             [h_qp, grad, a_dyn, gaps_s, ab[0], self.node_flux_at.map(N)(X, P, IMAX), f])(
                 wlin, prm_n)
-        sc = ca.DM(self.scale)
         hq = ca.mtimes(ca.mtimes(ca.diag(sc), hq), ca.diag(sc))  # the QP in scaled variables
         gq = gq * sc
         aq = ca.mtimes(aq, ca.diag(sc))
         self.prepare = ca.Function(
-            "mpc_prepare", [W, XHAT, UNOW, PRM, SHIFT],
+            "mpc_prepare", [WLIN, DZ, XHAT, NUM],
             [x0n, wlin, hq, gq, aq, bq, a0, lmax, fq],
-            ["w", "x_hat", "u_now", "p", "shift"],
+            ["w", "dz", "x_hat", "num"],
             ["x0", "w_lin", "H", "grad", "A", "gaps", "A0", "flux_max", "f"])
         self.H_sp = hq.sparsity()
         self.A_sp = aq.sparsity()
@@ -575,12 +606,70 @@ class _OCP:
                                     ["meas", "x_prev", "u_prev", "p", "dt", "gain", "first"],
                                     ["x_hat", "x_pred"])
 
+    def _feedback(self):
+        """The RTI's feedback phase up to the QP: the state estimate (from the measurement,
+        or a given state), the first-order correction of the prepared QP for the actual
+        initial state and reference, and the scaled bounds with the current limit.
+
+        Inputs: ``num`` = [meas, u_prev, first, use_given, x_given, ref, prep_ref] (the
+        references as N+1 rows of joint angles, row after row; ``prep_ref`` is the one the
+        preparation was built for), ``x_prev``, the prepared ``x0, w_lin, grad, gaps, A0,
+        flux_max``, and ``const`` = [lbw, ubw, theta_relaxed, p, dt, gain, weights]
+        (the plan's bounds, the relaxed angle bound and the model's numbers). Outputs:
+        ``x_hat``, the QP's ``g``, ``ba`` (its equality bounds), ``lbx, ubx`` and the same
+        with the angle bounds relaxed.
+        """
+        n, N, nx, nu, nw = self.n, self.N, self.nx, self.nu, self.nw
+        sc = ca.DM(self.scale)
+        nref = n * (N + 1)
+        num = ca.MX.sym("num", 3 * n + nu + 2 + nx + 2 * nref)
+        meas, u_prev, first, use_given, x_given, ref, ref_q = ca.vertsplit(
+            num, np.cumsum([0, 3 * n, nu, 1, 1, nx, nref, nref]).tolist())
+        x_prev = ca.MX.sym("x_prev", nx)
+        x0q = ca.MX.sym("x0", nx)
+        wq = ca.MX.sym("w_lin", nw)
+        gq = ca.MX.sym("grad", nw)
+        bq = ca.MX.sym("gaps", N * nx)
+        a0 = ca.MX.sym("A0", nx, nx)
+        fmax = ca.MX.sym("flux_max", 2 * n, N)
+        const = ca.MX.sym("const", 2 * nw + 1 + self.npar + 2 + _N_WTS)
+        lbw, ubw, relaxed, p, dt, gain, wts = ca.vertsplit(
+            const, np.cumsum([0, nw, nw, 1, self.npar, 1, 1, _N_WTS]).tolist())
+        est, _ = self.estimate(meas, x_prev, u_prev, p, dt, gain, first)
+        x_hat = ca.if_else(use_given, x_given, est)
+        # initial state: the gaps of the first interval move with A0 (x0 is eliminated)
+        ba = -ca.vertcat(bq[:nx] + ca.mtimes(a0, x_hat - x0q), bq[nx:])
+        # reference: the tracking gradient moves with it (exact for the Gauss-Newton cost)
+        mult = ca.vertcat(ca.DM.ones(N - 1), wts[1])
+        dref = ca.reshape(ref - ref_q, n, N + 1)[:, 1:] * ca.repmat(mult.T, n, 1)
+        rows = self.ix[:, :n]  # (N, n): node k, joint j; vec(dref) holds it at k n + j
+        sel = ca.DM.triplet(rows.ravel().tolist(), np.arange(N * n).tolist(),
+                            self.scale[rows].ravel().tolist(), nw, N * n)
+        g = gq - (2 * dt * wts[0] / DEG**2) * ca.mtimes(sel, ca.vec(dref))
+        # current limit: the node flux at most that of the limit current at the planned angle
+        rows = self.ix[:, 2 * n:]  # (N, 2n); vec of the (2n, N) flux_max holds it at k 2n + i
+        sel = ca.DM.triplet(rows.ravel().tolist(), np.arange(2 * n * N).tolist(),
+                            [1.0] * rows.size, nw, 2 * n * N)
+        ub_f = ca.mtimes(sel.T, ubw)
+        ub = ubw + ca.mtimes(sel, ca.fmin(ub_f, ca.vec(fmax)) - ub_f)
+        # the angle bounds relaxed (infeasible QPs)
+        th = np.zeros(nw)
+        th[self.ix[:, :n]] = 1.0
+        th = ca.DM(th)
+        lb_r = lbw * (1 - th) - relaxed * th
+        ub_r = ub * (1 - th) + relaxed * th
+        self.feedback = ca.Function(
+            "mpc_feedback", [num, x_prev, x0q, wq, gq, bq, a0, fmax, const],
+            [x_hat, g, ba, (lbw - wq) / sc, (ub - wq) / sc, (lb_r - wq) / sc, (ub_r - wq) / sc],
+            ["num", "x_prev", "x0", "w_lin", "grad", "gaps", "A0", "flux_max", "const"],
+            ["x_hat", "g", "ba", "lbx", "ubx", "lbx_relaxed", "ubx_relaxed"])
+
     def function(self, name: str, native: bool) -> ca.Function:
         """One of the Functions, compiled (cached) when ``native``."""
         key = (name, native)
         if key not in self._compiled:
             f = getattr(self, name)
-            self._compiled[key] = compiled(f) if native else f
+            self._compiled[key] = compiled(f, threads=self.threads) if native else f
         return self._compiled[key]
 
     # ------------------------------------------------------------------ layout helpers
@@ -601,9 +690,10 @@ _OCPS: dict = {}
 
 def _ocp(model: Spine, s: MPCSettings) -> _OCP:
     # the model's Functions depend on its structure only (parameters are symbolic inputs)
-    key = (type(model), model.n, model.layout.degree, s.horizon, s.substeps, s.integrator)
+    key = (type(model), model.n, model.layout.degree, s.horizon, s.substeps, s.integrator,
+           s.threads, compile_enabled())
     if key not in _OCPS:
-        _OCPS[key] = _OCP(model, s.horizon, s.substeps, s.integrator)
+        _OCPS[key] = _OCP(model, s.horizon, s.substeps, s.integrator, s.threads)
     return _OCPS[key]
 
 
@@ -676,6 +766,7 @@ class NMPC(PyController):
         n, N = ocp.n, ocp.N
         lim = float(self.p[ocp.i_lim])
         self.theta_max = lim
+        self._check_stability(model, x0)
         c = self.params.flux
         # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's domain
         wide = np.linspace(0.0, 4 * lim, 801)
@@ -694,9 +785,10 @@ class NMPC(PyController):
         self._warm = ocp.function("warm", native)
         x0 = np.asarray(x0, dtype=float).ravel()
         self.x_hat = x0.copy()
+        self._zeros_x = np.zeros(ocp.nx)
         self.u_prev = np.zeros(ocp.nu)
         self.w = ocp.join(np.zeros((N, ocp.nu)), np.tile(x0, (N, 1)))
-        self._ok_plan: np.ndarray | None = None  # inputs of the last successful plan
+        self._ok_w: np.ndarray | None = None  # the last successful plan vector
         self._age = 0
         self._first = True
         self._k = 0
@@ -706,6 +798,26 @@ class NMPC(PyController):
             self._setup_ipopt(native)
         else:
             self._setup_rti(native)
+
+    def _check_stability(self, model: Spine, x0: np.ndarray):
+        """The shooting integrator must be stable for every mode of the model at ``x0``
+        (explicit Runge-Kutta: |R(h lambda)| < 1 for the eigenvalues of the Jacobian)."""
+        ocp, s = self._ocp, self.settings
+        _, jac, _ = ocp.ode_j(x0, np.zeros(ocp.nu), self.p)
+        lam = np.linalg.eigvals(np.asarray(jac))
+        coef = (1, 1, 1 / 2, 1 / 6, 1 / 24) if s.integrator == "rk4" else (1, 1, 1 / 2)
+
+        def stable(k):
+            z = lam * s.dt_s / k
+            return np.all(np.abs(sum(c * z**i for i, c in enumerate(coef))) < 1.0)
+
+        if not stable(s.substeps):
+            need = next(k for k in range(s.substeps + 1, 10 * s.substeps + 100) if stable(k))
+            fast = lam[np.argmax(np.abs(lam))]
+            raise ConfigError(
+                f"{self.params.source or 'parameters'}: field 'mpc.substeps': {s.substeps} "
+                f"{s.integrator} steps per {s.dt_s * 1e3:g} ms sample are unstable for the "
+                f"model's fastest mode ({abs(fast):.0f} 1/s); use at least {need}")
 
     def _setup_ipopt(self, native: bool):
         ocp, s = self._ocp, self.settings
@@ -735,7 +847,7 @@ class NMPC(PyController):
         if s.qp_solver == "hpipm":
             opts = dict(ocp.hpipm_struct,
                         hpipm={"mode": s.qp_mode, "iter_max": s.qp_max_iter,
-                               "res_m_max": s.qp_comp_tol})
+                               "res_m_max": s.qp_comp_tol, "mu0": s.qp_mu0})
         elif s.qp_solver == "osqp":
             opts = {"osqp": {"verbose": False, "max_iter": max(s.qp_max_iter, 1) * 100,
                              "eps_abs": 1e-6, "eps_rel": 1e-6}}
@@ -749,7 +861,10 @@ class NMPC(PyController):
         ubx = self._ubw.copy()
         lbx[ocp.ix[:, n:2 * n]] = -s.omega_bound_radps
         ubx[ocp.ix[:, n:2 * n]] = s.omega_bound_radps
-        self._lbx, self._ubx = lbx, ubx
+        self._fb_const = ca.DM(np.concatenate([lbx, ubx, [self.theta_relaxed], self.p,
+                                               [self.dt_s, s.observer_gain], self.wts]))
+        self._dz0 = ca.DM.zeros(ocp.nw)
+        self._fb = ocp.function("feedback", native)
         self._prep = None
 
     def _prm(self, x0, u_prev, ref) -> np.ndarray:
@@ -769,16 +884,19 @@ class NMPC(PyController):
         if ref.shape[0] < ocp.N + 1:  # past the end of a scenario: hold the last row
             ref = np.vstack([ref, np.repeat(ref[-1:], ocp.N + 1 - ref.shape[0], axis=0)])
         ref = np.clip(ref[:ocp.N + 1], -self.theta_max, self.theta_max)
-        x_hat, _ = self._estimate(np.asarray(meas, dtype=float), self.x_hat, self.u_prev, self.p,
-                                  self.dt_s, self.settings.observer_gain, float(self._first))
-        x_hat = np.asarray(x_hat).ravel()
+        meas = np.asarray(meas, dtype=float)
+        x_hat = None
+        self._dz = None  # the QP step of this sample, once there is one
         try:
             if self.mode == "converged":
+                x_hat = np.array(self._estimate_from(meas).nonzeros())
                 u, info = self._feedback_ipopt(x_hat, ref)
             else:
-                u, info = self._feedback_rti(x_hat, ref)
+                u, info, x_hat = self._feedback_rti(meas, ref)
         except Exception as e:  # a solver crash must not stop the loop
             u, info = None, {"iterations": 0, "status": 5, "message": _line(e)}
+        if x_hat is None:  # the call that failed also held the state estimate
+            x_hat = self._estimate_from(meas)
         u, info = self._apply(t, u, info)
         t_fb = time.perf_counter() - t0
         self.x_hat = x_hat
@@ -786,7 +904,8 @@ class NMPC(PyController):
         t1 = time.perf_counter()
         if self.mode == "rti":
             try:
-                self._prepare(x_hat, u, np.vstack([ref[1:], ref[-1:]]), shift=True)
+                self._prepare(x_hat, u, np.vstack([ref[1:], ref[-1:]]), shift=True,
+                              dz=self._dz)
             except Exception as e:
                 self._prep = None
                 self.events.append({"t_s": float(t), "status": 5, "solver_status": "prepare",
@@ -798,6 +917,11 @@ class NMPC(PyController):
                     solve_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
         return u, info
 
+    def _estimate_from(self, meas):
+        x_hat, _ = self._estimate(meas, self.x_hat, self.u_prev, self.p, self.dt_s,
+                                  self.settings.observer_gain, float(self._first))
+        return x_hat
+
     def _apply(self, t, u, info) -> tuple[np.ndarray, dict]:
         """Accept a solution or fall back; keep the statistics numeric."""
         status = int(info.get("status", 4))
@@ -805,7 +929,7 @@ class NMPC(PyController):
         fallback = 0
         if ok:
             u = np.clip(u, 0.0, 1.0)
-            self._ok_plan = self._plan_u.copy()
+            self._ok_w = self._plan_w
             self._age = 0
             if status == 6:
                 self.events.append({"t_s": float(t), "status": 6,
@@ -813,8 +937,9 @@ class NMPC(PyController):
                                     "fallback": 0, "message": info.get("message", STATUS[6])})
         else:
             self._age += 1
-            if self._ok_plan is not None and self._age < len(self._ok_plan):
-                u = self._ok_plan[self._age].copy()
+            plan = self._ok_plan
+            if plan is not None and self._age < len(plan):
+                u = plan[self._age].copy()
                 fallback = 1
             else:
                 u = np.zeros(self._ocp.nu)
@@ -828,6 +953,11 @@ class NMPC(PyController):
                "success": int(ok), "fallback": fallback,
                "cost": float(info.get("cost", np.nan))}
         return u, out
+
+    @property
+    def _ok_plan(self) -> np.ndarray | None:
+        """Inputs (N, 2N) of the last successful plan (None before the first)."""
+        return None if self._ok_w is None else self._ocp.split(self._ok_w)[0]
 
     # converged: IPOPT --------------------------------------------------
     def _feedback_ipopt(self, x_hat, ref):
@@ -869,73 +999,60 @@ class NMPC(PyController):
             self.w = w
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
-            self._plan_u = ocp.split(w)[0]
+            self._plan_w = w
             self.cost = info["cost"]
-            return self._plan_u[0].copy(), info
+            return w[ocp.iu[0]].copy(), info
         self.w = w0  # keep the (shifted) warm start for the next sample
         info["message"] = f"IPOPT: {st.get('return_status', 'failed')}"
         return None, info
 
     # RTI ---------------------------------------------------------------
-    def _prepare(self, x_hat, u_now, ref_next, shift: bool):
-        ocp = self._ocp
-        prm = self._prm(np.zeros(ocp.nx), u_now, ref_next)
-        out = self._prepare_fn(self.w, x_hat, u_now, prm, float(shift))
-        x0, wlin, h, grad, a, gaps, a0, lmax, f = out
-        self._prep = {"x0": np.asarray(x0).ravel(), "w": np.asarray(wlin).ravel(), "H": h,
-                      "grad": np.asarray(grad).ravel(), "A": a, "gaps": np.asarray(gaps).ravel(),
-                      "A0": np.asarray(a0), "flux_max": np.asarray(lmax).T, "ref": ref_next,
-                      "f": float(f)}
+    def _prepare(self, x_hat, u_now, ref_next, shift: bool, dz=None):
+        """Build the next QP around the plan ``self.w`` (+ the scaled step ``dz``)."""
+        num = np.concatenate([self._prm(self._zeros_x, u_now, ref_next), [float(shift)]])
+        w = self._w_lin if dz is not None else self.w
+        out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
+        self._prep = (out, ref_next.ravel())  # the QP's data stay CasADi matrices
 
-    def _feedback_rti(self, x_hat, ref):
-        ocp = self._ocp
-        n, N = ocp.n, ocp.N
+    def _feedback_rti(self, meas, ref, x_given=None):
+        """One feedback phase: duty cycles, statistics and the state estimate."""
         if self._prep is None:  # first sample (or after a failed preparation)
-            self._prepare(x_hat, self.u_prev, ref, shift=False)
-        q = self._prep
-        wlin = q["w"]
-        # feedback: first-order correction for the actual initial state and reference
-        b = q["gaps"].copy()
-        b[:ocp.nx] += q["A0"] @ (x_hat - q["x0"])
-        grad = q["grad"]
-        dref = ref[1:] - q["ref"][1:]
-        sc = ocp.scale
-        if np.any(dref):
-            grad = grad.copy()
-            mult = np.r_[np.ones(N - 1), self.wts[1]]
-            grad[ocp.ix[:, :n]] -= ((2 * self.dt_s * self.wts[0] / DEG**2) * mult[:, None] * dref
-                                    * sc[ocp.ix[:, :n]])
-        lbx = self._lbx
-        ubx = self._ubx.copy()
-        ubx[ocp.ix[:, 2 * n:]] = np.minimum(ubx[ocp.ix[:, 2 * n:]], q["flux_max"])
-        dw, ok, rs, iters = self._qp_solve(q, grad, b, lbx, ubx, wlin)
+            x0 = self._estimate_from(meas) if x_given is None else x_given
+            self._prepare(x0, self.u_prev, ref, shift=False)
+        (x0q, wq, hq, gq, aq, bq, a0, fmax, f), ref_q = self._prep
+        given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
+        num = np.concatenate([meas, self.u_prev, [float(self._first), float(x_given is not None)],
+                              given, ref.ravel(), ref_q])
+        x_hat, g, ba, lbx, ubx, lbx_r, ubx_r = self._fb(num, self.x_hat, x0q, wq, gq, bq, a0,
+                                                        fmax, self._fb_const)
+        f = float(f)
+        dz, ok, rs, iters = self._qp_solve(hq, g, aq, ba, lbx, ubx)
         status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
-        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": q["f"]}
+        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": f}
         if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
-            lbx, ubx = lbx.copy(), ubx.copy()
-            lbx[ocp.ix[:, :n]], ubx[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
-            dw, ok, rs2, it2 = self._qp_solve(q, grad, b, lbx, ubx, wlin)
+            dz, ok, _, it2 = self._qp_solve(hq, g, aq, ba, lbx_r, ubx_r)
             info["iterations"] += it2
             if ok:
                 info.update(status=6, message=f"{self.settings.qp_solver}: return status {rs} "
                             "with the angle bounds; solved with them relaxed")
+        self._w_lin = wq
+        w_lin = np.array(wq.nonzeros())
         if ok:
-            self.w = wlin + dw
-            self._plan_u = ocp.split(self.w)[0]
-            self.cost = q["f"]
-            return self._plan_u[0].copy(), info
-        self.w = wlin
+            self._dz = dz
+            self.w = self._plan_w = w_lin + self._ocp.scale * np.array(dz.nonzeros())
+            self.cost = f
+            return self.w[self._ocp.iu[0]], info, x_hat
+        self._dz = None
+        self.w = w_lin  # keep the shifted plan for the next preparation
         info["message"] = f"{self.settings.qp_solver}: return status {rs}"
-        return None, info
+        return None, info, x_hat
 
-    def _qp_solve(self, q, grad, b, lbx, ubx, wlin):
-        sc = self._ocp.scale
-        sol = self._qp(h=q["H"], g=grad, a=q["A"], lba=-b, uba=-b, lbx=(lbx - wlin) / sc,
-                       ubx=(ubx - wlin) / sc)
+    def _qp_solve(self, h, g, a, ba, lbx, ubx):
+        """The QP in scaled variables: (step dz as a DM, success, return status, iterations)."""
+        dz = self._qp(h=h, g=g, a=a, lba=ba, uba=ba, lbx=lbx, ubx=ubx)["x"]
         st = self._qp.stats()
-        dw = np.asarray(sol["x"]).ravel() * sc
-        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
-        return dw, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
+        ok = bool(st.get("success", False)) and bool(np.isfinite(float(ca.sum1(dz))))
+        return dz, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
 
     # ------------------------------------------------------------------ inspection
     def solve(self, x_hat, ref, sqp_iterations: int = 1) -> tuple[np.ndarray, dict]:
@@ -953,9 +1070,10 @@ class NMPC(PyController):
         if self.mode == "converged":
             _, info = self._feedback_ipopt(x_hat, ref)
         else:
+            meas = np.zeros(3 * self._ocp.n)
             for _ in range(max(1, sqp_iterations)):
                 self._prepare(x_hat, self.u_prev, ref, shift=False)
-                _, info = self._feedback_rti(x_hat, ref)
+                _, info, _ = self._feedback_rti(meas, ref, x_given=x_hat)
         return self._ocp.split(self.w)[0], info
 
     def plan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -963,7 +1081,8 @@ class NMPC(PyController):
         estimate, inputs (N, 2N)."""
         ocp = self._ocp
         u, x = ocp.split(self.w)
-        return (np.arange(ocp.N + 1) * self.dt_s, np.vstack([self.x_hat, x]), u)
+        return (np.arange(ocp.N + 1) * self.dt_s,
+                np.vstack([np.asarray(self.x_hat, dtype=float).ravel(), x]), u)
 
 
 def _line(e: BaseException) -> str:

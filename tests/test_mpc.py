@@ -12,7 +12,7 @@ from spinectl import scenarios as scn
 from spinectl import simulate as sim
 from spinectl.errors import ConfigError
 from spinectl.model import Spine
-from spinectl.mpc import NMPC, MPCSettings, SolveStats, closed_loop_cost
+from spinectl.mpc import _OCP, NMPC, MPCSettings, SolveStats, closed_loop_cost
 from spinectl.params import load_params
 
 P = load_params()
@@ -85,37 +85,43 @@ def test_bad_mpc_table_in_a_parameter_file_names_file_and_field(tmp_path):
 
 # --------------------------------------------------------------------------- prediction model
 
-def _plant(x, u, p, dt, steps):
-    s = np.zeros(N)
-    for _ in range(steps):
-        x, s, _ = MODEL.step(x, s, u, np.zeros(N), p, dt / steps)
-        x, s = np.asarray(x).ravel(), np.asarray(s).ravel()
-    assert np.all(s == 0)  # away from the stops
-    return x
-
-
-def test_prediction_over_a_sample_is_as_accurate_as_the_plant():
-    """Over one MPC sample the shooting integrator (free ODE, Heun x4) is about as close
-    to a fine solution of the same model (the plant step at 10 us) as the plant's own
-    0.1 ms step is."""
-    c = NMPC(P, "rti")
-    c.reset(MODEL, MODEL.x0(), MODEL.pvec())
-    F = c._ocp.F
-    rng = np.random.default_rng(1)
+def test_prediction_over_the_horizon_is_as_accurate_as_a_fine_integrator():
+    """From the plant's states along a closed-loop run, with the duties the plant got, the
+    shooting integrator (the default Heun steps) predicts the joint angles over the whole
+    horizon as well as the same ODE integrated finely (Heun x16), and both follow the
+    plant (whose contact-free step is the same model at 0.1 ms)."""
+    ctrl, res = closed_loop("rti", 3.0)
+    d = res.data
+    cols = ([f"theta{j}_rad" for j in range(1, N + 1)]
+            + [f"omega{j}_radps" for j in range(1, N + 1)]
+            + [f"flux_left{j}_Wb" for j in range(1, N + 1)]
+            + [f"flux_right{j}_Wb" for j in range(1, N + 1)])
+    x_plant = d[cols].to_numpy()
+    duty = d[[c for c in d.columns if c.startswith("duty_")]].to_numpy()
+    ratio = int(round(ctrl.dt_s / P.timing.plant_dt_s))
+    horizon = ctrl.settings.horizon
     p = MODEL.pvec()
-    dt, ratio = c.dt_s, int(round(c.dt_s / P.timing.plant_dt_s))
-    for _ in range(4):
-        x = a_state(rng)
-        u = rng.uniform(0, 0.15, 2 * N)
-        pred = np.asarray(F(x, u, p, dt)).ravel()
-        plant = _plant(x, u, p, dt, ratio)
-        fine = _plant(x, u, p, dt, 10 * ratio)
-        for sl in (slice(0, N), slice(N, 2 * N), slice(2 * N, 4 * N)):
-            change = np.abs(fine[sl] - x[sl]).max()
-            e_pred = np.abs(pred[sl] - fine[sl]).max()
-            e_plant = np.abs(plant[sl] - fine[sl]).max()
-            assert e_pred < 0.15 * change
-            assert e_pred < 5 * e_plant + 1e-3 * change  # the same order as the plant's
+    fine = _OCP(MODEL, horizon, 16, "heun").F
+    assert ctrl._ocp.substeps < 16
+    worst = {"default": 0.0, "fine": 0.0}
+    for k0 in range(0, len(d) - horizon * ratio - 1, 5 * ratio):  # every 10 ms, step included
+        for name, F in (("default", ctrl._ocp.F), ("fine", fine)):
+            x = x_plant[k0]
+            for k in range(horizon):
+                x = np.asarray(F(x, duty[k0 + k * ratio], p, ctrl.dt_s)).ravel()
+                err = np.abs(x[:N] - x_plant[k0 + (k + 1) * ratio, :N]).max()
+                worst[name] = max(worst[name], err)
+    assert worst["fine"] < 0.2 * DEG
+    assert worst["default"] < 1.1 * worst["fine"] + 0.005 * DEG, worst
+
+
+def test_unstable_integrator_steps_are_refused_naming_the_field():
+    """One Heun step per 2 ms sample is unstable for the chain's fastest mode (an
+    overdamped alternating-velocity mode near 1500 1/s): refused at reset, with the fix."""
+    c = NMPC(P, "rti", substeps=1)
+    with pytest.raises(ConfigError, match=r"mpc\.substeps.*unstable.*use at least 2"):
+        c.reset(MODEL, MODEL.x0(), MODEL.pvec())
+    NMPC(P, "rti", substeps=2).reset(MODEL, MODEL.x0(), MODEL.pvec())
 
 
 def test_shooting_sensitivities_match_finite_differences():
@@ -139,6 +145,35 @@ def test_shooting_sensitivities_match_finite_differences():
         e[j] = 1e-6
         fd = (np.asarray(F(x, u + e, p, c.dt_s)) - np.asarray(F(x, u - e, p, c.dt_s))).ravel()
         np.testing.assert_allclose(b[:, j], fd / 2e-6, rtol=1e-4, atol=1e-8)
+
+
+def test_threaded_preparation_equals_the_serial_one(tmp_path):
+    """The preparation compiled with its shooting intervals on 2 OpenMP threads gives the
+    numbers of CasADi's serial VM (and its C source does carry the parallel loop)."""
+    import casadi as ca
+
+    from spinectl import codegen
+
+    if not codegen.compile_enabled():
+        pytest.skip("no C compiler: nothing runs threaded")
+    c = NMPC(P, "rti", threads=2)
+    c.reset(MODEL, MODEL.x0(), MODEL.pvec())
+    ocp = c._ocp
+    assert ocp.threads == 2
+    cg = ca.CodeGenerator("prep.c")
+    cg.add(ocp.prepare)
+    cg.generate(str(tmp_path) + "/")
+    assert "#pragma omp parallel for" in (tmp_path / "prep.c").read_text()
+    rng = np.random.default_rng(5)
+    x = a_state(rng)
+    w = ocp.join(rng.uniform(0, 0.2, (ocp.N, 2 * N)), np.tile(x, (ocp.N, 1)))
+    num = np.r_[c._prm(np.zeros(4 * N), rng.uniform(0, 0.2, 2 * N), np.zeros((ocp.N + 1, N))),
+                1.0]
+    args = (w, np.zeros(ocp.nw), x, num)
+    threaded = ocp.function("prepare", True)(*args)
+    serial = ocp.prepare(*args)
+    for a, b in zip(threaded, serial, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)
 
 
 def test_state_estimate_flux_and_velocity():
