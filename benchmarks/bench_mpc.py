@@ -11,7 +11,9 @@ builds and solves its NLP with its defaults (IPOPT, exact Hessian).
 Prints median and p95 solve time per controller call (wall clock and CPU time of
 the process), the RTI's feedback and preparation phases separately, the ratios,
 and the closed-loop cost of each run (they solve the same problem; the costs
-should be close). BLAS/OpenMP threads are set to 1 for every solver.
+should be close). BLAS threads are set to 1 for every solver; the RTI preparation
+and IPOPT's constraint Jacobian share the shooting intervals over the ``threads``
+of the ``[mpc]`` table (2: the two cores), written into their compiled code.
 
 Usage::
 
@@ -144,7 +146,8 @@ def main():
     sc = scn.fig16(params.n, a.step_deg, t_step_s=0.02, duration_s=a.duration)
     s = NMPC(params, "rti").settings
     print(f"model: {params.n} joints, {4 * params.n} states, {2 * params.n} inputs; horizon "
-          f"N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x{s.substeps}; scenario "
+          f"N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x{s.substeps}, "
+          f"{s.threads} thread(s); scenario "
           f"{sc.name}, {a.duration:g} s ({int(round(a.duration / s.dt_s))} samples)")
     runs = {}
     for mode in ("rti", "converged"):
