@@ -182,6 +182,7 @@ def main():
     pr = stats(rti, "prep_time_s")
     print(f"\nRTI phases: feedback median {fb[0]:.3f} ms / p95 {fb[1]:.3f} ms; preparation "
           f"median {pr[0]:.3f} ms / p95 {pr[1]:.3f} ms")
+    long = None
     if a.rti_duration > 0:
         long = run_python(model, scn.fig16(params.n, a.step_deg, t_step_s=0.02,
                                            duration_s=a.rti_duration), NMPC(params, "rti"))
@@ -197,8 +198,12 @@ def main():
         if name != "nmpc-rti":
             med, p95, _ = stats(res)
             print(f"  {name:<10} {med / r_med:8.1f}x {p95 / r_p95:8.1f}x")
-    print(f"\ntargets: RTI median <= 2 ms: {'met' if r_med <= 2 else 'NOT met'} ({r_med:.2f} ms); "
-          f"p95 <= 5 ms: {'met' if r_p95 <= 5 else 'NOT met'} ({r_p95:.2f} ms)", end="")
+    # the targets on the longer RTI run when there is one (more samples for the p95)
+    t_med, t_p95, _ = stats(long) if long is not None else (r_med, r_p95, None)
+    where = f"{len(long.stats)}-sample run" if long is not None else "comparison run"
+    print(f"\ntargets ({where}): RTI median <= 2 ms: {'met' if t_med <= 2 else 'NOT met'} "
+          f"({t_med:.2f} ms); p95 <= 5 ms: {'met' if t_p95 <= 5 else 'NOT met'} "
+          f"({t_p95:.2f} ms)", end="")
     if "do-mpc" in runs:
         ratio = stats(runs["do-mpc"][0])[0] / r_med
         print(f"; >= 10x faster than do-mpc: {'met' if ratio >= 10 else 'NOT met'} "
