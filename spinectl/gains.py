@@ -588,17 +588,15 @@ def with_current(model, op: lz.OperatingPoint, joint: int, coil: str, current: f
     lam_l, lam_r = model.flux_for_current(np.array([th]), np.array([current]),
                                           np.array([current]))
     i_l, i_r = op.i_left_A.copy(), op.i_right_A.copy()
-    u = op.u.copy()
-    r, v = par.electrical.coil_resistance_ohm, par.electrical.bus_voltage_V
     if coil == "left":
         x[2 * n + joint] = float(np.ravel(lam_l)[0])
         i_l[joint] = current
-        u[joint] = r * current / v
     else:
         x[3 * n + joint] = float(np.ravel(lam_r)[0])
         i_r[joint] = current
-        u[n + joint] = r * current / v
-    return dataclasses.replace(op, x=x, u=u, i_left_A=i_l, i_right_A=i_r)
+    d_l, d_r = lz.steady_duty(par, i_l), lz.steady_duty(par, i_r)
+    return dataclasses.replace(op, x=x, u=np.r_[d_l, d_r], i_left_A=i_l, i_right_A=i_r,
+                               duty_left=d_l, duty_right=d_r)
 
 
 # ------------------------------------------------------------------ designers

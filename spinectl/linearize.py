@@ -36,7 +36,7 @@ import numpy as np
 
 from . import flux as fx
 from .errors import DomainError, SolverError
-from .mechanics import gravity_torque
+from .mechanics import mech_vector, mechanics_function
 from .model import Spine
 from .params import SpineParams, load_params
 
@@ -199,14 +199,30 @@ class OperatingPoint:
     __repr__ = __str__
 
 
-def holding_torque(params: SpineParams, theta, load_kg: float = 0.0, tau_ext=None) -> np.ndarray:
+def steady_duty(params: SpineParams, current_A) -> np.ndarray:
+    """Duty cycle that holds a coil current at steady flux: eq 17 with d lambda/dt = 0,
+    d V_dc = R i (the averaged buck converter)."""
+    e = params.electrical
+    return e.coil_resistance_ohm * np.asarray(current_A, dtype=float) / e.bus_voltage_V
+
+
+def holding_torque(params: SpineParams, theta, load_kg=0.0, tau_ext=None) -> np.ndarray:
     """Electromagnetic torque [N m] that holds the spine at rest at ``theta``:
-    g(theta) + K theta - tau_ext (eq 14 at rest, exact tip-load term)."""
-    theta = np.asarray(theta, dtype=float).ravel()
+    g(theta) + K theta - tau_ext (eq 14 at rest, exact tip-load term).
+
+    ``theta`` is one angle vector (N,) or K of them (K, N), with ``load_kg`` and
+    ``tau_ext`` broadcast to the rows; all rows in one mapped call of the mechanics.
+    """
+    theta = np.asarray(theta, dtype=float)
+    rows = np.atleast_2d(theta)
+    kk, n = rows.shape
+    loads = np.broadcast_to(np.asarray(load_kg, dtype=float), (kk,))
+    mech = np.column_stack([mech_vector(params, load) for load in loads])
+    g = np.asarray(mechanics_function(n).map(kk)(rows.T, np.zeros((n, kk)), mech)[2]).T
     k = np.asarray(params.mechanics.springs_Nm_per_rad)
-    w = np.zeros_like(theta) if tau_ext is None else np.broadcast_to(
-        np.asarray(tau_ext, dtype=float), theta.shape)
-    return gravity_torque(theta, params, load_kg) + k * theta - w
+    w = 0.0 if tau_ext is None else np.broadcast_to(np.asarray(tau_ext, dtype=float), rows.shape)
+    tau = g + k * rows - w
+    return tau.reshape(theta.shape) if theta.ndim == 1 else tau
 
 
 def _check_targets(params: SpineParams, theta: np.ndarray):
@@ -261,7 +277,7 @@ def trim_many(model, theta, load_kg=0.0, tau_ext=None, params: SpineParams | Non
     loads = np.broadcast_to(np.asarray(load_kg, dtype=float), (kk,))
     w = np.zeros((kk, n)) if tau_ext is None else np.broadcast_to(
         np.asarray(tau_ext, dtype=float), (kk, n)).copy()
-    tau = np.vstack([holding_torque(par, theta[k], loads[k], w[k]) for k in range(kk)])
+    tau = holding_torque(par, theta, loads, w)
     sgn = np.sign(tau)
     sgn[np.abs(tau) < 1e-14] = 0.0
     coeffs = par.flux
@@ -300,12 +316,10 @@ def trim_many(model, theta, load_kg=0.0, tau_ext=None, params: SpineParams | Non
             f"trim: the Newton rootfinder did not balance joint {j + 1} at "
             f"{np.rad2deg(theta[k, j]):.3f} deg (torque error {err[k, j]:.3g} N m, current "
             f"{i_sol[k, j]:.4g} A)")
-    res_ = par.electrical.coil_resistance_ohm
-    vdc = par.electrical.bus_voltage_V
-    d_l, d_r = res_ * i_l / vdc, res_ * i_r / vdc  # eq 17 at steady flux: d V_dc = R i
+    d_l, d_r = steady_duty(par, i_l), steady_duty(par, i_r)
     if np.any(d_l > 1) or np.any(d_r > 1):
         raise DomainError("trim: the holding current needs a duty cycle above 1 "
-                          f"(R i > V_dc = {vdc:g} V)")
+                          f"(R i > V_dc = {par.electrical.bus_voltage_V:g} V)")
     u = np.hstack([d_l, d_r])
     xdot = np.asarray(model.ode.map(kk)(xs.T, u.T, w.T, pv.T)).T
     out = []
