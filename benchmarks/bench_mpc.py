@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 from spinectl import scenarios as scn  # noqa: E402
 from spinectl.model import Spine  # noqa: E402
-from spinectl.mpc import DEG, NMPC, closed_loop_cost  # noqa: E402
+from spinectl.mpc import NMPC, closed_loop_cost  # noqa: E402
 from spinectl.params import load_params  # noqa: E402
 from spinectl.simulate import PyController, run_python  # noqa: E402
 
@@ -70,13 +70,12 @@ class DoMPC(PyController):
         r = m.set_variable("_tvp", "ref", (n, 1))
         m.set_rhs("x", ocp.F.expand()(x, u, pv, dt))  # the same discrete model
         i_l, i_r, *_ = model.outputs(x, u, pv)
-        cur = ca.vertcat(i_l, i_r)
-        e = (x[:n] - r) / DEG
-        m.set_expression("cur", cur)
-        m.set_expression("lterm", dt * (s.track_weight * ca.sumsqr(e)
-                                        + s.velocity_weight * ca.sumsqr(x[n:2 * n])
-                                        + s.copper_weight * pv[ocp.i_res] * ca.sumsqr(cur)))
-        m.set_expression("mterm", dt * s.track_weight * s.terminal_weight * ca.sumsqr(e))
+        m.set_expression("cur", ca.vertcat(i_l, i_r))
+        # the NMPC's own stage cost; the terminal node adds its extra tracking weight
+        wts = s.weights()
+        m.set_expression("lterm", ocp.node_cost(x, r, pv, dt, wts, 1.0)[0])
+        track = np.where(np.arange(wts.size) == 0, wts, 0.0)
+        m.set_expression("mterm", ocp.node_cost(x, r, pv, dt, track, s.terminal_weight)[0])
         m.setup()
         mpc = do_mpc.controller.MPC(m)
         mpc.settings.n_horizon = N
