@@ -98,6 +98,17 @@ class FluxCoeffs:
         return _poly_positive(self.alpha, lo, hi) and _poly_positive(self.beta, lo, hi)
 
 
+    def domain_half_width(self, at_most: float) -> float:
+        """Largest a <= ``at_most`` [rad] with alpha > 0 and beta > 0 on all of (-a, a),
+        and so for both coils: the smallest |real root| of alpha and beta."""
+        edge = float(at_most)
+        for c in (self.alpha, self.beta):
+            for r in np.roots(c) if len(c) > 1 else []:
+                if abs(r.imag) <= 1e-9 * max(1.0, abs(r)):
+                    edge = min(edge, abs(r.real))
+        return edge
+
+
 def _poly_positive(c, lo, hi) -> bool:
     if np.polyval(c, lo) <= 0 or np.polyval(c, hi) <= 0:
         return False

@@ -769,9 +769,7 @@ class NMPC(PyController):
         self._check_stability(model, x0)
         c = self.params.flux
         # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's domain
-        wide = np.linspace(0.0, 4 * lim, 801)
-        inside = [c.positive_range(-a, a) for a in wide]
-        dom = wide[np.argmin(inside)] if not all(inside) else wide[-1]
+        dom = c.domain_half_width(4 * lim)
         self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
         grid = np.linspace(-lim, lim, 201)
         cap = s.flux_cap_fraction * min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())

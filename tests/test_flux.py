@@ -111,3 +111,14 @@ def test_domain_checks():
         fx.torque(0.05, 4.0, C)
     assert C.positive_range(-0.0785, 0.0785)
     assert not C.positive_range(-0.1, 0.1)
+
+
+def test_domain_half_width_is_the_nearest_zero_of_alpha_or_beta():
+    # alpha = 0.02 (1 - (theta / 0.1)^2) vanishes at +-0.1 rad, beta = 2 + 30 theta at -1/15
+    c = fx.FluxCoeffs(alpha=(-2.0, 0.0, 0.02), beta=(0.0, 30.0, 2.0))
+    assert c.domain_half_width(1.0) == pytest.approx(1 / 15, rel=1e-12)
+    assert c.domain_half_width(0.05) == 0.05  # capped
+    assert not c.positive_range(-1 / 15 - 1e-6, 1 / 15 + 1e-6)
+    assert c.positive_range(-1 / 15 + 1e-6, 1 / 15 - 1e-6)
+    flat = fx.FluxCoeffs(alpha=(1.0, 0.0, 0.02), beta=(0.0, 0.0, 2.0))  # no real zeros
+    assert flat.domain_half_width(3.0) == 3.0
