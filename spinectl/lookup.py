@@ -93,12 +93,3 @@ class TorqueTable:
         x = ca.SX.sym("theta")
         return ca.Function("tau_lookup", [x], [interp(ca.fmin(ca.fmax(x, th[0]), th[-1]))],
                            ["theta"], ["tau_Nm_per_A2"])
-
-    def current_for_torque(self, theta, torque_Nm):
-        """Coil current [A] for |torque| at ``theta`` by eq 20: i = sqrt(|tau| / tau_lookup),
-        on the coil whose sign matches: returns (i_left, i_right)."""
-        theta = np.asarray(theta, dtype=float)
-        tau = np.asarray(torque_Nm, dtype=float)
-        i_l = np.sqrt(np.maximum(tau, 0) / self(theta, "left"))
-        i_r = np.sqrt(np.maximum(-tau, 0) / self(theta, "right"))
-        return i_l, i_r

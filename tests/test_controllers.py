@@ -104,7 +104,8 @@ def test_coil_selection_and_eq20_torque_to_current_conversion():
     assert np.all(u[:N][pos] > 0) and np.all(u[N:][pos] == 0)
     assert np.all(u[N:][~pos] > 0) and np.all(u[:N][~pos] == 0)
     # eq 20 with the mirrored table for the right coil, independent numpy evaluation
-    exp_l, exp_r = TABLE.current_for_torque(th, tau_ref)
+    exp_l = np.sqrt(np.maximum(tau_ref, 0) / TABLE(th, "left"))
+    exp_r = np.sqrt(np.maximum(-tau_ref, 0) / TABLE(th, "right"))
     np.testing.assert_allclose(i_ref_l, exp_l, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(i_ref_r, exp_r, rtol=1e-9, atol=1e-12)
     # tau* limited to what the selected coil gives at the current limit
