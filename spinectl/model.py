@@ -137,7 +137,7 @@ class Spine:
         mass, cor, grav, _, _ = mechanics_function(n)(th, om, mech)
         # eq 14 (reconstructed): M th_dd = tau_e + tau_ext - c - g - K th - D om
         force = tau_e + w - cor - grav - kspr * th - kdmp * om
-        acc = ca.solve(mass, force)
+        acc = spd_solve(mass, force)  # M is symmetric positive definite (eq 13): LDL^T
         # eq 17 (reconstructed) in flux form: dlam/dt = v - R i, v = d V_dc (averaged buck)
         v_l, v_r = u[:n] * vbus, u[n:] * vbus
         dlam_l = v_l - res * i_l
