@@ -417,10 +417,11 @@ class _OCP:
         # the plant's flux guard lam <= FLUX_CAP alpha(theta) (inactive in normal operation)
         cap_l, cap_r = model.flux_cap(th, p)
         xg = ca.vertcat(x[:2 * n], ca.fmin(x[2 * n:3 * n], cap_l), ca.fmin(x[3 * n:], cap_r))
-        xdot = model.ode(xg, u, ca.DM.zeros(n), p)  # the model's free dynamics (no contact)
+        # the model's free dynamics (no contact), common subexpressions shared
+        xdot = ca.cse(model.ode(xg, u, ca.DM.zeros(n), p))
         ode = ca.Function("mpc_ode", [x, u, p], [xdot])
         ode_j = ca.Function("mpc_ode_jac", [x, u, p],
-                            [xdot, ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
+                            ca.cse([xdot, ca.jacobian(xdot, x), ca.jacobian(xdot, u)]))
         self.ode_j = ode_j
         self.substeps = substeps
         self.F, self.F_sens = _integrators(ode, ode_j, nx, nu, npar, substeps, method)
