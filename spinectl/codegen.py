@@ -4,7 +4,8 @@
 by a hash of the C source, so a changed model recompiles and an unchanged one
 loads instantly) and returns it as a CasADi ``external``. Without a C compiler,
 or with ``SPINECTL_COMPILE=0``, the Function is returned as it is and runs in
-CasADi's virtual machine: slower, same numbers.
+CasADi's virtual machine: slower, same numbers (to rounding: the build uses this
+CPU's instruction set, see :func:`default_flags`).
 
 Maps built with ``f.map(n, "openmp")`` inside a Function run on ``threads``
 OpenMP threads when compiled with ``threads > 1`` (the count is written into the
@@ -17,8 +18,10 @@ for no gain (measured: the same wall time at a third of the CPU time).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -53,13 +56,16 @@ def compile_enabled() -> bool:
 _OMP_LOOP = "#pragma omp parallel for"
 
 
-def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",), threads: int = 1) -> ca.Function:
+def compiled(f: ca.Function, flags: tuple[str, ...] | None = None,
+             threads: int = 1) -> ca.Function:
     """Return ``f`` compiled to a shared library (cached), or ``f`` itself as a fallback.
 
-    With ``threads > 1`` its OpenMP maps run on that many threads (``-fopenmp``).
+    ``flags`` default to :func:`default_flags`. With ``threads > 1`` its OpenMP maps
+    run on that many threads (``-fopenmp``).
     """
     if not compile_enabled():
         return f
+    flags = default_flags() if flags is None else tuple(flags)
     with tempfile.TemporaryDirectory() as tmp:
         cname = f"{f.name()}.c"
         cg = ca.CodeGenerator(cname, {"with_header": False})
@@ -71,7 +77,8 @@ def compiled(f: ca.Function, flags: tuple[str, ...] = ("-O2",), threads: int = 1
         if _openmp():
             flags = (*flags, "-fopenmp")
             os.environ.setdefault("GOMP_SPINCOUNT", "10000")  # read when libgomp loads
-    key = hashlib.sha256((src + " ".join(flags)).encode()).hexdigest()[:20]
+    host = _host() if _NATIVE in flags else ""  # native code runs on this CPU model only
+    key = hashlib.sha256((src + " ".join(flags) + host).encode()).hexdigest()[:20]
     if key in _LOADED:
         return _LOADED[key]
     lib = cache_dir() / f"{f.name()}_{key}.so"
@@ -111,16 +118,46 @@ def parallel_map(f: ca.Function, n: int, threads: int) -> ca.Function:
         os.close(null)
 
 
+_NATIVE = "-march=native"
+_FLAGS: list[tuple[str, ...]] = []
+
+
+def default_flags() -> tuple[str, ...]:
+    """``-O2``, plus ``-march=native`` where the compiler accepts it (the vector
+    instructions of this CPU: the controller's preparation runs about a fifth faster).
+    The cache key of a native build names the CPU, so a cache shared between machines
+    never loads code built for another processor."""
+    if not _FLAGS:
+        _FLAGS.append(("-O2", _NATIVE) if _builds(_NATIVE) else ("-O2",))
+    return _FLAGS[0]
+
+
+@functools.cache
+def _host() -> str:
+    """The CPU model and its instruction-set flags (what ``-march=native`` builds for)."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+        lines = [ln for ln in info.splitlines() if ln.startswith(("model name", "flags"))]
+        return "\n".join(dict.fromkeys(lines))
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
+
+
+def _builds(flag: str, src: str = "double f(double x) { return 2 * x; }\n") -> bool:
+    """True when the C compiler builds and links ``src`` as a shared library with ``flag``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        c_file = Path(tmp, "t.c")
+        c_file.write_text(src)
+        cmd = [compiler(), flag, "-shared", "-fPIC", str(c_file), "-o", str(Path(tmp, "t.so"))]
+        return subprocess.run(cmd, capture_output=True).returncode == 0
+
+
 _OPENMP: list[bool] = []
 
 
 def _openmp() -> bool:
     """True when the C compiler builds and links OpenMP code (checked once)."""
     if not _OPENMP:
-        with tempfile.TemporaryDirectory() as tmp:
-            c_file = Path(tmp, "omp.c")
-            c_file.write_text("#include <omp.h>\nint f(void) { return omp_get_max_threads(); }\n")
-            cmd = [compiler(), "-fopenmp", "-shared", "-fPIC", str(c_file), "-o",
-                   str(Path(tmp, "omp.so"))]
-            _OPENMP.append(subprocess.run(cmd, capture_output=True).returncode == 0)
+        _OPENMP.append(_builds("-fopenmp", "#include <omp.h>\n"
+                               "int f(void) { return omp_get_max_threads(); }\n"))
     return _OPENMP[0]
