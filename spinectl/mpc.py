@@ -339,6 +339,11 @@ def _typed(name: str, key: str, val):
 
 # --------------------------------------------------------------------------- the OCP
 
+def _on_nonzeros(sp: ca.Sparsity, value) -> ca.DM:
+    """A constant with the sparsity ``sp``: ``value(rows, cols)`` at its nonzeros."""
+    return ca.DM(sp, value(np.array(sp.row()), np.array(sp.get_col())))
+
+
 def _integrators(ode, ode_j, nx, nu, npar, substeps, method):
     """``(x, u, p, dt) -> x_next`` and ``-> (x_next, A, B)`` by an explicit Runge-Kutta
     scheme with forward sensitivities (the model's Jacobian propagated through the stages)."""
@@ -565,9 +570,10 @@ class _OCP:
             "mpc_qp_at", [W, PRM],
             [h_qp, grad, a_dyn, gaps_s, ab[0], self.node_flux_at.map(N)(X, P, IMAX), f])(
                 wlin, prm_n)
-        hq = ca.mtimes(ca.mtimes(ca.diag(sc), hq), ca.diag(sc))  # the QP in scaled variables
+        # the QP in scaled variables: S H S and A S, elementwise on the nonzeros
+        hq = hq * _on_nonzeros(hq.sparsity(), lambda r, c: self.scale[r] * self.scale[c])
         gq = gq * sc
-        aq = ca.mtimes(aq, ca.diag(sc))
+        aq = aq * _on_nonzeros(aq.sparsity(), lambda r, c: self.scale[c])
         self.prepare = ca.Function(
             "mpc_prepare", [WLIN, DZ, XHAT, NUM],
             [x0n, wlin, hq, gq, aq, bq, a0, lmax, fq],
@@ -787,7 +793,7 @@ class NMPC(PyController):
         self._zeros_x = np.zeros(ocp.nx)
         self.u_prev = np.zeros(ocp.nu)
         self.w = ocp.join(np.zeros((N, ocp.nu)), np.tile(x0, (N, 1)))
-        self._ok_w: np.ndarray | None = None  # the last successful plan vector
+        self._ok_w = None  # the last successful plan (see _vector)
         self._age = 0
         self._first = True
         self._k = 0
@@ -954,9 +960,28 @@ class NMPC(PyController):
         return u, out
 
     @property
+    def w(self) -> np.ndarray:
+        """The current plan vector ``[u_0, x_1, u_1, ..., x_N]`` (see :class:`_OCP`)."""
+        self._w = self._vector(self._w)
+        return self._w
+
+    @w.setter
+    def w(self, value):
+        self._w = value
+
+    def _vector(self, plan) -> np.ndarray:
+        """A plan as a numpy vector: the RTI keeps its plan as the QP left it, the
+        linearisation point and the scaled step (CasADi matrices), and converts the 600
+        numbers (about 25 us) only when they are asked for."""
+        if isinstance(plan, tuple):
+            w_lin, dz = plan
+            return np.array(w_lin.nonzeros()) + self._ocp.scale * np.array(dz.nonzeros())
+        return plan
+
+    @property
     def _ok_plan(self) -> np.ndarray | None:
         """Inputs (N, 2N) of the last successful plan (None before the first)."""
-        return None if self._ok_w is None else self._ocp.split(self._ok_w)[0]
+        return None if self._ok_w is None else self._ocp.split(self._vector(self._ok_w))[0]
 
     # converged: IPOPT --------------------------------------------------
     def _feedback_ipopt(self, x_hat, ref):
@@ -1035,14 +1060,15 @@ class NMPC(PyController):
                 info.update(status=6, message=f"{self.settings.qp_solver}: return status {rs} "
                             "with the angle bounds; solved with them relaxed")
         self._w_lin = wq
-        w_lin = np.array(wq.nonzeros())
         if ok:
             self._dz = dz
-            self.w = self._plan_w = w_lin + self._ocp.scale * np.array(dz.nonzeros())
+            self.w = self._plan_w = (wq, dz)  # a numpy vector only when asked for
             self.cost = f
-            return self.w[self._ocp.iu[0]], info, x_hat
+            nu = self._ocp.nu  # u_0 leads the plan vector
+            u = np.array(wq[:nu].nonzeros()) + self._ocp.scale[:nu] * np.array(dz[:nu].nonzeros())
+            return u, info, x_hat
         self._dz = None
-        self.w = w_lin  # keep the shifted plan for the next preparation
+        self.w = np.array(wq.nonzeros())  # keep the shifted plan for the next preparation
         info["message"] = f"{self.settings.qp_solver}: return status {rs}"
         return None, info, x_hat
 
@@ -1050,7 +1076,7 @@ class NMPC(PyController):
         """The QP in scaled variables: (step dz as a DM, success, return status, iterations)."""
         dz = self._qp(h=h, g=g, a=a, lba=ba, uba=ba, lbx=lbx, ubx=ubx)["x"]
         st = self._qp.stats()
-        ok = bool(st.get("success", False)) and bool(np.isfinite(float(ca.sum1(dz))))
+        ok = bool(st.get("success", False))  # HPIPM reports NaN in its computations (status 3)
         return dz, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
 
     # ------------------------------------------------------------------ inspection
