@@ -225,7 +225,7 @@ class MPCSettings:
     qp_mode: str = "speed_abs"
     qp_max_iter: int = 30
     qp_comp_tol: float = 1e-9
-    qp_mu0: float = 1e-6
+    qp_mu0: float = 1e-7
     compile: bool = True
     threads: int = 2
 
