@@ -13,7 +13,7 @@ the process), the RTI's feedback and preparation phases separately, the ratios,
 and the closed-loop cost of each run (they solve the same problem; the costs
 should be close). BLAS threads are set to 1 for every solver; the RTI preparation
 and IPOPT's constraint Jacobian share the shooting intervals over the ``threads``
-of the ``[mpc]`` table (2: the two cores), written into their compiled code.
+of the ``[mpc]`` table (default 1), written into their compiled code.
 
 Usage::
 

@@ -13,9 +13,9 @@ Two modes share one formulation:
   prepared QP for the new initial state and reference, then one QP solve) and a
   *preparation* phase done right after the duty cycles are known, for the next
   sample (shift the plan, predict the next initial state, linearise the model and
-  build the QP: one compiled call, whose shooting sensitivities run on ``threads``
-  OpenMP threads). The QP's data pass between the calls as CasADi matrices, never
-  through numpy.
+  build the QP: one compiled call, whose shooting sensitivities can run on
+  ``threads`` OpenMP threads). The QP's data pass between the calls as CasADi
+  matrices, never through numpy.
 
 Formulation (both modes)
 ------------------------
@@ -199,7 +199,10 @@ class MPCSettings:
         Compile the CasADi Functions with the C compiler (cached; VM fallback).
     threads : int
         Threads (OpenMP, compiled Functions only) that share the shooting intervals'
-        sensitivities: the RTI preparation and IPOPT's constraint Jacobian.
+        sensitivities: the RTI preparation and IPOPT's constraint Jacobian. Default 1:
+        the written-out sensitivities take 0.45 ms on one core, and waking a second
+        thread once a sample costs about what it saves (measured: the same median
+        wall time, more CPU time, in the RTI and in IPOPT).
     """
 
     horizon: int = 20
@@ -227,7 +230,7 @@ class MPCSettings:
     qp_comp_tol: float = 1e-9
     qp_mu0: float = 5e-7
     compile: bool = True
-    threads: int = 2
+    threads: int = 1
 
     @classmethod
     def from_params(cls, params: SpineParams, **overrides) -> MPCSettings:
