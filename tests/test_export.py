@@ -457,8 +457,8 @@ def check_run(model, ctrl, hosts, sc):
     tau = aux[:, tau_cols]
     undecidable = (np.abs(tau) <= BRANCH_TOL * max(np.abs(tau).max(), 1e-3)).any(axis=1)
     ok = ~bad | undecidable | (err <= 2 * RTOL_SINGLE)
-    assert ok.all(), (f"{sc.name}: single precision differs at step {np.argmin(ok)} where "
-                      f"the coil decision is well conditioned")
+    assert ok.all(), (f"{sc.name}: single precision differs at step {np.argmin(ok)} by "
+                      f"{err[np.argmin(ok)]:.3g} where the coil decision is well conditioned")
     assert bad.sum() <= max(3, 1e-4 * len(bad)), f"{sc.name}: {bad.sum()} steps differ"
     keep = ~bad
     assert_matches(duty_s[keep], duty[keep], "single", "duty")
