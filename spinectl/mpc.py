@@ -445,9 +445,16 @@ class _OCP:
                          ca.sqrt(dt * wts[2]) * x[n:2 * n],
                          ca.sqrt(dt * wts[3] * p[self.i_res]) * cur)
         jr = ca.jacobian(res, x)
+        grad_node = 2 * ca.mtimes(jr.T, res)
         self.node_cost = ca.Function(
             "mpc_node_cost", [x, ref, p, dt, wts, mult],
-            [ca.sumsqr(res), 2 * ca.mtimes(jr.T, res), 2 * ca.mtimes(jr.T, jr)])
+            [ca.sumsqr(res), grad_node, 2 * ca.mtimes(jr.T, jr)])
+        # how the node's Gauss-Newton gradient moves with its reference (linear in it: a
+        # change dref is exact)
+        dref = ca.SX.sym("dref", n)
+        self.node_grad_ref = ca.Function(
+            "mpc_grad_ref", [x, ref, p, dt, wts, mult, dref],
+            [ca.jtimes(grad_node, ref, dref)])
         # coil flux at a given current and the node's angle (eq 16; right coil mirrored)
         icur = ca.SX.sym("i")
         ones = ca.DM.ones(n)
@@ -651,13 +658,16 @@ class _OCP:
         x_hat = ca.if_else(use_given, x_given, est)
         # initial state: the gaps of the first interval move with A0 (x0 is eliminated)
         ba = -ca.vertcat(bq[:nx] + ca.mtimes(a0, x_hat - x0q), bq[nx:])
-        # reference: the tracking gradient moves with it (exact for the Gauss-Newton cost)
-        mult = ca.vertcat(ca.DM.ones(N - 1), wts[1])
-        dref = ca.reshape(ref - ref_q, n, N + 1)[:, 1:] * ca.repmat(mult.T, n, 1)
-        rows = self.ix[:, :n]  # (N, n): node k, joint j; vec(dref) holds it at k n + j
-        sel = ca.DM.triplet(rows.ravel().tolist(), np.arange(N * n).tolist(),
-                            self.scale[rows].ravel().tolist(), nw, N * n)
-        g = gq - (2 * dt * wts[0] / DEG**2) * ca.mtimes(sel, ca.vec(dref))
+        # reference: the nodes' gradients move with it (node_grad_ref), in scaled variables
+        mult = ca.horzcat(ca.DM.ones(1, N - 1), wts[1])  # the terminal weight, as in the cost
+        refs = ca.reshape(ref_q, n, N + 1)[:, 1:]
+        dref = ca.reshape(ref - ref_q, n, N + 1)[:, 1:]
+        xs = ca.horzcat(*[wq[self.ix[k].tolist()] for k in range(N)])
+        dgrad = self.node_grad_ref.map(N)(xs, refs, p, dt, wts, mult, dref)  # (nx, N)
+        rows = self.ix  # (N, nx): node k, state i; vec(dgrad) holds it at k nx + i
+        sel = ca.DM.triplet(rows.ravel().tolist(), np.arange(N * nx).tolist(),
+                            self.scale[rows].ravel().tolist(), nw, N * nx)
+        g = gq + ca.mtimes(sel, ca.vec(dgrad))
         # current limit: the node flux at most that of the limit current at the planned angle
         rows = self.ix[:, 2 * n:]  # (N, 2n); vec of the (2n, N) flux_max holds it at k 2n + i
         sel = ca.DM.triplet(rows.ravel().tolist(), np.arange(2 * n * N).tolist(),
