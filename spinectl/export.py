@@ -1118,26 +1118,13 @@ def build_controller(params, arch: str, gains: str | Path | None = None,
     return controllers.CascadedPI(params, arch=ARCHS[arch], table=tab, **kw)
 
 
-
-
 def load_schedule(path: str | Path, arch: str, load_kg: float | None = None):
     """(outer, inner) :class:`~spinectl.controllers.PIGains` from a gain schedule written
-    by ``spinectl gains``: its output folder (gains from ``schedule.csv``, exact, and the
-    architecture from ``schedule.toml``), a ``schedule.toml`` (checked against ``arch``;
-    gains to 10 digits) or a ``schedule.csv``. The table goes through
-    :meth:`spinectl.gains.GainSchedule.gains`; ``load_kg`` picks one of several tip loads.
-    """
-
+    by ``spinectl gains`` (read by :func:`spinectl.gains.read_schedule`, which checks the
+    architecture); ``load_kg`` picks one of several tip loads."""
     from . import gains as gmod
 
     sched, path = gmod.read_schedule(path, arch)
-    return _pick_load(sched, path, arch, load_kg)
-
-
-def _pick_load(sched, path, arch, load_kg):
-    if getattr(sched, "arch", arch) != arch:
-        raise ConfigError(f"--gains: {path} is a schedule for architecture {sched.arch!r}, "
-                          f"not {arch!r}")
     loads = list(sched.loads_kg)
     if load_kg is None:
         if len(loads) > 1:

@@ -97,7 +97,6 @@ class FluxCoeffs:
         on [-max(|lo|, |hi|), max(|lo|, |hi|)] when lo = -hi)."""
         return _poly_positive(self.alpha, lo, hi) and _poly_positive(self.beta, lo, hi)
 
-
     def domain_half_width(self, at_most: float) -> float:
         """Largest a <= ``at_most`` [rad] with alpha > 0 and beta > 0 on all of (-a, a),
         and so for both coils: the smallest |real root| of alpha and beta."""

@@ -46,6 +46,7 @@ import pandas as pd
 from . import linearize as lz
 from .controllers import PIGains
 from .errors import ConfigError, DataError, DomainError
+from .io import numeric_column, read_csv, read_toml
 from .lookup import TorqueTable
 from .params import SpineParams, load_params
 
@@ -1178,8 +1179,6 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     ``schedule.csv``, exact, and the architecture from ``schedule.toml``), a
     ``schedule.toml`` (checked against ``arch``; gains to 10 digits) or a
     ``schedule.csv``. Returns the schedule and the file the gains came from."""
-    from .io import numeric_column, read_csv, read_toml
-
     path = Path(path)
     toml_path = None
     if path.is_dir():
