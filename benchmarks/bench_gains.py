@@ -26,6 +26,7 @@ import numpy as np
 
 from spinectl import gains as gn
 from spinectl import linearize as lz
+from spinectl.gains import _design as gd
 from spinectl.params import load_params
 
 TARGET_S = 5.0
@@ -89,7 +90,7 @@ def main() -> None:
     for arch in ("current", "torque"):
         walls, cpus = [], []
         for _ in range(a.repeat):
-            gn._INNER_CHECKS.clear()
+            gd._INNER_CHECKS.clear()
             s, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=[0.0]))
             walls.append(wall)
             cpus.append(cpu)

@@ -9,6 +9,8 @@ import pytest
 from spinectl import cli
 from spinectl import gains as gn
 from spinectl import linearize as lz
+from spinectl.gains import _design as gd
+from spinectl.gains import _ss as gss
 from spinectl.params import load_params
 
 P = load_params()
@@ -78,15 +80,15 @@ def test_candidate_margins_equal_the_loops_evaluated_on_the_grid(arch):
         lm = gn.loop_model(P, _op(joint, deg, load), joint, arch, T)
         inner = gn.design_inner(lm, T)
         plant = lm.outer_plant((inner.kp, inner.ki))
-        pw = gn._freq(plant, gn._W)
+        pw = gss._freq(plant, gd._W)
         wcs = T.outer_crossover_radps[joint] * np.geomspace(0.05, 20.0, 30)
-        pc = gn._freq(plant, wcs)
+        pc = gss._freq(plant, wcs)
         tz = np.tan(np.deg2rad(rng.uniform(0.5, 45.0, (wcs.size, 24))))
         tz[:, 3:6] = tz[:, :1]  # equal lags
         kp = 1.0 / (np.abs(pc)[:, None] * np.hypot(1.0, tz))
         ki = kp * wcs[:, None] * tz
-        pm, gm = gn._pi_family_margins(wcs, tz, kp, ki, np.abs(pc) ** 2, pw)
-        pm0, gm0 = gn._grid_margins((kp[..., None] + ki[..., None] / (1j * gn._W)) * pw)
+        pm, gm = gd._pi_family_margins(wcs, tz, kp, ki, np.abs(pc) ** 2, pw)
+        pm0, gm0 = gd._grid_margins((kp[..., None] + ki[..., None] / (1j * gd._W)) * pw)
         assert np.array_equal(pm, pm0) and np.array_equal(gm, gm0)
         assert np.isfinite(pm).all() and np.isfinite(gm).any()
         pms.append(pm)

@@ -1,0 +1,43 @@
+"""PI gain design for both cascaded architectures, and gain schedules over joint angle.
+
+The loops (paper Section IV, Figs 13-14; :mod:`spinectl.controllers`):
+
+* outer position PI per joint: tau* = kp e + ki int e, e = theta* - theta;
+* architecture 1 (``arch="current"``): eq 20 torque-to-current conversion
+  i* = sqrt(|tau*| / tau_lookup(theta)) and a PI current loop on i* - i -> duty;
+* architecture 2 (``arch="torque"``): eq 20 torque estimate tau_hat = tau_lookup(theta) i^2
+  and a PI torque loop on |tau*| - tau_hat -> duty.
+
+Each loop is designed on the small-signal plant of :mod:`spinectl.linearize` at an
+operating point (trim), the other joints held there:
+
+* inner loop (duty -> current, or duty -> torque estimate, at fixed angle): the
+  first-order plant b / (s + R/L) from the incremental inductance L and R; the PI
+  zero cancels the coil pole (ki / kp = R / L) and kp puts the crossover at the
+  bandwidth target, so the loop is w_bw / s times the sampling delay;
+* outer loop: the plant tau* -> theta with the inner loop, the lookup conversion (and
+  its angle feedback) and the sampling delays closed; the PI zero and gain place the
+  crossover at the target with at least the requested phase margin at *every* gain
+  crossing (the joints are lightly damped, so a resonance can add crossings). When the
+  target cannot be met the crossover is lowered and the design says so, with the best
+  margins it achieved.
+
+Every design is checked with python-control (``stability_margins``, closed-loop
+poles, ``step_info``); those numbers are what the reports show. Sampling delays are
+modelled as first-order Pade approximations of ``delay_samples`` loop periods.
+
+A schedule repeats the design on a grid of joint angles (and tip loads) per joint and
+gives :class:`spinectl.controllers.PIGains` scheduled over the measured angle.
+"""
+
+from __future__ import annotations
+
+from ._cli import add_cli
+from ._design import PIDesign, design, design_inner, design_outer
+from ._loops import LoopModel, loop_model, loop_models, with_current
+from ._schedule import GainSchedule, default_schedule, read_schedule, schedule
+from ._targets import ARCHS, GainTargets
+
+__all__ = ["ARCHS", "GainSchedule", "GainTargets", "LoopModel", "PIDesign", "add_cli",
+           "default_schedule", "design", "design_inner", "design_outer", "loop_model",
+           "loop_models", "read_schedule", "schedule", "with_current"]
