@@ -88,7 +88,7 @@ def test_candidate_margins_equal_the_loops_evaluated_on_the_grid(arch):
         kp = 1.0 / (np.abs(pc)[:, None] * np.hypot(1.0, tz))
         ki = kp * wcs[:, None] * tz
         pm, gm = gd._pi_family_margins(wcs, tz, kp, ki, np.abs(pc) ** 2, pw)
-        pm0, gm0 = gd._grid_margins((kp[..., None] + ki[..., None] / (1j * gd._W)) * pw)
+        pm0, gm0 = gss._grid_margins((kp[..., None] + ki[..., None] / (1j * gd._W)) * pw)
         assert np.array_equal(pm, pm0) and np.array_equal(gm, gm0)
         assert np.isfinite(pm).all() and np.isfinite(gm).any()
         pms.append(pm)

@@ -136,22 +136,6 @@ _W = np.logspace(-2, 5, 700)
 _WC_FACTORS = np.concatenate([[1.0], np.geomspace(0.93, 0.05, 41), np.geomspace(1.1, 20, 30)])
 
 
-def _grid_margins(lw):
-    """Smallest phase margin over all gain crossings [deg] and gain margin [dB] of loops
-    sampled on ``_W`` along the last axis."""
-    shape = lw.shape[:-1]
-    lw = lw.reshape(-1, lw.shape[-1])
-    big = np.abs(lw) > 1.0
-    r, c = np.nonzero(big[:, :-1] != big[:, 1:])
-    pm = np.full(lw.shape[0], np.inf)
-    np.minimum.at(pm, r, np.remainder(np.angle(lw[r, c], deg=True), 360.0) - 180.0)
-    up = lw.imag > 0
-    r, c = np.nonzero((up[:, :-1] != up[:, 1:]) & (lw.real[:, :-1] < 0))
-    gm = np.full(lw.shape[0], np.inf)
-    np.minimum.at(gm, r, -20 * np.log10(np.abs(lw[r, c])))
-    return pm.reshape(shape), gm.reshape(shape)
-
-
 def _symdiff(kind_a, s_a, kind_b, s_b, n):
     """Positions in 0..n-1 that belong to exactly one of two sets A, B, each a suffix
     [s, n) (kind 0) or a prefix [0, s) (kind 1): as two intervals [lo1, hi1), [lo2, hi2)."""
@@ -282,7 +266,7 @@ _ROW_BLOCKS = (1, 6, 18, 42, _WC_FACTORS.size)
 
 
 def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
-                 crossover_radps: float | None = None) -> PIDesign:
+                 crossover_radps: float | None = None, plant=None) -> PIDesign:
     """Outer position PI for a crossover and phase-margin target on the plant with the
     inner loop closed.
 
@@ -293,13 +277,17 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
     w_c, the crossover is moved (lower first, then higher) to the nearest one where it
     does; failing that, the design with the best phase margin among the stabilising
     ones is returned and reported as not meeting the targets.
+
+    ``plant`` replaces the loop model's own plant tau* -> theta (with the inner loop and
+    the outer delay): :func:`spinectl.gains.outer_plant_coupled` gives it inside the
+    whole spine with every other joint's loops closed.
     """
     wc_t = float(crossover_radps or targets.outer_crossover_radps[lm.plant.joint])
     pm_t = targets.outer_phase_margin_deg
     gm_t = targets.outer_gain_margin_db
     max_lag = targets.max_integral_lag_deg
     inner_g = (inner.kp, inner.ki)
-    plant = lm.outer_plant(inner_g)
+    plant = lm.outer_plant(inner_g) if plant is None else plant
     if plant[3].size and abs(plant[3][0, 0]) > 1e-9:
         raise AssertionError("outer plant must be strictly proper")
     mod = _modal(plant)
@@ -357,19 +345,25 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
         raise DomainError(f"gains: joint {lm.plant.joint + 1} at "
                           f"{np.rad2deg(lm.plant.theta_rad):.3f} deg: no PI position "
                           "controller found that stabilises the linear model")
-    return _check_outer(lm, plant, mod, inner_g, float(kp), float(ki), float(wc), wc_t,
+    return _check_outer(lm, plant, mod, float(kp), float(ki), float(wc), wc_t,
                         found is not None, note, targets)
 
 
-def _check_outer(lm, plant, plant_mod, inner_g, kp, ki, wc, wc_t, found, note, targets):
+def check_outer(lm: LoopModel, plant, kp: float, ki: float, wc_t: float, note: str,
+                targets: GainTargets) -> PIDesign:
+    """The report of given position gains (kp, ki) on ``plant`` (tau* -> theta, SISO
+    (A, B, C, D)), as :func:`design_outer` gives it for its own gains."""
+    return _check_outer(lm, plant, _modal(plant), kp, ki, wc_t, wc_t, True, note, targets)
+
+
+def _check_outer(lm, plant, plant_mod, kp, ki, wc, wc_t, found, note, targets):
     """The outer design's report: python-control margins of the loop, closed-loop poles,
     bandwidth and step response of the linear cascade."""
     pm_t = targets.outer_phase_margin_deg
     gm_t = targets.outer_gain_margin_db
     loop = _series(_pi(kp, ki), plant)
     gm, pm, wgc = _margins(loop)
-    closed = lm.closed_loop(inner_g, (kp, ki))
-    cl1 = (closed[0], closed[1][:, :1], closed[2], closed[3][:, :1])
+    cl1 = _feedback(loop)  # theta* -> theta
     mod = _modal(cl1)
     poles = mod[0]
     stable = bool(np.all(poles.real < 0))

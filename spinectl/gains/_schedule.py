@@ -15,16 +15,21 @@ from ..errors import ConfigError, DataError, DomainError
 from ..io import numeric_column, read_csv, read_toml
 from ..lookup import TorqueTable
 from ..params import SpineParams
-from ._design import design_inner, design_outer
+from ._certificate import Requirements
+from ._coupled import coupled_points
+from ._coupled_design import design_load
+from ._design import design_inner
 from ._loops import loop_models
+from ._report import CERT_COLUMNS, certificate_figure, certificate_rows
 from ._targets import ARCHS, GainTargets
 
 _COLUMNS = ["joint", "load_kg", "theta_rad", "theta_deg", "coil", "current_A", "torque_Nm",
             "inner_kp", "inner_ki", "inner_crossover_radps", "inner_phase_margin_deg",
             "inner_gain_margin_db", "inner_bandwidth_radps", "inner_met",
-            "outer_kp", "outer_ki", "outer_crossover_radps", "outer_phase_margin_deg",
+            "outer_kp", "outer_ki", "outer_crossover_target_radps", "outer_crossover_radps",
+            "outer_phase_margin_deg",
             "outer_gain_margin_db", "outer_bandwidth_radps", "rise_time_s", "settling_time_s",
-            "overshoot_pct", "stable", "outer_met", "spec_met", "note"]
+            "overshoot_pct", "stable", "outer_met", "spec_met", "certified", "binding", "note"]
 
 
 @dataclass
@@ -41,6 +46,10 @@ class GainSchedule:
     targets : GainTargets
     wall_s : float
         Time the design took [s].
+    certificate : pandas.DataFrame or None
+        The coupled-spine certificate, columns
+        :data:`spinectl.gains._report.CERT_COLUMNS` (None for a schedule read from a file
+        without one).
     """
 
     arch: str
@@ -48,26 +57,52 @@ class GainSchedule:
     table: pd.DataFrame
     targets: GainTargets
     wall_s: float = 0.0
+    certificate: pd.DataFrame | None = None
 
     @property
     def loads_kg(self) -> list[float]:
+        """The tip loads designed for [kg], increasing."""
         return sorted(set(self.table["load_kg"]))
 
-    def gains(self, load_kg: float | None = None) -> tuple[PIGains, PIGains]:
-        """(outer, inner) :class:`PIGains` scheduled over ``theta_grid_rad`` at one load."""
-        load = self.loads_kg[0] if load_kg is None else load_kg
+    @property
+    def certified(self) -> bool | None:
+        """Every point of the certificate passed (None: no certificate)."""
+        if self.certificate is None:
+            return None
+        return bool(self.certificate["passed"].astype(bool).all())
+
+    def failing(self) -> pd.DataFrame:
+        """The certificate's rows that did not pass."""
+        if self.certificate is None:
+            return pd.DataFrame(columns=CERT_COLUMNS)
+        return self.certificate[~self.certificate["passed"].astype(bool)]
+
+    def _arrays(self, load: float, col: str) -> np.ndarray:
         tab = self.table[np.isclose(self.table["load_kg"], load)]
-        if tab.empty:
-            raise DomainError(f"gain schedule: no designs for load {load} kg "
-                              f"(have {self.loads_kg})")
         n = int(tab["joint"].max())
-        m = self.theta_grid_rad.size
+        a = np.zeros((n, self.theta_grid_rad.size))
+        for j in range(n):
+            a[j] = tab[tab["joint"] == j + 1].sort_values("theta_rad")[col].to_numpy()
+        return a
+
+    def gains(self, load_kg: float | None = None) -> tuple[PIGains, PIGains]:
+        """(outer, inner) :class:`PIGains` scheduled over ``theta_grid_rad`` at a tip load
+        [kg] (default the first): linear interpolation between the two designed loads
+        around it; a load outside the designed range is refused."""
+        loads = self.loads_kg
+        load = loads[0] if load_kg is None else float(load_kg)
+        if not loads[0] - 1e-9 <= load <= loads[-1] + 1e-9:
+            raise DomainError(f"gain schedule: tip load {load:g} kg is outside the designed "
+                              f"loads {loads[0]:g}..{loads[-1]:g} kg (design it with "
+                              "'loads_kg' in [gains])")
+        k = int(np.clip(np.searchsorted(loads, load, side="right") - 1, 0,
+                        max(len(loads) - 2, 0)))
+        lo = loads[k]
+        hi = loads[min(k + 1, len(loads) - 1)]
+        w = 0.0 if hi == lo else min(max((load - lo) / (hi - lo), 0.0), 1.0)
 
         def arr(col):
-            a = np.zeros((n, m))
-            for j in range(n):
-                a[j] = tab[tab["joint"] == j + 1].sort_values("theta_rad")[col].to_numpy()
-            return a
+            return (1 - w) * self._arrays(lo, col) + w * self._arrays(hi, col)
 
         g = self.theta_grid_rad
         return (PIGains(arr("outer_kp"), arr("outer_ki"), g),
@@ -86,7 +121,21 @@ class GainSchedule:
                 f"; outer PM >= {g.outer_phase_margin_deg.min():.1f} deg, crossover "
                 f"{g.outer_crossover_radps.min():.3g}...{g.outer_crossover_radps.max():.3g} rad/s;"
                 f" targets met at {int(g.outer_met.sum() + 0)}/{len(g)} (outer), "
-                f"{int(g.inner_met.sum())}/{len(g)} (inner)")
+                f"{int(g.inner_met.sum())}/{len(g)} (inner)"
+                + (f", certified at {int(g.certified.astype(bool).sum())}/{len(g)}"
+                   if "certified" in g else ""))
+        if self.certificate is not None:
+            bad = self.failing()
+            c = self.certificate
+            lines.append(
+                f"  certificate on the coupled spine: {len(c) - len(bad)}/{len(c)} points pass "
+                f"(least damping {c.min_damping.min():.3f}, loop-at-a-time PM >= "
+                f"{min(c.outer_pm_deg.min(), c.inner_pm_deg.min()):.1f} deg, GM >= "
+                f"{min(c.outer_gm_db.min(), c.inner_gm_db.min()):.1f} dB, disk margin >= "
+                f"{c.disk_margin.min():.3f})")
+            for _, r in bad.head(10).iterrows():
+                lines.append(f"  FAILS: load {r.load_kg:g} kg, {r.situation}, joint "
+                             f"{r.joint}, {r.theta_deg:.3f} deg: {r.failures}")
         return "\n".join(lines)
 
     __str__ = summary
@@ -126,16 +175,14 @@ class GainSchedule:
                 out.append("")
         return "\n".join(out)
 
-    def plot(self, path, load_kg: float | None = None) -> None:
-        """Gains and margins vs angle per joint (PNG)."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+    def figure(self, load_kg: float | None = None):
+        """Gains and margins vs angle per joint at one load (a matplotlib Figure)."""
+        from matplotlib.figure import Figure
 
         load = self.loads_kg[0] if load_kg is None else load_kg
         tab = self.table[np.isclose(self.table["load_kg"], load)]
-        fig, ax = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
+        fig = Figure(figsize=(11, 9), layout="constrained")
+        ax = fig.subplots(3, 2, sharex=True)
         panels = [("outer_kp", "outer kp [N m/rad]"), ("outer_ki", "outer ki [N m/(rad s)]"),
                   ("inner_kp", "inner kp [1/A]" if self.arch == "current" else
                    "inner kp [1/(N m)]"),
@@ -156,19 +203,31 @@ class GainSchedule:
             a.set_xlabel("joint angle [deg]")
         ax[0, 0].legend(fontsize=8)
         fig.suptitle(f"PI gain schedule, architecture {self.arch}, tip load {load:g} kg")
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        return fig
+
+    def plot(self, path, load_kg: float | None = None) -> None:
+        """:meth:`figure` written to ``path`` (PNG, 150 dpi)."""
+        self.figure(load_kg).savefig(path, dpi=150)
+
+    def certificate_figure(self, load_kg: float | None = None):
+        """The certificate against angle at one load (a matplotlib Figure)."""
+        if self.certificate is None:
+            raise DomainError("gain schedule: no certificate (read from a file without one)")
+        load = self.loads_kg[0] if load_kg is None else load_kg
+        return certificate_figure(self.certificate, load, self.targets,
+                                  f"Certificate on the coupled spine, architecture {self.arch}, "
+                                  f"tip load {load:g} kg")
 
 
 def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | None = None,
              joints=None, grid=None, loads=None, table: TorqueTable | None = None,
              progress: bool = False) -> GainSchedule:
-    """Design both loops of ``arch`` on a grid of joint angles (and loads), per joint.
+    """Design both loops of ``arch`` on a grid of joint angles, per tip load, on the coupled
+    spine, and certify every point (:mod:`spinectl.gains._coupled_design`).
 
     At grid angle theta_k of joint j the spine is trimmed with joint j at theta_k and the
-    other joints upright (the Fig 16 situation); all trims and Jacobians of a load are one
-    vectorised CasADi call.
+    other joints upright (the Fig 16 situation), and with every joint at theta_k (Table
+    III); all trims and Jacobians are one vectorised CasADi call each.
 
     Parameters
     ----------
@@ -177,9 +236,11 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     targets : GainTargets, optional
         Default from ``[gains]``.
     joints : iterable of int, optional
-        0-based joints (default all).
+        0-based joints whose rows the table keeps (default all; every joint is designed,
+        since each one's loops act on the others').
     grid : array_like, optional
-        Joint angles [rad] (default ``targets.grid(params)``).
+        Joint angles [rad] (default ``targets.grid(params)``); 0 is added if missing (the
+        held joints sit there).
     loads : iterable of float, optional
         Tip loads [kg] (default ``targets.loads_kg``).
     table : TorqueTable, optional
@@ -190,51 +251,73 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     Returns
     -------
     GainSchedule
+        With its :attr:`GainSchedule.certificate`.
     """
     if arch not in ARCHS:
         raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
     t0 = time.perf_counter()
     targets = targets or GainTargets.from_params(params)
+    req = Requirements.from_targets(targets)
     model = lz.model_for(params)
     n = params.n
-    joints = list(range(n)) if joints is None else [int(j) for j in joints]
+    keep = list(range(n)) if joints is None else [int(j) for j in joints]
     grid = targets.grid(params) if grid is None else np.asarray(grid, dtype=float)
+    grid = np.unique(np.r_[grid, 0.0])
+    m = grid.size
+    upright = int(np.nonzero(grid == 0.0)[0][0])
     loads = list(targets.loads_kg) if loads is None else [float(v) for v in loads]
-    jobs = [(load, j, th) for load in loads for j in joints for th in grid]
-    theta = np.zeros((len(jobs), n))
-    for k, (_, j, th) in enumerate(jobs):
-        theta[k, j] = th
-    ops = lz.trim_many(model, theta, [load for load, _, _ in jobs], params=params)
-    lms = loop_models(model, ops, [j for _, j, _ in jobs], arch, targets, table, params)
-    rows = []
-    it = zip(jobs, ops, lms, strict=True)
+    theta = np.zeros((n * m + m, n))
+    for j in range(n):
+        theta[j * m:(j + 1) * m, j] = grid
+    theta[n * m:] = grid[:, None]
+    bar = None
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, total=len(jobs), desc=f"gains {arch}", unit="design")
-    for (load, j, th), op, lm in it:
-        inner = design_inner(lm, targets)
-        outer = design_outer(lm, inner, targets)
-        st = outer.step
-        spec = bool(outer.stable and st["SettlingTime"] <= targets.spec_settling_s
-                    and st["Overshoot"] <= targets.spec_overshoot_pct)
-        rows.append({
-            "joint": j + 1, "load_kg": load, "theta_rad": th, "theta_deg": np.rad2deg(th),
-            "coil": lm.plant.coil, "current_A": op.current_A[j], "torque_Nm": op.torque_Nm[j],
-            "inner_kp": inner.kp, "inner_ki": inner.ki,
-            "inner_crossover_radps": inner.crossover_radps,
-            "inner_phase_margin_deg": inner.phase_margin_deg,
-            "inner_gain_margin_db": inner.gain_margin_db,
-            "inner_bandwidth_radps": inner.bandwidth_radps, "inner_met": inner.met,
-            "outer_kp": outer.kp, "outer_ki": outer.ki,
-            "outer_crossover_radps": outer.crossover_radps,
-            "outer_phase_margin_deg": outer.phase_margin_deg,
-            "outer_gain_margin_db": outer.gain_margin_db,
-            "outer_bandwidth_radps": outer.bandwidth_radps, "rise_time_s": st["RiseTime"],
-            "settling_time_s": st["SettlingTime"], "overshoot_pct": st["Overshoot"],
-            "stable": outer.stable, "outer_met": outer.met, "spec_met": spec,
-            "note": "; ".join(x for x in (inner.note, outer.note) if x)})
+        bar = tqdm(total=len(loads) * n * m, desc=f"gains {arch}", unit="point")
+    rows, cert_rows = [], []
+    for load in loads:
+        ops = lz.trim_many(model, theta, load, params=params)
+        f_ops = ops[:n * m]
+        lms_flat = loop_models(model, f_ops, [j for j in range(n) for _ in range(m)], arch,
+                               targets, table, params)
+        lms = [lms_flat[j * m:(j + 1) * m] for j in range(n)]
+        inner = [[design_inner(lm, targets) for lm in row] for row in lms]
+        cps = coupled_points(model, ops, arch, targets, table, params)
+        fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
+        d = design_load(lms, inner, fig16, cps[n * m:], upright, targets, req,
+                        tick=bar.update if bar is not None else None)
+        cert_rows += certificate_rows(d, grid, load, upright)
+        for j in keep:
+            for k, th in enumerate(grid):
+                op, lm, inn, out = f_ops[j * m + k], lms[j][k], d.inner[j][k], d.outer[j][k]
+                st = out.step
+                spec = bool(out.stable and st["SettlingTime"] <= targets.spec_settling_s
+                            and st["Overshoot"] <= targets.spec_overshoot_pct)
+                rows.append({
+                    "joint": j + 1, "load_kg": load, "theta_rad": th,
+                    "theta_deg": np.rad2deg(th), "coil": lm.plant.coil,
+                    "current_A": op.current_A[j], "torque_Nm": op.torque_Nm[j],
+                    "inner_kp": inn.kp, "inner_ki": inn.ki,
+                    "inner_crossover_radps": inn.crossover_radps,
+                    "inner_phase_margin_deg": inn.phase_margin_deg,
+                    "inner_gain_margin_db": inn.gain_margin_db,
+                    "inner_bandwidth_radps": inn.bandwidth_radps, "inner_met": inn.met,
+                    "outer_kp": out.kp, "outer_ki": out.ki,
+                    "outer_crossover_target_radps": d.wc_target[j, k],
+                    "outer_crossover_radps": out.crossover_radps,
+                    "outer_phase_margin_deg": out.phase_margin_deg,
+                    "outer_gain_margin_db": out.gain_margin_db,
+                    "outer_bandwidth_radps": out.bandwidth_radps,
+                    "rise_time_s": st["RiseTime"], "settling_time_s": st["SettlingTime"],
+                    "overshoot_pct": st["Overshoot"], "stable": out.stable,
+                    "outer_met": out.met, "spec_met": spec,
+                    "certified": d.certified(j, k), "binding": d.binding[j, k],
+                    "note": "; ".join(x for x in (inn.note, out.note) if x)})
+    if bar is not None:
+        bar.close()
     tab = pd.DataFrame(rows, columns=_COLUMNS)
-    return GainSchedule(arch, np.asarray(grid, float), tab, targets, time.perf_counter() - t0)
+    cert = pd.DataFrame(cert_rows, columns=CERT_COLUMNS)
+    return GainSchedule(arch, grid, tab, targets, time.perf_counter() - t0, cert)
 
 
 _SCHEDULES: dict = {}

@@ -136,10 +136,48 @@ def _bandwidth(sys, mod=None):
     return float(10 ** (np.log10(w[k - 1]) + f * (np.log10(w[k]) - np.log10(w[k - 1]))))
 
 
+#: Frequencies [rad/s] of the sampled loops of :func:`_margins` (large state spaces).
+_W_FRD = np.logspace(-3, 6, 1800)
+
+#: State-space size up to which :func:`_margins` hands python-control the state space
+#: itself (it forms the loop's polynomials, which are ill-conditioned for large loops).
+_MAX_SS_STATES = 12
+
+
+def _sampled_margins(lw, w):
+    """(gm_db, pm_deg, wgc) of a loop sampled at ``w``: the least phase margin over the
+    gain crossings (linear interpolation in log frequency) and the least -20 log10 |L|
+    over the phase crossings, as control.stability_margins reports them."""
+    mag = np.log(np.abs(lw))
+    k = np.nonzero((mag[:-1] > 0) != (mag[1:] > 0))[0]
+    pm, wgc = np.inf, np.nan
+    if k.size:
+        f = mag[k] / (mag[k] - mag[k + 1])
+        lg = np.log(w[k]) + f * (np.log(w[k + 1]) - np.log(w[k]))
+        ph = np.unwrap(np.angle(lw))
+        phc = ph[k] + f * (ph[k + 1] - ph[k])
+        pms = np.remainder(np.rad2deg(phc), 360.0) - 180.0
+        q = int(np.argmin(pms))
+        pm, wgc = float(pms[q]), float(np.exp(lg[q]))
+    up = lw.imag > 0
+    k = np.nonzero((up[:-1] != up[1:]) & (lw.real[:-1] < 0))[0]
+    gm = np.inf
+    if k.size:
+        f = lw.imag[k] / (lw.imag[k] - lw.imag[k + 1])
+        re = lw.real[k] + f * (lw.real[k + 1] - lw.real[k])
+        gm = float(np.min(-20 * np.log10(np.abs(re))))
+    return gm, pm, wgc
+
+
 def _margins(loop):
-    """(gm_db, pm_deg, wgc) of a SISO loop (A, B, C, D) from control.stability_margins."""
+    """(gm_db, pm_deg, wgc) of a SISO loop (A, B, C, D): from control.stability_margins
+    of the state space for small loops, from the loop's frequency response (modal form)
+    on :data:`_W_FRD` for large ones such as the coupled spine's (the two agree on small
+    loops, ``tests/test_gains_coupled.py``)."""
+    if loop[0].shape[0] > _MAX_SS_STATES:
+        return _sampled_margins(_freq(loop, _W_FRD), _W_FRD)
     sys = control.ss(*loop)
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         gm, pm, _, _, wgc, _ = control.stability_margins(sys)
     gm_db = 20 * np.log10(gm) if np.isfinite(gm) and gm > 0 else np.inf
     return float(gm_db), float(pm), float(wgc)
@@ -169,3 +207,22 @@ def _feedback(loop):
     """Unity negative feedback r -> y around a SISO loop y = L(r - y)."""
     return _connect({"L": loop}, {("L", 0): [(1.0, ("ext", 0)), (-1.0, ("L", 0))]},
                     ["r"], [("L", 0)])
+
+
+def _grid_margins(lw, absolute: bool = False):
+    """Smallest phase margin over all gain crossings [deg] and gain margin [dB] of loops
+    sampled on a frequency grid along the last axis. The gain margin is the least
+    -20 log10 |L| over the phase crossings, or with ``absolute`` the least
+    |20 log10 |L||: the gain change in either direction that reaches -1."""
+    shape = lw.shape[:-1]
+    lw = lw.reshape(-1, lw.shape[-1])
+    big = np.abs(lw) > 1.0
+    r, c = np.nonzero(big[:, :-1] != big[:, 1:])
+    pm = np.full(lw.shape[0], np.inf)
+    np.minimum.at(pm, r, np.remainder(np.angle(lw[r, c], deg=True), 360.0) - 180.0)
+    up = lw.imag > 0
+    r, c = np.nonzero((up[:, :-1] != up[:, 1:]) & (lw.real[:, :-1] < 0))
+    gm = np.full(lw.shape[0], np.inf)
+    db = -20 * np.log10(np.abs(lw[r, c]))
+    np.minimum.at(gm, r, np.abs(db) if absolute else db)
+    return pm.reshape(shape), gm.reshape(shape)

@@ -50,6 +50,15 @@ class GainTargets:
         Sampling delay of each loop in its own sample periods (Pade approximation).
     spec_settling_s, spec_overshoot_pct : float
         Acceptance spec of a small position step (2 % settling time, overshoot).
+    cert_min_damping : float
+        Certificate: least damping ratio of every oscillatory pole of the coupled loop.
+    cert_phase_margin_deg, cert_gain_margin_db : float
+        Certificate: least loop-at-a-time margins of every loop, the others closed.
+    cert_disk_margin : float
+        Certificate: least multivariable disk margin (skew 0) of the position loops.
+    backoff : float
+        Factor in (0, 1) a position loop's crossover target is multiplied by when a point
+        fails its certificate, before it is designed again.
     """
 
     inner_bandwidth_radps: float
@@ -67,6 +76,11 @@ class GainTargets:
     delay_samples: float
     spec_settling_s: float
     spec_overshoot_pct: float
+    cert_min_damping: float
+    cert_phase_margin_deg: float
+    cert_gain_margin_db: float
+    cert_disk_margin: float
+    backoff: float
 
     @classmethod
     def from_params(cls, params: SpineParams) -> GainTargets:
@@ -118,7 +132,12 @@ class GainTargets:
                   ("torque_loop_min_current_A", t.torque_loop_min_current_A > 0, "> 0"),
                   ("delay_samples", t.delay_samples >= 0, ">= 0"),
                   ("spec_settling_s", t.spec_settling_s > 0, "> 0"),
-                  ("spec_overshoot_pct", t.spec_overshoot_pct >= 0, ">= 0")]
+                  ("spec_overshoot_pct", t.spec_overshoot_pct >= 0, ">= 0"),
+                  ("cert_min_damping", 0 <= t.cert_min_damping < 1, "in [0, 1)"),
+                  ("cert_phase_margin_deg", 0 <= t.cert_phase_margin_deg < 90, "in [0, 90)"),
+                  ("cert_gain_margin_db", t.cert_gain_margin_db >= 0, ">= 0"),
+                  ("cert_disk_margin", 0 <= t.cert_disk_margin < 2, "in [0, 2)"),
+                  ("backoff", 0 < t.backoff < 1, "in (0, 1)")]
         for key, ok, expect in checks:
             if not ok:
                 raise ConfigError(f"{where}: field 'gains.{key}': expected a number {expect}, "

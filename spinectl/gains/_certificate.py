@@ -1,0 +1,220 @@
+"""Certificate of a gain schedule on the coupled spine.
+
+At an operating point every joint's cascade is closed at its scheduled gains around the
+whole linearised spine (:mod:`spinectl.gains._coupled`) and checked:
+
+* closed-loop poles: all in the open left half plane, and the least damping ratio of
+  the oscillatory ones (the chain's sway modes are the lightly damped ones);
+* loop at a time: each joint's position loop (broken at tau*) and inner loop (broken at
+  the duty), every other loop closed: phase margin (the least over all gain crossings)
+  and gain margin (the least gain change, up or down, that reaches -1 at a phase
+  crossing). From the transfer matrix L of all 2N loops broken at once,
+  the loop k transfer with the others closed is 1 / [(I + L)^-1]_kk - 1;
+* the multivariable disk margin (skew 0, one complex perturbation per position loop,
+  simultaneously) of the position loops with the inner loops closed, from
+  ``control.disk_margins``. ``control.disk_margins`` bounds mu at each frequency with
+  SLICOT's AB13MD; it is called at the frequencies where the unstructured bound
+  1 / sigma_max(S - I/2) <= disk margin could be smallest, in that order, until the
+  bound at every remaining frequency is above the least margin found (so the result is
+  the grid minimum).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from ._coupled import CoupledPoint, blocks, broken_loops
+from ._ss import _connect, _grid_margins
+from ._targets import GainTargets
+
+#: Frequency grid of the certificate [rad/s]: the sway modes (~1 Hz) to past the
+#: inner loops' phase crossings (the Pade poles of the inner delay sit at 4e4 rad/s).
+W_CERT = np.logspace(-1, 5, 480)
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """What a certified point must show (the ``[gains]`` targets, see :class:`GainTargets`).
+
+    Attributes
+    ----------
+    min_damping : float
+        Least damping ratio of every oscillatory closed-loop pole.
+    phase_margin_deg, gain_margin_db : float
+        Least loop-at-a-time margins of every loop [deg, dB].
+    disk_margin : float
+        Least multivariable disk margin (skew 0) of the position loops.
+    """
+
+    min_damping: float
+    phase_margin_deg: float
+    gain_margin_db: float
+    disk_margin: float
+
+    @classmethod
+    def from_targets(cls, t: GainTargets) -> Requirements:
+        """The certificate requirements of a ``[gains]`` table."""
+        return cls(t.cert_min_damping, t.cert_phase_margin_deg, t.cert_gain_margin_db,
+                   t.cert_disk_margin)
+
+
+@dataclass(frozen=True)
+class PointCertificate:
+    """The checks of one operating point with every joint's cascade closed.
+
+    Attributes
+    ----------
+    stable : bool
+        Every closed-loop pole in the open left half plane.
+    max_real : float
+        Largest real part of the closed-loop poles [1/s].
+    min_damping : float
+        Least damping ratio of the oscillatory poles (``inf`` if none).
+    damping_hz : float
+        Frequency of that pole [Hz].
+    outer_pm_deg, outer_gm_db, inner_pm_deg, inner_gm_db : ndarray (N,)
+        Loop-at-a-time margins per joint (every other loop closed).
+    disk_margin : float
+        Multivariable disk margin of the position loops (skew 0).
+    disk_hz : float
+        Frequency where it is least [Hz].
+    failures : tuple of str
+        The requirements not met (empty: certified).
+    slack : float
+        The least of the figures over their requirements, minus 1 (>= 0 when every
+        requirement is met; -1 - max_real when unstable): how far from passing.
+    """
+
+    stable: bool
+    max_real: float
+    min_damping: float
+    damping_hz: float
+    outer_pm_deg: np.ndarray = field(repr=False)
+    outer_gm_db: np.ndarray = field(repr=False)
+    inner_pm_deg: np.ndarray = field(repr=False)
+    inner_gm_db: np.ndarray = field(repr=False)
+    disk_margin: float
+    disk_hz: float
+    failures: tuple = ()
+
+    slack: float = 0.0
+
+    @property
+    def passed(self) -> bool:
+        """All requirements met."""
+        return not self.failures
+
+    def __str__(self):
+        verdict = "certified" if self.passed else "NOT certified: " + "; ".join(self.failures)
+        return (f"{'stable' if self.stable else 'UNSTABLE'} (max Re {self.max_real:.3g} 1/s), "
+                f"least damping {self.min_damping:.3f} at {self.damping_hz:.3g} Hz, outer PM >= "
+                f"{np.min(self.outer_pm_deg):.1f} deg, GM >= {np.min(self.outer_gm_db):.1f} dB, "
+                f"inner PM >= {np.min(self.inner_pm_deg):.1f} deg, GM >= "
+                f"{np.min(self.inner_gm_db):.1f} dB, disk margin {self.disk_margin:.3f}; "
+                f"{verdict}")
+
+
+def damping(poles) -> tuple[float, float]:
+    """(least damping ratio, its frequency [Hz]) of the oscillatory poles."""
+    osc = poles[np.abs(poles.imag) > 1e-9 * np.maximum(1.0, np.abs(poles))]
+    if not osc.size:
+        return np.inf, np.nan
+    z = -osc.real / np.abs(osc)
+    k = int(np.argmin(z))
+    return float(z[k]), float(abs(osc[k].imag) / (2 * np.pi))
+
+
+def _scaled_bound(m):
+    """An upper bound of mu(M) with one complex scalar block per channel, at each frequency:
+    sigma_max(D M D^-1) with the Perron scaling of |M| (mu <= sigma_max(D M D^-1) for
+    every diagonal D > 0). ``m`` (nw, n, n)."""
+    am = np.abs(m) + 1e-300
+    x = np.ones(m.shape[:2])
+    y = np.ones(m.shape[:2])
+    for _ in range(30):  # Perron vectors of |M| and |M|^T by power iteration
+        x = np.einsum("wij,wj->wi", am, x)
+        x /= x.sum(axis=1, keepdims=True)
+        y = np.einsum("wji,wj->wi", am, y)
+        y /= y.sum(axis=1, keepdims=True)
+    d = np.sqrt(y / x)
+    ms = d[:, :, None] * m / d[:, None, :]
+    return np.linalg.svd(ms, compute_uv=False)[:, 0]
+
+
+def _disk_margin(cp: CoupledPoint, outer, inner, s_oo):
+    """(disk margin, frequency [rad/s]) of the position loops with the inner loops
+    closed; ``s_oo`` (nw, N, N) is their sensitivity (I + L_o)^-1 on :data:`W_CERT`."""
+    n = cp.n
+    bound = 1.0 / _scaled_bound(s_oo - 0.5 * np.eye(n)[None])  # <= disk margin
+    order = np.argsort(bound)
+    blk, conn, ext, src = blocks(cp, outer, inner, open_outer=range(n))
+    a, b, c, d = _connect(blk, conn, ext, src)
+    loop = control.ss(a, b[:, 2 * n:], -c, -d[:, 2 * n:])
+    best, w_best = np.inf, np.nan
+    k, size = 0, 2
+    while k < order.size and bound[order[k]] < best:
+        sel = order[k:k + size]
+        dm = control.disk_margins(loop, W_CERT[sel], skew=0.0, returnall=True)[0]
+        j = int(np.argmin(dm))
+        if dm[j] < best:
+            best, w_best = float(dm[j]), float(W_CERT[sel][j])
+        k += size
+        size *= 2
+    return best, w_best
+
+
+def certify(cp: CoupledPoint, outer, inner, req: Requirements) -> PointCertificate:
+    """Certificate of one operating point with every joint at the given gains.
+
+    Parameters
+    ----------
+    cp : CoupledPoint
+    outer, inner : array_like (2, N)
+        (kp, ki) per joint of the position and inner loops.
+    req : Requirements
+
+    Returns
+    -------
+    PointCertificate
+    """
+    n = cp.n
+    # every loop broken: injections v -> loop signals y = G v; closing them (v = y + r)
+    # gives the closed loop and r -> v = (I - G)^-1 = (I + L)^-1 = S, L = -G
+    a, b, c, d = broken_loops(cp, outer, inner)
+    e = np.linalg.inv(np.eye(2 * n) - d)
+    a_cl = a + b @ e @ c
+    poles, v = np.linalg.eig(a_cl)
+    max_re = float(np.max(poles.real))
+    zeta, hz = damping(poles)
+    cv = (e @ c).astype(complex) @ v
+    vb = np.linalg.solve(v, (b @ e).astype(complex))
+    h = 1.0 / (1j * W_CERT[:, None] - poles[None, :])
+    s_kk = np.einsum("km,mk,wm->kw", cv, vb, h) + np.diag(e)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pm, gm = _grid_margins(1.0 / s_kk - 1.0, absolute=True)  # loop k, others closed
+    # the position loops' block of S is (I + L_o)^-1, L_o their loop with the inner closed
+    s_oo = np.einsum("im,wm,mj->wij", cv[:n], h, vb[:, :n]) + e[None, :n, :n]
+    dm, w_dm = _disk_margin(cp, outer, inner, s_oo)
+    fail = []
+    if max_re >= 0:
+        fail.append(f"unstable (pole at Re {max_re:.3g} 1/s)")
+    if zeta < req.min_damping:
+        fail.append(f"damping {zeta:.3f} < {req.min_damping:g} at {hz:.3g} Hz")
+    for what, vals, lim, unit in (("outer PM", pm[:n], req.phase_margin_deg, "deg"),
+                                  ("outer GM", gm[:n], req.gain_margin_db, "dB"),
+                                  ("inner PM", pm[n:], req.phase_margin_deg, "deg"),
+                                  ("inner GM", gm[n:], req.gain_margin_db, "dB")):
+        bad = np.nonzero(vals < lim)[0]
+        if bad.size:
+            fail.append(f"{what} " + ", ".join(f"joint {j + 1} {vals[j]:.1f}" for j in bad)
+                        + f" < {lim:g} {unit}")
+    if dm < req.disk_margin:
+        fail.append(f"disk margin {dm:.3f} < {req.disk_margin:g} at {w_dm / (2 * np.pi):.3g} Hz")
+    ratios = [zeta / max(req.min_damping, 1e-9), np.min(pm) / max(req.phase_margin_deg, 1e-9),
+              np.min(gm) / max(req.gain_margin_db, 1e-9), dm / max(req.disk_margin, 1e-9)]
+    slack = float(min(ratios)) - 1.0 if max_re < 0 else -1.0 - max_re
+    return PointCertificate(max_re < 0, max_re, zeta, hz, pm[:n], gm[:n], pm[n:], gm[n:], dm,
+                            w_dm / (2 * np.pi), tuple(fail), slack)

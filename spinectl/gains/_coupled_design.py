@@ -1,0 +1,238 @@
+"""Gain schedules designed and certified on the coupled spine, one tip load at a time.
+
+Where a schedule is used (``spinectl.controllers``, the Fig 16 and Table III situations),
+joint j's gains at angle theta act together with every other joint's gains at that
+joint's own angle. So the design works on the whole spine:
+
+1. **Upright.** All joints at 0: each joint's position PI is designed on the plant it
+   sees with every other joint's loops closed (:func:`spinectl.gains._coupled.outer_plant`),
+   joint after joint, until the gains settle (Gauss-Seidel sweeps).
+2. **One joint at an angle** (Fig 16): joint j at grid angle theta_k, the others upright
+   with their upright gains: joint j designed on its coupled plant.
+3. **Certificate** (:func:`spinectl.gains._certificate.certify`) of every Fig 16 point and
+   of every "all joints at theta_k" point (Table III). A failing point's crossover target
+   (the joint's at a Fig 16 point, every joint's at a Table III point) is multiplied by
+   ``backoff`` and the point designed and certified again: the speed gives way, never
+   the stability. What binds is recorded per point.
+
+The inner loops keep their single-joint design (:func:`spinectl.gains.design_inner`): the
+PI zero cancels the coil pole, which the coupling does not move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._certificate import PointCertificate, Requirements, certify
+from ._coupled import CoupledPoint, outer_plant
+from ._design import PIDesign, check_outer, design_outer
+
+#: Gauss-Seidel sweeps of the upright design and rounds of backing off.
+SWEEPS = 4
+ROUNDS = 12
+
+
+@dataclass
+class LoadDesign:
+    """Designs and certificates of one tip load (see :func:`design_load`).
+
+    Attributes
+    ----------
+    outer, inner : list of list of PIDesign
+        [joint][angle] designs; ``outer`` on the coupled plant.
+    wc_target : ndarray (N, m)
+        Crossover target each outer design was asked for [rad/s] (after backing off).
+    fig16 : list of list of PointCertificate
+        [joint][angle]: joint j at the angle, the others upright.
+    table3 : list of PointCertificate
+        [angle]: every joint at the angle.
+    binding : ndarray (N, m) of str
+        What limited each point: "" (the targets were met), or the failure that made its
+        crossover back off, or that it still shows.
+    """
+
+    outer: list
+    inner: list
+    wc_target: np.ndarray
+    fig16: list = field(default_factory=list)
+    table3: list = field(default_factory=list)
+    binding: np.ndarray | None = None
+
+    def gains(self, k: int, upright: int, joint: int | None = None):
+        """((2, N) outer, (2, N) inner) gains at angle index ``k`` for every joint, or for
+        ``joint`` only with the others at the upright index."""
+        n = len(self.outer)
+        cols = [k if joint is None or j == joint else upright for j in range(n)]
+        go = np.array([[self.outer[j][c].kp for j, c in enumerate(cols)],
+                       [self.outer[j][c].ki for j, c in enumerate(cols)]])
+        gi = np.array([[self.inner[j][c].kp for j, c in enumerate(cols)],
+                       [self.inner[j][c].ki for j, c in enumerate(cols)]])
+        return go, gi
+
+    def certified(self, j: int, k: int) -> bool:
+        """Both certificates of joint j's gains at angle k pass."""
+        return self.fig16[j][k].passed and self.table3[k].passed
+
+
+def _redesign(d: LoadDesign, lms, cp: CoupledPoint, j: int, k: int, upright: int, targets,
+              also_open=()):
+    go, gi = d.gains(k, upright, joint=j)
+    plant = outer_plant(cp, go, gi, j, also_open)
+    d.outer[j][k] = design_outer(lms[j][k], d.inner[j][k], targets,
+                                 crossover_radps=float(d.wc_target[j, k]), plant=plant)
+
+
+#: Scalings of a failing point's position gains tried, in order: slower first (kp by
+#: the factor, ki by its square), then faster for the points where the spine is unstable
+#: without enough loop gain (the magnetic negative stiffness near the stops).
+def _scalings(backoff: float) -> list[float]:
+    return [backoff ** k for k in range(1, ROUNDS + 1)] + [backoff ** -k for k in range(1, 7)]
+
+
+def _scale(d: LoadDesign, lms, cp: CoupledPoint, joints, k: int, upright: int, targets,
+           base: dict, factor: float):
+    """Position gains of ``joints`` at angle k set to ``factor`` times their designed
+    gains ``base`` (kp x factor, ki x factor^2: less integral action, which takes damping
+    from the sway modes), and their report redone on the coupled plant."""
+    for j in joints:
+        o = base[j]
+        d.outer[j][k] = o  # the plant of joint j: the others at their current gains
+        go, gi = d.gains(k, upright, joint=j if len(base) == 1 else None)
+        plant = outer_plant(cp, go, gi, j)
+        note = (f"position gains scaled (kp x{factor:.3g}, ki x{factor * factor:.3g}) for "
+                "the coupled-spine certificate")
+        d.outer[j][k] = check_outer(lms[j][k], plant, o.kp * factor, o.ki * factor * factor,
+                                    o.target_crossover_radps, note, targets)
+        d.wc_target[j, k] = o.target_crossover_radps * factor
+
+
+def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req, check):
+    """Scale the failing gains of ``joints`` at angle k (:func:`_scalings`) until
+    ``check()`` (the certificates involved, as a list) all pass; keep the scaling with
+    the largest least slack if none does. Returns (certificates, binding note)."""
+    base = {j: d.outer[j][k] for j in joints}
+    certs = check()
+    first = min(certs, key=lambda c: c.slack)
+    if all(c.passed for c in certs):
+        return certs, ""
+    best = (min(c.slack for c in certs), 1.0, certs)
+    for f in _scalings(targets.backoff):
+        _scale(d, lms, cps, joints, k, upright, targets, base, f)
+        certs = check()
+        if all(c.passed for c in certs):
+            best = (0.0, f, certs)
+            break
+        slack = min(c.slack for c in certs)
+        if slack > best[0]:
+            best = (slack, f, certs)
+    _, f, certs = best
+    if f == 1.0:
+        for j in joints:
+            d.outer[j][k] = base[j]
+    else:
+        _scale(d, lms, cps, joints, k, upright, targets, base, f)
+    what = "slower" if f < 1 else "faster"
+    return certs, (f"{_summary(first)} (gains {what}, kp x{f:.3g})" if f != 1.0 else "")
+
+
+def _summary(c: PointCertificate) -> str:
+    return c.failures[0].split(" joint")[0].split(" <")[0] if c.failures else ""
+
+
+def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targets,
+                req: Requirements, tick=None) -> LoadDesign:
+    """Coupled design and certificate of one tip load.
+
+    Parameters
+    ----------
+    lms : list of list of LoopModel
+        [joint][angle] single-joint loop models (joint j at the angle, others upright).
+    inner : list of list of PIDesign
+        [joint][angle] inner-loop designs.
+    fig16 : list of list of CoupledPoint
+        [joint][angle] the spine with joint j at the angle, the others upright.
+    table3 : list of CoupledPoint
+        [angle] every joint at the angle.
+    upright : int
+        Index of the angle 0 in the grid.
+    targets : GainTargets
+    req : Requirements
+    tick : callable, optional
+        Called with the number of points finished (progress).
+
+    Returns
+    -------
+    LoadDesign
+    """
+    n, m = len(lms), len(lms[0])
+    wc = np.array([[targets.outer_crossover_radps[lms[j][0].plant.joint]] * m
+                   for j in range(n)], float)
+    d = LoadDesign([[None] * m for _ in range(n)], inner, wc)
+    binding = np.full((n, m), "", dtype=object)
+    up = table3[upright]
+
+    # 1. upright: the position loops closed one after the other from the base (joint j
+    # designed with joints > j open), then Gauss-Seidel sweeps with every other loop
+    # closed; backed off until certified
+    for j in range(n):
+        d.outer[j][upright] = design_outer(lms[j][upright], inner[j][upright], targets)
+    for j in range(n):
+        _redesign(d, lms, up, j, upright, upright, targets, also_open=range(j + 1, n))
+    for _ in range(SWEEPS):
+        before = np.array(d.gains(upright, upright)[0])
+        for j in range(n):
+            _redesign(d, lms, up, j, upright, upright, targets)
+        if np.allclose(before, d.gains(upright, upright)[0], rtol=1e-3, atol=0):
+            break
+    (cert_up,), note = _search(d, lms, up, range(n), upright, upright, targets, req,
+                               lambda: [certify(up, *d.gains(upright, upright), req)])
+    binding[:, upright] = note
+    if tick:
+        tick(n)
+
+    # 2. one joint at each other angle, the others upright, on its coupled plant
+    for j in range(n):
+        for k in range(m):
+            if k != upright:
+                d.outer[j][k] = d.outer[j][upright]
+                _redesign(d, lms, fig16[j][k], j, k, upright, targets)
+    # 3. certificates, backing off the failing points
+    d.fig16 = [[cert_up if k == upright else certify(fig16[j][k], *d.gains(k, upright, j), req)
+                for k in range(m)] for j in range(n)]
+    d.table3 = [cert_up if k == upright else certify(table3[k], *d.gains(k, upright), req)
+                for k in range(m)]
+    for k in range(m):
+        if k == upright:
+            continue
+        for j in range(n):
+            (d.fig16[j][k],), binding[j, k] = _search(
+                d, lms, fig16[j][k], [j], k, upright, targets, req,
+                lambda j=j, k=k: [certify(fig16[j][k], *d.gains(k, upright, j), req)])
+        if not d.table3[k].passed or any(not d.fig16[j][k].passed for j in range(n)):
+            d.table3[k] = certify(table3[k], *d.gains(k, upright), req)
+            certs, note = _search(
+                d, lms, table3[k], list(range(n)), k, upright, targets, req,
+                lambda k=k: [certify(table3[k], *d.gains(k, upright), req)]
+                + [certify(fig16[j][k], *d.gains(k, upright, j), req) for j in range(n)])
+            d.table3[k] = certs[0]
+            for j in range(n):
+                d.fig16[j][k] = certs[1 + j]
+                if note:
+                    binding[j, k] = "table3 " + note
+        if tick:
+            tick(n)
+    for j in range(n):
+        for k in range(m):
+            if not d.certified(j, k):
+                fails = d.fig16[j][k].failures or tuple(f"table3: {f}"
+                                                        for f in d.table3[k].failures)
+                binding[j, k] = "NOT certified: " + "; ".join(fails)
+    d.binding = binding
+    return d
+
+
+def outer_rows(d: LoadDesign) -> list[PIDesign]:
+    """Every outer design, [joint][angle] flattened joint-major."""
+    return [x for row in d.outer for x in row]
