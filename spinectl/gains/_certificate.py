@@ -134,7 +134,7 @@ def _scaled_bound(m):
     am = np.abs(m) + 1e-300
     x = np.ones(m.shape[:2])
     y = np.ones(m.shape[:2])
-    for _ in range(30):  # Perron vectors of |M| and |M|^T by power iteration
+    for _ in range(12):  # Perron vectors of |M| and |M|^T by power iteration
         x = np.einsum("wij,wj->wi", am, x)
         x /= x.sum(axis=1, keepdims=True)
         y = np.einsum("wji,wj->wi", am, y)
@@ -148,7 +148,10 @@ def _disk_margin(cp: CoupledPoint, outer, inner, s_oo):
     """(disk margin, frequency [rad/s]) of the position loops with the inner loops
     closed; ``s_oo`` (nw, N, N) is their sensitivity (I + L_o)^-1 on :data:`W_CERT`."""
     n = cp.n
-    bound = 1.0 / _scaled_bound(s_oo - 0.5 * np.eye(n)[None])  # <= disk margin
+    m = s_oo - 0.5 * np.eye(n)[None]
+    bound = 1.0 / np.linalg.norm(m, ord=2, axis=(1, 2))  # <= disk margin
+    near = np.nonzero(bound < 2.0 * bound.min())[0]  # the Perron-scaled bound there
+    bound[near] = 1.0 / _scaled_bound(m[near])
     order = np.argsort(bound)
     blk, conn, ext, src = blocks(cp, outer, inner, open_outer=range(n))
     a, b, c, d = _connect(blk, conn, ext, src)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from .. import io
@@ -31,14 +32,29 @@ def _cmd_gains(a) -> int:
     if targets.grid_points < 3:
         raise ConfigError("--points: expected an integer >= 3")
     io.check_writable(a.out, a.force)
-    sch = schedule(par, arch, targets, progress=not a.quiet)
+    sch = schedule(par, arch, targets, progress=not a.quiet, coupled=not a.no_certify)
     with io.output_dir(a.out, a.force) as tmp:
         sch.to_csv(tmp / "schedule.csv")
         (tmp / "schedule.toml").write_text(sch.to_toml())
         for load in sch.loads_kg:
             sch.plot(tmp / f"gains_load{load:g}kg.png", load)
+            if sch.certificate is not None:
+                sch.certificate_figure(load).savefig(tmp / f"certificate_load{load:g}kg.png",
+                                                     dpi=150)
+        if sch.certificate is not None:
+            sch.certificate.to_csv(tmp / "certificate.csv", index=False)
     print(sch.summary())
-    print(f"wrote {a.out}/schedule.csv, schedule.toml and the plots")
+    print(f"wrote {a.out}/schedule.csv, schedule.toml, "
+          + ("certificate.csv, " if sch.certificate is not None else "") + "and the plots")
+    bad = sch.failing()
+    if len(bad):
+        pts = "; ".join(f"{r.situation} joint {r.joint} at {r.theta_deg:.3f} deg, "
+                        f"{r.load_kg:g} kg" for _, r in bad.head(8).iterrows())
+        more = f" and {len(bad) - 8} more" if len(bad) > 8 else ""
+        print(f"spinectl gains: {len(bad)} of {len(sch.certificate)} schedule points fail the "
+              f"coupled-spine certificate: {pts}{more} (see {a.out}/certificate.csv)",
+              file=sys.stderr)
+        return 2
     return 0
 
 
@@ -50,13 +66,18 @@ def add_cli(sub) -> None:
         description="Design the outer position PI and the inner current (pi-current) or torque "
         "(pi-torque) PI of every joint at each angle of a grid across the joint range, from the "
         "linearized model and the targets of the [gains] table (inner bandwidth, outer "
-        "crossover and phase margin). Writes schedule.csv (gains, margins, crossover, "
-        "bandwidth, step response per joint, load and angle), schedule.toml and plots of "
-        "gains and margins vs angle into the --out folder.",
+        "crossover and phase margin). The position loops are designed on the coupled spine "
+        "(every other joint's loops closed) and every point is certified there: closed-loop "
+        "poles and damping, loop-at-a-time margins of every loop, the multivariable disk "
+        "margin, with one joint at each angle (Fig 16) and every joint at it (Table III); "
+        "exit status 2 names the points that fail. Writes schedule.csv (gains, margins, "
+        "crossover, "
+        "bandwidth, step response per joint, load and angle), certificate.csv, schedule.toml "
+        "and plots of gains, margins and the certificate vs angle into the --out folder.",
         epilog="examples:\n"
         "  spinectl gains --arch pi-current --out sched/\n"
         "  spinectl gains --arch pi-torque --crossover 8 --phase-margin 55 --out sched2/\n"
-        "  spinectl gains --arch pi-current --points 21 --load-kg 0 0.458 --out s3/ --force\n")
+        "  spinectl gains --points 21 --loads-kg 0 0.229 0.458 --out s3/ --force\n")
     p.add_argument("--arch", choices=("pi-current", "pi-torque"), default="pi-current",
                    help="architecture 1 (current loop) or 2 (torque loop)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -68,7 +89,11 @@ def add_cli(sub) -> None:
                    help="outer phase margin target [deg]")
     p.add_argument("--bandwidth", type=float, metavar="RADPS",
                    help="inner loop bandwidth target [rad/s]")
-    p.add_argument("--load-kg", type=float, nargs="+", help="tip loads to tabulate [kg]")
+    p.add_argument("--loads-kg", "--load-kg", dest="load_kg", type=float, nargs="+",
+                   metavar="KG", help="tip loads to design for [kg] (default [gains] loads_kg)")
+    p.add_argument("--no-certify", action="store_true",
+                   help="the fast per-joint design only, without the coupled-spine design "
+                   "and certificate")
     p.add_argument("--force", action="store_true", help="replace an existing --out folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_gains)

@@ -84,13 +84,6 @@ def _redesign(d: LoadDesign, lms, cp: CoupledPoint, j: int, k: int, upright: int
                                  crossover_radps=float(d.wc_target[j, k]), plant=plant)
 
 
-#: Scalings of a failing point's position gains tried, in order: slower first (kp by
-#: the factor, ki by its square), then faster for the points where the spine is unstable
-#: without enough loop gain (the magnetic negative stiffness near the stops).
-def _scalings(backoff: float) -> list[float]:
-    return [backoff ** k for k in range(1, ROUNDS + 1)] + [backoff ** -k for k in range(1, 7)]
-
-
 def _scale(d: LoadDesign, lms, cp: CoupledPoint, joints, k: int, upright: int, targets,
            base: dict, factor: float):
     """Position gains of ``joints`` at angle k set to ``factor`` times their designed
@@ -118,15 +111,27 @@ def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req,
     if all(c.passed for c in certs):
         return certs, ""
     best = (min(c.slack for c in certs), 1.0, certs)
-    for f in _scalings(targets.backoff):
+    b = targets.backoff
+    # one step each way, then on in the direction that gains slack while it does
+    trial = {}
+    for f in (b, 1.0 / b):
+        _scale(d, lms, cps, joints, k, upright, targets, base, f)
+        trial[f] = check()
+    for f, certs in trial.items():
+        slack = min(c.slack for c in certs)
+        if all(c.passed for c in certs) or slack > best[0]:
+            best = (slack, f, certs)
+    step = best[1]
+    f = step
+    while step != 1.0 and not all(c.passed for c in best[2]) and abs(np.log(f)) < ROUNDS * abs(
+            np.log(b)):
+        f *= step
         _scale(d, lms, cps, joints, k, upright, targets, base, f)
         certs = check()
-        if all(c.passed for c in certs):
-            best = (0.0, f, certs)
-            break
         slack = min(c.slack for c in certs)
-        if slack > best[0]:
-            best = (slack, f, certs)
+        if not (all(c.passed for c in certs) or slack > best[0]):
+            break
+        best = (slack, f, certs)
     _, f, certs = best
     if f == 1.0:
         for j in joints:

@@ -17,8 +17,8 @@ from ..lookup import TorqueTable
 from ..params import SpineParams
 from ._certificate import Requirements
 from ._coupled import coupled_points
-from ._coupled_design import design_load
-from ._design import design_inner
+from ._coupled_design import LoadDesign, design_load
+from ._design import design_inner, design_outer
 from ._loops import loop_models
 from ._report import CERT_COLUMNS, certificate_figure, certificate_rows
 from ._targets import ARCHS, GainTargets
@@ -221,7 +221,7 @@ class GainSchedule:
 
 def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | None = None,
              joints=None, grid=None, loads=None, table: TorqueTable | None = None,
-             progress: bool = False) -> GainSchedule:
+             progress: bool = False, coupled: bool = True) -> GainSchedule:
     """Design both loops of ``arch`` on a grid of joint angles, per tip load, on the coupled
     spine, and certify every point (:mod:`spinectl.gains._coupled_design`).
 
@@ -247,11 +247,15 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
         Eq-20 table of the controllers (default eq 19 at 1 A).
     progress : bool
         Show a progress bar.
+    coupled : bool
+        Design on the coupled spine and certify (default). False: each joint's position
+        loop designed on its own loop model with the other joints' loops open, and no
+        certificate (the fast per-joint design).
 
     Returns
     -------
     GainSchedule
-        With its :attr:`GainSchedule.certificate`.
+        With its :attr:`GainSchedule.certificate` (None when not ``coupled``).
     """
     if arch not in ARCHS:
         raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
@@ -282,11 +286,19 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
                                targets, table, params)
         lms = [lms_flat[j * m:(j + 1) * m] for j in range(n)]
         inner = [[design_inner(lm, targets) for lm in row] for row in lms]
-        cps = coupled_points(model, ops, arch, targets, table, params)
-        fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
-        d = design_load(lms, inner, fig16, cps[n * m:], upright, targets, req,
-                        tick=bar.update if bar is not None else None)
-        cert_rows += certificate_rows(d, grid, load, upright)
+        if coupled:
+            cps = coupled_points(model, ops, arch, targets, table, params)
+            fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
+            d = design_load(lms, inner, fig16, cps[n * m:], upright, targets, req,
+                            tick=bar.update if bar is not None else None)
+            cert_rows += certificate_rows(d, grid, load, upright)
+        else:
+            d = LoadDesign([[design_outer(lms[j][k], inner[j][k], targets) for k in range(m)]
+                            for j in range(n)], inner,
+                           np.array([[targets.outer_crossover_radps[j]] * m for j in range(n)]))
+            d.binding = np.full((n, m), "not certified (per-joint design)", dtype=object)
+            if bar is not None:
+                bar.update(n * m)
         for j in keep:
             for k, th in enumerate(grid):
                 op, lm, inn, out = f_ops[j * m + k], lms[j][k], d.inner[j][k], d.outer[j][k]
@@ -311,12 +323,13 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
                     "rise_time_s": st["RiseTime"], "settling_time_s": st["SettlingTime"],
                     "overshoot_pct": st["Overshoot"], "stable": out.stable,
                     "outer_met": out.met, "spec_met": spec,
-                    "certified": d.certified(j, k), "binding": d.binding[j, k],
+                    "certified": d.certified(j, k) if coupled else False,
+                    "binding": d.binding[j, k],
                     "note": "; ".join(x for x in (inn.note, out.note) if x)})
     if bar is not None:
         bar.close()
     tab = pd.DataFrame(rows, columns=_COLUMNS)
-    cert = pd.DataFrame(cert_rows, columns=CERT_COLUMNS)
+    cert = pd.DataFrame(cert_rows, columns=CERT_COLUMNS) if coupled else None
     return GainSchedule(arch, grid, tab, targets, time.perf_counter() - t0, cert)
 
 
@@ -381,12 +394,17 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
 def default_schedule(params: SpineParams, arch: str = "current") -> tuple[PIGains, PIGains]:
     """(outer, inner) gains scheduled over the measured angle for the controllers
     ``pi-current-sched`` / ``pi-torque-sched``: the ``[gains]`` targets, the schedule
-    load, every joint; computed once per parameter set and architecture (cached)."""
+    load, every joint; computed once per parameter set and architecture (cached).
+
+    These are the fast per-joint designs (``schedule(..., coupled=False)``), not
+    certified on the coupled spine: ``spinectl gains`` designs and certifies the coupled
+    schedule, and a schedule folder it wrote can be given to the controllers instead
+    (``spinectl.export.build_controller(..., gains=folder)``)."""
     if arch.startswith("pi-"):
         arch = arch[3:].removesuffix("-sched")
     targets = GainTargets.from_params(params)
     key = (params, arch, targets)
     if key not in _SCHEDULES:
-        s = schedule(params, arch, targets, loads=[targets.schedule_load_kg])
+        s = schedule(params, arch, targets, loads=[targets.schedule_load_kg], coupled=False)
         _SCHEDULES[key] = s.gains(targets.schedule_load_kg)
     return _SCHEDULES[key]
