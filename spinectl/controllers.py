@@ -459,21 +459,26 @@ def _nmpc(mode):
 
 
 def _scheduled(arch):
-    def build(params, **kw):
-        try:
-            gains = importlib.import_module("spinectl.gains")
-        except ModuleNotFoundError as e:
-            if e.name == "spinectl.gains":
-                raise SpinectlError(f"controller 'pi-{arch}-sched': spinectl.gains is not "
-                                    "available in this installation") from None
-            raise
-        if not hasattr(gains, "default_schedule"):
-            raise SpinectlError(f"controller 'pi-{arch}-sched': spinectl.gains has no "
-                                "default_schedule()")
-        outer, inner = gains.default_schedule(params, arch)
+    def build(params, load_kg: float | None = None, **kw):
+        from . import gains
+
+        outer, inner = gains.default_schedule(params, arch, load_kg)
         kw.setdefault("name", f"pi-{arch}-sched")
-        return CascadedPI(params, arch, outer=outer, inner=inner, **kw)
+        ctrl = CascadedPI(params, arch, outer=outer, inner=inner, **kw)
+        ctrl.schedule_info = gains.default_schedule_info(params, arch, load_kg)
+        return ctrl
     return build
+
+
+#: Controllers whose gains depend on the tip load: a scenario's load is given to them as
+#: the keyword ``load_kg`` (:func:`takes_load`).
+_LOAD_SCHEDULED = ("pi-current-sched", "pi-torque-sched")
+
+
+def takes_load(name: str) -> bool:
+    """Whether the controller ``name`` is built for a tip load (keyword ``load_kg`` [kg]):
+    the scheduled PIs interpolate their gain schedule in the load."""
+    return name in _LOAD_SCHEDULED
 
 
 _REGISTRY = {

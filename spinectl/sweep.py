@@ -483,6 +483,17 @@ class ControllerRequest:
         return dict(self.options)
 
 
+def _for_load(req: ControllerRequest, scenario) -> ControllerRequest:
+    """The request of a load-scheduled controller (``controllers.takes_load``) for the
+    scenario's tip load: its ``load_kg`` option, unless the spec sets one."""
+    from . import controllers
+    opts = dict(req.options)
+    if not controllers.takes_load(req.name) or "load_kg" in opts:
+        return req
+    opts["load_kg"] = float(scenario.load_kg)
+    return dataclasses.replace(req, options=tuple(sorted(opts.items())))
+
+
 @dataclass(frozen=True)
 class Task:
     """One simulation: a controller on a scenario with (perturbed) plant parameters."""
@@ -528,31 +539,44 @@ def _strip(obj):
 
 
 _CODE_FP: str | None = None
-#: Modules whose source determines a run's numbers (the model, simulator, controllers and
-#: their design, metrics, this module). Controllers given as module:Class are user code
-#: and not part of the fingerprint: pass --recompute after changing them.
-FINGERPRINT_MODULES = ("flux", "mechanics", "model", "params", "lookup", "scenarios",
-                       "simulate", "codegen", "controllers", "gains", "linearize", "mpc",
-                       "metrics", "sweep")
+def fingerprint_files() -> list[Path]:
+    """Every file whose content determines a run's numbers: each source and template file
+    of the installed package, its subpackages included, and the shipped data (the
+    parameter files and tables). Controllers given as module:Class are user code and not
+    part of it: pass --recompute after changing them."""
+    here = Path(__file__).parent
+    files = [f for f in here.rglob("*") if f.is_file() and "__pycache__" not in f.parts
+             and f.suffix in (".py", ".j2", ".c", ".h", ".toml", ".csv")]
+    try:
+        data = Path(str(_data_path("")))
+        files += [f for f in data.glob("*") if f.suffix in (".toml", ".csv")
+                  and not f.name.startswith("compare_")]  # sweep specs define tasks
+    except Exception:  # pragma: no cover - data package missing
+        pass
+    return sorted(set(files))
 
 
 def code_fingerprint() -> str:
-    """Hash of the sources in :data:`FINGERPRINT_MODULES` and the shipped data tables."""
+    """Hash of the names and contents of :func:`fingerprint_files` (relative to the
+    package)."""
     global _CODE_FP
     if _CODE_FP is None:
-        h = hashlib.sha256()
-        here = Path(__file__).parent
-        files = [here / f"{m}.py" for m in FINGERPRINT_MODULES]
-        try:
-            files += sorted(_data_path("").glob("*.csv"))
-        except Exception:  # pragma: no cover - data package missing
-            pass
-        for p in files:
-            if p.exists():
-                h.update(p.name.encode())
-                h.update(p.read_bytes())
-        _CODE_FP = h.hexdigest()[:16]
+        _CODE_FP = hash_files(fingerprint_files(), Path(__file__).parent)
     return _CODE_FP
+
+
+def hash_files(files, root: Path) -> str:
+    """Hash (16 hex digits) of the names (relative to ``root``, else ``data/NAME``) and the
+    contents of ``files``."""
+    h = hashlib.sha256()
+    for p in sorted(files):
+        try:
+            name = str(Path(p).relative_to(root))
+        except ValueError:
+            name = "data/" + Path(p).name
+        h.update(name.encode())
+        h.update(Path(p).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def request_key(req: ControllerRequest) -> str:
@@ -735,8 +759,8 @@ def expand(spec: SweepSpec) -> Plan:
                     lab["label"] = e.label
                 if e.perturb:
                     lab["sensitivity"] = True
-                t = Task(requests[c], sc, plant, seed, sensors, spec.max_points, lab, pname,
-                         pkind, pval, spec.run_time_limit_s)
+                t = Task(_for_load(requests[c], sc), sc, plant, seed, sensors, spec.max_points,
+                         lab, pname, pkind, pval, spec.run_time_limit_s)
                 k = t.key
                 if k in tasks:  # same run asked for twice: merge the labels
                     old = tasks[k]

@@ -35,9 +35,16 @@ from __future__ import annotations
 from ._cli import add_cli
 from ._design import PIDesign, design, design_inner, design_outer
 from ._loops import LoopModel, loop_model, loop_models, with_current
-from ._schedule import GainSchedule, default_schedule, read_schedule, schedule
+from ._schedule import (
+    GainSchedule,
+    default_schedule,
+    default_schedule_info,
+    read_schedule,
+    schedule,
+)
 from ._targets import ARCHS, GainTargets
 
 __all__ = ["ARCHS", "GainSchedule", "GainTargets", "LoopModel", "PIDesign", "add_cli",
-           "default_schedule", "design", "design_inner", "design_outer", "loop_model",
+           "default_schedule",
+           "default_schedule_info", "design", "design_inner", "design_outer", "loop_model",
            "loop_models", "read_schedule", "schedule", "with_current"]

@@ -21,6 +21,7 @@ PI zero cancels the coil pole, which the coupling does not move.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,62 +85,66 @@ def _redesign(d: LoadDesign, lms, cp: CoupledPoint, j: int, k: int, upright: int
                                  crossover_radps=float(d.wc_target[j, k]), plant=plant)
 
 
-def _scale(d: LoadDesign, lms, cp: CoupledPoint, joints, k: int, upright: int, targets,
-           base: dict, factor: float):
-    """Position gains of ``joints`` at angle k set to ``factor`` times their designed
-    gains ``base`` (kp x factor, ki x factor^2: less integral action, which takes damping
-    from the sway modes), and their report redone on the coupled plant."""
+def _set(d: LoadDesign, joints, k: int, base: dict, fp: float, fi: float):
+    """Position gains of ``joints`` at angle k: kp = fp x, ki = fi x their ``base``."""
     for j in joints:
-        o = base[j]
-        d.outer[j][k] = o  # the plant of joint j: the others at their current gains
+        d.outer[j][k] = dataclasses.replace(base[j], kp=base[j].kp * fp, ki=base[j].ki * fi)
+
+
+def _report(d: LoadDesign, lms, cp: CoupledPoint, joints, k: int, upright: int, targets,
+            base: dict, fp: float, fi: float):
+    """The scaled gains' reports redone on the coupled plant (see :func:`check_outer`)."""
+    note = (f"position gains scaled (kp x{fp:.3g}, ki x{fi:.3g}) for the coupled-spine "
+            "certificate")
+    for j in joints:
         go, gi = d.gains(k, upright, joint=j if len(base) == 1 else None)
-        plant = outer_plant(cp, go, gi, j)
-        note = (f"position gains scaled (kp x{factor:.3g}, ki x{factor * factor:.3g}) for "
-                "the coupled-spine certificate")
-        d.outer[j][k] = check_outer(lms[j][k], plant, o.kp * factor, o.ki * factor * factor,
-                                    o.target_crossover_radps, note, targets)
-        d.wc_target[j, k] = o.target_crossover_radps * factor
+        o = base[j]
+        d.outer[j][k] = check_outer(lms[j][k], outer_plant(cp, go, gi, j), o.kp * fp,
+                                    o.ki * fi, o.target_crossover_radps, note, targets)
+        d.wc_target[j, k] = o.target_crossover_radps * min(fp, 1.0)
 
 
 def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req, check):
-    """Scale the failing gains of ``joints`` at angle k (:func:`_scalings`) until
-    ``check()`` (the certificates involved, as a list) all pass; keep the scaling with
-    the largest least slack if none does. Returns (certificates, binding note)."""
+    """Scale the position gains of ``joints`` at angle k until ``check()`` (the
+    certificates involved, as a list) all pass: a pattern search in (ln kp scale, ln ki
+    scale) that climbs the least slack of the certificates, from steps of ``backoff``
+    down to a fifth of that; the best scaling is kept if none passes. Returns
+    (certificates, binding note)."""
     base = {j: d.outer[j][k] for j in joints}
     certs = check()
     first = min(certs, key=lambda c: c.slack)
     if all(c.passed for c in certs):
         return certs, ""
-    best = (min(c.slack for c in certs), 1.0, certs)
-    b = targets.backoff
-    # one step each way, then on in the direction that gains slack while it does
-    trial = {}
-    for f in (b, 1.0 / b):
-        _scale(d, lms, cps, joints, k, upright, targets, base, f)
-        trial[f] = check()
-    for f, certs in trial.items():
-        slack = min(c.slack for c in certs)
-        if all(c.passed for c in certs) or slack > best[0]:
-            best = (slack, f, certs)
-    step = best[1]
-    f = step
-    while step != 1.0 and not all(c.passed for c in best[2]) and abs(np.log(f)) < ROUNDS * abs(
-            np.log(b)):
-        f *= step
-        _scale(d, lms, cps, joints, k, upright, targets, base, f)
-        certs = check()
-        slack = min(c.slack for c in certs)
-        if not (all(c.passed for c in certs) or slack > best[0]):
-            break
-        best = (slack, f, certs)
-    _, f, certs = best
-    if f == 1.0:
+
+    def score(cs):
+        return np.inf if all(c.passed for c in cs) else min(c.slack for c in cs)
+
+    x = np.zeros(2)
+    best = (score(certs), certs)
+    step = abs(np.log(targets.backoff))
+    lo = np.log(1e-3)
+    while step > 0.2 * abs(np.log(targets.backoff)) and np.isfinite(best[0]):
+        moved = False
+        # slower first (both gains, then the integral gain alone), then faster
+        for dx in ((-1, -2), (0, -2), (-1, 0), (1, 0), (1, 2), (0, 2)):
+            y = x + step * np.asarray(dx, float)
+            if y.min() < lo or y.max() > -lo:
+                continue
+            _set(d, joints, k, base, *np.exp(y))
+            cs = check()
+            sc = score(cs)
+            if sc > best[0]:
+                x, best, moved = y, (sc, cs), True
+                break
+        if not moved:
+            step *= 0.5
+    fp, fi = np.exp(x)
+    if np.allclose(x, 0.0):
         for j in joints:
             d.outer[j][k] = base[j]
-    else:
-        _scale(d, lms, cps, joints, k, upright, targets, base, f)
-    what = "slower" if f < 1 else "faster"
-    return certs, (f"{_summary(first)} (gains {what}, kp x{f:.3g})" if f != 1.0 else "")
+        return best[1], ""
+    _report(d, lms, cps, joints, k, upright, targets, base, fp, fi)
+    return best[1], f"{_summary(first)} (kp x{fp:.3g}, ki x{fi:.3g})"
 
 
 def _summary(c: PointCertificate) -> str:

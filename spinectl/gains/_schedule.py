@@ -391,20 +391,43 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     return GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None), path
 
 
-def default_schedule(params: SpineParams, arch: str = "current") -> tuple[PIGains, PIGains]:
-    """(outer, inner) gains scheduled over the measured angle for the controllers
-    ``pi-current-sched`` / ``pi-torque-sched``: the ``[gains]`` targets, the schedule
-    load, every joint; computed once per parameter set and architecture (cached).
-
-    These are the fast per-joint designs (``schedule(..., coupled=False)``), not
-    certified on the coupled spine: ``spinectl gains`` designs and certifies the coupled
-    schedule, and a schedule folder it wrote can be given to the controllers instead
-    (``spinectl.export.build_controller(..., gains=folder)``)."""
+def _default(params: SpineParams, arch: str) -> GainSchedule:
     if arch.startswith("pi-"):
         arch = arch[3:].removesuffix("-sched")
     targets = GainTargets.from_params(params)
     key = (params, arch, targets)
     if key not in _SCHEDULES:
-        s = schedule(params, arch, targets, loads=[targets.schedule_load_kg], coupled=False)
-        _SCHEDULES[key] = s.gains(targets.schedule_load_kg)
+        _SCHEDULES[key] = schedule(params, arch, targets)
     return _SCHEDULES[key]
+
+
+def default_schedule(params: SpineParams, arch: str = "current",
+                     load_kg: float | None = None) -> tuple[PIGains, PIGains]:
+    """(outer, inner) gains scheduled over the measured angle for the controllers
+    ``pi-current-sched`` / ``pi-torque-sched`` at a tip load [kg].
+
+    The schedule is designed and certified on the coupled spine (:func:`schedule`) at the
+    ``[gains]`` targets and loads ``loads_kg``, once per parameter set and architecture
+    (cached); the gains are interpolated linearly in the load (default:
+    ``schedule_load_kg``).
+    """
+    targets = GainTargets.from_params(params)
+    load = targets.schedule_load_kg if load_kg is None else float(load_kg)
+    return _default(params, arch).gains(load)
+
+
+def default_schedule_info(params: SpineParams, arch: str = "current",
+                          load_kg: float | None = None) -> dict:
+    """What the report says of a default schedule: the loads it was designed for and the
+    load it is used at [kg], whether every point of its certificate passed, and a
+    one-line summary of the certificate."""
+    sch = _default(params, arch)
+    targets = GainTargets.from_params(params)
+    c = sch.certificate
+    bad = sch.failing()
+    return {"loads_kg": sch.loads_kg,
+            "load_kg": targets.schedule_load_kg if load_kg is None else float(load_kg),
+            "certified": sch.certified,
+            "certificate": (f"{len(c) - len(bad)}/{len(c)} points pass on the coupled spine "
+                            f"(least damping {c.min_damping.min():.3f}, disk margin >= "
+                            f"{c.disk_margin.min():.3f})") if c is not None else "none"}
