@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,8 +15,10 @@ import numpy as np
 import pandas as pd
 
 from .. import linearize as lz
+from ..codegen import cache_dir
 from ..controllers import PIGains
 from ..errors import ConfigError, DataError, DomainError
+from ..fingerprint import code_fingerprint
 from ..io import numeric_column, read_csv, read_toml
 from ..lookup import TorqueTable
 from ..params import SpineParams
@@ -391,13 +398,54 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     return GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None), path
 
 
+def _cache_folder(params: SpineParams, arch: str, targets: GainTargets) -> Path:
+    """Where the default schedule of (params, arch, targets) is kept between processes:
+    ``$SPINECTL_CACHE/schedules/KEY``, KEY a hash of the parameters, the targets and
+    the code fingerprint."""
+    doc = repr((dataclasses.replace(params, source=""), arch, targets, code_fingerprint()))
+    key = hashlib.sha256(doc.encode()).hexdigest()[:24]
+    return cache_dir() / "schedules" / f"{arch}-{key}"
+
+
+def _load_cached(folder: Path, arch: str, targets: GainTargets) -> GainSchedule | None:
+    try:
+        tab = pd.read_csv(folder / "schedule.csv", keep_default_na=False,
+                          na_values={"rise_time_s": ["nan"], "settling_time_s": ["nan"],
+                                     "overshoot_pct": ["nan"]})
+        cert = pd.read_csv(folder / "certificate.csv", keep_default_na=False,
+                           na_values={c: ["nan"] for c in ("damping_hz", "disk_hz")})
+    except (OSError, ValueError, pd.errors.ParserError):
+        return None
+    if list(tab.columns) != _COLUMNS or list(cert.columns) != CERT_COLUMNS:
+        return None
+    grid = np.sort(tab["theta_rad"].unique())
+    return GainSchedule(arch, grid, tab, targets, 0.0, cert)
+
+
 def _default(params: SpineParams, arch: str) -> GainSchedule:
+    """The default schedule of an architecture: designed once per parameter set (kept in
+    memory, and on disk in the cache folder: a design takes tens of seconds)."""
     if arch.startswith("pi-"):
         arch = arch[3:].removesuffix("-sched")
     targets = GainTargets.from_params(params)
     key = (params, arch, targets)
     if key not in _SCHEDULES:
-        _SCHEDULES[key] = schedule(params, arch, targets)
+        folder = _cache_folder(params, arch, targets)
+        sch = _load_cached(folder, arch, targets)
+        if sch is None:
+            tmp = None
+            sch = schedule(params, arch, targets)
+            try:
+                folder.parent.mkdir(parents=True, exist_ok=True)
+                tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=".tmp-"))
+                sch.table.to_csv(tmp / "schedule.csv", index=False)
+                sch.certificate.to_csv(tmp / "certificate.csv", index=False)
+                shutil.rmtree(folder, ignore_errors=True)
+                os.replace(tmp, folder)
+            except OSError:  # a read-only cache: designed again next time
+                if tmp is not None:
+                    shutil.rmtree(tmp, ignore_errors=True)
+        _SCHEDULES[key] = sch
     return _SCHEDULES[key]
 
 

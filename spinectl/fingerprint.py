@@ -1,0 +1,49 @@
+"""The code fingerprint: a hash of every file whose content determines a result (the
+sweep cache and the default gain schedules' cache are keyed by it)."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from .params import data_path
+
+_CODE_FP: str | None = None
+def fingerprint_files() -> list[Path]:
+    """Every file whose content determines a run's numbers: each source and template file
+    of the installed package, its subpackages included, and the shipped data (the
+    parameter files and tables). Controllers given as module:Class are user code and not
+    part of it: pass --recompute after changing them."""
+    here = Path(__file__).parent
+    files = [f for f in here.rglob("*") if f.is_file() and "__pycache__" not in f.parts
+             and f.suffix in (".py", ".j2", ".c", ".h", ".toml", ".csv")]
+    try:
+        data = Path(str(data_path("")))
+        files += [f for f in data.glob("*") if f.suffix in (".toml", ".csv")
+                  and not f.name.startswith("compare_")]  # sweep specs define tasks
+    except Exception:  # pragma: no cover - data package missing
+        pass
+    return sorted(set(files))
+
+
+def code_fingerprint() -> str:
+    """Hash of the names and contents of :func:`fingerprint_files` (relative to the
+    package)."""
+    global _CODE_FP
+    if _CODE_FP is None:
+        _CODE_FP = hash_files(fingerprint_files(), Path(__file__).parent)
+    return _CODE_FP
+
+
+def hash_files(files, root: Path) -> str:
+    """Hash (16 hex digits) of the names (relative to ``root``, else ``data/NAME``) and the
+    contents of ``files``."""
+    h = hashlib.sha256()
+    for p in sorted(files):
+        try:
+            name = str(Path(p).relative_to(root))
+        except ValueError:
+            name = "data/" + Path(p).name
+        h.update(name.encode())
+        h.update(Path(p).read_bytes())
+    return h.hexdigest()[:16]
