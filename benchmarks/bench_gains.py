@@ -1,17 +1,19 @@
-"""Gain-schedule design speed: 5 joints x 41 angles, both architectures.
+"""Gain-schedule design speed: 5 joints x 41 angles x 2 loads, both architectures.
 
-Prints the wall and CPU time of :func:`spinectl.gains.schedule` (trims and Jacobians of
-all points in one mapped CasADi call each, then the outer PI search and the
-python-control checked report of every design) and the ratio against a naive per-point
-loop, in the same process: each point trimmed on its own (scalar root bracketing, then
+Prints the wall and CPU time of :func:`spinectl.gains.schedule` with the coupled-spine
+design and certificate (the default) and without it (``coupled=False``: each joint on its
+own loop model), for the tip loads 0 and 0.458 kg, with the share of certified points;
+and the per-joint design's ratio against a naive per-point loop, in the same process:
+each point trimmed on its own (scalar root bracketing, then
 :func:`spinectl.linearize.trim`), its Jacobian by central finite differences of the ODE,
-its loop model built and designed on its own.
+its loop model built and designed on its own. Target (coupled, with the certificate):
+5 joints x 41 angles x 2 loads in at most 10 s on 2 cores.
 
 The machine's load average is printed before and after: on a busy machine the wall time
 exceeds the CPU time, and the figures of several rounds (``--repeat``) are given as
-best / median. Target: a schedule of 5 joints x 41 angles in at most 5 s on 2 cores.
+best / median.
 
-Usage: ``python benchmarks/bench_gains.py [--points 41] [--repeat 3] [--baseline-points 6]``
+Usage: ``python benchmarks/bench_gains.py [--points 41] [--repeat 1] [--baseline-points 6]``
 (the baseline runs on a subset of the angles and is scaled per design).
 """
 
@@ -29,7 +31,8 @@ from spinectl import linearize as lz
 from spinectl.gains import _design as gd
 from spinectl.params import load_params
 
-TARGET_S = 5.0
+TARGET_S = 10.0
+LOADS = [0.0, 0.458]
 
 
 def naive_point(params, model, targets, joint, theta, arch):
@@ -76,7 +79,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=41, help="angles per joint (default 41)")
-    ap.add_argument("--repeat", type=int, default=3, help="schedule rounds per architecture")
+    ap.add_argument("--repeat", type=int, default=1, help="schedule rounds per architecture")
     ap.add_argument("--baseline-points", type=int, default=6,
                     help="angles per joint of the naive baseline (scaled per design)")
     a = ap.parse_args()
@@ -91,10 +94,23 @@ def main() -> None:
         walls, cpus = [], []
         for _ in range(a.repeat):
             gd._INNER_CHECKS.clear()
-            s, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=[0.0]))
+            s, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=LOADS,
+                                                                coupled=False))
             walls.append(wall)
             cpus.append(cpu)
         nd = len(s.table)
+        cw, cc = [], []
+        for _ in range(a.repeat):
+            c, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=LOADS))
+            cw.append(wall)
+            cc.append(cpu)
+        npts = len(c.certificate)
+        ok = int(c.certificate.passed.astype(bool).sum())
+        print(f"arch {arch}: coupled design + certificate, {nd} designs and {npts} certified "
+              f"systems ({par.n} joints x {a.points} angles x {len(LOADS)} loads): wall best "
+              f"{min(cw):.2f} s, CPU {min(cc):.2f} s; {ok}/{npts} points pass; target <= "
+              f"{TARGET_S:g} s: {'met' if min(cw) <= TARGET_S else 'NOT met'}; ratio to the "
+              f"per-joint design without certificate {min(cw) / min(walls):.1f}x")
 
         def baseline(arch=arch):
             for j in range(par.n):
@@ -105,12 +121,10 @@ def main() -> None:
         per_naive = bwall / (par.n * pick.size)
         best, med = min(walls), statistics.median(walls)
         met = int(s.table.outer_met.sum())
-        print(f"arch {arch}: {nd} designs ({par.n} joints x {a.points} angles), outer targets "
-              f"met at {met}/{nd}")
-        print(f"  schedule: wall best {best:.2f} s, median {med:.2f} s of {a.repeat} "
-              f"({1e3 * best / nd:.1f} ms/design); CPU best {min(cpus):.2f} s, median "
-              f"{statistics.median(cpus):.2f} s; target <= {TARGET_S:g} s: "
-              f"{'met' if best <= TARGET_S else 'NOT met'}")
+        print(f"  per-joint design: outer targets met at {met}/{nd}")
+        print(f"  per-joint schedule (no certificate): wall best {best:.2f} s, median "
+              f"{med:.2f} s of {a.repeat} ({1e3 * best / nd:.1f} ms/design); CPU best "
+              f"{min(cpus):.2f} s, median {statistics.median(cpus):.2f} s")
         nb = par.n * pick.size
         print(f"  naive per-point loop (FD Jacobian, scalar trims, {nb} designs): "
               f"{1e3 * per_naive:.1f} ms/design (CPU {1e3 * bcpu / nb:.1f}) -> "

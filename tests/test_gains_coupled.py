@@ -167,3 +167,43 @@ def test_closed_loop_poles_agree_with_a_finite_difference_linearisation_of_the_s
     for lam in slow_fd:
         d = np.min(np.abs(slow_cert - lam))
         assert d <= 0.03 * abs(lam) + 0.05, (lam, slow_cert[np.argmin(np.abs(slow_cert - lam))])
+
+
+# ------------------------------------------------------------------ the default schedules
+
+#: Static copper loss of the Table III holds at 0..4 deg (DESIGN.md section 4) [W].
+TABLE3_COPPER_W = {0: 0.0, 1: 1.83, 2: 2.32, 3: 1.83, 4: 0.86}
+
+
+def _held_ok(r, joints, dt):
+    """No held joint chatters or grows: peak-to-peak over the last second <= 0.05 deg and
+    not larger than over the second before."""
+    for j in joints:
+        th = np.rad2deg(r.data[f"theta{j}_rad"].to_numpy())
+        k = int(round(1.0 / dt))
+        last, before = np.ptp(th[-k:]), np.ptp(th[-2 * k:-k])
+        assert last <= 0.05, (j, last)
+        assert last <= before + 1e-6, (j, last, before)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("arch", ["current", "torque"])
+def test_default_schedules_are_certified_and_hold_the_fig16_and_table3_runs(arch):
+    from spinectl import scenarios as scn
+
+    s = gn._schedule._default(P, arch)
+    assert s.certified, s.failing()[["load_kg", "situation", "joint", "theta_deg",
+                                     "failures"]].to_string()
+    assert set(s.loads_kg) >= {0.0, 0.458}
+    dt = P.timing.plant_dt_s
+    for step in (1.0, 2.0, 3.0, 4.0):
+        c = ct.make(f"pi-{arch}-sched", P, load_kg=0.0)
+        r = ct.run(MODEL, scn.fig16(N, step_deg=step, duration_s=4.0), c)
+        _held_ok(r, range(1, N + 1), dt)
+    for deg, copper in TABLE3_COPPER_W.items():
+        c = ct.make(f"pi-{arch}-sched", P, load_kg=0.458)
+        r = ct.run(MODEL, scn.table3(N, angle_deg=deg, duration_s=12.0), c)
+        _held_ok(r, range(1, N + 1), dt)
+        k = int(round(1.0 / dt))
+        power = float(np.mean(r.data["power_W"].to_numpy()[-k:]))
+        assert power <= 2.0 * copper + 0.05, (deg, power, copper)

@@ -30,9 +30,14 @@ from ._certificate import PointCertificate, Requirements, certify
 from ._coupled import CoupledPoint, outer_plant
 from ._design import PIDesign, check_outer, design_outer
 
-#: Gauss-Seidel sweeps of the upright design and rounds of backing off.
+#: Gauss-Seidel sweeps of the upright design.
 SWEEPS = 4
-ROUNDS = 12
+
+#: How far the certificate's search may scale a designed point's gains (ln kp, ln ki
+#: factors): far enough to trade speed for margins, not so far that a joint is left
+#: without position control where no scaling passes.
+_KP_RANGE = (np.log(0.1), np.log(10.0))
+_KI_RANGE = (np.log(0.01), np.log(10.0))
 
 
 @dataclass
@@ -122,13 +127,13 @@ def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req,
     x = np.zeros(2)
     best = (score(certs), certs)
     step = abs(np.log(targets.backoff))
-    lo = np.log(1e-3)
     while step > 0.2 * abs(np.log(targets.backoff)) and np.isfinite(best[0]):
         moved = False
         # slower first (both gains, then the integral gain alone), then faster
         for dx in ((-1, -2), (0, -2), (-1, 0), (1, 0), (1, 2), (0, 2)):
             y = x + step * np.asarray(dx, float)
-            if y.min() < lo or y.max() > -lo:
+            if not (_KP_RANGE[0] <= y[0] <= _KP_RANGE[1]
+                    and _KI_RANGE[0] <= y[1] <= _KI_RANGE[1]):
                 continue
             _set(d, joints, k, base, *np.exp(y))
             cs = check()

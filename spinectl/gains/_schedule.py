@@ -226,9 +226,70 @@ class GainSchedule:
                                   f"tip load {load:g} kg")
 
 
+def _one_load(args, tick=None) -> tuple[list, list]:
+    """Schedule rows and certificate rows of one tip load (see :func:`schedule`)."""
+    params, arch, targets, grid, upright, load, keep, table, coupled = args
+    req = Requirements.from_targets(targets)
+    model = lz.model_for(params)
+    n, m = params.n, grid.size
+    theta = np.zeros((n * m + m, n))
+    for j in range(n):
+        theta[j * m:(j + 1) * m, j] = grid
+    theta[n * m:] = grid[:, None]
+    rows, cert_rows = [], []
+    ops = lz.trim_many(model, theta, load, params=params)
+    f_ops = ops[:n * m]
+    lms_flat = loop_models(model, f_ops, [j for j in range(n) for _ in range(m)], arch,
+                           targets, table, params)
+    lms = [lms_flat[j * m:(j + 1) * m] for j in range(n)]
+    inner = [[design_inner(lm, targets) for lm in row] for row in lms]
+    if coupled:
+        cps = coupled_points(model, ops, arch, targets, table, params)
+        fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
+        d = design_load(lms, inner, fig16, cps[n * m:], upright, targets, req,
+                        tick=tick)
+        cert_rows += certificate_rows(d, grid, load, upright)
+    else:
+        d = LoadDesign([[design_outer(lms[j][k], inner[j][k], targets) for k in range(m)]
+                        for j in range(n)], inner,
+                       np.array([[targets.outer_crossover_radps[j]] * m for j in range(n)]))
+        d.binding = np.full((n, m), "not certified (per-joint design)", dtype=object)
+        if tick:
+            tick(n * m)
+    for j in keep:
+        for k, th in enumerate(grid):
+            op, lm, inn, out = f_ops[j * m + k], lms[j][k], d.inner[j][k], d.outer[j][k]
+            st = out.step
+            spec = bool(out.stable and st["SettlingTime"] <= targets.spec_settling_s
+                        and st["Overshoot"] <= targets.spec_overshoot_pct)
+            rows.append({
+                "joint": j + 1, "load_kg": load, "theta_rad": th,
+                "theta_deg": np.rad2deg(th), "coil": lm.plant.coil,
+                "current_A": op.current_A[j], "torque_Nm": op.torque_Nm[j],
+                "inner_kp": inn.kp, "inner_ki": inn.ki,
+                "inner_crossover_radps": inn.crossover_radps,
+                "inner_phase_margin_deg": inn.phase_margin_deg,
+                "inner_gain_margin_db": inn.gain_margin_db,
+                "inner_bandwidth_radps": inn.bandwidth_radps, "inner_met": inn.met,
+                "outer_kp": out.kp, "outer_ki": out.ki,
+                "outer_crossover_target_radps": d.wc_target[j, k],
+                "outer_crossover_radps": out.crossover_radps,
+                "outer_phase_margin_deg": out.phase_margin_deg,
+                "outer_gain_margin_db": out.gain_margin_db,
+                "outer_bandwidth_radps": out.bandwidth_radps,
+                "rise_time_s": st["RiseTime"], "settling_time_s": st["SettlingTime"],
+                "overshoot_pct": st["Overshoot"], "stable": out.stable,
+                "outer_met": out.met, "spec_met": spec,
+                "certified": d.certified(j, k) if coupled else False,
+                "binding": d.binding[j, k],
+                "note": "; ".join(x for x in (inn.note, out.note) if x)})
+    return rows, cert_rows
+
+
 def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | None = None,
              joints=None, grid=None, loads=None, table: TorqueTable | None = None,
-             progress: bool = False, coupled: bool = True) -> GainSchedule:
+             progress: bool = False, coupled: bool = True,
+             workers: int | None = None) -> GainSchedule:
     """Design both loops of ``arch`` on a grid of joint angles, per tip load, on the coupled
     spine, and certify every point (:mod:`spinectl.gains._coupled_design`).
 
@@ -258,6 +319,9 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
         Design on the coupled spine and certify (default). False: each joint's position
         loop designed on its own loop model with the other joints' loops open, and no
         certificate (the fast per-joint design).
+    workers : int, optional
+        Processes designing the loads in parallel (default: one per load, up to the
+        number of cores; 1 designs them here, one after the other).
 
     Returns
     -------
@@ -268,8 +332,6 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
         raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
     t0 = time.perf_counter()
     targets = targets or GainTargets.from_params(params)
-    req = Requirements.from_targets(targets)
-    model = lz.model_for(params)
     n = params.n
     keep = list(range(n)) if joints is None else [int(j) for j in joints]
     grid = targets.grid(params) if grid is None else np.asarray(grid, dtype=float)
@@ -277,62 +339,28 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     m = grid.size
     upright = int(np.nonzero(grid == 0.0)[0][0])
     loads = list(targets.loads_kg) if loads is None else [float(v) for v in loads]
-    theta = np.zeros((n * m + m, n))
-    for j in range(n):
-        theta[j * m:(j + 1) * m, j] = grid
-    theta[n * m:] = grid[:, None]
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(loads) * n * m, desc=f"gains {arch}", unit="point")
+    workers = min(len(loads), os.cpu_count() or 1) if workers is None else max(1, workers)
+    args = [(params, arch, targets, grid, upright, load, keep, table, coupled) for load in loads]
     rows, cert_rows = [], []
-    for load in loads:
-        ops = lz.trim_many(model, theta, load, params=params)
-        f_ops = ops[:n * m]
-        lms_flat = loop_models(model, f_ops, [j for j in range(n) for _ in range(m)], arch,
-                               targets, table, params)
-        lms = [lms_flat[j * m:(j + 1) * m] for j in range(n)]
-        inner = [[design_inner(lm, targets) for lm in row] for row in lms]
-        if coupled:
-            cps = coupled_points(model, ops, arch, targets, table, params)
-            fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
-            d = design_load(lms, inner, fig16, cps[n * m:], upright, targets, req,
-                            tick=bar.update if bar is not None else None)
-            cert_rows += certificate_rows(d, grid, load, upright)
-        else:
-            d = LoadDesign([[design_outer(lms[j][k], inner[j][k], targets) for k in range(m)]
-                            for j in range(n)], inner,
-                           np.array([[targets.outer_crossover_radps[j]] * m for j in range(n)]))
-            d.binding = np.full((n, m), "not certified (per-joint design)", dtype=object)
-            if bar is not None:
-                bar.update(n * m)
-        for j in keep:
-            for k, th in enumerate(grid):
-                op, lm, inn, out = f_ops[j * m + k], lms[j][k], d.inner[j][k], d.outer[j][k]
-                st = out.step
-                spec = bool(out.stable and st["SettlingTime"] <= targets.spec_settling_s
-                            and st["Overshoot"] <= targets.spec_overshoot_pct)
-                rows.append({
-                    "joint": j + 1, "load_kg": load, "theta_rad": th,
-                    "theta_deg": np.rad2deg(th), "coil": lm.plant.coil,
-                    "current_A": op.current_A[j], "torque_Nm": op.torque_Nm[j],
-                    "inner_kp": inn.kp, "inner_ki": inn.ki,
-                    "inner_crossover_radps": inn.crossover_radps,
-                    "inner_phase_margin_deg": inn.phase_margin_deg,
-                    "inner_gain_margin_db": inn.gain_margin_db,
-                    "inner_bandwidth_radps": inn.bandwidth_radps, "inner_met": inn.met,
-                    "outer_kp": out.kp, "outer_ki": out.ki,
-                    "outer_crossover_target_radps": d.wc_target[j, k],
-                    "outer_crossover_radps": out.crossover_radps,
-                    "outer_phase_margin_deg": out.phase_margin_deg,
-                    "outer_gain_margin_db": out.gain_margin_db,
-                    "outer_bandwidth_radps": out.bandwidth_radps,
-                    "rise_time_s": st["RiseTime"], "settling_time_s": st["SettlingTime"],
-                    "overshoot_pct": st["Overshoot"], "stable": out.stable,
-                    "outer_met": out.met, "spec_met": spec,
-                    "certified": d.certified(j, k) if coupled else False,
-                    "binding": d.binding[j, k],
-                    "note": "; ".join(x for x in (inn.note, out.note) if x)})
+    if workers > 1 and len(loads) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+            for r, c in ex.map(_one_load, args):
+                rows += r
+                cert_rows += c
+                if bar is not None:
+                    bar.update(n * m)
+    else:
+        for a in args:
+            r, c = _one_load(a, bar.update if bar is not None else None)
+            rows += r
+            cert_rows += c
     if bar is not None:
         bar.close()
     tab = pd.DataFrame(rows, columns=_COLUMNS)
