@@ -186,15 +186,39 @@ def _held_ok(r, joints, dt):
         assert last <= before + 1e-6, (j, last, before)
 
 
+@pytest.mark.parametrize("arch", ["current", "torque"])
+def test_the_shipped_default_schedules_are_current_and_certified_unloaded(arch):
+    """data/schedules holds the design of the shipped spine by this code (else regenerate
+    it: python -m spinectl.gains._ship); unloaded, every point passes its certificate."""
+    from spinectl.gains import _schedule as sc
+
+    folder = sc.shipped_folder(arch)
+    assert (folder / "key.txt").read_text().strip() == sc.design_key(P, arch, T)
+    s = sc._default(P, arch)
+    assert set(s.loads_kg) >= {0.0, 0.458}
+    cert_mod = cert
+    table = s.certificate
+    unloaded = table[table.load_kg == 0.0]
+    assert len(unloaded) == (N + 1) * T.grid_points
+    assert unloaded.passed.astype(bool).all(), unloaded[~unloaded.passed.astype(bool)]
+    # what the certificate says is what the gains do: re-certify a few shipped points
+    outer, inner = s.gains(0.0)
+    for deg in (-2.0, 1.0, 3.5):
+        th = np.zeros(N)
+        th[4] = deg * DEG
+        k = int(np.argmin(np.abs(s.theta_grid_rad - th[4])))
+        th[4] = s.theta_grid_rad[k]
+        _, cp = _point(th, 0.0, arch)
+        got = cert_mod.certify(cp, np.array(outer.at(th)), np.array(inner.at(th)), REQ)
+        row = unloaded[(unloaded.situation == "fig16") & (unloaded.joint == 5)].iloc[k]
+        assert got.passed and got.disk_margin == pytest.approx(row.disk_margin, rel=1e-6)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("arch", ["current", "torque"])
 def test_default_schedules_are_certified_and_hold_the_fig16_and_table3_runs(arch):
     from spinectl import scenarios as scn
 
-    s = gn._schedule._default(P, arch)
-    assert s.certified, s.failing()[["load_kg", "situation", "joint", "theta_deg",
-                                     "failures"]].to_string()
-    assert set(s.loads_kg) >= {0.0, 0.458}
     dt = P.timing.plant_dt_s
     for step in (1.0, 2.0, 3.0, 4.0):
         c = ct.make(f"pi-{arch}-sched", P, load_kg=0.0)

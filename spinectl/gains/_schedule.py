@@ -18,10 +18,10 @@ from .. import linearize as lz
 from ..codegen import cache_dir
 from ..controllers import PIGains
 from ..errors import ConfigError, DataError, DomainError
-from ..fingerprint import code_fingerprint
+from ..fingerprint import hash_files
 from ..io import numeric_column, read_csv, read_toml
 from ..lookup import TorqueTable
-from ..params import SpineParams
+from ..params import SpineParams, data_path
 from ._certificate import Requirements
 from ._coupled import coupled_points
 from ._coupled_design import LoadDesign, design_load
@@ -426,16 +426,54 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     return GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None), path
 
 
+#: Source files a default schedule is designed by (with the parameters and targets, its
+#: key): the gains package and the model, trim and linearisation it reads.
+_DESIGN_SOURCES = ("linearize.py", "model.py", "flux.py", "mechanics.py", "lookup.py",
+                   "params.py", "controllers.py")
+
+
+def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
+    """Hash (24 hex digits) of what a default schedule depends on: the parameters (not
+    their file name), the architecture, the targets and the source of the design code."""
+    root = Path(__file__).resolve().parent.parent
+    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
+    files += [root / f for f in _DESIGN_SOURCES]
+    doc = repr((dataclasses.replace(params, source=""), arch, targets,
+                hash_files(files, root)))
+    return hashlib.sha256(doc.encode()).hexdigest()[:24]
+
+
 def _cache_folder(params: SpineParams, arch: str, targets: GainTargets) -> Path:
     """Where the default schedule of (params, arch, targets) is kept between processes:
-    ``$SPINECTL_CACHE/schedules/KEY``, KEY a hash of the parameters, the targets and
-    the code fingerprint."""
-    doc = repr((dataclasses.replace(params, source=""), arch, targets, code_fingerprint()))
-    key = hashlib.sha256(doc.encode()).hexdigest()[:24]
-    return cache_dir() / "schedules" / f"{arch}-{key}"
+    ``$SPINECTL_CACHE/schedules/ARCH-KEY`` (:func:`design_key`)."""
+    return cache_dir() / "schedules" / f"{arch}-{design_key(params, arch, targets)}"
 
 
-def _load_cached(folder: Path, arch: str, targets: GainTargets) -> GainSchedule | None:
+def shipped_folder(arch: str) -> Path:
+    """The default schedule shipped with the package for the default spine
+    (``data/schedules/ARCH``: schedule.csv, certificate.csv and key.txt, its
+    :func:`design_key`)."""
+    return data_path(f"schedules/{arch}")
+
+
+def write_schedule_files(sch: GainSchedule, folder: Path, key: str) -> None:
+    """schedule.csv, certificate.csv and key.txt of a schedule into ``folder`` (atomic:
+    written beside it and moved in place)."""
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=".tmp-"))
+    try:
+        sch.table.to_csv(tmp / "schedule.csv", index=False)
+        sch.certificate.to_csv(tmp / "certificate.csv", index=False)
+        (tmp / "key.txt").write_text(key + "\n")
+        shutil.rmtree(folder, ignore_errors=True)
+        os.replace(tmp, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load_cached(folder: Path, arch: str, targets: GainTargets,
+                 key: str | None = None) -> GainSchedule | None:
     try:
         tab = pd.read_csv(folder / "schedule.csv", keep_default_na=False,
                           na_values={"rise_time_s": ["nan"], "settling_time_s": ["nan"],
@@ -446,33 +484,36 @@ def _load_cached(folder: Path, arch: str, targets: GainTargets) -> GainSchedule 
         return None
     if list(tab.columns) != _COLUMNS or list(cert.columns) != CERT_COLUMNS:
         return None
+    if key is not None:
+        try:
+            if (folder / "key.txt").read_text().strip() != key:
+                return None
+        except OSError:
+            return None
     grid = np.sort(tab["theta_rad"].unique())
     return GainSchedule(arch, grid, tab, targets, 0.0, cert)
 
 
 def _default(params: SpineParams, arch: str) -> GainSchedule:
-    """The default schedule of an architecture: designed once per parameter set (kept in
-    memory, and on disk in the cache folder: a design takes tens of seconds)."""
+    """The default schedule of an architecture: the one shipped in ``data/schedules`` when
+    its key matches (the shipped spine with this code), else designed once per parameter
+    set and kept in memory and in the cache folder (a design takes minutes)."""
     if arch.startswith("pi-"):
         arch = arch[3:].removesuffix("-sched")
     targets = GainTargets.from_params(params)
     key = (params, arch, targets)
     if key not in _SCHEDULES:
+        dkey = design_key(params, arch, targets)
+        sch = _load_cached(shipped_folder(arch), arch, targets, dkey)
         folder = _cache_folder(params, arch, targets)
-        sch = _load_cached(folder, arch, targets)
         if sch is None:
-            tmp = None
+            sch = _load_cached(folder, arch, targets, dkey)
+        if sch is None:
             sch = schedule(params, arch, targets)
             try:
-                folder.parent.mkdir(parents=True, exist_ok=True)
-                tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=".tmp-"))
-                sch.table.to_csv(tmp / "schedule.csv", index=False)
-                sch.certificate.to_csv(tmp / "certificate.csv", index=False)
-                shutil.rmtree(folder, ignore_errors=True)
-                os.replace(tmp, folder)
+                write_schedule_files(sch, folder, dkey)
             except OSError:  # a read-only cache: designed again next time
-                if tmp is not None:
-                    shutil.rmtree(tmp, ignore_errors=True)
+                pass
         _SCHEDULES[key] = sch
     return _SCHEDULES[key]
 

@@ -1,0 +1,24 @@
+"""Write the default schedules shipped in ``data/schedules`` (run after changing the
+design code or the shipped spine): ``python -m spinectl.gains._ship``."""
+
+from __future__ import annotations
+
+from ..params import load_params
+from ._schedule import _default, design_key, shipped_folder, write_schedule_files
+from ._targets import ARCHS, GainTargets
+
+
+def main() -> None:
+    """Design (or take from the cache) both architectures' default schedules and write
+    them with their keys."""
+    p = load_params()
+    t = GainTargets.from_params(p)
+    for arch in ARCHS:
+        sch = _default(p, arch)
+        write_schedule_files(sch, shipped_folder(arch), design_key(p, arch, t))
+        print(f"{arch}: {len(sch.failing())} failing points of {len(sch.certificate)}; wrote "
+              f"{shipped_folder(arch)}")
+
+
+if __name__ == "__main__":
+    main()
