@@ -31,6 +31,7 @@ COMMANDS = {
     "compare": ("spinectl.sweep", "compare controllers over a scenario sweep and write an HTML "
                 "report"),
     "export-c": ("spinectl.export", "export a cascaded PI controller to standalone C99"),
+    "fea": ("spinectl.fea.cli", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
 }
 
 EPILOG = """\
