@@ -73,7 +73,7 @@ def _done_angles(partial: Path, head: str) -> set[float]:
         raise DataError(f"{partial}: a partial map of another geometry, angle set or version; "
                         "pass --force to start afresh")
     df = pd.read_csv(partial, comment="#")
-    return set(np.round(df["theta_rad"].to_numpy(), 12)) if len(df) else set()
+    return set(df["theta_rad"].to_numpy(dtype=float)) if len(df) else set()
 
 
 def run_map(g: Geometry, thetas, currents, out: str | Path, force: bool = False,
@@ -120,7 +120,7 @@ def run_map(g: Geometry, thetas, currents, out: str | Path, force: bool = False,
     else:
         out.parent.mkdir(parents=True, exist_ok=True)
         partial.write_text(head + ",".join(COLUMNS) + "\n")
-    todo = [t for t in thetas if round(t, 12) not in done]
+    todo = [t for t in thetas if not any(abs(t - d) <= 1e-12 for d in done)]
     gdict = asdict(g)
     ctx = mp.get_context("spawn")
     bar = tqdm(total=len(thetas), initial=len(thetas) - len(todo), unit="angle",
@@ -131,13 +131,13 @@ def run_map(g: Geometry, thetas, currents, out: str | Path, force: bool = False,
             _, rows = f.result()
             df = pd.DataFrame(rows)[COLUMNS]
             with partial.open("a") as fh:
-                df.to_csv(fh, header=False, index=False, float_format="%.10g")
+                df.to_csv(fh, header=False, index=False, float_format="%.15g")
                 fh.flush()
                 os.fsync(fh.fileno())
             bar.update(1)
     bar.close()
     df = pd.read_csv(partial, comment="#").sort_values(["theta_rad", "current_A"])
-    text = head + df.to_csv(index=False, float_format="%.10g")
+    text = head + df.to_csv(index=False, float_format="%.15g")
     io.write_text(out, text, force)
     partial.unlink()
     return df.reset_index(drop=True)

@@ -1,0 +1,226 @@
+"""A flux-map model of one coil beside the Fröhlich form (eq 16): a smooth co-energy surface.
+
+Where eq 16 does not describe a field solution (the FEA map of the P1 geometry, near
+the stop), the coil is described by its data instead: the co-energy W'(theta, i) on
+the data's (angle x current) grid, interpolated by a tensor-product cubic B-spline
+(CasADi ``interpolant``, "bspline"). Every other quantity is a derivative of that one
+surface, as in :mod:`spinectl.flux`:
+
+    lambda = dW'/di,  dlambda/di = d2W'/di2,  dlambda/dtheta = d2W'/di dtheta,
+    tau = dW'/dtheta (eq 19)
+
+so flux and torque are consistent (the coil stores and returns the same energy). The
+grid values of W' come from the data's flux linkage: per angle, lambda(i) through
+(0, 0) and the data points by a monotone cubic (PCHIP), integrated exactly (eq 18,
+W' = int_0^i lambda di).
+
+:meth:`FluxMap.coil_function` and :meth:`FluxMap.current_function` have the inputs and
+outputs of :func:`spinectl.flux.coil_function` and :func:`spinectl.flux.current_function`
+without the alpha, beta inputs (the map is built into the Function). The map is of the
+left coil; the right coil is its mirror, as in :mod:`spinectl.flux`.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from . import io
+from .errors import ConfigError, DataError
+from .flux import mirror
+
+#: Newton iterations of the current inverse i(lambda, theta) (unrolled, from a secant start).
+INVERSE_ITERATIONS = 8
+
+
+@dataclass(frozen=True)
+class FluxMap:
+    """Co-energy of the left coil on an (angle x current) grid.
+
+    Parameters
+    ----------
+    theta_rad : tuple of float
+        Increasing joint angles [rad] (at least 4 for a cubic spline).
+    current_A : tuple of float
+        Increasing currents [A], starting at 0 (at least 4).
+    coenergy_J : tuple of tuple of float
+        W'(theta_k, i_j) [J], one row per angle.
+    source : str
+    """
+
+    theta_rad: tuple
+    current_A: tuple
+    coenergy_J: tuple
+    source: str = ""
+    stats: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        th = np.asarray(self.theta_rad, float)
+        cur = np.asarray(self.current_A, float)
+        w = np.asarray(self.coenergy_J, float)
+        what = f"flux map {self.source}".strip()
+        if th.ndim != 1 or cur.ndim != 1 or th.size < 4 or cur.size < 4:
+            raise DataError(f"{what}: needs at least 4 angles and 4 currents (a cubic spline)")
+        if np.any(np.diff(th) <= 0) or np.any(np.diff(cur) <= 0) or cur[0] != 0:
+            raise DataError(f"{what}: angles and currents must increase, currents from 0 A")
+        if w.shape != (th.size, cur.size) or not np.all(np.isfinite(w)):
+            raise DataError(f"{what}: coenergy_J must be finite, {th.size} x {cur.size}")
+        object.__setattr__(self, "theta_rad", tuple(th))
+        object.__setattr__(self, "current_A", tuple(cur))
+        object.__setattr__(self, "coenergy_J", tuple(tuple(r) for r in w))
+
+    @property
+    def theta_range_rad(self) -> tuple[float, float]:
+        return self.theta_rad[0], self.theta_rad[-1]
+
+    @property
+    def current_valid_A(self) -> float:
+        return self.current_A[-1]
+
+    @classmethod
+    def from_grid(cls, theta_rad, current_A, flux_Wb, source: str = "") -> FluxMap:
+        """From flux linkage on a grid: ``flux_Wb[k, j]`` at ``theta_rad[k]``,
+        ``current_A[j]`` (> 0; the point (0, 0) is added). W' per angle by eq 18."""
+        th = np.asarray(theta_rad, float)
+        cur = np.asarray(current_A, float)
+        lam = np.asarray(flux_Wb, float)
+        if cur[0] > 0:
+            cur = np.concatenate([[0.0], cur])
+            lam = np.column_stack([np.zeros(th.size), lam])
+        w = np.empty_like(lam)
+        for k in range(th.size):
+            w[k] = PchipInterpolator(cur, lam[k]).antiderivative()(cur)  # eq 18
+        return cls(tuple(th), tuple(cur), tuple(map(tuple, w)), source=source)
+
+    @classmethod
+    def from_data(cls, data, source: str | None = None) -> FluxMap:
+        """From :class:`identification.data.FluxData` on a full (angle x current) grid."""
+        angles, gid = data.groups()
+        cur_sets = [np.unique(np.round(data.current_A[gid == k], 12)) for k in range(angles.size)]
+        cur = cur_sets[0]
+        if any(c.size != cur.size or np.any(c != cur) for c in cur_sets):
+            raise DataError(f"{data.source}: the flux-map model needs the same currents at every "
+                            "angle (a full angle x current grid)")
+        lam = np.full((angles.size, cur.size), np.nan)
+        for k in range(angles.size):
+            sel = gid == k
+            j = np.searchsorted(cur, np.round(data.current_A[sel], 12))
+            lam[k, j] = data.flux_Wb[sel]
+        keep = cur > 0
+        return cls.from_grid(angles, cur[keep], lam[:, keep],
+                             source=source or f"flux map of {data.source}")
+
+    # ------------------------------------------------------------ CasADi
+    def _interp(self) -> ca.Function:
+        return _interpolant(self.theta_rad, self.current_A, self.coenergy_J)
+
+    def coil_function(self) -> ca.Function:
+        """CasADi Function ``(theta, i) -> (flux, dflux_di, dflux_dtheta, coenergy, torque)``
+        of the left coil, the outputs of :func:`spinectl.flux.coil_function`."""
+        return _coil_function(self.theta_rad, self.current_A, self.coenergy_J)
+
+    def current_function(self) -> ca.Function:
+        """CasADi Function ``(flux, theta) -> i``: the inverse of the flux map by Newton's
+        method (:data:`INVERSE_ITERATIONS` unrolled steps from the secant through (0, 0)
+        and the map's end; the map is monotone in i, so the steps converge)."""
+        coil = self.coil_function()
+        lam = ca.SX.sym("flux")
+        th = ca.SX.sym("theta")
+        i_end = self.current_A[-1]
+        lam_end = coil(th, i_end)[0]
+        i = lam / lam_end * i_end
+        for _ in range(INVERSE_ITERATIONS):
+            f, g = coil(th, i)[:2]
+            i = ca.fmax(i - (f - lam) / g, 0.0)
+        return ca.Function("coil_current", [lam, th], [i], ["flux", "theta"], ["i"])
+
+    # ------------------------------------------------------------ numpy
+    def evaluate(self, theta, current, coil: str = "left"):
+        """flux [Wb], dflux/di [H], dflux/dtheta [Wb/rad], co-energy [J], torque [N m] as
+        numpy arrays (broadcast), the right coil mirrored (lambda_R(theta) = lambda_L(-theta))."""
+        s = mirror(coil)
+        theta, current = np.broadcast_arrays(np.asarray(theta, float),
+                                             np.asarray(current, float))
+        f = self.coil_function().map(max(theta.size, 1))
+        out = [np.asarray(v).reshape(theta.shape)
+               for v in f(s * theta.ravel()[None, :], current.ravel()[None, :])]
+        out[2] = s * out[2]
+        out[4] = s * out[4]
+        return out
+
+    def flux_linkage(self, theta, current, coil="left"):
+        return self.evaluate(theta, current, coil)[0]
+
+    def torque(self, theta, current, coil="left"):
+        return self.evaluate(theta, current, coil)[4]
+
+    def monotone(self, points: int = 60) -> bool:
+        """dlambda/di > 0 on a fine grid over the map (lambda increases with i)."""
+        th = np.linspace(*self.theta_range_rad, points)
+        cur = np.linspace(0.0, self.current_A[-1], points)
+        tt, cc = np.meshgrid(th, cur, indexing="ij")
+        return bool(np.all(self.evaluate(tt, cc)[1] > 0))
+
+    # ------------------------------------------------------------ files
+    def to_toml(self) -> str:
+        """The flux-map file: ``[fluxmap]`` with the grid, W' per angle and the source."""
+        lines = ["# Flux-map model of the left coil (spinectl.fluxmap): co-energy W'(theta, i)",
+                 "# [J] on the grid below, tensor-product cubic B-spline; lambda = dW'/di,",
+                 "# tau = dW'/dtheta. SI units and radians.", "", "[fluxmap]",
+                 f"source = {json.dumps(self.source)}",
+                 "theta_rad = [" + ", ".join(repr(t) for t in self.theta_rad) + "]",
+                 "current_A = [" + ", ".join(repr(c) for c in self.current_A) + "]",
+                 "coenergy_J = ["]
+        lines += ["  [" + ", ".join(repr(v) for v in row) + "]," for row in self.coenergy_J]
+        lines.append("]")
+        if self.stats:
+            lines += ["", "[fluxmap.stats]"]
+            lines += [f"{k} = {json.dumps(v) if isinstance(v, str) else repr(float(v))}"
+                      for k, v in self.stats.items()]
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> FluxMap:
+        doc = io.read_toml(path, "flux-map file")
+        tab = doc.get("fluxmap")
+        if not isinstance(tab, dict):
+            raise ConfigError(f"{path}: missing table [fluxmap]")
+        try:
+            return cls(tab["theta_rad"], tab["current_A"], tab["coenergy_J"],
+                       source=str(tab.get("source", path)))
+        except KeyError as e:
+            raise ConfigError(f"{path}: [fluxmap] missing key {e}") from None
+
+
+@functools.lru_cache(maxsize=16)
+def _interpolant(theta, current, coenergy) -> ca.Function:
+    values = np.asarray(coenergy, float).ravel(order="F")  # first index (theta) fastest
+    return ca.interpolant("coenergy_map", "bspline", [list(theta), list(current)], values)
+
+
+@functools.lru_cache(maxsize=16)
+def _coil_function(theta, current, coenergy) -> ca.Function:
+    interp = _interpolant(theta, current, coenergy)
+    tc = ca.SX.sym("theta_c")
+    ic = ca.SX.sym("i_c")
+    w = interp(ca.vertcat(tc, ic))  # W'(theta, i), eq 18
+    lam = ca.gradient(w, ic)
+    torque = ca.gradient(w, tc)  # eq 19: tau = dW'/dtheta at fixed current
+    inner = ca.Function("coil_map_inner", [tc, ic],
+                        [lam, ca.gradient(lam, ic), ca.gradient(lam, tc), w, torque])
+    # outside the grid the map is held at its edge (its derivatives too); a hair inside,
+    # since the spline is not defined beyond its knots
+    th = ca.SX.sym("theta")
+    i = ca.SX.sym("i")
+    eps_t = 1e-9 * (theta[-1] - theta[0])
+    eps_i = 1e-9 * current[-1]
+    th_in = ca.fmin(ca.fmax(th, theta[0] + eps_t), theta[-1] - eps_t)
+    i_in = ca.fmin(ca.fmax(i, 0.0), current[-1] - eps_i)
+    return ca.Function("coil_map", [th, i], inner(th_in, i_in),
+                       ["theta", "i"], ["flux", "dflux_di", "dflux_dtheta", "coenergy", "torque"])
