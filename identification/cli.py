@@ -24,6 +24,8 @@ input CSV columns (units in the names; lines starting with # are comments):
 examples:
   spinectl fit data/sample_flux_fea.csv --out coeffs.toml --plot fit.png
   spinectl fit fea.csv --out coeffs.toml --degree 3 --loss huber --force
+  spinectl fit data/p1_fea_flux.csv --model fluxmap --out p1_map.toml
+      flux-map model; prints both forms' held-out flux error and torque at 1 A
   # then, in a spine parameter file:   [flux]   file = "coeffs.toml"
 """
 
@@ -102,7 +104,11 @@ def add_cli(sub) -> None:
         epilog=FIT_EPILOG, formatter_class=fmt)
     p.add_argument("csv", type=Path, metavar="FLUX.csv", help="flux-linkage data")
     p.add_argument("--out", type=Path, required=True, metavar="COEFFS.toml",
-                   help="coefficient file to write")
+                   help="coefficient file (froehlich) or flux-map file (fluxmap) to write")
+    p.add_argument("--model", choices=("froehlich", "fluxmap"), default="froehlich",
+                   help="froehlich: eq 16 with polynomial alpha, beta (default); fluxmap: a "
+                   "co-energy B-spline through a full angle x current grid "
+                   "(spinectl.fluxmap). On a grid both forms' held-out errors are reported")
     _fit_options(p)
     p.set_defaults(func=cmd_fit)
 
@@ -205,15 +211,42 @@ def cmd_fit(a) -> int:
     from .fit import fit_flux
 
     _check_outputs([a.out, a.plot], a.force)
+    comparison = _compare(a.csv, a.degree, required=a.model == "fluxmap")
+    if a.model == "fluxmap":
+        if a.plot:
+            raise DataError("--plot: only for --model froehlich")
+        fmap = comparison.fluxmap
+        s = comparison.scores["fluxmap"]
+        fmap.stats.update({"heldout_max_rel": s.heldout_max_rel,
+                           "heldout_rms_rel": s.heldout_rms_rel, "csv": str(a.csv)})
+        print(comparison)
+        _write_all([(a.out, fmap.to_toml())], a.force)
+        return 0
     fit = fit_flux(a.csv, degree=a.degree, **_fit_kw(a))
     print(fit)
     _domain_warning(fit)
+    if comparison is not None:
+        print(comparison)
     outputs = [(a.out, coefficient_text(fit))]
     if a.plot:
         from .plots import fit_figure, png_bytes
         outputs.append((a.plot, png_bytes(fit_figure(fit))))
     _write_all(outputs, a.force)
     return 0
+
+
+def _compare(csv, degree: int, required: bool):
+    """Both forms' held-out scores (identification.forms), or None when the data are not
+    a full grid (then only an error if the flux map was asked for)."""
+    from .forms import compare_forms
+
+    try:
+        return compare_forms(csv, degree=degree)
+    except DataError as e:
+        if required:
+            raise
+        print(f"(no comparison of the model forms: {e})")
+        return None
 
 
 def cmd_fit_steps(a) -> int:

@@ -12,7 +12,8 @@ surface, as in :mod:`spinectl.flux`:
 so flux and torque are consistent (the coil stores and returns the same energy). The
 grid values of W' come from the data's flux linkage: per angle, lambda(i) through
 (0, 0) and the data points by a monotone cubic (PCHIP), integrated exactly (eq 18,
-W' = int_0^i lambda di).
+W' = int_0^i lambda di); where the data carry the torque as well (an FEA map), W' is
+interpolated in theta through its values and its derivative tau (cubic Hermite) first.
 
 :meth:`FluxMap.coil_function` and :meth:`FluxMap.current_function` have the inputs and
 outputs of :func:`spinectl.flux.coil_function` and :func:`spinectl.flux.current_function`
@@ -29,7 +30,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from scipy.interpolate import PchipInterpolator
+from scipy.interpolate import CubicHermiteSpline, PchipInterpolator
 
 from . import io
 from .errors import ConfigError, DataError
@@ -71,9 +72,9 @@ class FluxMap:
             raise DataError(f"{what}: angles and currents must increase, currents from 0 A")
         if w.shape != (th.size, cur.size) or not np.all(np.isfinite(w)):
             raise DataError(f"{what}: coenergy_J must be finite, {th.size} x {cur.size}")
-        object.__setattr__(self, "theta_rad", tuple(th))
-        object.__setattr__(self, "current_A", tuple(cur))
-        object.__setattr__(self, "coenergy_J", tuple(tuple(r) for r in w))
+        object.__setattr__(self, "theta_rad", tuple(map(float, th)))
+        object.__setattr__(self, "current_A", tuple(map(float, cur)))
+        object.__setattr__(self, "coenergy_J", tuple(tuple(map(float, r)) for r in w))
 
     @property
     def theta_range_rad(self) -> tuple[float, float]:
@@ -84,23 +85,43 @@ class FluxMap:
         return self.current_A[-1]
 
     @classmethod
-    def from_grid(cls, theta_rad, current_A, flux_Wb, source: str = "") -> FluxMap:
+    def from_grid(cls, theta_rad, current_A, flux_Wb, torque_Nm=None, source: str = "",
+                  subdivide: int = 8) -> FluxMap:
         """From flux linkage on a grid: ``flux_Wb[k, j]`` at ``theta_rad[k]``,
-        ``current_A[j]`` (> 0; the point (0, 0) is added). W' per angle by eq 18."""
+        ``current_A[j]`` (> 0; the point (0, 0) is added). W' per angle by eq 18.
+
+        With ``torque_Nm`` on the same grid (FEA gives it: tau = dW'/dtheta, eq 19), W' is
+        also interpolated in theta by cubic Hermite pieces through the values *and* their
+        theta-derivatives, on a grid ``subdivide`` times finer in theta, so that the map's
+        torque follows the data's between and at the angles (the torque grows steeply
+        toward the stop, which W' values alone resolve poorly)."""
         th = np.asarray(theta_rad, float)
         cur = np.asarray(current_A, float)
         lam = np.asarray(flux_Wb, float)
+        tq = None if torque_Nm is None else np.asarray(torque_Nm, float)
         if cur[0] > 0:
             cur = np.concatenate([[0.0], cur])
             lam = np.column_stack([np.zeros(th.size), lam])
+            if tq is not None:
+                tq = np.column_stack([np.zeros(th.size), tq])
         w = np.empty_like(lam)
         for k in range(th.size):
             w[k] = PchipInterpolator(cur, lam[k]).antiderivative()(cur)  # eq 18
+        if tq is not None and subdivide > 1:
+            fine = np.concatenate([np.linspace(th[k], th[k + 1], subdivide + 1)[:-1]
+                                   for k in range(th.size - 1)] + [th[-1:]])
+            cols = [np.zeros(fine.size)]  # W' = 0 at i = 0
+            for j in range(1, cur.size):  # W' > 0 grows about exponentially toward a stop:
+                hs = CubicHermiteSpline(th, np.log(w[:, j]), tq[:, j] / w[:, j])  # in log W'
+                cols.append(np.exp(hs(fine)))
+            w = np.column_stack(cols)
+            th = fine
         return cls(tuple(th), tuple(cur), tuple(map(tuple, w)), source=source)
 
     @classmethod
-    def from_data(cls, data, source: str | None = None) -> FluxMap:
-        """From :class:`identification.data.FluxData` on a full (angle x current) grid."""
+    def from_data(cls, data, torque_Nm=None, source: str | None = None) -> FluxMap:
+        """From :class:`identification.data.FluxData` on a full (angle x current) grid;
+        ``torque_Nm`` (one per point, optional) as in :meth:`from_grid`."""
         angles, gid = data.groups()
         cur_sets = [np.unique(np.round(data.current_A[gid == k], 12)) for k in range(angles.size)]
         cur = cur_sets[0]
@@ -108,12 +129,16 @@ class FluxMap:
             raise DataError(f"{data.source}: the flux-map model needs the same currents at every "
                             "angle (a full angle x current grid)")
         lam = np.full((angles.size, cur.size), np.nan)
+        tq = None if torque_Nm is None else np.full((angles.size, cur.size), np.nan)
         for k in range(angles.size):
             sel = gid == k
             j = np.searchsorted(cur, np.round(data.current_A[sel], 12))
             lam[k, j] = data.flux_Wb[sel]
+            if tq is not None:
+                tq[k, j] = np.asarray(torque_Nm, float)[sel]
         keep = cur > 0
         return cls.from_grid(angles, cur[keep], lam[:, keep],
+                             None if tq is None else tq[:, keep],
                              source=source or f"flux map of {data.source}")
 
     # ------------------------------------------------------------ CasADi
