@@ -2,9 +2,14 @@
 
 Runs :func:`spinectl.fea.sweep.run_map` on the shipped geometry (9 angles over +-4.5 deg,
 10 currents up to 5 A) with 1 and with 2 worker processes, into a temporary folder, and
-prints the wall time of each, their ratio, and the meshing / solve split of the rows'
-diagnostics (solve_s per point). Baseline: the single-process run in the same process
-tree. Target: the 2-core sweep in <= 60 s.
+prints the wall time of each, their ratio, and the solve time of the rows' diagnostics
+(solve_s per point). Baseline: the single-process run in the same process tree. Target:
+the 2-core sweep in <= 60 s.
+
+Then the coil model inside a simulation step: the flux-map model's CasADi Function
+(spinectl.fluxmap, built from the shipped data/p1_fea_flux.csv) against the Froehlich
+coil Function (spinectl.flux.coil_function) on the same 1000 (theta, i) points, each
+mapped and called alike (target: the flux map no more than 2x slower).
 
     .venv/bin/python benchmarks/bench_fea.py [--angles 9] [--currents 10] [--skip-serial]
 """
@@ -29,7 +34,11 @@ def main(argv=None):
     ap.add_argument("--angles", type=int, default=9)
     ap.add_argument("--currents", type=int, default=10)
     ap.add_argument("--skip-serial", action="store_true", help="only the 2-process run")
+    ap.add_argument("--coil-only", action="store_true", help="only the coil Function timing")
     a = ap.parse_args(argv)
+    bench_coil()
+    if a.coil_only:
+        return
     g = load_geometry()
     thetas = np.linspace(-g.theta_max_rad, g.theta_max_rad, a.angles)
     currents = np.linspace(5.0 / a.currents, 5.0, a.currents)
@@ -51,6 +60,45 @@ def main(argv=None):
         print(f"speed-up of 2 processes over 1: {times[1] / times[2]:.2f}x")
     print(f"target: 2-core sweep <= 60 s: {'met' if times[2] <= 60 else 'NOT met'} "
           f"({times[2]:.1f} s)")
+
+
+def bench_coil(repeats: int = 200) -> None:
+    """Flux-map coil Function against the Froehlich one (1000 points per call)."""
+    from identification.data import read_flux_csv
+    from spinectl import flux as fx
+    from spinectl.fluxmap import FluxMap
+    from spinectl.params import load_params
+
+    root = Path(__file__).resolve().parents[1]
+    csv = root / "data" / "p1_fea_flux.csv"
+    import pandas as pd
+    tq = pd.read_csv(csv, comment="#")["torque_Nm"].to_numpy()
+    fmap = FluxMap.from_data(read_flux_csv(csv), tq)
+    c = load_params().flux
+    n = 1000
+    rng = np.random.default_rng(0)
+    th = rng.uniform(-0.078, 0.078, (1, n))
+    cur = rng.uniform(0, 5, (1, n))
+    f_map = fmap.coil_function().map(n)
+    f_fro = fx.coil_function(c.degree).map(n)
+    from spinectl.codegen import compiled
+    g_map, g_fro = compiled(f_map), compiled(f_fro)  # as the simulation runs them
+    runs = {"fluxmap": lambda: f_map(th, cur),
+            "froehlich": lambda: f_fro(th, cur, c.alpha, c.beta),
+            "fluxmap C": lambda: g_map(th, cur),
+            "froehlich C": lambda: g_fro(th, cur, c.alpha, c.beta)}
+    best = {k: np.inf for k in runs}
+    for _ in range(repeats):  # interleaved, so machine load hits both alike
+        for k, f in runs.items():
+            t0 = time.perf_counter()
+            f()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    for k, v in best.items():
+        print(f"coil Function, {n} points: {k} {v * 1e6:.0f} us (best of {repeats})")
+    for tag in ("", " C"):
+        r = best["fluxmap" + tag] / best["froehlich" + tag]
+        print(f"flux map / Froehlich{tag or ' (CasADi VM)'}: {r:.2f}x (target <= 2x: "
+              f"{'met' if r <= 2 else 'NOT met'})")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ coil closes its gap toward +theta (coil 1 of :mod:`spinectl.flux`).
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -52,7 +53,8 @@ class Geometry:
     Attributes are the keys of the geometry file (see ``data/geometry_p1.toml``):
     ``length_m`` L, ``depth_m`` D (stack depth), ``limb_m`` a, ``gap_m`` g0 at theta = 0,
     the coil's ``turns`` N and its window, the B-H curve (``B_T``, ``H_A_per_m``), the
-    mesh sizes and the Newton settings. ``source`` is the file and ``sha256`` its hash.
+    mesh sizes and the Newton settings. ``source`` is the file and ``sha256`` the hash of
+    the values (:func:`values_sha256`).
     """
 
     topology: str
@@ -147,13 +149,16 @@ def load_geometry(path: str | Path | None = None) -> Geometry:
             if k not in doc[tab]:
                 raise ConfigError(f"{path}: [{tab}] missing key '{k}'")
             vals[k] = _value(path, tab, k, doc[tab][k])
-    g = Geometry(**vals, source=str(path), sha256=io_sha256(path))
+    g = Geometry(**vals, source=str(path))
+    g = g.replace(sha256=values_sha256(g))
     validate(g)
     return g
 
 
-def io_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+def values_sha256(g: Geometry) -> str:
+    """SHA-256 of the geometry's values (not of the file: comments may change)."""
+    d = {k: v for k, v in asdict(g).items() if k not in ("source", "sha256")}
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
 def _value(path, tab, k, v):

@@ -104,8 +104,9 @@ class Point:
 class FieldModel:
     """The meshed actuator at one angle; :meth:`solve` for each current.
 
-    Solutions are reused as Newton starting values (scaled to the new current), so a
-    sweep over increasing currents needs few iterations each.
+    Solutions are reused as Newton starting values (the secant through the last two
+    solutions, or the last one scaled to the new current), so a sweep over increasing
+    currents needs few iterations each.
     """
 
     def __init__(self, g: Geometry, theta: float, refine: float = 1.0):
@@ -122,14 +123,15 @@ class FieldModel:
         self.j = ng.Parameter(0.0)  # go-side current density N i / S [A/m^2]
         # energy functional Pi(A); Newton's gradient and matrix by NGSolve's differentiation
         a = ng.BilinearForm(fes, symmetric=True)
-        a += ng.Variation(0.5 / MU0 * b2 * ng.dx(NONIRON)
-                          + 0.5 * reluctivity(g, b2)[1] * ng.dx(IRON)
+        a += ng.Variation((0.5 / MU0 * b2).Compile() * ng.dx(NONIRON)
+                          + (0.5 * reluctivity(g, b2)[1]).Compile() * ng.dx(IRON)
                           - self.j * u * ng.dx("left_go") + self.j * u * ng.dx("left_return"))
         self.a = a
         gb2 = ng.grad(self.gfu) * ng.grad(self.gfu)
         nu_cf, nuint_cf, _ = reluctivity(g, gb2)
         self._coenergy_cf = (0.5 / MU0 * gb2, nu_cf * gb2 - 0.5 * nuint_cf)
         self._last_i = 0.0
+        self._prev = None  # (current, solution) before the last one: the secant predictor
         # virtual-work shell: s = 1 on the armature's nodes
         self._s = ng.GridFunction(ng.H1(mesh, order=1))
         self._s.Set(1.0, definedon=mesh.Materials("armature"))
@@ -177,10 +179,17 @@ class FieldModel:
         g = self.g
         t0 = time.perf_counter()
         i = float(current_A)
-        if self._last_i > 0 and i > 0:
-            self.gfu.vec.data = (i / self._last_i) * self.gfu.vec
+        last = self.gfu.vec.CreateVector()
+        last.data = self.gfu.vec
+        if self._prev is not None and i > self._last_i > self._prev[0]:
+            # secant through the last two solutions (follows the saturation)
+            c = (i - self._last_i) / (self._last_i - self._prev[0])
+            self.gfu.vec.data = (1 + c) * last - c * self._prev[1]
+        elif self._last_i > 0 and i > 0:
+            self.gfu.vec.data = (i / self._last_i) * last
         elif i == 0:
             self.gfu.vec[:] = 0.0
+        self._prev = (self._last_i, last)
         self.j.Set(g.turns * i / g.coil_area_m2)
         self._last_i = i
         its, rel = (0, 0.0) if i == 0 else self._newton()

@@ -48,7 +48,7 @@ def header(g: Geometry, thetas, currents, note: str = "") -> str:
              "Assumptions: planar model of depth D (no end windings, no 3D fringing at the",
              "stack ends), B-H curve of [material], coils wound around the outer limbs; see",
              "the geometry file for which values are sourced, derived or assumed.",
-             f"geometry file: {g.source} (sha256 {g.sha256})",
+             f"geometry file: {Path(g.source).name} (sha256 of its values {g.sha256})",
              "angles_rad = " + ", ".join(f"{t:.12g}" for t in thetas),
              "currents_A = " + ", ".join(f"{c:.12g}" for c in currents),
              "versions: " + ", ".join(f"{k} {v}" for k, v in versions().items())]
