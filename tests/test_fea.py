@@ -52,8 +52,32 @@ ng = pytest.importorskip("ngsolve", reason="the FEA checks need the fea extra "
                          "(pip install 'spinectl[fea]': NGSolve and Netgen)")
 ng.SetNumThreads(1)
 
-from spinectl.fea.solve import FieldModel  # noqa: E402
+from spinectl.fea.solve import FieldModel, reluctivity  # noqa: E402
 from spinectl.fea.sweep import run_map  # noqa: E402
+
+
+def test_reluctivity_reproduces_the_bh_curve_and_its_energy():
+    from netgen.geom2d import unit_square
+
+    mesh = ng.Mesh(unit_square.GenerateMesh(maxh=0.5))
+    s = ng.Parameter(0.0)
+    nu, nint, dnu = reluctivity(GEOM, s)
+
+    def at(cf, s_value):
+        s.Set(s_value)
+        return cf(mesh(0.5, 0.5))
+
+    for b, h in zip(GEOM.B_T[1:], GEOM.H_A_per_m[1:], strict=True):
+        assert at(nu, b * b) * b == pytest.approx(h, rel=1e-9)  # H = nu(B^2) B
+    b_hi = GEOM.B_T[-1] + 0.5  # saturated: dB/dH = mu0 beyond the curve
+    h_hi = GEOM.H_A_per_m[-1] + 0.5 / MU0
+    assert at(nu, b_hi**2) * b_hi == pytest.approx(h_hi, rel=1e-9)
+    for s0 in (0.3, 1.7, 2.9, 4.6, 7.0):
+        d = 1e-6
+        assert (at(nint, s0 + d) - at(nint, s0 - d)) / (2 * d) == pytest.approx(
+            at(nu, s0), rel=1e-6)
+        assert (at(nu, s0 + d) - at(nu, s0 - d)) / (2 * d) == pytest.approx(
+            at(dnu, s0), rel=1e-5)
 
 
 def test_small_gap_high_permeability_limit():

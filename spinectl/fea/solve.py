@@ -59,9 +59,9 @@ def reluctivity_knots(g: Geometry) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def reluctivity(g: Geometry, s):
-    """nu(s), int_0^s nu ds' and dnu/ds at s = B^2 (CasADi-free: NGSolve
-    CoefficientFunctions, or numpy arrays when ``s`` is one); see :func:`reluctivity_knots`.
-    The energy density of the iron is w(B) = int_0^{B^2} nu ds' / 2."""
+    """nu(s) [m/H], int_0^s nu ds' and dnu/ds at s = B^2, as NGSolve CoefficientFunctions
+    of the CoefficientFunction ``s`` (see :func:`reluctivity_knots`). The energy density
+    of the iron is w(B) = int_0^{B^2} nu ds' / 2, so that dw/dB = nu B = H."""
     import ngsolve as ng
 
     sk, nk, c = reluctivity_knots(g)
