@@ -165,6 +165,14 @@ class FluxMap:
             i = ca.fmax(i - (f - lam) / g, 0.0)
         return ca.Function("coil_current", [lam, th], [i], ["flux", "theta"], ["i"])
 
+    def coil_symbolic(self, theta, i, coil: str = "left"):
+        """Symbolic flux, dflux/di, dflux/dtheta, co-energy and torque of one coil, as
+        :func:`spinectl.flux.coil_symbolic` (the right coil mirrored, its theta-derivatives
+        with the mirror's sign)."""
+        sgn = mirror(coil)
+        lam, li, lth, w, tau = self.coil_function()(sgn * theta, i)
+        return lam, li, sgn * lth, w, sgn * tau
+
     # ------------------------------------------------------------ numpy
     def evaluate(self, theta, current, coil: str = "left"):
         """flux [Wb], dflux/di [H], dflux/dtheta [Wb/rad], co-energy [J], torque [N m] as

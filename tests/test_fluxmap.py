@@ -56,6 +56,11 @@ def test_casadi_functions_are_drop_in_and_invert():
     lam = float(f(0.03, 2.7)[0])
     assert float(inv(lam, 0.03)) == pytest.approx(2.7, rel=1e-6)
     assert "np.float64" not in m.to_toml()
+    import casadi as ca
+    th, i = ca.SX.sym("th"), ca.SX.sym("i")
+    sym = ca.Function("s", [th, i], list(m.coil_symbolic(th, i, "right")))
+    num = m.evaluate(0.03, 2.7, "right")
+    assert [float(v) for v in sym(0.03, 2.7)] == pytest.approx([float(v) for v in num])
 
 
 def test_toml_round_trip(tmp_path):
