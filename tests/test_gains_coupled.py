@@ -194,7 +194,7 @@ def test_the_shipped_default_schedules_are_current_and_certified_unloaded(arch):
 
     folder = sc.shipped_folder(arch)
     assert (folder / "key.txt").read_text().strip() == sc.design_key(P, arch, T)
-    s = sc._default(P, arch)
+    s = sc.default_gain_schedule(P, arch)
     assert set(s.loads_kg) >= {0.0, 0.458}
     cert_mod = cert
     table = s.certificate

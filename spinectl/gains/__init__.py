@@ -45,6 +45,6 @@ from ._schedule import (
 from ._targets import ARCHS, GainTargets
 
 __all__ = ["ARCHS", "GainSchedule", "GainTargets", "LoopModel", "PIDesign", "add_cli",
-           "default_schedule",
+           "default_gain_schedule", "default_schedule",
            "default_schedule_info", "design", "design_inner", "design_outer", "loop_model",
            "loop_models", "read_schedule", "schedule", "with_current"]

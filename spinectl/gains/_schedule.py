@@ -494,7 +494,7 @@ def _load_cached(folder: Path, arch: str, targets: GainTargets,
     return GainSchedule(arch, grid, tab, targets, 0.0, cert)
 
 
-def _default(params: SpineParams, arch: str) -> GainSchedule:
+def default_gain_schedule(params: SpineParams, arch: str = "current") -> GainSchedule:
     """The default schedule of an architecture: the one shipped in ``data/schedules`` when
     its key matches (the shipped spine with this code), else designed once per parameter
     set and kept in memory and in the cache folder (a design takes minutes)."""
@@ -530,7 +530,7 @@ def default_schedule(params: SpineParams, arch: str = "current",
     """
     targets = GainTargets.from_params(params)
     load = targets.schedule_load_kg if load_kg is None else float(load_kg)
-    return _default(params, arch).gains(load)
+    return default_gain_schedule(params, arch).gains(load)
 
 
 def default_schedule_info(params: SpineParams, arch: str = "current",
@@ -538,7 +538,7 @@ def default_schedule_info(params: SpineParams, arch: str = "current",
     """What the report says of a default schedule: the loads it was designed for and the
     load it is used at [kg], whether every point of its certificate passed, and a
     one-line summary of the certificate."""
-    sch = _default(params, arch)
+    sch = default_gain_schedule(params, arch)
     targets = GainTargets.from_params(params)
     c = sch.certificate
     bad = sch.failing()

@@ -4,7 +4,7 @@ design code or the shipped spine): ``python -m spinectl.gains._ship``."""
 from __future__ import annotations
 
 from ..params import load_params
-from ._schedule import _default, design_key, shipped_folder, write_schedule_files
+from ._schedule import default_gain_schedule, design_key, shipped_folder, write_schedule_files
 from ._targets import ARCHS, GainTargets
 
 
@@ -14,7 +14,7 @@ def main() -> None:
     p = load_params()
     t = GainTargets.from_params(p)
     for arch in ARCHS:
-        sch = _default(p, arch)
+        sch = default_gain_schedule(p, arch)
         write_schedule_files(sch, shipped_folder(arch), design_key(p, arch, t))
         print(f"{arch}: {len(sch.failing())} failing points of {len(sch.certificate)}; wrote "
               f"{shipped_folder(arch)}")
