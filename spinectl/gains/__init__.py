@@ -32,7 +32,9 @@ gives :class:`spinectl.controllers.PIGains` scheduled over the measured angle.
 
 from __future__ import annotations
 
+from ._certificate import PointCertificate, Requirements, certify
 from ._cli import add_cli
+from ._coupled import CoupledPoint, coupled_points
 from ._design import PIDesign, design, design_inner, design_outer
 from ._loops import LoopModel, loop_model, loop_models, with_current
 from ._schedule import (
@@ -44,7 +46,8 @@ from ._schedule import (
 )
 from ._targets import ARCHS, GainTargets
 
-__all__ = ["ARCHS", "GainSchedule", "GainTargets", "LoopModel", "PIDesign", "add_cli",
+__all__ = ["ARCHS", "CoupledPoint", "GainSchedule", "GainTargets", "LoopModel", "PIDesign",
+           "PointCertificate", "Requirements", "add_cli", "certify", "coupled_points",
            "default_gain_schedule", "default_schedule",
            "default_schedule_info", "design", "design_inner", "design_outer", "loop_model",
            "loop_models", "read_schedule", "schedule", "with_current"]
