@@ -4,6 +4,7 @@ import tomllib
 
 import control
 import numpy as np
+import pandas as pd
 import pytest
 
 from spinectl import cli
@@ -158,9 +159,27 @@ def test_cli_gains(tmp_path, capsys):
     assert cli.main(["gains", "--arch", "pi-torque", "--points", "5", "--load-kg", "0",
                      "--out", str(out), "--quiet"]) == 0
     assert (out / "schedule.csv").exists() and (out / "schedule.toml").exists()
-    assert (out / "gains_load0kg.png").exists()
+    assert (out / "gains_load0kg.png").exists() and (out / "certificate_load0kg.png").exists()
+    cert = pd.read_csv(out / "certificate.csv")
+    assert len(cert) == (N + 1) * 5 and cert.passed.all()
     assert cli.main(["gains", "--points", "5", "--out", str(out), "--quiet"]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+def test_cli_gains_names_the_points_it_cannot_certify(tmp_path, capsys):
+    """A requirement no PI meets (a disk margin of 1.9): exit 2, the points named, the
+    schedule and its certificate still written for a look."""
+    text = (load_params().source and open(load_params().source).read())
+    text = text.replace("cert_disk_margin = 0.3", "cert_disk_margin = 1.9")
+    par = tmp_path / "spine.toml"
+    par.write_text(text)
+    out = tmp_path / "sched"
+    assert cli.main(["gains", "--params", str(par), "--points", "3", "--loads-kg", "0",
+                     "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "fail the coupled-spine certificate" in err and "joint" in err and "deg" in err
+    cert = pd.read_csv(out / "certificate.csv")
+    assert not cert.passed.any()
 
 
 # ------------------------------------------------------------------ nonlinear closed loop

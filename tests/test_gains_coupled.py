@@ -231,3 +231,17 @@ def test_default_schedules_are_certified_and_hold_the_fig16_and_table3_runs(arch
         k = int(round(1.0 / dt))
         power = float(np.mean(r.data["power_W"].to_numpy()[-k:]))
         assert power <= 2.0 * copper + 0.05, (deg, power, copper)
+
+
+def test_the_searches_disk_margin_bound_is_below_the_exact_margin():
+    """The designs search with a lower bound of the disk margin (a point passing with it
+    passes exactly) and certify their result with control.disk_margins."""
+    go, gi = _fixed("torque")
+    for deg, load in ((0.0, 0.0), (2.0, 0.458), (-3.0, 0.0)):
+        th = np.zeros(N)
+        th[0] = deg * DEG
+        _, cp = _point(th, load, "torque")
+        exact = cert.certify(cp, go, gi, REQ).disk_margin
+        bound = cert.certify(cp, go, gi, REQ, exact_disk=False).disk_margin
+        assert bound <= exact * (1 + 1e-9)
+        assert bound >= 0.8 * exact

@@ -144,15 +144,18 @@ def _scaled_bound(m):
     return np.linalg.svd(ms, compute_uv=False)[:, 0]
 
 
-def _disk_margin(cp: CoupledPoint, outer, inner, s_oo):
+def _disk_margin(cp: CoupledPoint, outer, inner, s_oo, exact: bool = True):
     """(disk margin, frequency [rad/s]) of the position loops with the inner loops
-    closed; ``s_oo`` (nw, N, N) is their sensitivity (I + L_o)^-1 on :data:`W_CERT`."""
+    closed; ``s_oo`` (nw, N, N) is their sensitivity (I + L_o)^-1 on :data:`W_CERT`.
+    Not ``exact``: the least of the lower bounds 1 / sigma_max(D (S - I/2) D^-1)."""
     n = cp.n
     m = s_oo - 0.5 * np.eye(n)[None]
     bound = 1.0 / np.linalg.norm(m, ord=2, axis=(1, 2))  # <= disk margin
     near = np.nonzero(bound < 2.0 * bound.min())[0]  # the Perron-scaled bound there
     bound[near] = 1.0 / _scaled_bound(m[near])
     order = np.argsort(bound)
+    if not exact:
+        return float(bound[order[0]]), float(W_CERT[order[0]])
     blk, conn, ext, src = blocks(cp, outer, inner, open_outer=range(n))
     a, b, c, d = _connect(blk, conn, ext, src)
     loop = control.ss(a, b[:, 2 * n:], -c, -d[:, 2 * n:])
@@ -169,7 +172,8 @@ def _disk_margin(cp: CoupledPoint, outer, inner, s_oo):
     return best, w_best
 
 
-def certify(cp: CoupledPoint, outer, inner, req: Requirements) -> PointCertificate:
+def certify(cp: CoupledPoint, outer, inner, req: Requirements,
+            exact_disk: bool = True) -> PointCertificate:
     """Certificate of one operating point with every joint at the given gains.
 
     Parameters
@@ -178,6 +182,10 @@ def certify(cp: CoupledPoint, outer, inner, req: Requirements) -> PointCertifica
     outer, inner : array_like (2, N)
         (kp, ki) per joint of the position and inner loops.
     req : Requirements
+    exact_disk : bool
+        False: the disk margin is its scaled lower bound (no ``control.disk_margins``
+        call; a point that passes with the bound passes with the exact margin). The
+        designs search with it and certify their result exactly.
 
     Returns
     -------
@@ -200,7 +208,7 @@ def certify(cp: CoupledPoint, outer, inner, req: Requirements) -> PointCertifica
         pm, gm = _grid_margins(1.0 / s_kk - 1.0, absolute=True)  # loop k, others closed
     # the position loops' block of S is (I + L_o)^-1, L_o their loop with the inner closed
     s_oo = np.einsum("im,wm,mj->wij", cv[:n], h, vb[:, :n]) + e[None, :n, :n]
-    dm, w_dm = _disk_margin(cp, outer, inner, s_oo)
+    dm, w_dm = _disk_margin(cp, outer, inner, s_oo, exact_disk)
     fail = []
     if max_re >= 0:
         fail.append(f"unstable (pole at Re {max_re:.3g} 1/s)")

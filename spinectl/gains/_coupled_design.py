@@ -188,6 +188,9 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
     binding = np.full((n, m), "", dtype=object)
     up = table3[upright]
 
+    def quick(cp, gains):  # the searches' certificate: the disk margin's lower bound
+        return certify(cp, *gains, req, exact_disk=False)
+
     # 1. upright: the position loops closed one after the other from the base (joint j
     # designed with joints > j open), then Gauss-Seidel sweeps with every other loop
     # closed; backed off until certified
@@ -202,7 +205,7 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
         if np.allclose(before, d.gains(upright, upright)[0], rtol=1e-3, atol=0):
             break
     (cert_up,), note = _search(d, lms, up, range(n), upright, upright, targets, req,
-                               lambda: [certify(up, *d.gains(upright, upright), req)])
+                               lambda: [quick(up, d.gains(upright, upright))])
     binding[:, upright] = note
     if tick:
         tick(n)
@@ -214,9 +217,9 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
                 d.outer[j][k] = d.outer[j][upright]
                 _redesign(d, lms, fig16[j][k], j, k, upright, targets)
     # 3. certificates, backing off the failing points
-    d.fig16 = [[cert_up if k == upright else certify(fig16[j][k], *d.gains(k, upright, j), req)
+    d.fig16 = [[cert_up if k == upright else quick(fig16[j][k], d.gains(k, upright, j))
                 for k in range(m)] for j in range(n)]
-    d.table3 = [cert_up if k == upright else certify(table3[k], *d.gains(k, upright), req)
+    d.table3 = [cert_up if k == upright else quick(table3[k], d.gains(k, upright))
                 for k in range(m)]
     for k in range(m):
         if k == upright:
@@ -224,13 +227,13 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
         for j in range(n):
             (d.fig16[j][k],), binding[j, k] = _search(
                 d, lms, fig16[j][k], [j], k, upright, targets, req,
-                lambda j=j, k=k: [certify(fig16[j][k], *d.gains(k, upright, j), req)])
+                lambda j=j, k=k: [quick(fig16[j][k], d.gains(k, upright, j))])
         if not d.table3[k].passed or any(not d.fig16[j][k].passed for j in range(n)):
-            d.table3[k] = certify(table3[k], *d.gains(k, upright), req)
+            d.table3[k] = quick(table3[k], d.gains(k, upright))
             certs, note = _search(
                 d, lms, table3[k], list(range(n)), k, upright, targets, req,
-                lambda k=k: [certify(table3[k], *d.gains(k, upright), req)]
-                + [certify(fig16[j][k], *d.gains(k, upright, j), req) for j in range(n)])
+                lambda k=k: [quick(table3[k], d.gains(k, upright))]
+                + [quick(fig16[j][k], d.gains(k, upright, j)) for j in range(n)])
             d.table3[k] = certs[0]
             for j in range(n):
                 d.fig16[j][k] = certs[1 + j]
@@ -238,6 +241,11 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
                     binding[j, k] = "table3 " + note
         if tick:
             tick(n)
+    # the final gains certified with the exact disk margin
+    d.table3 = [certify(table3[k], *d.gains(k, upright), req) for k in range(m)]
+    d.fig16 = [[d.table3[upright] if k == upright else
+                certify(fig16[j][k], *d.gains(k, upright, j), req) for k in range(m)]
+               for j in range(n)]
     for j in range(n):
         for k in range(m):
             if not d.certified(j, k):
