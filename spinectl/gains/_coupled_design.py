@@ -10,10 +10,13 @@ joint's own angle. So the design works on the whole spine:
 2. **One joint at an angle** (Fig 16): joint j at grid angle theta_k, the others upright
    with their upright gains: joint j designed on its coupled plant.
 3. **Certificate** (:func:`spinectl.gains._certificate.certify`) of every Fig 16 point and
-   of every "all joints at theta_k" point (Table III). A failing point's crossover target
-   (the joint's at a Fig 16 point, every joint's at a Table III point) is multiplied by
-   ``backoff`` and the point designed and certified again: the speed gives way, never
-   the stability. What binds is recorded per point.
+   of every "all joints at theta_k" point (Table III). A failing point's position gains
+   (the joint's at a Fig 16 point, every joint's at a Table III point) are scaled, by
+   steps of ``backoff``, slower first (kp and, twice as fast in log, ki) and faster where
+   that does not help, climbing the certificate's least slack until it passes: the speed
+   gives way, not the stability. What bound each point is recorded; a point no scaling
+   (within :data:`_KP_RANGE`, :data:`_KI_RANGE`) certifies keeps its most certified
+   gains and is reported.
 
 The inner loops keep their single-joint design (:func:`spinectl.gains.design_inner`): the
 PI zero cancels the coil pole, which the coupling does not move.
@@ -28,7 +31,7 @@ import numpy as np
 
 from ._certificate import PointCertificate, Requirements, certify
 from ._coupled import CoupledPoint, outer_plant
-from ._design import PIDesign, check_outer, design_outer
+from ._design import check_outer, design_outer
 
 #: Gauss-Seidel sweeps of the upright design.
 SWEEPS = 4
@@ -254,8 +257,3 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
                 binding[j, k] = "NOT certified: " + "; ".join(fails)
     d.binding = binding
     return d
-
-
-def outer_rows(d: LoadDesign) -> list[PIDesign]:
-    """Every outer design, [joint][angle] flattened joint-major."""
-    return [x for row in d.outer for x in row]
