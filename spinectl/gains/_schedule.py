@@ -434,12 +434,15 @@ _DESIGN_SOURCES = ("linearize.py", "model.py", "flux.py", "mechanics.py", "looku
 
 def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     """Hash (24 hex digits) of what a default schedule depends on: the parameters (not
-    their file name), the architecture, the targets and the source of the design code."""
+    their file name, nor the tables other than ``[gains]``), the architecture, the
+    targets and the source of the design code."""
     root = Path(__file__).resolve().parent.parent
     files = sorted(Path(__file__).resolve().parent.glob("*.py"))
     files += [root / f for f in _DESIGN_SOURCES]
-    doc = repr((dataclasses.replace(params, source=""), arch, targets,
-                hash_files(files, root)))
+    # the design reads the spine's numbers and the [gains] table, none of the other tables
+    par = dataclasses.replace(params, source="",
+                              sections={"gains": params.sections.get("gains")})
+    doc = repr((par, arch, targets, hash_files(files, root)))
     return hashlib.sha256(doc.encode()).hexdigest()[:24]
 
 
