@@ -1,0 +1,105 @@
+"""Nonlinear model predictive control (NMPC) of the spine on the full electromechanical model.
+
+Two modes share one formulation:
+
+* ``mode="converged"`` (controller name ``nmpc``): every sample, IPOPT solves the
+  optimal control problem to its tolerance, warm started from the previous
+  solution shifted by one sample (primal and dual variables).
+* ``mode="rti"`` (controller name ``nmpc-rti``): the real-time iteration. Every
+  sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM through
+  CasADi's ``conic`` interface) built around the shifted previous plan. The work is
+  split into a *feedback* phase (from the measurement to the duty cycles: one
+  compiled call for the state estimate and the first-order correction of the
+  prepared QP for the new initial state and reference, then one QP solve) and a
+  *preparation* phase done right after the duty cycles are known, for the next
+  sample (shift the plan, predict the next initial state, linearise the model and
+  build the QP: one compiled call, whose shooting sensitivities can run on
+  ``threads`` OpenMP threads). The QP's data pass between the calls as CasADi
+  matrices, never through numpy.
+
+Formulation (both modes)
+------------------------
+Direct multiple shooting over ``horizon`` samples of ``dt_s`` (defaults in the
+``[mpc]`` table of the parameter file). States: the model's x = (theta, omega,
+lam_L, lam_R) (4N). Inputs: the buck duty cycles d in [0, 1] (2N), held over a
+sample (zero-order hold, exactly what the simulator applies). Duty cycles and not
+current references: the controller then *knows* the coil dynamics, the bus-voltage
+limit and the back-emf, needs no inner loop to tune, and the current limit is a
+constraint of the plan instead of a saturation of an inner loop; the price is a
+sample time short enough for the electrical time constants (L/R of 2-40 ms here,
+2 ms default sample, 40 ms horizon).
+
+The prediction model is the SAME CasADi expression as the simulator's plant:
+:attr:`spinectl.model.Spine.ode` (free joints), integrated over a sample with an
+explicit Runge-Kutta scheme (Heun, 3 substeps of 0.67 ms by default; ``rk4``
+optional); :meth:`NMPC.reset` checks that the steps are stable for every mode of the
+model's Jacobian (the fastest, an overdamped alternating-velocity mode of the chain,
+is near 1500 1/s) and names ``mpc.substeps`` otherwise. The
+plant's contact model (Fig 8) is not smooth; as DESIGN.md 2.6 says, the
+optimisation replaces it with the box constraint ``|theta| <= theta_max`` on every
+node. Two guards keep trial points inside the flux model's domain: the model is
+evaluated at ``min(lam, FLUX_CAP alpha(theta))`` (the plant's own guard, inactive
+below about 5 A), and the plan's flux is bounded by ``flux_cap_fraction`` times the
+smallest alpha over the joint range.
+
+Constraints: ``|theta_k| <= theta_max``, ``0 <= i_k <= current_limit_A -
+current_margin_A`` at the nodes k = 1..N (lam >= 0 is i >= 0), ``0 <= d <= 1``.
+References beyond the joint range are clipped to it (the plan then holds the stop
+instead of pressing against a constraint it cannot meet).
+
+Cost (least squares, per sample of ``dt_s``)::
+
+    sum_k dt [ w_track m_k sum_j ((theta_jk - r_jk) / 1 deg)^2 + w_vel |omega_k|^2
+               + w_cu R (|i_L,k|^2 + |i_R,k|^2) ]  +  w_rate sum_k |d_k - d_k-1|^2
+
+with m_k = 1, and ``terminal_weight`` on the last node; d_-1 is the duty applied
+at the previous sample. The reference may vary over the horizon: row k of the
+preview handed to :meth:`NMPC.step` is the reference k samples ahead. The copper
+loss R i^2 is the model's own output (:attr:`Spine.outputs`).
+
+Hessian: Gauss-Newton (J^T J of the residuals above) in both modes; IPOPT gets it
+with the coupling of successive inputs, the RTI QP without that coupling (HPIPM
+needs stage-wise blocks; the gradient stays exact, so both converge to the same
+optimum). Two details make the RTI work with a reluctance actuator: the torque is
+quadratic in the coil flux, so a linearisation at zero flux sees no control
+authority; the preparation therefore lifts the plan's coil flux to at least that
+of ``linearization_current_A`` before linearising (and IPOPT's warm start gets the
+same lift). The current limit enters the QP as a bound on each node's flux, the
+flux of the limit current at the node's planned angle (cheaper than a general
+constraint; it drops the limit's angle dependence, so where the limit is active
+the RTI's fixed point differs slightly from the NLP's optimum). The initial state is
+eliminated from the QP (HPIPM's first stage has no state), so no equality bounds,
+and the QP's variables are scaled to their typical step sizes (1 deg, 0.1 rad/s,
+10 mWb, 0.1 duty), which halves HPIPM's iterations.
+
+State estimate (every sample): theta is the measured angle; the coil flux follows
+from the measured currents (clipped at 0) through eq 16, the expression of
+:meth:`Spine.flux_for_current`; omega comes from a predictor-corrector observer,
+omega = omega_pred + observer_gain (theta_meas - theta_pred) / dt, where the
+prediction integrates the model over the last sample with the applied duty
+(gain 1: the finite difference of the measured angles corrected by the model's
+acceleration); a predicted angle past a stop is put at the stop, at rest, as the
+plant's inelastic contact does.
+
+Robustness: a solver failure (not converged, infeasible, NaN, an exception) never
+stops the loop. A problem the solver cannot solve is first solved again with the
+angle bounds relaxed halfway to the edge of the flux model's domain (typically the
+spine heading into a stop faster than the coils can brake it; status 6, recorded as
+an event). If that fails too, the controller applies the previous successful plan
+shifted by the samples since it was computed; once that is used up, the safe duty
+0 (coils off).
+Every failure is appended to :attr:`NMPC.events`; every call returns statistics
+(``solve_time_s``: wall time of the whole call; ``feedback_time_s``: from the
+measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
+``cpu_time_s``; ``iterations``; ``status`` code, see :data:`STATUS`; ``success``;
+``fallback`` code, see :data:`FALLBACK`; ``cost``: the plan's objective) that
+:func:`spinectl.simulate.run_python` collects in ``SimResult.stats``.
+"""
+
+from ._controller import NMPC
+from ._ocp import _OCP
+from ._results import SolveStats, closed_loop_cost
+from ._settings import FALLBACK, INTEGRATORS, MODES, QP_SOLVERS, STATUS, MPCSettings
+
+__all__ = ["FALLBACK", "INTEGRATORS", "MODES", "NMPC", "QP_SOLVERS", "STATUS", "MPCSettings",
+           "SolveStats", "closed_loop_cost", "_OCP"]

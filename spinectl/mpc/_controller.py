@@ -1,0 +1,284 @@
+"""The NMPC controller: set-up, one sample, fallbacks and inspection (both modes)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..model import Spine
+from ..params import SpineParams
+from ..simulate import PyController
+from ._converged import _Converged
+from ._ocp import _OCP, _ocp
+from ._rti import _RTI
+from ._settings import _OK, MODES, STATUS, MPCSettings
+
+
+class NMPC(_Converged, _RTI, PyController):
+    """Nonlinear MPC of the full electromechanical spine (see the module docstring).
+
+    Parameters
+    ----------
+    params : SpineParams
+        The controller's model parameters (its prediction model); the tip load is
+        taken from the plant's parameter vector at :meth:`reset`.
+    mode : str
+        ``"converged"`` (IPOPT to convergence) or ``"rti"`` (real-time iteration).
+    horizon : int, optional
+        Shooting intervals (default: the ``[mpc]`` table, else 20).
+    dt_s : float, optional
+        Sample time [s] (default: the ``[mpc]`` table, else 2 ms).
+    **settings
+        Any other field of :class:`MPCSettings` (weights, limits, solver options).
+
+    Attributes
+    ----------
+    name : str
+        ``"nmpc"`` or ``"nmpc-rti"``.
+    dt_s : float
+    preview : int
+        Reference rows wanted by :meth:`step` (horizon + 1).
+    events : list of dict
+        Recorded failures: ``t_s``, ``status`` (code), ``solver_status``, ``fallback``,
+        ``message``.
+    settings : MPCSettings
+    """
+
+    def __init__(self, params: SpineParams, mode: str = "converged", horizon: int | None = None,
+                 dt_s: float | None = None, **settings):
+        if mode not in MODES:
+            raise ConfigError(f"NMPC: mode must be one of {MODES}, got {mode!r}")
+        self.params = params
+        self.mode = mode
+        self.settings = MPCSettings.from_params(params, horizon=horizon, dt_s=dt_s, **settings)
+        self.name = "nmpc" if mode == "converged" else "nmpc-rti"
+        self.dt_s = self.settings.dt_s
+        self.preview = self.settings.horizon + 1
+        self.events: list[dict] = []
+        self._ocp: _OCP | None = None
+
+    def __repr__(self):
+        s = self.settings
+        return (f"NMPC({self.name}: N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x"
+                f"{s.substeps}, {'IPOPT' if self.mode == 'converged' else s.qp_solver.upper()})")
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
+        """Build (or fetch the cached) problem for ``model`` and start from rest at ``x0``."""
+        s = self.settings
+        if model.n != self.params.n or model.layout.degree != self.params.flux.degree:
+            raise ConfigError(f"NMPC: the controller's parameters have {self.params.n} joints / "
+                              f"flux degree {self.params.flux.degree}, the model "
+                              f"{model.n} / {model.layout.degree}")
+        self.model = model
+        self._ocp = ocp = _ocp(model, s)
+        native = s.compile
+        load = float(np.asarray(p, dtype=float)[ocp.i_load])
+        self.p = model.pvec(self.params, load_kg=load)
+        self.i_max = (s.current_limit_A if s.current_limit_A is not None
+                      else self.params.electrical.current_limit_A) - s.current_margin_A
+        self.wts = s.weights()
+        n, N = ocp.n, ocp.N
+        lim = float(self.p[ocp.i_lim])
+        self.theta_max = lim
+        self._check_stability(model, x0)
+        c = self.params.flux
+        # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's domain
+        dom = c.domain_half_width(4 * lim)
+        self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
+        grid = np.linspace(-lim, lim, 201)
+        cap = s.flux_cap_fraction * min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())
+        lbw = np.full(ocp.nw, -np.inf)
+        ubw = np.full(ocp.nw, np.inf)
+        lbw[ocp.iu], ubw[ocp.iu] = 0.0, 1.0
+        lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -lim, lim
+        lbw[ocp.ix[:, 2 * n:]], ubw[ocp.ix[:, 2 * n:]] = 0.0, cap
+        self._lbw, self._ubw = lbw, ubw
+        self._estimate = ocp.function("estimate", native)
+        self._warm = ocp.function("warm", native)
+        x0 = np.asarray(x0, dtype=float).ravel()
+        self.x_hat = x0.copy()
+        self._zeros_x = np.zeros(ocp.nx)
+        self.u_prev = np.zeros(ocp.nu)
+        self.w = ocp.join(np.zeros((N, ocp.nu)), np.tile(x0, (N, 1)))
+        self._ok_w = None  # the last successful plan (see _vector)
+        self._age = 0
+        self._first = True
+        self._k = 0
+        self.events = []
+        self.cost = np.nan
+        if self.mode == "converged":
+            self._setup_ipopt(native)
+        else:
+            self._setup_rti(native)
+
+    def _check_stability(self, model: Spine, x0: np.ndarray):
+        """The shooting integrator must be stable for every mode of the model at ``x0``
+        (explicit Runge-Kutta: |R(h lambda)| < 1 for the eigenvalues of the Jacobian)."""
+        ocp, s = self._ocp, self.settings
+        _, jac, _ = ocp.ode_j(x0, np.zeros(ocp.nu), self.p)
+        lam = np.linalg.eigvals(np.asarray(jac))
+        coef = (1, 1, 1 / 2, 1 / 6, 1 / 24) if s.integrator == "rk4" else (1, 1, 1 / 2)
+
+        def stable(k):
+            z = lam * s.dt_s / k
+            return np.all(np.abs(sum(c * z**i for i, c in enumerate(coef))) < 1.0)
+
+        if not stable(s.substeps):
+            need = next(k for k in range(s.substeps + 1, 10 * s.substeps + 100) if stable(k))
+            fast = lam[np.argmax(np.abs(lam))]
+            raise ConfigError(
+                f"{self.params.source or 'parameters'}: field 'mpc.substeps': {s.substeps} "
+                f"{s.integrator} steps per {s.dt_s * 1e3:g} ms sample are unstable for the "
+                f"model's fastest mode ({abs(fast):.0f} 1/s); use at least {need}")
+
+
+    def _prm(self, x0, u_prev, ref) -> np.ndarray:
+        return np.concatenate([x0, u_prev, self.p, [self.dt_s], self.wts, ref.ravel(),
+                               [self.i_max], [self.settings.linearization_current_A]])
+
+    # ------------------------------------------------------------------ one sample
+    def step(self, t: float, meas: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Duty cycles (2N) for the next sample from the measurement ``[theta, i_L, i_R]``
+        and the reference preview (rows: now, 1, ..., N samples ahead; columns: joints)."""
+        if self._ocp is None:
+            raise RuntimeError("NMPC.step called before reset()")
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        ocp = self._ocp
+        ref = np.atleast_2d(np.asarray(ref, dtype=float))
+        if ref.shape[0] < ocp.N + 1:  # past the end of a scenario: hold the last row
+            ref = np.vstack([ref, np.repeat(ref[-1:], ocp.N + 1 - ref.shape[0], axis=0)])
+        ref = np.clip(ref[:ocp.N + 1], -self.theta_max, self.theta_max)
+        meas = np.asarray(meas, dtype=float)
+        x_hat = None
+        self._dz = None  # the QP step of this sample, once there is one
+        try:
+            if self.mode == "converged":
+                x_hat = np.array(self._estimate_from(meas).nonzeros())
+                u, info = self._feedback_ipopt(x_hat, ref)
+            else:
+                u, info, x_hat = self._feedback_rti(meas, ref)
+        except Exception as e:  # a solver crash must not stop the loop
+            u, info = None, {"iterations": 0, "status": 5, "message": _line(e)}
+        if x_hat is None:  # the call that failed also held the state estimate
+            x_hat = self._estimate_from(meas)
+        u, info = self._apply(t, u, info)
+        t_fb = time.perf_counter() - t0
+        self.x_hat = x_hat
+        self.u_prev = u
+        t1 = time.perf_counter()
+        if self.mode == "rti":
+            try:
+                self._prepare(x_hat, u, np.vstack([ref[1:], ref[-1:]]), shift=True,
+                              dz=self._dz)
+            except Exception as e:
+                self._prep = None
+                self.events.append({"t_s": float(t), "status": 5, "solver_status": "prepare",
+                                    "fallback": 0, "message": _line(e)})
+        t_prep = time.perf_counter() - t1
+        self._first = False
+        self._k += 1
+        info.update(feedback_time_s=t_fb, prep_time_s=t_prep,
+                    solve_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
+        return u, info
+
+    def _estimate_from(self, meas):
+        x_hat, _ = self._estimate(meas, self.x_hat, self.u_prev, self.p, self.dt_s,
+                                  self.settings.observer_gain, float(self._first))
+        return x_hat
+
+    def _apply(self, t, u, info) -> tuple[np.ndarray, dict]:
+        """Accept a solution or fall back; keep the statistics numeric."""
+        status = int(info.get("status", 4))
+        ok = u is not None and status in _OK and np.all(np.isfinite(u))
+        fallback = 0
+        if ok:
+            u = np.clip(u, 0.0, 1.0)
+            self._ok_w = self._plan_w
+            self._age = 0
+            if status == 6:
+                self.events.append({"t_s": float(t), "status": 6,
+                                    "solver_status": str(info.get("solver_status", "")),
+                                    "fallback": 0, "message": info.get("message", STATUS[6])})
+        else:
+            self._age += 1
+            plan = self._ok_plan
+            if plan is not None and self._age < len(plan):
+                u = plan[self._age].copy()
+                fallback = 1
+            else:
+                u = np.zeros(self._ocp.nu)
+                fallback = 2
+            self.events.append({"t_s": float(t), "status": status if status not in _OK else 4,
+                                "solver_status": str(info.get("solver_status", "")),
+                                "fallback": fallback,
+                                "message": info.get("message", STATUS.get(status, ""))})
+        out = {"iterations": int(info.get("iterations", 0)),
+               "status": status if ok or status not in _OK else 4,
+               "success": int(ok), "fallback": fallback,
+               "cost": float(info.get("cost", np.nan))}
+        return u, out
+
+    @property
+    def w(self) -> np.ndarray:
+        """The current plan vector ``[u_0, x_1, u_1, ..., x_N]`` (see :class:`_OCP`)."""
+        self._w = self._vector(self._w)
+        return self._w
+
+    @w.setter
+    def w(self, value):
+        self._w = value
+
+    def _vector(self, plan) -> np.ndarray:
+        """A plan as a numpy vector: the RTI keeps its plan as the QP left it, the
+        linearisation point and the scaled step (CasADi matrices), and converts the 600
+        numbers (about 25 us) only when they are asked for."""
+        if isinstance(plan, tuple):
+            w_lin, dz = plan
+            return np.array(w_lin.nonzeros()) + self._ocp.scale * np.array(dz.nonzeros())
+        return plan
+
+    @property
+    def _ok_plan(self) -> np.ndarray | None:
+        """Inputs (N, 2N) of the last successful plan (None before the first)."""
+        return None if self._ok_w is None else self._ocp.split(self._vector(self._ok_w))[0]
+
+
+    # ------------------------------------------------------------------ inspection
+    def solve(self, x_hat, ref, sqp_iterations: int = 1) -> tuple[np.ndarray, dict]:
+        """Solve the OCP once from the state ``x_hat`` (4N) for the reference preview
+        ``ref`` (N+1 rows), starting from the current plan without shifting it: IPOPT
+        in converged mode, ``sqp_iterations`` Gauss-Newton SQP steps (each one QP) in
+        RTI mode. Returns the planned inputs (N, 2N) and the last step's statistics;
+        :meth:`plan` gives the states. Open-loop use (plots, tests); after
+        :meth:`reset`.
+        """
+        x_hat = np.asarray(x_hat, dtype=float).ravel()
+        ref = np.clip(np.atleast_2d(np.asarray(ref, dtype=float)), -self.theta_max,
+                      self.theta_max)
+        self.x_hat = x_hat
+        if self.mode == "converged":
+            _, info = self._feedback_ipopt(x_hat, ref)
+        else:
+            meas = np.zeros(3 * self._ocp.n)
+            for _ in range(max(1, sqp_iterations)):
+                self._prepare(x_hat, self.u_prev, ref, shift=False)
+                _, info, _ = self._feedback_rti(meas, ref, x_given=x_hat)
+        return self._ocp.split(self.w)[0], info
+
+    def plan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The current plan: node times [s] from now (0..N), states (N+1, 4N) starting at the
+        estimate, inputs (N, 2N)."""
+        ocp = self._ocp
+        u, x = ocp.split(self.w)
+        return (np.arange(ocp.N + 1) * self.dt_s,
+                np.vstack([np.asarray(self.x_hat, dtype=float).ravel(), x]), u)
+
+
+def _line(e: BaseException) -> str:
+    msg = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {msg[-1] if msg else ''}"[:300]
+

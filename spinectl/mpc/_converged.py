@@ -1,0 +1,83 @@
+"""Converged NMPC: IPOPT to its tolerance every sample, warm started from the shifted plan."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ._settings import _IPOPT_STATUS, _OK
+
+
+class _Converged:
+    """IPOPT's part of :class:`NMPC` (``mode="converged"``)."""
+
+    def _setup_ipopt(self, native: bool):
+        ocp, s = self._ocp, self.settings
+        w = ca.MX.sym("w", ocp.nw)
+        prm = ca.MX.sym("prm", ocp.nprm)
+        f, g = ocp.function("fg", native)(w, prm)
+        nlp = ca.Function("nlp", [w, prm], [f, g], ["x", "p"], ["f", "g"])
+        opts = {"ipopt": {"print_level": 0, "sb": "yes", "max_iter": s.ipopt_max_iter,
+                          "tol": s.ipopt_tol, "mu_init": s.ipopt_mu_init,
+                          "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                          "warm_start_mult_bound_push": 1e-6,
+                          "acceptable_tol": s.ipopt_acceptable_tol, "acceptable_iter": 5},
+                "print_time": False, "error_on_fail": False, "calc_lam_p": False,
+                "no_nlp_grad": True, "grad_f": ocp.function("grad_f", native),
+                "jac_g": ocp.function("jac_g", native), "hess_lag": ocp.function("hess_l", native)}
+        self._solver = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        self._lbg = np.zeros(ocp.ng)
+        self._ubg = np.zeros(ocp.ng)
+        self._lbg[ocp.N * ocp.nx:] = -np.inf
+        self._ubg[ocp.N * ocp.nx:] = self.i_max
+        self._lam_g = np.zeros(ocp.ng)
+        self._lam_x = np.zeros(ocp.nw)
+
+
+    # converged: IPOPT --------------------------------------------------
+    def _feedback_ipopt(self, x_hat, ref):
+        ocp = self._ocp
+        prm = self._prm(x_hat, self.u_prev, ref)
+        shift = 0.0 if self._first else 1.0
+        w0 = np.asarray(self._warm(self.w, prm, shift)).ravel()
+        lam_g0, lam_x0 = self._lam_g, self._lam_x
+        if shift:
+            N, nx = ocp.N, ocp.nx
+            gp = lam_g0[:N * nx].reshape(N, nx)
+            cu = lam_g0[N * nx:].reshape(N, -1)
+            lam_g0 = np.concatenate([np.vstack([gp[1:], gp[-1:]]).ravel(),
+                                     np.vstack([cu[1:], cu[-1:]]).ravel()])
+            lu, lx = ocp.split(lam_x0)
+            lam_x0 = ocp.join(np.vstack([lu[1:], lu[-1:]]), np.vstack([lx[1:], lx[-1:]]))
+        args = dict(x0=w0, p=prm, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
+                    lam_g0=lam_g0, lam_x0=lam_x0)
+        sol = self._solver(**args)
+        st = self._solver.stats()
+        status = _IPOPT_STATUS.get(st.get("return_status", ""), 4)
+        info = {"iterations": st.get("iter_count", 0), "status": status,
+                "solver_status": st.get("return_status", ""), "cost": float(sol["f"])}
+        if status not in (0, 1):
+            # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            n = ocp.n
+            lbw, ubw = self._lbw.copy(), self._ubw.copy()
+            lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
+            sol2 = self._solver(**dict(args, lbx=lbw, ubx=ubw))
+            st2 = self._solver.stats()
+            info["iterations"] += st2.get("iter_count", 0)
+            if _IPOPT_STATUS.get(st2.get("return_status", ""), 4) in (0, 1):
+                sol = sol2
+                info.update(status=6, cost=float(sol["f"]),
+                            message=f"IPOPT: {st.get('return_status')} with the angle bounds; "
+                            "solved with them relaxed")
+        w = np.asarray(sol["x"]).ravel()
+        if info["status"] in _OK and np.all(np.isfinite(w)):
+            self.w = w
+            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            self._lam_x = np.asarray(sol["lam_x"]).ravel()
+            self._plan_w = w
+            self.cost = info["cost"]
+            return w[ocp.iu[0]].copy(), info
+        self.w = w0  # keep the (shifted) warm start for the next sample
+        info["message"] = f"IPOPT: {st.get('return_status', 'failed')}"
+        return None, info
+

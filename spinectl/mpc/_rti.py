@@ -1,0 +1,87 @@
+"""Real-time iteration: one Gauss-Newton QP per sample, split into feedback and preparation."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+class _RTI:
+    """The RTI's part of :class:`NMPC` (``mode="rti"``)."""
+
+    def _setup_rti(self, native: bool):
+        ocp, s = self._ocp, self.settings
+        self._prepare_fn = ocp.function("prepare", native)
+        if s.qp_solver == "hpipm":
+            opts = dict(ocp.hpipm_struct,
+                        hpipm={"mode": s.qp_mode, "iter_max": s.qp_max_iter,
+                               "res_m_max": s.qp_comp_tol, "mu0": s.qp_mu0})
+        elif s.qp_solver == "osqp":
+            opts = {"osqp": {"verbose": False, "max_iter": max(s.qp_max_iter, 1) * 100,
+                             "eps_abs": 1e-6, "eps_rel": 1e-6}}
+        else:
+            opts = {"max_iter": max(s.qp_max_iter, 1), "print_iter": False,
+                    "print_header": False, "print_info": False}
+        self._qp = ca.conic("nmpc_qp", s.qp_solver, {"h": ocp.H_sp, "a": ocp.A_sp},
+                            dict(opts, error_on_fail=False))
+        n = ocp.n
+        lbx = self._lbw.copy()
+        ubx = self._ubw.copy()
+        lbx[ocp.ix[:, n:2 * n]] = -s.omega_bound_radps
+        ubx[ocp.ix[:, n:2 * n]] = s.omega_bound_radps
+        self._fb_const = ca.DM(np.concatenate([lbx, ubx, [self.theta_relaxed], self.p,
+                                               [self.dt_s, s.observer_gain], self.wts]))
+        self._dz0 = ca.DM.zeros(ocp.nw)
+        self._fb = ocp.function("feedback", native)
+        self._prep = None
+
+
+    # RTI ---------------------------------------------------------------
+    def _prepare(self, x_hat, u_now, ref_next, shift: bool, dz=None):
+        """Build the next QP around the plan ``self.w`` (+ the scaled step ``dz``)."""
+        num = np.concatenate([self._prm(self._zeros_x, u_now, ref_next), [float(shift)]])
+        w = self._w_lin if dz is not None else self.w
+        out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
+        self._prep = (out, ref_next.ravel())  # the QP's data stay CasADi matrices
+
+    def _feedback_rti(self, meas, ref, x_given=None):
+        """One feedback phase: duty cycles, statistics and the state estimate."""
+        if self._prep is None:  # first sample (or after a failed preparation)
+            x0 = self._estimate_from(meas) if x_given is None else x_given
+            self._prepare(x0, self.u_prev, ref, shift=False)
+        (x0q, wq, hq, gq, aq, bq, a0, fmax, f), ref_q = self._prep
+        given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
+        num = np.concatenate([meas, self.u_prev, [float(self._first), float(x_given is not None)],
+                              given, ref.ravel(), ref_q])
+        x_hat, g, ba, lbx, ubx, lbx_r, ubx_r = self._fb(num, self.x_hat, x0q, wq, gq, bq, a0,
+                                                        fmax, self._fb_const)
+        f = float(f)
+        dz, ok, rs, iters = self._qp_solve(hq, g, aq, ba, lbx, ubx)
+        status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
+        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": f}
+        if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            dz, ok, _, it2 = self._qp_solve(hq, g, aq, ba, lbx_r, ubx_r)
+            info["iterations"] += it2
+            if ok:
+                info.update(status=6, message=f"{self.settings.qp_solver}: return status {rs} "
+                            "with the angle bounds; solved with them relaxed")
+        self._w_lin = wq
+        if ok:
+            self._dz = dz
+            self.w = self._plan_w = (wq, dz)  # a numpy vector only when asked for
+            self.cost = f
+            nu = self._ocp.nu  # u_0 leads the plan vector
+            u = np.array(wq[:nu].nonzeros()) + self._ocp.scale[:nu] * np.array(dz[:nu].nonzeros())
+            return u, info, x_hat
+        self._dz = None
+        self.w = np.array(wq.nonzeros())  # keep the shifted plan for the next preparation
+        info["message"] = f"{self.settings.qp_solver}: return status {rs}"
+        return None, info, x_hat
+
+    def _qp_solve(self, h, g, a, ba, lbx, ubx):
+        """The QP in scaled variables: (step dz as a DM, success, return status, iterations)."""
+        dz = self._qp(h=h, g=g, a=a, lba=ba, uba=ba, lbx=lbx, ubx=ubx)["x"]
+        st = self._qp.stats()
+        ok = bool(st.get("success", False))  # HPIPM reports NaN in its computations (status 3)
+        return dz, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
+
