@@ -1,25 +1,41 @@
-"""Benchmark: NMPC solve time per sample, converged (IPOPT) vs RTI (HPIPM) vs do-mpc.
+"""Benchmark: the RTI NMPC's latency per sample, old QP path against new, beside the converged
+NMPC and do-mpc.
 
-One run, one model: the default 5-joint spine, full electromechanical (20 states,
-10 duty-cycle inputs), the same horizon and sample time (the ``[mpc]`` table), the
-same discrete prediction model (spinectl's shooting integrator of ``Spine.ode``),
-the same cost, bounds and current constraint, the same state estimate, in the same
-closed loop (:func:`spinectl.simulate.run_python`) on a Fig 16 step of joint 5.
-do-mpc (a dev-only dependency) gets the discrete model as an SX expression and
-builds and solves its NLP with its defaults (IPOPT, exact Hessian).
+One model: the default 5-joint spine, full electromechanical (20 states, 10
+duty-cycle inputs); the horizon, sample time, cost and bounds of the ``[mpc]`` table;
+the same state estimate and closed loop (:func:`spinectl.simulate.run_python`).
+Two scenarios: the Fig 16 3 deg step of joint 5, and a loaded Table III hold (every
+joint ramped to 2 deg with the paper's tip load, then held).
 
-Prints median and p95 solve time per controller call (wall clock and CPU time of
-the process), the RTI's feedback and preparation phases separately, the ratios,
-and the closed-loop cost of each run (they solve the same problem; the costs
-should be close). BLAS threads are set to 1 for every solver; the RTI preparation
-and IPOPT's constraint Jacobian share the shooting intervals over the ``threads``
-of the ``[mpc]`` table (default 1), written into their compiled code.
+Controllers, all in one process, the two RTI paths interleaved run by run:
+
+* ``rti-conic``: the RTI with its QP through CasADi's ``conic`` HPIPM (the old path,
+  ``qp_solver = "hpipm"``);
+* ``rti-direct``: the RTI with HPIPM's OCP-QP interface called directly on numpy
+  buffers (``qp_solver = "hpipm-ocp"``, the default);
+* ``converged``: IPOPT to convergence every sample (the same OCP);
+* ``do-mpc``: do-mpc's MPC as its users write it: the continuous model (the same ODE
+  expression, :attr:`spinectl.model.Spine.ode` with its flux guard), do-mpc's own
+  orthogonal collocation, IPOPT with the converged NMPC's options, its own warm start.
+
+Latency as a control engineer reads it: ``feedback`` is the time from the measurement
+to the duty cycles (what delays the loop), ``prep`` the preparation of the next QP
+after the duty is out, ``sample`` both (must fit in the sample time); p50, p95, p99,
+max and the share of samples over the sample time. Also the QP time per iteration and
+the closed-loop cost (the NMPC's stage cost summed over the run; lower is better).
+
+Whether the controllers preview the reference is said in every line (``--preview``:
+``off``, the ``[mpc]`` default: they see the current reference only; ``on``: the
+reference over the horizon; ``both``).
 
 Usage::
 
-    python benchmarks/bench_mpc.py [--duration 0.06] [--rti-duration 1.0] [--step-deg 3]
+    python benchmarks/bench_mpc.py [--duration 0.3] [--hold-duration 0.3] [--repeats 2]
+        [--preview off|on|both] [--dompc-duration 0.06] [--skip-dompc] [--skip-converged]
+        [--skip-candidates]
 
-Targets on 2 cores: RTI median <= 2 ms, p95 <= 5 ms, RTI >= 10x faster than do-mpc.
+Targets (issue 18), 2 ms sample on 2 cores: sample median <= 1.0 ms, p99 <= 2.0 ms,
+feedback p99 <= 0.5 ms; the new path's closed-loop cost within 1 % of the old one's.
 """
 
 from __future__ import annotations
@@ -38,18 +54,21 @@ import numpy as np  # noqa: E402
 
 from spinectl import scenarios as scn  # noqa: E402
 from spinectl.model import Spine  # noqa: E402
-from spinectl.mpc import NMPC, closed_loop_cost  # noqa: E402
+from spinectl.mpc import NMPC, closed_loop_cost, latency_summary  # noqa: E402
 from spinectl.params import load_params  # noqa: E402
 from spinectl.simulate import PyController, run_python  # noqa: E402
 
+PATHS = {"rti-conic": "hpipm", "rti-direct": "hpipm-ocp"}
+
 
 class DoMPC(PyController):
-    """do-mpc's MPC on the same discrete model, cost and constraints as :class:`NMPC`."""
+    """do-mpc's MPC on the NMPC's cost and constraints, with its own model discretisation
+    (orthogonal collocation of the continuous model), as a do-mpc user sets it up."""
 
     name = "do-mpc"
 
-    def __init__(self, params, scenario):
-        self.ref_nmpc = NMPC(params, "rti")  # settings, estimator, model vectors
+    def __init__(self, params, scenario, preview: bool):
+        self.ref_nmpc = NMPC(params, "rti", preview=preview)  # settings, estimator, bounds
         self.params = params
         self.scenario = scenario
         self.dt_s = self.ref_nmpc.dt_s
@@ -60,18 +79,18 @@ class DoMPC(PyController):
         import do_mpc
 
         c = self.ref_nmpc
-        c.reset(model, x0, p)  # builds the shared discrete model (and compiles it)
+        c.reset(model, x0, p)
         ocp, s, pv, dt = c._ocp, c.settings, c.p, c.dt_s
         n, nx, nu, N = ocp.n, ocp.nx, ocp.nu, ocp.N
         t0 = time.perf_counter()
-        m = do_mpc.model.Model("discrete", "SX")
+        m = do_mpc.model.Model("continuous", "SX")
         x = m.set_variable("_x", "x", (nx, 1))
         u = m.set_variable("_u", "u", (nu, 1))
         r = m.set_variable("_tvp", "ref", (n, 1))
-        m.set_rhs("x", ocp.F.expand()(x, u, pv, dt))  # the same discrete model
+        xdot, _, _ = ocp.ode_j(x, u, pv)  # the model's ODE with the plant's flux guard
+        m.set_rhs("x", xdot)
         i_l, i_r, *_ = model.outputs(x, u, pv)
         m.set_expression("cur", ca.vertcat(i_l, i_r))
-        # the NMPC's own stage cost; the terminal node adds its extra tracking weight
         wts = s.weights()
         m.set_expression("lterm", ocp.node_cost(x, r, pv, dt, wts, 1.0)[0])
         track = np.where(np.arange(wts.size) == 0, wts, 0.0)
@@ -80,9 +99,15 @@ class DoMPC(PyController):
         mpc = do_mpc.controller.MPC(m)
         mpc.settings.n_horizon = N
         mpc.settings.t_step = dt
+        mpc.settings.state_discretization = "collocation"
+        mpc.settings.collocation_type = "radau"
+        mpc.settings.collocation_deg = 2
+        mpc.settings.collocation_ni = 2
         mpc.settings.store_full_solution = False
-        mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0,
-                                    "ipopt.max_iter": s.ipopt_max_iter, "ipopt.tol": s.ipopt_tol}
+        mpc.settings.nlpsol_opts = {
+            "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0,
+            "ipopt.max_iter": s.ipopt_max_iter, "ipopt.tol": s.ipopt_tol,
+            "ipopt.acceptable_tol": s.ipopt_acceptable_tol, "ipopt.acceptable_iter": 5}
         mpc.set_objective(lterm=m.aux["lterm"], mterm=m.aux["mterm"])
         mpc.set_rterm(u=s.rate_weight)
         lb, ub = c._lbw[ocp.ix[0]], c._ubw[ocp.ix[0]]
@@ -92,10 +117,11 @@ class DoMPC(PyController):
         mpc.bounds["upper", "_u", "u"] = 1.0
         mpc.set_nl_cons("cur", m.aux["cur"], ub=c.i_max)
         tvp = mpc.get_tvp_template()
-        lim = c.theta_max
+        lim, ahead = c.theta_max, bool(c.preview)
 
         def tvp_fun(t_now):
-            rows = self.scenario.reference.sample(t_now + np.arange(N + 1) * dt)
+            times = t_now + (np.arange(N + 1) * dt if ahead else np.zeros(N + 1))
+            rows = self.scenario.reference.sample(times)
             for k in range(N + 1):
                 tvp["_tvp", k, "ref"] = np.clip(rows[k], -lim, lim)
             return tvp
@@ -110,10 +136,10 @@ class DoMPC(PyController):
 
     def step(self, t, meas, ref):
         c = self.ref_nmpc
+        t0, c0 = time.perf_counter(), time.process_time()
         x_hat, _ = c._estimate(meas, self.x_hat, self.u_prev, c.p, c.dt_s,
                                c.settings.observer_gain, float(self.first))
         x_hat = np.asarray(x_hat).ravel()
-        t0, c0 = time.perf_counter(), time.process_time()
         u = np.asarray(self.mpc.make_step(x_hat)).ravel()
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         st = self.mpc.solver_stats
@@ -121,95 +147,249 @@ class DoMPC(PyController):
         if not ok:
             self.events.append({"t_s": t, "message": st.get("return_status", "")})
         self.x_hat, self.u_prev, self.first = x_hat, u, False
-        return u, {"solve_time_s": wall, "cpu_time_s": cpu, "iterations": st.get("iter_count", 0),
-                   "success": int(ok)}
+        return u, {"solve_time_s": wall, "feedback_time_s": wall, "prep_time_s": 0.0,
+                   "cpu_time_s": cpu, "iterations": st.get("iter_count", 0),
+                   "success": int(ok), "fallback": 0}
 
 
-def stats(res, col="solve_time_s"):
-    t = res.stats[col].to_numpy() * 1e3
-    return np.median(t), np.percentile(t, 95), t.max()
+def scenarios(params, a):
+    """(label, scenario, warm-up scenario) for the Fig 16 step and the loaded hold."""
+    n = params.n
+    fig = scn.fig16(n, a.step_deg, t_step_s=0.02, duration_s=a.duration)
+    hold = scn.table3(n, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05, duration_s=a.hold_duration)
+    return [("fig16 3deg", fig), ("table3 hold", hold)]
+
+
+def run(model, ctrl, sc):
+    res = run_python(model, sc, ctrl)
+    return res, latency_summary(res.stats, ctrl.dt_s, getattr(ctrl, "qp_path", ctrl.name))
+
+
+def fmt_row(name, prev, st, cost, wall=None):
+    ms = 1e3
+
+    def q(phase):
+        return (f"{st[phase + '_p50_s'] * ms:6.3f} {st[phase + '_p95_s'] * ms:6.3f} "
+                f"{st[phase + '_p99_s'] * ms:6.3f} {st[phase + '_max_s'] * ms:6.2f}")
+
+    it = st["qp_time_per_iteration_s"]
+    return (f"{name:<11} {prev:<4} {q('sample')} | {q('feedback')} | "
+            f"{st['prep_p50_s'] * ms:6.3f} {st['over_sample_share'] * 100:5.1f}% | "
+            f"{st['qp_iterations_mean']:5.1f} {it * ms if np.isfinite(it) else np.nan:6.3f} "
+            f"{st['failures']:4d} {st['fallbacks']:4d} | {cost:9.5f}")
+
+
+HEADER = (f"{'controller':<11} {'prev':<4} {'sample p50  p95    p99    max':<27} | "
+          f"{'feedback p50 p95  p99    max':<27} | {'prep50':>6} {'>dt':>6} | "
+          f"{'iter':>5} {'ms/it':>6} {'fail':>4} {'fb':>4} | {'cost':>9}")
+
+
+def qp_candidates(params, model, count: int = 12):
+    """The recorded QPs of a closed loop solved by the candidate QP solvers (median time,
+    iterations, largest difference from conic HPIPM's duties)."""
+    from spinectl.mpc import _hpipm
+
+    ctrl = NMPC(params, "rti", qp_solver="hpipm", preview=True)
+    rec = []
+    orig = ctrl.reset
+
+    def reset(m, x0, p):
+        orig(m, x0, p)
+        real = ctrl._qp
+
+        class Recorder:
+            def __call__(self, **kw):
+                rec.append({k: np.array(v.nonzeros()) for k, v in kw.items()})
+                return real(**kw)
+
+            def stats(self):
+                return real.stats()
+
+        ctrl._qp = Recorder()
+
+    ctrl.reset = reset
+    run_python(model, scn.fig16(params.n, 3.0, t_step_s=0.02, duration_s=0.06), ctrl)
+    ocp, s = ctrl._ocp, ctrl.settings
+    qps = rec[1:count + 1]
+    hp = {"mode": s.qp_mode, "iter_max": s.qp_max_iter, "res_m_max": s.qp_comp_tol,
+          "mu0": s.qp_mu0}
+    cands = {"conic hpipm": ("hpipm", dict(ocp.hpipm_struct, hpipm=hp)),
+             "conic piqp": ("piqp", {}), "conic daqp": ("daqp", {}),
+             "conic proxqp": ("proxqp", {"proxqp": {"eps_abs": 1e-9}})}
+    iu = ocp.iu.ravel()
+    ref = None
+    print(f"\nQP candidates on {len(qps)} recorded QPs of the Fig 16 step (600 variables, "
+          "400 equalities; the RTI's scaled QP):")
+    for name, (plugin, opts) in cands.items():
+        if not ca.has_conic(plugin):
+            continue
+        solver = ca.conic(name.replace(" ", "_"), plugin, {"h": ocp.H_sp, "a": ocp.A_sp},
+                          dict(opts, error_on_fail=False))
+        ts, its, xs = [], [], []
+        for q in qps:
+            h, a_ = ca.DM(ocp.H_sp, q["h"]), ca.DM(ocp.A_sp, q["a"])
+            t0 = time.perf_counter()
+            x = solver(h=h, g=q["g"], a=a_, lba=q["lba"], uba=q["uba"], lbx=q["lbx"],
+                       ubx=q["ubx"])["x"]
+            ts.append(time.perf_counter() - t0)
+            its.append(solver.stats().get("iter_count", -1))
+            xs.append(np.array(x).ravel())
+        xs = np.array(xs)
+        ref = xs if ref is None else ref
+        print(f"  {name:<14} median {np.median(ts) * 1e3:8.3f} ms, iterations "
+              f"{np.median(its):4.0f}, duties vs conic hpipm "
+              f"{np.abs(xs - ref)[:, iu].max() * 0.1:.1e}")
+    maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale, ocp.H_sp,
+                             ocp.A_sp)
+    qp = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, mode=s.qp_mode, iter_max=s.qp_max_iter,
+                      mu0=s.qp_mu0, tol_comp=s.qp_comp_tol)
+    ts, its, xs = [], [], []
+    for q in qps:
+        t0 = time.perf_counter()
+        dz, _, it = qp.solve(q["h"], q["g"], q["a"], q["lba"], q["lbx"], q["ubx"])
+        ts.append(time.perf_counter() - t0)
+        its.append(it)
+        xs.append(dz.copy())
+    print(f"  {'hpipm-ocp':<14} median {np.median(ts) * 1e3:8.3f} ms, iterations "
+          f"{np.median(its):4.0f}, duties vs conic hpipm "
+          f"{np.abs(np.array(xs) - ref)[:, iu].max() * 0.1:.1e}")
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=0.06,
-                    help="simulated time of the three-way comparison [s] (default 0.06)")
-    ap.add_argument("--rti-duration", type=float, default=1.0,
-                    help="extra, longer RTI run for its statistics [s] (default 1.0; 0: skip)")
+    ap.add_argument("--duration", type=float, default=0.3,
+                    help="simulated time of the Fig 16 step run [s] (default 0.3)")
+    ap.add_argument("--hold-duration", type=float, default=0.3,
+                    help="simulated time of the loaded Table III hold [s] (default 0.3)")
     ap.add_argument("--step-deg", type=float, default=3.0, help="Fig 16 step of joint 5 [deg]")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="interleaved runs of each RTI path per scenario (default 2)")
+    ap.add_argument("--preview", choices=("off", "on", "both"), default="both",
+                    help="reference preview of the controllers (default both)")
+    ap.add_argument("--dompc-duration", type=float, default=0.06,
+                    help="simulated time of the do-mpc run [s] (default 0.06; Fig 16 step)")
     ap.add_argument("--skip-dompc", action="store_true", help="leave do-mpc out")
+    ap.add_argument("--skip-converged", action="store_true", help="leave the converged NMPC out")
+    ap.add_argument("--skip-candidates", action="store_true",
+                    help="leave the QP candidates on recorded QPs out")
     a = ap.parse_args()
 
     params = load_params()
     model = Spine(params)
-    sc = scn.fig16(params.n, a.step_deg, t_step_s=0.02, duration_s=a.duration)
+    lim = params.mechanics.joint_limit_rad
     s = NMPC(params, "rti").settings
+    previews = {"off": [False], "on": [True], "both": [False, True]}[a.preview]
     print(f"model: {params.n} joints, {4 * params.n} states, {2 * params.n} inputs; horizon "
           f"N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x{s.substeps}, "
-          f"{s.threads} thread(s); scenario "
-          f"{sc.name}, {a.duration:g} s ({int(round(a.duration / s.dt_s))} samples)")
-    runs = {}
-    for mode in ("rti", "converged"):
-        ctrl = NMPC(params, mode)
-        t0 = time.perf_counter()
-        run_python(model, scn.fig16(params.n, a.step_deg, t_step_s=0.02, duration_s=0.005),
-                   ctrl)  # build / compile / load once, outside the timing
-        build = time.perf_counter() - t0
-        runs[ctrl.name] = (run_python(model, sc, ctrl), build)
-    if not a.skip_dompc:
-        try:
-            import do_mpc  # noqa: F401
-        except ImportError:
-            print("do-mpc is not installed (pip install -e .[dev]); skipping it")
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                dm = DoMPC(params, sc)
-                res = run_python(model, sc, dm)
-            runs["do-mpc"] = (res, dm.setup_s)
-    print(f"\n{'controller':<10} {'build s':>8} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} "
-          f"{'cpu med':>8} {'cpu p95':>8} {'iter':>6} {'fail':>5} {'cost':>10}")
-    for name, (res, build) in runs.items():
-        med, p95, mx = stats(res)
-        cmed, cp95, _ = stats(res, "cpu_time_s")
-        fail = int((res.stats["success"] == 0).sum())
-        cost = closed_loop_cost(res, s, params.mechanics.joint_limit_rad)
-        print(f"{name:<10} {build:8.2f} {med:10.3f} {p95:8.3f} {mx:8.2f} {cmed:8.3f} {cp95:8.3f} "
-              f"{res.stats['iterations'].mean():6.1f} {fail:5d} {cost:10.5f}")
-    rti = runs["nmpc-rti"][0]
-    fb = stats(rti, "feedback_time_s")
-    pr = stats(rti, "prep_time_s")
-    print(f"\nRTI phases: feedback median {fb[0]:.3f} ms / p95 {fb[1]:.3f} ms; preparation "
-          f"median {pr[0]:.3f} ms / p95 {pr[1]:.3f} ms")
-    long = None
-    if a.rti_duration > 0:
-        long = run_python(model, scn.fig16(params.n, a.step_deg, t_step_s=0.02,
-                                           duration_s=a.rti_duration), NMPC(params, "rti"))
-        m, p, _ = stats(long)
-        fm, fp, _ = stats(long, "feedback_time_s")
-        cm, cp, _ = stats(long, "cpu_time_s")
-        print(f"RTI over {a.rti_duration:g} s ({len(long.stats)} samples): median {m:.3f} ms, "
-              f"p95 {p:.3f} ms (cpu {cm:.3f} / {cp:.3f}); feedback median {fm:.3f} ms, "
-              f"p95 {fp:.3f} ms; real-time factor {a.rti_duration / long.wall_s:.2f}")
-    r_med, r_p95, _ = stats(rti)
-    print("\nratios (median, p95) against RTI:")
-    for name, (res, _) in runs.items():
-        if name != "nmpc-rti":
-            med, p95, _ = stats(res)
-            print(f"  {name:<10} {med / r_med:8.1f}x {p95 / r_p95:8.1f}x")
-    # the targets on the longer RTI run when there is one (more samples for the p95)
-    t_med, t_p95, _ = stats(long) if long is not None else (r_med, r_p95, None)
-    where = f"{len(long.stats)}-sample run" if long is not None else "comparison run"
-    print(f"\ntargets ({where}): RTI median <= 2 ms: {'met' if t_med <= 2 else 'NOT met'} "
-          f"({t_med:.2f} ms); p95 <= 5 ms: {'met' if t_p95 <= 5 else 'NOT met'} "
-          f"({t_p95:.2f} ms)", end="")
-    if "do-mpc" in runs:
-        ratio = stats(runs["do-mpc"][0])[0] / r_med
-        print(f"; >= 10x faster than do-mpc: {'met' if ratio >= 10 else 'NOT met'} "
-              f"({ratio:.0f}x)")
-    else:
-        print()
-    print(f"load average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+          f"{s.threads} thread(s); preview: {a.preview} ([mpc] default: "
+          f"{'on' if s.preview else 'off'})")
+    # build / compile / load once, outside the timing
+    for qs in PATHS.values():
+        run_python(model, scn.fig16(params.n, 1.0, t_step_s=0.0, duration_s=0.004),
+                   NMPC(params, "rti", qp_solver=qs))
+    results = {}
+    for label, sc in scenarios(params, a):
+        for prev in previews:
+            tag = "on" if prev else "off"
+            print(f"\n{label} ({sc.name}, {sc.duration_s:g} s = "
+                  f"{int(round(sc.duration_s / s.dt_s))} samples), preview {tag}; times in ms")
+            print(HEADER)
+            for rep in range(a.repeats):
+                order = list(PATHS.items()) if rep % 2 == 0 else list(PATHS.items())[::-1]
+                for name, qs in order:
+                    ctrl = NMPC(params, "rti", qp_solver=qs, preview=prev)
+                    res, st = run(model, ctrl, sc)
+                    cost = closed_loop_cost(res, s, lim)
+                    results.setdefault((label, tag, name), []).append((st, cost))
+                    print(fmt_row(name, tag, st, cost))
+            if not a.skip_converged:
+                ctrl = NMPC(params, "converged", preview=prev)
+                res, st = run(model, ctrl, sc)
+                cost = closed_loop_cost(res, s, lim)
+                results[(label, tag, "converged")] = [(st, cost)]
+                print(fmt_row("converged", tag, st, cost))
+            if not a.skip_dompc and label.startswith("fig16"):
+                try:
+                    import do_mpc  # noqa: F401
+                except ImportError:
+                    print("do-mpc is not installed (pip install -e .[dev]); skipping it")
+                else:
+                    sc_d = scn.fig16(params.n, a.step_deg, t_step_s=0.02,
+                                     duration_s=a.dompc_duration)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        dm = DoMPC(params, sc_d, prev)
+                        res = run_python(model, sc_d, dm)
+                    st = latency_summary(res.stats, dm.dt_s, "do-mpc")
+                    cost = closed_loop_cost(res, s, lim)
+                    results[(label, tag, "do-mpc")] = [(st, cost)]
+                    print(fmt_row("do-mpc", tag, st, cost) + f"  ({len(res.stats)} samples, "
+                          f"IPOPT iterations {res.stats['iterations'].mean():.0f})")
+                    # the RTI and converged NMPC on the same short run, for the cost ratio
+                    for name, kw in (("rti-direct", {"mode": "rti"}),
+                                     ("converged", {"mode": "converged"})):
+                        if name == "converged" and a.skip_converged:
+                            continue
+                        r2 = run_python(model, sc_d, NMPC(params, preview=prev, **kw))
+                        results[(label, tag, name + " short")] = [
+                            (latency_summary(r2.stats, s.dt_s), closed_loop_cost(r2, s, lim))]
+    summary(results, s.dt_s)
+    if not a.skip_candidates:
+        qp_candidates(params, model)
+    print(f"\nload average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+
+
+def summary(results, dt_s):
+    print("\nold path (rti-conic) vs new path (rti-direct), ranges over the interleaved runs:")
+    for (label, tag, name), runs in results.items():
+        if name != "rti-direct":
+            continue
+        old = results[(label, tag, "rti-conic")]
+        new = runs
+
+        def rng(runs, key, scale=1e3):
+            v = [st[key] * scale for st, _ in runs]
+            return f"{min(v):.3f}-{max(v):.3f}"
+
+        c_old = np.mean([c for _, c in old])
+        c_new = np.mean([c for _, c in new])
+        print(f"  {label}, preview {tag}: sample median {rng(old, 'sample_p50_s')} -> "
+              f"{rng(new, 'sample_p50_s')} ms, p99 {rng(old, 'sample_p99_s')} -> "
+              f"{rng(new, 'sample_p99_s')} ms, feedback p99 {rng(old, 'feedback_p99_s')} -> "
+              f"{rng(new, 'feedback_p99_s')} ms, QP per iteration "
+              f"{rng(old, 'qp_time_per_iteration_s')} -> "
+              f"{rng(new, 'qp_time_per_iteration_s')} ms; cost {c_old:.5f} -> {c_new:.5f} "
+              f"({(c_new / c_old - 1) * 100:+.2f} %)")
+        med = max(st["sample_p50_s"] for st, _ in new)
+        p99 = max(st["sample_p99_s"] for st, _ in new)
+        fb99 = max(st["feedback_p99_s"] for st, _ in new)
+        print(f"    targets (worst run): median <= 1.0 ms {ok(med <= 1e-3)} ({med * 1e3:.2f}), "
+              f"p99 <= 2.0 ms {ok(p99 <= 2e-3)} ({p99 * 1e3:.2f}), feedback p99 <= 0.5 ms "
+              f"{ok(fb99 <= 0.5e-3)} ({fb99 * 1e3:.2f}), cost within 1 % "
+              f"{ok(abs(c_new / c_old - 1) <= 0.01)}")
+        conv = results.get((label, tag, "converged"))
+        if conv:
+            st_c, c_c = conv[0]
+            print(f"    converged NMPC: median {st_c['sample_p50_s'] * 1e3:.1f} ms "
+                  f"({st_c['sample_p50_s'] / np.median([st['sample_p50_s'] for st, _ in new]):.0f}"
+                  f"x the new RTI), cost {c_c:.5f} (RTI {c_new / c_c:.3f}x)")
+        dm = results.get((label, tag, "do-mpc"))
+        if dm:
+            st_d, c_d = dm[0]
+            short = results.get((label, tag, "rti-direct short"))
+            st_r, c_r = short[0]
+            line = (f"    do-mpc ({st_d['samples']} samples): median "
+                    f"{st_d['sample_p50_s'] * 1e3:.1f} ms = "
+                    f"{st_d['sample_p50_s'] / st_r['sample_p50_s']:.0f}x the new RTI on the same "
+                    f"run; cost {c_d:.5f} vs RTI {c_r:.5f}")
+            conv_s = results.get((label, tag, "converged short"))
+            if conv_s:
+                line += f", converged NMPC {conv_s[0][1]:.5f}"
+            print(line + f"; failures {st_d['failures']}")
+
+
+def ok(flag):
+    return "met" if flag else "NOT met"
 
 
 if __name__ == "__main__":

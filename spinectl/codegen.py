@@ -63,8 +63,22 @@ def compiled(f: ca.Function, flags: tuple[str, ...] | None = None,
     ``flags`` default to :func:`default_flags`. With ``threads > 1`` its OpenMP maps
     run on that many threads (``-fopenmp``).
     """
-    if not compile_enabled():
+    lib = library_path(f, flags, threads)
+    if lib is None:
         return f
+    key = str(lib)
+    if key not in _LOADED:
+        _LOADED[key] = ca.external(f.name(), key)
+    return _LOADED[key]
+
+
+def library_path(f: ca.Function, flags: tuple[str, ...] | None = None,
+                 threads: int = 1) -> Path | None:
+    """The shared library of ``f`` as :func:`compiled` builds it (built once, cached), or
+    None without a compiler. Its entry point is CasADi's C API: ``name(arg, res, iw, w,
+    mem)`` with ``name_work`` giving the work sizes (see :class:`CCall`)."""
+    if not compile_enabled():
+        return None
     flags = default_flags() if flags is None else tuple(flags)
     with tempfile.TemporaryDirectory() as tmp:
         cname = f"{f.name()}.c"
@@ -77,27 +91,92 @@ def compiled(f: ca.Function, flags: tuple[str, ...] | None = None,
         if _openmp():
             flags = (*flags, "-fopenmp")
             os.environ.setdefault("GOMP_SPINCOUNT", "10000")  # read when libgomp loads
+    return build_library(f.name(), src, flags)
+
+
+class CCall:
+    """A compiled Function called through ctypes on numpy buffers (no CasADi matrices).
+
+    ``inputs[i]`` and ``outputs[i]`` are float64 arrays of the nonzeros of input/output
+    i (CasADi's column-major order), allocated once; write the inputs in place (or
+    :meth:`bind` an input to another array, e.g. an output of another call) and call.
+    The call costs a few microseconds against tens for a CasADi Function call with
+    its conversions. Raises RuntimeError when the Function cannot be compiled.
+    """
+
+    def __init__(self, f: ca.Function, threads: int = 1):
+        import ctypes
+
+        import numpy as np
+
+        path = library_path(f, threads=threads)
+        if path is None:
+            raise RuntimeError(f"{f.name()}: no C compiler, cannot call it through ctypes")
+        self.name = f.name()
+        self._lib = ctypes.CDLL(str(path))
+        fn = getattr(self._lib, f.name())
+        work = getattr(self._lib, f.name() + "_work")
+        ll = ctypes.c_longlong
+        sz = [ll() for _ in range(4)]
+        work.argtypes = [ctypes.POINTER(ll)] * 4
+        if work(*sz) != 0:
+            raise RuntimeError(f"{f.name()}_work failed")
+        n_arg, n_res, n_iw, n_w = (v.value for v in sz)
+        self.inputs = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.outputs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(n_w, 1))
+        self._arg = (ctypes.c_void_p * max(n_arg, f.n_in()))()
+        self._res = (ctypes.c_void_p * max(n_res, f.n_out()))()
+        for i, a in enumerate(self.inputs):
+            self._arg[i] = a.ctypes.data
+        for i, a in enumerate(self.outputs):
+            self._res[i] = a.ctypes.data
+        fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        fn.restype = ctypes.c_int
+        self._fn = fn
+        self._args = (self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, 0)
+
+    def bind(self, i: int, array) -> None:
+        """Read input ``i`` from ``array`` (float64, contiguous, the input's nonzeros; kept
+        alive by the caller) instead of :attr:`inputs` ``[i]``."""
+        if array.dtype != float or not array.flags.c_contiguous or array.size != \
+                self.inputs[i].size:
+            raise ValueError(f"{self.name}: input {i} needs {self.inputs[i].size} contiguous "
+                             "float64 values")
+        self.inputs[i] = array
+        self._arg[i] = array.ctypes.data
+
+    def __call__(self) -> None:
+        if self._fn(*self._args) != 0:
+            raise RuntimeError(f"{self.name}: evaluation failed")
+
+
+def build_library(name: str, src: str, flags: tuple[str, ...] | None = None,
+                  libs: tuple[str, ...] = ()) -> Path | None:
+    """Build the C source ``src`` into a shared library in the cache (once; keyed by a
+    hash of the source, flags, libraries and, for native builds, the CPU) and return its
+    path, or None (with a warning) when the compiler fails. ``libs`` are extra compiler
+    arguments after the source (``-L``, ``-l``, ``-I``, rpath)."""
+    flags = default_flags() if flags is None else tuple(flags)
     host = _host() if _NATIVE in flags else ""  # native code runs on this CPU model only
-    key = hashlib.sha256((src + " ".join(flags) + host).encode()).hexdigest()[:20]
-    if key in _LOADED:
-        return _LOADED[key]
-    lib = cache_dir() / f"{f.name()}_{key}.so"
+    key = hashlib.sha256((src + " ".join(flags) + " ".join(libs) + host).encode()).hexdigest()[:20]
+    lib = cache_dir() / f"{name}_{key}.so"
     if not lib.exists():
         with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
-            c_file = Path(tmp, cname)
+            c_file = Path(tmp, f"{name}.c")
             c_file.write_text(src)
             out = Path(tmp, lib.name)
-            cmd = [compiler(), *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"]
+            cmd = [compiler(), *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), *libs,
+                   "-lm"]
             r = subprocess.run(cmd, capture_output=True, text=True)
             if r.returncode != 0:
-                warnings.warn(f"C compilation of {f.name()} failed, using the CasADi VM: "
+                warnings.warn(f"C compilation of {name} failed, using the CasADi VM: "
                               f"{r.stderr.strip().splitlines()[-1] if r.stderr else r.returncode}",
-                              stacklevel=2)
-                return f
+                              stacklevel=3)
+                return None
             os.replace(out, lib)  # atomic: a concurrent build never sees half a library
-    ext = ca.external(f.name(), str(lib))
-    _LOADED[key] = ext
-    return ext
+    return lib
 
 
 def parallel_map(f: ca.Function, n: int, threads: int) -> ca.Function:

@@ -29,7 +29,9 @@ def fig16(step_deg, duration_s=0.25):
 
 @functools.cache
 def closed_loop(mode: str, step_deg: float, duration_s: float = 0.25):
-    ctrl = NMPC(P, mode)
+    """A closed loop through a Fig 16 step with the reference previewed over the horizon
+    (the controller plans the step before it comes; see test_mpc_qp for no preview)."""
+    ctrl = NMPC(P, mode, preview=True)
     return ctrl, sim.run_python(MODEL, fig16(step_deg, duration_s), ctrl)
 
 
@@ -54,9 +56,10 @@ def test_settings_come_from_the_mpc_table_and_keywords():
     s = MPCSettings.from_params(P)
     assert s.horizon == P.sections["mpc"]["horizon"]
     assert s.dt_s == P.sections["mpc"]["dt_s"]
-    c = NMPC(P, "rti", horizon=8, dt_s=2e-3, copper_weight=0.5)
+    c = NMPC(P, "rti", horizon=8, dt_s=2e-3, copper_weight=0.5, preview=True)
     assert (c.settings.horizon, c.settings.dt_s, c.settings.copper_weight) == (8, 2e-3, 0.5)
     assert c.name == "nmpc-rti" and c.preview == 9 and c.dt_s == 2e-3
+    assert s.preview == P.sections["mpc"]["preview"]
     assert NMPC(P).name == "nmpc"
 
 
@@ -274,7 +277,7 @@ def _rti_vs_converged(step_deg):
     sc = fig16(step_deg, duration_s=0.12)
     out = {}
     for mode in ("converged", "rti"):
-        ctrl = ctl.make("nmpc" if mode == "converged" else "nmpc-rti", P)
+        ctrl = ctl.make("nmpc" if mode == "converged" else "nmpc-rti", P, preview=True)
         assert isinstance(ctrl, NMPC) and ctrl.mode == mode
         res = sim.run_python(MODEL, sc, ctrl)
         assert (res.stats["success"] == 1).all(), res.events[:3]
@@ -303,7 +306,7 @@ def test_rti_closed_loop_cost_within_5_percent_of_converged_other_steps(step_deg
                                                pytest.param("converged", 6.0,
                                                             marks=pytest.mark.slow)])
 def test_reference_beyond_the_range_is_held_at_the_stop(mode, target_deg):
-    ctrl = NMPC(P, mode)
+    ctrl = NMPC(P, mode, preview=True)
     dur = 0.15 if mode == "rti" else 0.08
     res = sim.run_python(MODEL, fig16(target_deg, dur), ctrl)
     d = res.data
@@ -326,7 +329,7 @@ def test_perturbed_parameters_reuse_the_compiled_problem():
     a = NMPC(P, "rti")
     a.reset(MODEL, MODEL.x0(), MODEL.pvec())
     pert = P.with_(coil_resistance_ohm=3.0)
-    b = NMPC(pert, "rti")
+    b = NMPC(pert, "rti", preview=True)
     b.reset(MODEL, MODEL.x0(), MODEL.pvec(pert))
     assert a._ocp is b._ocp
     assert b.p[a._ocp.i_res] == 3.0
@@ -349,7 +352,8 @@ def test_forced_solver_failure_is_survived_and_recorded():
 
 
 def test_solver_exception_falls_back_to_the_shifted_plan_then_coils_off():
-    ctrl = NMPC(P, "rti", horizon=6)
+    """(CasADi's conic path; test_mpc_qp injects the same into the direct path.)"""
+    ctrl = NMPC(P, "rti", horizon=6, qp_solver="hpipm", preview=True)
     ctrl.reset(MODEL, MODEL.x0(), MODEL.pvec())
     real_qp = ctrl._qp
     calls = {"n": 0}

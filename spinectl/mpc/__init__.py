@@ -96,10 +96,10 @@ measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
 :func:`spinectl.simulate.run_python` collects in ``SimResult.stats``.
 """
 
-from ._controller import NMPC
+from ._controller import NMPC, Preview
 from ._ocp import _OCP
-from ._results import SolveStats, closed_loop_cost
+from ._results import LOG_FIELDS, SolveStats, closed_loop_cost, latency_summary
 from ._settings import FALLBACK, INTEGRATORS, MODES, QP_SOLVERS, STATUS, MPCSettings
 
-__all__ = ["FALLBACK", "INTEGRATORS", "MODES", "NMPC", "QP_SOLVERS", "STATUS", "MPCSettings",
-           "SolveStats", "closed_loop_cost", "_OCP"]
+__all__ = ["FALLBACK", "INTEGRATORS", "LOG_FIELDS", "MODES", "NMPC", "QP_SOLVERS", "STATUS",
+           "MPCSettings", "Preview", "SolveStats", "closed_loop_cost", "latency_summary", "_OCP"]

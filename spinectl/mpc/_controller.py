@@ -12,6 +12,7 @@ from ..params import SpineParams
 from ..simulate import PyController
 from ._converged import _Converged
 from ._ocp import _OCP, _ocp
+from ._results import LOG_FIELDS, latency_summary
 from ._rti import _RTI
 from ._settings import _OK, MODES, STATUS, MPCSettings
 
@@ -38,8 +39,16 @@ class NMPC(_Converged, _RTI, PyController):
     name : str
         ``"nmpc"`` or ``"nmpc-rti"``.
     dt_s : float
-    preview : int
-        Reference rows wanted by :meth:`step` (horizon + 1).
+    preview : Preview
+        Whether the plan sees the reference over its horizon (``settings.preview``):
+        ``bool(preview)``. As an integer it is the number of reference rows
+        :meth:`step` wants (horizon + 1 with preview, else 1), which is what
+        :func:`spinectl.simulate.run_python` hands over.
+    qp_path : str
+        The RTI's QP path in use (``settings.qp_solver``, or ``hpipm`` where
+        ``hpipm-ocp`` cannot be built); set at :meth:`reset`.
+    stats : dict
+        Latency and solver counts since :meth:`reset`, see :func:`latency_summary`.
     events : list of dict
         Recorded failures: ``t_s``, ``status`` (code), ``solver_status``, ``fallback``,
         ``message``.
@@ -55,7 +64,10 @@ class NMPC(_Converged, _RTI, PyController):
         self.settings = MPCSettings.from_params(params, horizon=horizon, dt_s=dt_s, **settings)
         self.name = "nmpc" if mode == "converged" else "nmpc-rti"
         self.dt_s = self.settings.dt_s
-        self.preview = self.settings.horizon + 1
+        self.preview = Preview(self.settings.horizon + 1 if self.settings.preview else 1,
+                               self.settings.preview)
+        self.qp_path = "ipopt" if mode == "converged" else self.settings.qp_solver
+        self._log: dict[str, list] = {k: [] for k in LOG_FIELDS}
         self.events: list[dict] = []
         self._ocp: _OCP | None = None
 
@@ -108,6 +120,7 @@ class NMPC(_Converged, _RTI, PyController):
         self._first = True
         self._k = 0
         self.events = []
+        self._log = {k: [] for k in LOG_FIELDS}
         self.cost = np.nan
         if self.mode == "converged":
             self._setup_ipopt(native)
@@ -149,6 +162,8 @@ class NMPC(_Converged, _RTI, PyController):
         c0 = time.process_time()
         ocp = self._ocp
         ref = np.atleast_2d(np.asarray(ref, dtype=float))
+        if not self.preview:  # the current reference, held over the horizon
+            ref = ref[:1]
         if ref.shape[0] < ocp.N + 1:  # past the end of a scenario: hold the last row
             ref = np.vstack([ref, np.repeat(ref[-1:], ocp.N + 1 - ref.shape[0], axis=0)])
         ref = np.clip(ref[:ocp.N + 1], -self.theta_max, self.theta_max)
@@ -183,7 +198,15 @@ class NMPC(_Converged, _RTI, PyController):
         self._k += 1
         info.update(feedback_time_s=t_fb, prep_time_s=t_prep,
                     solve_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
+        for k, v in self._log.items():
+            v.append(info.get(k, 0))
         return u, info
+
+    @property
+    def stats(self) -> dict:
+        """Latency and solver counts of the samples since :meth:`reset` (see
+        :func:`spinectl.mpc.latency_summary` for the fields)."""
+        return latency_summary(self._log, self.dt_s, self.qp_path)
 
     def _estimate_from(self, meas):
         x_hat, _ = self._estimate(meas, self.x_hat, self.u_prev, self.p, self.dt_s,
@@ -219,7 +242,10 @@ class NMPC(_Converged, _RTI, PyController):
         out = {"iterations": int(info.get("iterations", 0)),
                "status": status if ok or status not in _OK else 4,
                "success": int(ok), "fallback": fallback,
-               "cost": float(info.get("cost", np.nan))}
+               "cost": float(info.get("cost", np.nan)),
+               "qp_time_s": float(info.get("qp_time_s", 0.0)),
+               "qp_status": int(info.get("qp_status", 0)),
+               "qp_retry": int(info.get("qp_retry", 0))}
         return u, out
 
     @property
@@ -238,6 +264,8 @@ class NMPC(_Converged, _RTI, PyController):
         numbers (about 25 us) only when they are asked for."""
         if isinstance(plan, tuple):
             w_lin, dz = plan
+            if isinstance(w_lin, np.ndarray):
+                return w_lin + self._ocp.scale * dz
             return np.array(w_lin.nonzeros()) + self._ocp.scale * np.array(dz.nonzeros())
         return plan
 
@@ -276,6 +304,27 @@ class NMPC(_Converged, _RTI, PyController):
         u, x = ocp.split(self.w)
         return (np.arange(ocp.N + 1) * self.dt_s,
                 np.vstack([np.asarray(self.x_hat, dtype=float).ravel(), x]), u)
+
+
+class Preview(int):
+    """The reference rows an NMPC wants (an int, for the simulator) that is truthy only
+    when the plan previews the reference over its horizon (``settings.preview``)."""
+
+    def __new__(cls, rows: int, enabled: bool):
+        obj = super().__new__(cls, rows)
+        obj.enabled = bool(enabled)
+        return obj
+
+    def __bool__(self):
+        return self.enabled
+
+    def __repr__(self):
+        return f"Preview({int(self)} rows, {'on' if self.enabled else 'off'})"
+
+    __str__ = __repr__
+
+    def __reduce__(self):
+        return (Preview, (int(self), self.enabled))
 
 
 def _line(e: BaseException) -> str:

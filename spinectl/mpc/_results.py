@@ -62,3 +62,60 @@ class SolveStats:
                 f"p95 {self.p95_s * 1e3:.3g} ms, max {self.max_s * 1e3:.3g} ms, "
                 f"{self.mean_iterations:.1f} iterations, {self.failures} failures, "
                 f"{self.fallbacks} fallbacks")
+
+
+#: Per-sample fields :class:`NMPC` keeps for :attr:`NMPC.stats` (the same columns as
+#: ``SimResult.stats``).
+LOG_FIELDS = ("feedback_time_s", "prep_time_s", "solve_time_s", "qp_time_s", "iterations",
+              "success", "fallback", "qp_retry", "status")
+
+
+def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
+    """Latency as a control engineer reads it, and the solver's counts.
+
+    Parameters
+    ----------
+    table : mapping
+        Per-sample columns (``SimResult.stats`` or :attr:`NMPC.stats`'s log):
+        ``feedback_time_s``, ``prep_time_s``, ``solve_time_s``, ``qp_time_s``,
+        ``iterations``, ``success``, ``fallback``, ``qp_retry``.
+    dt_s : float
+        Sample time [s].
+    qp_path : str
+        Label of the QP path.
+
+    Returns
+    -------
+    dict
+        ``samples``; for ``feedback`` (measurement -> duty: state estimate, QP, the
+        applied duty), ``prep`` (preparation of the next QP, after the duty is out) and
+        ``sample`` (both, the controller's whole call) the keys ``{phase}_p50_s``,
+        ``_p95_s``, ``_p99_s``, ``_max_s`` [s]; ``over_sample_share``: share of samples
+        whose call took longer than ``dt_s``; ``feedback_over_half_share``: share whose
+        feedback took longer than half a sample; ``qp_p50_s`` [s], ``qp_iterations_mean``,
+        ``qp_time_per_iteration_s`` [s] (QP time over iterations, all samples);
+        ``qp_retries`` (samples solved again with the angle bounds relaxed),
+        ``failures`` (samples without a usable solution), ``fallbacks`` (samples that
+        applied the shifted previous plan or the safe duty); ``qp_path``.
+    """
+    def col(name):
+        return np.asarray(table[name], dtype=float) if name in table else np.zeros(0)
+
+    out = {"samples": int(col("solve_time_s").size), "qp_path": qp_path}
+    for phase, name in (("feedback", "feedback_time_s"), ("prep", "prep_time_s"),
+                        ("sample", "solve_time_s")):
+        t = col(name)
+        for q in (50, 95, 99):
+            out[f"{phase}_p{q}_s"] = float(np.percentile(t, q)) if t.size else np.nan
+        out[f"{phase}_max_s"] = float(t.max()) if t.size else np.nan
+    t, fb = col("solve_time_s"), col("feedback_time_s")
+    out["over_sample_share"] = float(np.mean(t > dt_s)) if t.size else np.nan
+    out["feedback_over_half_share"] = float(np.mean(fb > 0.5 * dt_s)) if fb.size else np.nan
+    qp, it = col("qp_time_s"), col("iterations")
+    out["qp_p50_s"] = float(np.median(qp)) if qp.size else np.nan
+    out["qp_iterations_mean"] = float(it.mean()) if it.size else np.nan
+    out["qp_time_per_iteration_s"] = float(qp.sum() / it.sum()) if it.sum() > 0 else np.nan
+    out["qp_retries"] = int(col("qp_retry").sum())
+    out["failures"] = int((col("success") == 0).sum())
+    out["fallbacks"] = int((col("fallback") > 0).sum())
+    return out

@@ -1,9 +1,19 @@
-"""Real-time iteration: one Gauss-Newton QP per sample, split into feedback and preparation."""
+"""Real-time iteration: one Gauss-Newton QP per sample, split into feedback and preparation.
+
+Two implementations of the same algorithm: the CasADi one (Functions called with
+CasADi matrices, the QP through ``conic``: ``qp_solver`` = ``hpipm``, ``osqp``,
+``qrqp``) and the direct one (``hpipm-ocp``, :mod:`spinectl.mpc._rti_direct`).
+"""
 
 from __future__ import annotations
 
+import time
+import warnings
+
 import casadi as ca
 import numpy as np
+
+from . import _hpipm
 
 
 class _RTI:
@@ -11,8 +21,27 @@ class _RTI:
 
     def _setup_rti(self, native: bool):
         ocp, s = self._ocp, self.settings
+        n = ocp.n
+        lbx = self._lbw.copy()
+        ubx = self._ubw.copy()
+        lbx[ocp.ix[:, n:2 * n]] = -s.omega_bound_radps
+        ubx[ocp.ix[:, n:2 * n]] = s.omega_bound_radps
+        const = np.concatenate([lbx, ubx, [self.theta_relaxed], self.p,
+                                [self.dt_s, s.observer_gain], self.wts])
+        self._prep = None
+        self._direct = None
+        self.qp_path = s.qp_solver
+        if s.qp_solver == "hpipm-ocp":
+            if native and _hpipm.available():
+                from ._rti_direct import DirectRTI
+
+                self._direct = DirectRTI(ocp, s, const)
+                return
+            warnings.warn("NMPC: qp_solver 'hpipm-ocp' needs a C compiler and the CasADi "
+                          "wheel's HPIPM; using 'hpipm' through CasADi's conic", stacklevel=3)
+            self.qp_path = "hpipm"
         self._prepare_fn = ocp.function("prepare", native)
-        if s.qp_solver == "hpipm":
+        if self.qp_path == "hpipm":
             opts = dict(ocp.hpipm_struct,
                         hpipm={"mode": s.qp_mode, "iter_max": s.qp_max_iter,
                                "res_m_max": s.qp_comp_tol, "mu0": s.qp_mu0})
@@ -22,25 +51,20 @@ class _RTI:
         else:
             opts = {"max_iter": max(s.qp_max_iter, 1), "print_iter": False,
                     "print_header": False, "print_info": False}
-        self._qp = ca.conic("nmpc_qp", s.qp_solver, {"h": ocp.H_sp, "a": ocp.A_sp},
+        self._qp = ca.conic("nmpc_qp", self.qp_path, {"h": ocp.H_sp, "a": ocp.A_sp},
                             dict(opts, error_on_fail=False))
-        n = ocp.n
-        lbx = self._lbw.copy()
-        ubx = self._ubw.copy()
-        lbx[ocp.ix[:, n:2 * n]] = -s.omega_bound_radps
-        ubx[ocp.ix[:, n:2 * n]] = s.omega_bound_radps
-        self._fb_const = ca.DM(np.concatenate([lbx, ubx, [self.theta_relaxed], self.p,
-                                               [self.dt_s, s.observer_gain], self.wts]))
+        self._fb_const = ca.DM(const)
         self._dz0 = ca.DM.zeros(ocp.nw)
         self._fb = ocp.function("feedback", native)
-        self._prep = None
 
-
-    # RTI ---------------------------------------------------------------
     def _prepare(self, x_hat, u_now, ref_next, shift: bool, dz=None):
         """Build the next QP around the plan ``self.w`` (+ the scaled step ``dz``)."""
         num = np.concatenate([self._prm(self._zeros_x, u_now, ref_next), [float(shift)]])
         w = self._w_lin if dz is not None else self.w
+        if self._direct is not None:
+            self._direct.prepare(w, dz, np.asarray(x_hat, dtype=float).ravel(), num)
+            self._prep = ref_next.ravel()
+            return
         out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
         self._prep = (out, ref_next.ravel())  # the QP's data stay CasADi matrices
 
@@ -49,6 +73,8 @@ class _RTI:
         if self._prep is None:  # first sample (or after a failed preparation)
             x0 = self._estimate_from(meas) if x_given is None else x_given
             self._prepare(x0, self.u_prev, ref, shift=False)
+        if self._direct is not None:
+            return self._feedback_direct(meas, ref, x_given)
         (x0q, wq, hq, gq, aq, bq, a0, fmax, f), ref_q = self._prep
         given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
         num = np.concatenate([meas, self.u_prev, [float(self._first), float(x_given is not None)],
@@ -56,15 +82,22 @@ class _RTI:
         x_hat, g, ba, lbx, ubx, lbx_r, ubx_r = self._fb(num, self.x_hat, x0q, wq, gq, bq, a0,
                                                         fmax, self._fb_const)
         f = float(f)
+        t0 = time.perf_counter()
         dz, ok, rs, iters = self._qp_solve(hq, g, aq, ba, lbx, ubx)
+        qp_time = time.perf_counter() - t0
         status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
-        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": f}
+        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": f,
+                "qp_status": 0 if ok else 1, "qp_retry": 0}
         if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            t0 = time.perf_counter()
             dz, ok, _, it2 = self._qp_solve(hq, g, aq, ba, lbx_r, ubx_r)
+            qp_time += time.perf_counter() - t0
             info["iterations"] += it2
+            info["qp_retry"] = 1
             if ok:
-                info.update(status=6, message=f"{self.settings.qp_solver}: return status {rs} "
+                info.update(status=6, message=f"{self.qp_path}: return status {rs} "
                             "with the angle bounds; solved with them relaxed")
+        info["qp_time_s"] = qp_time
         self._w_lin = wq
         if ok:
             self._dz = dz
@@ -75,7 +108,49 @@ class _RTI:
             return u, info, x_hat
         self._dz = None
         self.w = np.array(wq.nonzeros())  # keep the shifted plan for the next preparation
-        info["message"] = f"{self.settings.qp_solver}: return status {rs}"
+        info["message"] = f"{self.qp_path}: return status {rs}"
+        return None, info, x_hat
+
+    def _feedback_direct(self, meas, ref, x_given):
+        """:meth:`_feedback_rti` on numpy buffers (``qp_solver = "hpipm-ocp"``)."""
+        d = self._direct
+        given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
+        num = np.concatenate([meas, self.u_prev, [float(self._first), float(x_given is not None)],
+                              given, ref.ravel(), self._prep])
+        d.feedback(num, np.asarray(self.x_hat, dtype=float).ravel())
+        x_hat = d.x_hat.copy()
+        f = d.cost
+        t0 = time.perf_counter()
+        dz, rs, iters = d.solve()
+        qp_time = time.perf_counter() - t0
+        ok = rs == 0 and bool(np.all(np.isfinite(dz)))
+        info = {"iterations": iters, "status": 0 if ok else (2 if rs == 1 else 4),
+                "solver_status": _hpipm.HPIPM_STATUS.get(rs, str(rs)), "cost": f,
+                "qp_status": rs, "qp_retry": 0}
+        if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            t0 = time.perf_counter()
+            dz, rs2, it2 = d.solve(relaxed=True)
+            qp_time += time.perf_counter() - t0
+            info["iterations"] += it2
+            info["qp_retry"] = 1
+            ok = rs2 == 0 and bool(np.all(np.isfinite(dz)))
+            if ok:
+                info.update(status=6, message=f"hpipm-ocp: return status "
+                            f"{info['solver_status']} with the angle bounds; solved with them "
+                            "relaxed")
+        info["qp_time_s"] = qp_time
+        wq = d.w_lin.copy()
+        self._w_lin = wq
+        if ok:
+            dz = dz.copy()
+            self._dz = dz
+            self.w = self._plan_w = (wq, dz)  # a numpy vector only when asked for
+            self.cost = f
+            nu = d.nu  # u_0 leads the plan vector
+            return wq[:nu] + d.scale_u * dz[:nu], info, x_hat
+        self._dz = None
+        self.w = wq  # keep the shifted plan for the next preparation
+        info["message"] = f"hpipm-ocp: return status {info['solver_status']}"
         return None, info, x_hat
 
     def _qp_solve(self, h, g, a, ba, lbx, ubx):
@@ -84,4 +159,3 @@ class _RTI:
         st = self._qp.stats()
         ok = bool(st.get("success", False))  # HPIPM reports NaN in its computations (status 3)
         return dz, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
-

@@ -13,7 +13,7 @@ from ..params import SpineParams
 DEG = np.pi / 180.0
 MODES = ("converged", "rti")
 INTEGRATORS = ("heun", "rk4")
-QP_SOLVERS = ("hpipm", "osqp", "qrqp")
+QP_SOLVERS = ("hpipm-ocp", "hpipm", "osqp", "qrqp")
 
 #: Status codes in the per-call statistics (``info["status"]``).
 STATUS = {0: "solved", 1: "solved to acceptable level", 2: "iteration limit",
@@ -80,8 +80,16 @@ class MPCSettings:
     ipopt_acceptable_tol : float
         IPOPT stops at this tolerance when five successive iterations meet it but not
         ``ipopt_tol`` (the Gauss-Newton Hessian converges linearly; status 1).
+    preview : bool
+        True: row k of the reference handed to :meth:`NMPC.step` is the reference k
+        samples ahead (the plan sees the reference over its horizon). False (default):
+        the controller takes the current reference only and holds it over the horizon,
+        as a controller without knowledge of the future reference would.
     qp_solver : str
-        QP solver of the RTI: ``hpipm`` (structure exploiting), ``osqp`` or ``qrqp``.
+        QP solver of the RTI: ``hpipm-ocp`` (HPIPM's OCP-QP interface called directly
+        with a persistent workspace, :mod:`spinectl.mpc._hpipm`; needs a C compiler,
+        else ``hpipm``), ``hpipm`` (the same solver through CasADi's ``conic``),
+        ``osqp`` or ``qrqp``.
     qp_mode : str
         HPIPM mode: ``speed_abs``, ``speed``, ``balance`` or ``robust``.
     qp_max_iter : int
@@ -121,7 +129,8 @@ class MPCSettings:
     ipopt_tol: float = 1e-6
     ipopt_mu_init: float = 1e-5
     ipopt_acceptable_tol: float = 1e-4
-    qp_solver: str = "hpipm"
+    preview: bool = False
+    qp_solver: str = "hpipm-ocp"
     qp_mode: str = "speed_abs"
     qp_max_iter: int = 30
     qp_comp_tol: float = 1e-9
@@ -175,7 +184,7 @@ class MPCSettings:
                     "current_margin_A", "linearization_current_A", "observer_gain"):
             if getattr(self, key) < 0:
                 bad(key, f"expected a value >= 0, got {getattr(self, key)}")
-        if not self.rate_weight > 0 and self.qp_solver == "hpipm":
+        if not self.rate_weight > 0 and self.qp_solver.startswith("hpipm"):
             bad("rate_weight", "must be > 0 with hpipm (the input Hessian blocks must be "
                 "positive definite)")
         if self.current_limit_A is not None and not self.current_limit_A > self.current_margin_A:
@@ -206,7 +215,7 @@ class MPCSettings:
 _FIELDS = {f.name: f for f in dataclasses.fields(MPCSettings)}
 _KINDS = {"horizon": int, "substeps": int, "ipopt_max_iter": int, "qp_max_iter": int,
           "threads": int,
-          "integrator": str, "qp_solver": str, "qp_mode": str, "compile": bool,
+          "integrator": str, "qp_solver": str, "qp_mode": str, "compile": bool, "preview": bool,
           "current_limit_A": "float?"}
 
 

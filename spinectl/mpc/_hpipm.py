@@ -1,0 +1,180 @@
+"""The RTI's QP through HPIPM's own OCP-QP interface (``qp_solver = "hpipm-ocp"``).
+
+CasADi's ``conic`` HPIPM rebuilds HPIPM's stage-wise data from the sparse H and A
+and creates its workspace on every call. Here the workspace is created once; each
+sample scatters the nonzeros that the preparation already computes straight into
+the stage-wise blocks (index maps built once from the sparsity patterns) and calls
+``d_ocp_qp_ipm_solve``. The QP and its solution are the same as ``conic``'s (same
+mode, tolerances and barrier start; the tests check them against each other on
+recorded QPs); the data come and go as numpy arrays through ctypes, never through
+Python lists.
+
+Needs a C compiler and the HPIPM/BLASFEO headers and libraries of the CasADi wheel;
+:func:`available` says whether they are there (the controller falls back to
+``conic`` HPIPM otherwise).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import build_library, compile_enabled
+from ._hpipm_c import SOURCE
+
+#: HPIPM's return codes (``d_ocp_qp_ipm_get_status``).
+HPIPM_STATUS = {0: "success", 1: "max_iter", 2: "min_step", 3: "nan", 4: "inconsistent"}
+_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
+_PTR = ctypes.c_void_p
+_I = ctypes.c_int
+_D = ctypes.c_double
+
+
+def _casadi_dir() -> Path:
+    return Path(ca.__file__).parent
+
+
+@functools.cache
+def _library() -> ctypes.CDLL | None:
+    """The compiled QP library (built once, cached on disk), or None."""
+    if not compile_enabled():
+        return None
+    d = _casadi_dir()
+    if not (d / "include" / "hpipm_d_ocp_qp_ipm.h").exists():
+        return None
+    if not any(d.glob("libhpipm.*")) or not any(d.glob("libblasfeo.*")):
+        return None
+    path = build_library("spinectl_hpipm_ocp", SOURCE, None,
+                         (f"-I{d / 'include'}", f"-L{d}", "-lhpipm", "-lblasfeo",
+                          f"-Wl,-rpath,{d}"))
+    if path is None:
+        return None
+    lib = ctypes.CDLL(str(path))
+    lib.spc_qp_new.restype = _PTR
+    lib.spc_qp_new.argtypes = [_I, _I, _I, _I, _I, _PTR, _PTR, _PTR, _PTR, _I, _I,
+                               _D, _D, _D, _D, _D, _I]
+    lib.spc_qp_free.argtypes = [_PTR]
+    lib.spc_qp_solve.restype = _I
+    lib.spc_qp_solve.argtypes = [_PTR] * 10
+    return lib
+
+
+def available() -> bool:
+    """True when the HPIPM OCP-QP path can be built here."""
+    return _library() is not None
+
+
+def block_maps(N: int, nx: int, nu: int, iu: np.ndarray, ix: np.ndarray, scale: np.ndarray,
+               h_sp: ca.Sparsity, a_sp: ca.Sparsity):
+    """Where each nonzero of the QP's H and A goes in the stage-wise block buffer.
+
+    Returns ``(h_dst, a_dst, a_mul, b_mul)``: buffer index of every nonzero of H
+    (its blocks R_k, Q_k; a coupling between stages is an error), of A (A_k, B_k;
+    -1 for the -S of the next state), the factor of A's nonzeros and of the gaps
+    (1 / scale of the next state: HPIPM's dynamics are x_k+1 = A x_k + B u_k + b).
+    """
+    off = {}
+    p = 0
+    for k in range(N + 1):
+        xk, uk = (0 if k == 0 else nx), (0 if k == N else nu)
+        if k < N:
+            off["A", k], p = p, p + nx * xk
+            off["B", k], p = p, p + nx * uk
+        off["Q", k], p = p, p + xk * xk
+        off["S", k], p = p, p + uk * xk
+        off["R", k], p = p, p + uk * uk
+    nw = N * (nx + nu)
+    stage = np.full(nw, -1)
+    kind = np.empty(nw, dtype="<U1")
+    pos = np.empty(nw, dtype=int)
+    for k in range(N):
+        stage[iu[k]], kind[iu[k]], pos[iu[k]] = k, "u", np.arange(nu)
+        stage[ix[k]], kind[ix[k]], pos[ix[k]] = k + 1, "x", np.arange(nx)
+    rows, cols = (np.array(v) for v in h_sp.get_triplet())
+    h_dst = np.empty(rows.size, dtype=np.int32)
+    for i, (r, c) in enumerate(zip(rows, cols, strict=True)):
+        if stage[r] != stage[c] or kind[r] != kind[c]:
+            raise ValueError(f"H couples variables {r} and {c} across stages or kinds")
+        k = stage[r]
+        if kind[r] == "u":
+            h_dst[i] = off["R", k] + pos[c] * nu + pos[r]
+        else:
+            h_dst[i] = off["Q", k] + pos[c] * nx + pos[r]
+    rows, cols = (np.array(v) for v in a_sp.get_triplet())
+    a_dst = np.empty(rows.size, dtype=np.int32)
+    a_mul = np.empty(rows.size)
+    for i, (r, c) in enumerate(zip(rows, cols, strict=True)):
+        k, ii = divmod(int(r), nx)
+        a_mul[i] = 1.0 / scale[ix[k][ii]]
+        if stage[c] == k + 1 and kind[c] == "x":
+            if pos[c] != ii:
+                raise ValueError(f"A row {r}: the next state enters off the diagonal")
+            a_dst[i] = -1
+        elif stage[c] == k and kind[c] == "u":
+            a_dst[i] = off["B", k] + pos[c] * nx + ii
+        elif stage[c] == k and kind[c] == "x":
+            a_dst[i] = off["A", k] + pos[c] * nx + ii
+        else:
+            raise ValueError(f"A row {r} couples stage {k} with variable {c}")
+    b_mul = np.array([1.0 / scale[ix[k][i]] for k in range(N) for i in range(nx)])
+    return h_dst, a_dst, a_mul, b_mul
+
+
+class OcpQP:
+    """A persistent HPIPM OCP-QP solver for the RTI's QP (see the module docstring).
+
+    Parameters
+    ----------
+    N, nx, nu : int
+        Stages and sizes (stage 0 has no state, stage N no input).
+    maps : tuple
+        :func:`block_maps` of the QP's sparsity.
+    mode : str
+        HPIPM mode (``speed_abs``, ``speed``, ``balance``, ``robust``).
+    iter_max : int
+    mu0, tol_comp : float
+        Initial barrier parameter and complementarity tolerance.
+    tol_stat, tol_eq, tol_ineq : float
+        Stationarity, equality and inequality tolerances (CasADi's defaults).
+    warm_start : int
+        HPIPM's warm start (0: cold; the RTI's step starts at 0 anyway).
+    """
+
+    def __init__(self, N: int, nx: int, nu: int, maps, mode: str = "speed_abs",
+                 iter_max: int = 30, mu0: float = 5e-7, tol_comp: float = 1e-9,
+                 tol_stat: float = 1e-6, tol_eq: float = 1e-8, tol_ineq: float = 1e-8,
+                 warm_start: int = 0):
+        lib = _library()
+        if lib is None:
+            raise RuntimeError("the HPIPM OCP-QP library cannot be built here")
+        self._lib = lib
+        h_dst, a_dst, a_mul, b_mul = (np.ascontiguousarray(m) for m in maps)
+        self.nw = N * (nx + nu)
+        self.nh, self.na = h_dst.size, a_dst.size
+        self._h = lib.spc_qp_new(N, nx, nu, self.nh, self.na, h_dst.ctypes.data,
+                                 a_dst.ctypes.data, a_mul.ctypes.data, b_mul.ctypes.data,
+                                 _MODES[mode], int(iter_max), float(mu0), float(tol_stat),
+                                 float(tol_eq), float(tol_ineq), float(tol_comp),
+                                 int(warm_start))
+        self.dz = np.zeros(self.nw)
+        self.info = np.zeros(2, dtype=np.int32)
+        self.res = np.zeros(4)
+        self._out = (self.dz.ctypes.data, self.info.ctypes.data, self.res.ctypes.data)
+
+    def solve(self, h, g, a, ba, lbx, ubx) -> tuple[np.ndarray, int, int]:
+        """Solve with H, A as their nonzeros (CasADi's order) and dense g, ba, bounds
+        (float64 numpy arrays, contiguous): (step dz, HPIPM status, iterations). ``dz``
+        is overwritten by the next call."""
+        self._lib.spc_qp_solve(self._h, h.ctypes.data, g.ctypes.data, a.ctypes.data,
+                               ba.ctypes.data, lbx.ctypes.data, ubx.ctypes.data, *self._out)
+        return self.dz, int(self.info[0]), int(self.info[1])
+
+    def __del__(self):
+        h = getattr(self, "_h", None)
+        if h:
+            self._lib.spc_qp_free(h)
+            self._h = None

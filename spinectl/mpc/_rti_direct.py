@@ -1,0 +1,114 @@
+"""The RTI on numpy buffers: compiled feedback and preparation called through ctypes and
+the QP solved by HPIPM's OCP-QP interface (``qp_solver = "hpipm-ocp"``).
+
+Same algorithm and numbers as the CasADi path of :mod:`spinectl.mpc._rti` (the same
+compiled Functions, the same QP); what changes is the glue: the preparation's outputs
+are the feedback's inputs in place (no copies, no CasADi matrices), the QP's data are
+scattered into HPIPM's stage-wise blocks in C, and a sample is three C calls
+(feedback, QP, preparation) and a few numpy operations.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import CCall
+from . import _hpipm
+
+# the preparation's outputs read by the feedback: (prepare output, feedback input)
+_LINKS = ((0, 2), (1, 3), (3, 4), (5, 5), (6, 6), (7, 7))
+
+
+def _projector(out_sp, in_sp):
+    """Indices ``j`` such that ``dense_in[j] = out_nz`` maps an output's nonzeros onto an
+    input's (None when the patterns are equal: the buffer is shared)."""
+    if out_sp == in_sp:
+        return None
+    rows, cols = out_sp.get_triplet()
+    lin = in_sp.get_nz(list(rows), list(cols))
+    lin = np.asarray(lin, dtype=int)
+    if np.any(lin < 0):
+        raise ValueError("a prepared output has entries outside the feedback's input")
+    return lin
+
+
+class DirectRTI:
+    """The compiled calls and the QP of one controller (created at :meth:`NMPC.reset`)."""
+
+    def __init__(self, ocp, settings, const: np.ndarray):
+        s = settings
+        self.ocp = ocp
+        self.prep = CCall(ocp.prepare, threads=ocp.threads)
+        self.fb = CCall(ocp.feedback)
+        self._copies = []
+        for o, i in _LINKS:
+            proj = _projector(ocp.prepare.sparsity_out(o), ocp.feedback.sparsity_in(i))
+            if proj is None:
+                self.fb.bind(i, self.prep.outputs[o])
+            else:
+                self._copies.append((self.prep.outputs[o], self.fb.inputs[i], proj))
+        self.fb.inputs[8][:] = const
+        # the QP's data as HPIPM reads them: dense g, ba and bounds, H and A nonzeros
+        self._dense = []
+        for k in range(1, 7):
+            sp = ocp.feedback.sparsity_out(k)
+            if not sp.is_dense():
+                dense = ca.Sparsity.dense(sp.size1(), sp.size2())
+                self._dense.append((k, np.zeros(sp.numel()), _projector(sp, dense)))
+        maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale,
+                                 ocp.prepare.sparsity_out(2), ocp.prepare.sparsity_out(4))
+        self.qp = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, mode=s.qp_mode,
+                               iter_max=s.qp_max_iter, mu0=s.qp_mu0, tol_comp=s.qp_comp_tol)
+        self.nu = ocp.nu
+        self.scale_u = ocp.scale[:ocp.nu]
+
+    def prepare(self, w, dz, x_hat, num) -> None:
+        """The preparation: ``w`` the linearisation point, ``dz`` the scaled step (or
+        None), ``x_hat`` the state now, ``num`` its numeric vector."""
+        ins = self.prep.inputs
+        ins[0][:] = w
+        if dz is None:
+            ins[1].fill(0.0)
+        else:
+            ins[1][:] = dz
+        ins[2][:] = x_hat
+        ins[3][:] = num
+        self.prep()
+        for src, dst, proj in self._copies:
+            dst.fill(0.0)
+            dst[proj] = src
+
+    def feedback(self, num, x_prev) -> None:
+        """The feedback's compiled part (state estimate, QP corrections, bounds)."""
+        self.fb.inputs[0][:] = num
+        self.fb.inputs[1][:] = x_prev
+        self.fb()
+
+    def _out(self, k):
+        for kk, buf, proj in self._dense:
+            if kk == k:
+                buf.fill(0.0)
+                buf[proj] = self.fb.outputs[k]
+                return buf
+        return self.fb.outputs[k]
+
+    def solve(self, relaxed: bool = False) -> tuple[np.ndarray, int, int]:
+        """The QP on the prepared and fed-back data: (dz, HPIPM status, iterations)."""
+        lo, hi = (5, 6) if relaxed else (3, 4)
+        po = self.prep.outputs
+        return self.qp.solve(po[2], self._out(1), po[4], self._out(2), self._out(lo),
+                             self._out(hi))
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        return self.fb.outputs[0]
+
+    @property
+    def w_lin(self) -> np.ndarray:
+        return self.prep.outputs[1]
+
+    @property
+    def cost(self) -> float:
+        return float(self.prep.outputs[8][0])
+

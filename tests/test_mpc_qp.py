@@ -1,0 +1,244 @@
+"""The RTI's direct QP path (HPIPM's OCP-QP interface, ``qp_solver = "hpipm-ocp"``) against
+CasADi's ``conic`` HPIPM, its failures and fallbacks, the latency statistics and the
+reference preview setting."""
+
+import functools
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from spinectl import codegen
+from spinectl import scenarios as scn
+from spinectl import simulate as sim
+from spinectl.model import Spine
+from spinectl.mpc import NMPC, _hpipm, closed_loop_cost, latency_summary
+from spinectl.params import load_params
+
+P = load_params()
+N = P.n
+MODEL = Spine(P)
+DEG = np.pi / 180
+LIM = P.mechanics.joint_limit_rad
+
+needs_direct = pytest.mark.skipif(not (codegen.compile_enabled() and _hpipm.available()),
+                                  reason="no C compiler or no HPIPM in the CasADi wheel")
+
+
+def fig16(step_deg, duration_s):
+    return scn.fig16(N, step_deg, t_step_s=0.02, duration_s=duration_s)
+
+
+@functools.cache
+def recorded_qps():
+    """The QPs CasADi's conic HPIPM gets in a closed loop through the Fig 16 3 deg step."""
+    ctrl = NMPC(P, "rti", qp_solver="hpipm", preview=True)
+    rec = []
+    orig_reset = ctrl.reset
+
+    def reset(model, x0, p):
+        orig_reset(model, x0, p)
+        real = ctrl._qp
+
+        class Recorder:
+            def __call__(self, **kw):
+                rec.append({k: np.array(v.nonzeros()) for k, v in kw.items()})
+                return real(**kw)
+
+            def stats(self):
+                return real.stats()
+
+        ctrl._qp = Recorder()
+
+    ctrl.reset = reset
+    sim.run_python(MODEL, fig16(3.0, 0.05), ctrl)
+    return ctrl._ocp, rec
+
+
+def _solvers(ocp, tol):
+    conic = ca.conic("ref_qp", "hpipm", {"h": ocp.H_sp, "a": ocp.A_sp},
+                     dict(ocp.hpipm_struct, error_on_fail=False,
+                          hpipm={"mode": "speed_abs", "iter_max": 200, "mu0": 5e-7,
+                                 "res_g_max": tol, "res_b_max": tol, "res_d_max": tol,
+                                 "res_m_max": tol}))
+    maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale, ocp.H_sp,
+                             ocp.A_sp)
+    direct = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, iter_max=200, mu0=5e-7, tol_stat=tol,
+                          tol_eq=tol, tol_ineq=tol, tol_comp=tol)
+    return conic, direct
+
+
+def _conic_solve(conic, ocp, q):
+    sol = conic(h=ca.DM(ocp.H_sp, q["h"]), g=q["g"], a=ca.DM(ocp.A_sp, q["a"]), lba=q["lba"],
+                uba=q["uba"], lbx=q["lbx"], ubx=q["ubx"])
+    return np.array(sol["x"]).ravel(), conic.stats()
+
+
+@needs_direct
+def test_direct_qp_returns_conics_solution_on_recorded_qps():
+    """The QPs conic HPIPM got in a closed loop, solved by both paths to convergence
+    (tolerances below reach: both iterate to the limit, where their steps vanish).
+
+    With a unit Hessian added (the solution then well determined) the two agree to 1e-8:
+    the stage-wise blocks, signs, scaling and bounds are the same QP. The QPs as recorded
+    agree to 1e-7 in the plan's units (rad, rad/s, Wb, duty): their duties are weighted
+    by the rate weight alone (1e-3 per duty^2), so the last digits of two differently
+    ordered factorisations show there; at the RTI's own tolerances the two stop at
+    different iterates altogether (3-4 iterations, the same to the QP's tolerance)."""
+    ocp, qps = recorded_qps()
+    assert len(qps) >= 20
+    conic, direct = _solvers(ocp, 1e-16)
+    rows, cols = (np.array(v) for v in ocp.H_sp.get_triplet())
+    eye = (rows == cols).astype(float)
+    active = 0
+    for q in qps[1::4]:
+        for reg, tol in ((1.0, 1e-8), (0.0, 1e-7)):
+            qq = dict(q, h=q["h"] + reg * eye)
+            x_ref, _ = _conic_solve(conic, ocp, qq)
+            assert np.all(np.isfinite(x_ref))
+            dz, status, _ = direct.solve(qq["h"], qq["g"], qq["a"], qq["lba"], qq["lbx"],
+                                         qq["ubx"])
+            assert status in (0, 1)  # 1: the iteration limit, reached at the converged point
+            if reg:
+                np.testing.assert_allclose(dz, x_ref, rtol=0, atol=tol)
+            else:
+                np.testing.assert_allclose(ocp.scale * dz, ocp.scale * x_ref, rtol=0, atol=tol)
+        active += int(np.sum(np.isclose(dz, q["lbx"], atol=1e-6)
+                             | np.isclose(dz, q["ubx"], atol=1e-6)))
+    assert active > 0  # bounds are active: the comparison covers them
+
+
+@needs_direct
+def test_direct_path_closed_loop_matches_the_conic_path():
+    """The same closed loop with both QP paths: the same duties to the QP's tolerance and
+    a closed-loop cost within 1 %."""
+    out = {}
+    for qs in ("hpipm", "hpipm-ocp"):
+        ctrl = NMPC(P, "rti", qp_solver=qs, preview=True)
+        res = sim.run_python(MODEL, fig16(3.0, 0.1), ctrl)
+        assert ctrl.qp_path == qs
+        assert (res.stats["success"] == 1).all()
+        out[qs] = closed_loop_cost(res, ctrl.settings, LIM), res
+    (jc, rc), (jd, rd) = out["hpipm"], out["hpipm-ocp"]
+    assert abs(jd - jc) <= 0.01 * jc, (jd, jc)
+    duty = [r.data[[c for c in r.data.columns if c.startswith("duty_")]].to_numpy()
+            for r in (rc, rd)]
+    assert np.abs(duty[0] - duty[1]).max() < 0.02
+
+
+@needs_direct
+def test_infeasible_qp_falls_back_and_is_counted():
+    """Three samples whose QP is made infeasible (a duty's lower bound above its upper
+    bound, for the relaxed retry too): each is retried, fails, applies the shifted
+    previous plan, and is counted; the loop then recovers."""
+    ctrl = NMPC(P, "rti", preview=True)
+    orig_reset = ctrl.reset
+    calls = {"n": 0}
+
+    def reset(model, x0, p):
+        orig_reset(model, x0, p)
+        d = ctrl._direct
+        const = d.fb.inputs[8]
+        good = const.copy()
+        bad = const.copy()
+        bad[0] = 1.5  # the lower bound of u_0's first duty; its upper bound is 1
+        real = d.feedback
+
+        def feedback(num, x_prev):
+            calls["n"] += 1
+            const[:] = bad if 20 <= calls["n"] < 23 else good
+            real(num, x_prev)
+
+        d.feedback = feedback
+
+    ctrl.reset = reset
+    res = sim.run_python(MODEL, fig16(2.0, 0.08), ctrl)
+    st = res.stats
+    hit = st.index[19:22]
+    assert (st.loc[hit, "success"] == 0).all()
+    assert (st.loc[hit, "fallback"] == 1).all()  # the shifted previous plan
+    assert (st.loc[hit, "qp_retry"] == 1).all() and (st.loc[hit, "qp_status"] != 0).all()
+    assert (st.drop(index=hit)["success"] == 1).all()
+    s = ctrl.stats
+    assert (s["failures"], s["fallbacks"], s["qp_retries"]) == (3, 3, 3)
+    assert len(res.events) == 3 and all(e["fallback"] == 1 for e in res.events)
+    assert abs(res.data["theta5_rad"].to_numpy()[-50:].mean() - 2 * DEG) < 0.05 * DEG
+
+
+@needs_direct
+def test_a_qp_exception_falls_back_on_the_direct_path():
+    ctrl = NMPC(P, "rti", horizon=6, preview=True)
+    orig_reset = ctrl.reset
+    calls = {"n": 0}
+
+    def reset(model, x0, p):
+        orig_reset(model, x0, p)
+        real = ctrl._direct.solve
+
+        def solve(relaxed=False):
+            calls["n"] += 1
+            if 30 <= calls["n"] < 32:
+                raise RuntimeError("injected QP failure")
+            return real(relaxed)
+
+        ctrl._direct.solve = solve
+
+    ctrl.reset = reset
+    res = sim.run_python(MODEL, fig16(2.0, 50 * ctrl.dt_s), ctrl)
+    fb = res.stats["fallback"].to_numpy()
+    assert list(fb[29:31]) == [1, 1] and (fb[31:] == 0).all()
+    assert all("injected QP failure" in e["message"] for e in res.events)
+
+
+def test_stats_carry_the_latency_and_qp_fields():
+    ctrl = NMPC(P, "rti", preview=True)
+    res = sim.run_python(MODEL, fig16(1.0, 0.05), ctrl)
+    s = ctrl.stats
+    assert s["samples"] == len(res.stats) == 25
+    for phase in ("feedback", "prep", "sample"):
+        q = [s[f"{phase}_p{k}_s"] for k in (50, 95, 99)] + [s[f"{phase}_max_s"]]
+        assert 0 < q[0] <= q[1] <= q[2] <= q[3]
+    assert s["sample_p50_s"] >= s["feedback_p50_s"]
+    assert 0 <= s["over_sample_share"] <= 1 and 0 <= s["feedback_over_half_share"] <= 1
+    assert s["qp_iterations_mean"] >= 1 and s["qp_time_per_iteration_s"] > 0
+    assert s["failures"] == s["fallbacks"] == 0
+    st = res.stats
+    assert {"qp_time_s", "qp_status", "qp_retry", "feedback_time_s", "prep_time_s"} <= set(st)
+    # the QP is part of the feedback; the feedback part of the whole call
+    assert (st["qp_time_s"] <= st["feedback_time_s"]).all()
+    assert (st["feedback_time_s"] <= st["solve_time_s"]).all()
+    # the same summary from the simulator's table
+    assert latency_summary(st, ctrl.dt_s)["feedback_p99_s"] == s["feedback_p99_s"]
+    # after a new reset the statistics start again
+    sim.run_python(MODEL, fig16(1.0, 0.01), ctrl)
+    assert ctrl.stats["samples"] == 5
+
+
+def test_preview_setting():
+    """Default: no preview (one reference row, held); with preview the controller sees the
+    step coming and moves before it, without it not."""
+    off = NMPC(P, "rti")
+    on = NMPC(P, "rti", preview=True)
+    assert not off.preview and int(off.preview) == 1
+    assert on.preview and int(on.preview) == on.settings.horizon + 1
+    assert off.settings.preview is False and "off" in repr(off.preview)
+    text = open(P.source).read()
+    assert "\npreview = false" in text  # the [mpc] table says it
+    before = {}
+    for name, ctrl in (("off", off), ("on", on)):
+        res = sim.run_python(MODEL, fig16(2.0, 0.03), ctrl)
+        d = res.data
+        early = d["t_s"].to_numpy() < 0.0195
+        before[name] = np.abs(d["theta5_rad"].to_numpy()[early]).max()
+    assert before["off"] < 1e-6 * DEG
+    assert before["on"] > 0.01 * DEG
+    # without preview the rows after the first are ignored
+    c = NMPC(P, "rti")
+    c.reset(MODEL, MODEL.x0(), MODEL.pvec())
+    meas = np.zeros(3 * N)
+    ref = np.zeros((c.settings.horizon + 1, N))
+    ref[5:, 4] = 2 * DEG
+    u1, _ = c.step(0.0, meas, ref)
+    c.reset(MODEL, MODEL.x0(), MODEL.pvec())
+    u2, _ = c.step(0.0, meas, ref[:1])
+    np.testing.assert_array_equal(u1, u2)
