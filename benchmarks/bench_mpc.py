@@ -358,8 +358,9 @@ def summary(results, dt_s):
               f"{rng(new, 'sample_p99_s')} ms, feedback p99 {rng(old, 'feedback_p99_s')} -> "
               f"{rng(new, 'feedback_p99_s')} ms, QP per iteration "
               f"{rng(old, 'qp_time_per_iteration_s')} -> "
-              f"{rng(new, 'qp_time_per_iteration_s')} ms; cost {c_old:.5f} -> {c_new:.5f} "
-              f"({(c_new / c_old - 1) * 100:+.2f} %)")
+              f"{rng(new, 'qp_time_per_iteration_s')} ms; CPU time per sample median "
+              f"{rng(old, 'cpu_p50_s')} -> {rng(new, 'cpu_p50_s')} ms; cost {c_old:.5f} -> "
+              f"{c_new:.5f} ({(c_new / c_old - 1) * 100:+.2f} %)")
         med = max(st["sample_p50_s"] for st, _ in new)
         p99 = max(st["sample_p99_s"] for st, _ in new)
         fb99 = max(st["feedback_p99_s"] for st, _ in new)

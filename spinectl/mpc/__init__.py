@@ -6,16 +6,26 @@ Two modes share one formulation:
   optimal control problem to its tolerance, warm started from the previous
   solution shifted by one sample (primal and dual variables).
 * ``mode="rti"`` (controller name ``nmpc-rti``): the real-time iteration. Every
-  sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM through
-  CasADi's ``conic`` interface) built around the shifted previous plan. The work is
+  sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM) built
+  around the shifted previous plan. The work is
   split into a *feedback* phase (from the measurement to the duty cycles: one
   compiled call for the state estimate and the first-order correction of the
   prepared QP for the new initial state and reference, then one QP solve) and a
   *preparation* phase done right after the duty cycles are known, for the next
   sample (shift the plan, predict the next initial state, linearise the model and
   build the QP: one compiled call, whose shooting sensitivities can run on
-  ``threads`` OpenMP threads). The QP's data pass between the calls as CasADi
-  matrices, never through numpy.
+  ``threads`` OpenMP threads). Two implementations (``qp_solver``): ``hpipm-ocp``
+  (default) calls the compiled feedback and preparation through ctypes on numpy
+  buffers shared between them and solves the QP with HPIPM's OCP-QP interface and a
+  persistent workspace (:mod:`spinectl.mpc._hpipm`, :mod:`spinectl.mpc._rti_direct`);
+  ``hpipm`` (also ``osqp``, ``qrqp``) calls the CasADi Functions with CasADi matrices
+  and the QP through CasADi's ``conic``. Same QP, same numbers to the QP's tolerance.
+
+Reference preview (``preview``, default False): without it the controller takes only
+the current reference and holds it over the horizon; with it, row k of the reference
+is the reference k samples ahead (the plan sees a step coming). Caution: with the
+default tuning the RTI without preview loses the 3 deg Fig 16 step (its QPs at the
+step do not converge; fallbacks); the converged mode does not.
 
 Formulation (both modes)
 ------------------------
@@ -92,8 +102,14 @@ Every failure is appended to :attr:`NMPC.events`; every call returns statistics
 (``solve_time_s``: wall time of the whole call; ``feedback_time_s``: from the
 measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
 ``cpu_time_s``; ``iterations``; ``status`` code, see :data:`STATUS`; ``success``;
-``fallback`` code, see :data:`FALLBACK`; ``cost``: the plan's objective) that
+``fallback`` code, see :data:`FALLBACK`; ``cost``: the plan's objective;
+``qp_time_s``: the QP solves of the sample; ``qp_status``: HPIPM's return code of the
+first solve (0 solved, 1 iteration limit, 2 minimum step, 3 NaN); ``qp_retry``: 1
+when the QP was solved again with the angle bounds relaxed) that
 :func:`spinectl.simulate.run_python` collects in ``SimResult.stats``.
+:attr:`NMPC.stats` summarises them since the last reset: feedback, preparation and
+whole-sample latency p50/p95/p99/max, the share of samples over the sample time, the
+QP's time per iteration, retries, failures and fallbacks (:func:`latency_summary`).
 """
 
 from ._controller import NMPC, Preview

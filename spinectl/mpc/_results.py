@@ -66,8 +66,8 @@ class SolveStats:
 
 #: Per-sample fields :class:`NMPC` keeps for :attr:`NMPC.stats` (the same columns as
 #: ``SimResult.stats``).
-LOG_FIELDS = ("feedback_time_s", "prep_time_s", "solve_time_s", "qp_time_s", "iterations",
-              "success", "fallback", "qp_retry", "status")
+LOG_FIELDS = ("feedback_time_s", "prep_time_s", "solve_time_s", "cpu_time_s", "qp_time_s",
+              "iterations", "success", "fallback", "qp_retry", "status")
 
 
 def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
@@ -111,6 +111,9 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
     t, fb = col("solve_time_s"), col("feedback_time_s")
     out["over_sample_share"] = float(np.mean(t > dt_s)) if t.size else np.nan
     out["feedback_over_half_share"] = float(np.mean(fb > 0.5 * dt_s)) if fb.size else np.nan
+    cpu = col("cpu_time_s")
+    for q in (50, 99):
+        out[f"cpu_p{q}_s"] = float(np.percentile(cpu, q)) if cpu.size else np.nan
     qp, it = col("qp_time_s"), col("iterations")
     out["qp_p50_s"] = float(np.median(qp)) if qp.size else np.nan
     out["qp_iterations_mean"] = float(it.mean()) if it.size else np.nan
