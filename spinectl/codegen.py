@@ -7,6 +7,10 @@ or with ``SPINECTL_COMPILE=0``, the Function is returned as it is and runs in
 CasADi's virtual machine: slower, same numbers (to rounding: the build uses this
 CPU's instruction set, see :func:`default_flags`).
 
+:class:`CCall` calls such a library through ctypes on numpy buffers (no CasADi
+matrices in between, a few microseconds a call); :func:`build_library` builds any C
+source the same way (cached by a hash of source, flags and libraries).
+
 Maps built with ``f.map(n, "openmp")`` inside a Function run on ``threads``
 OpenMP threads when compiled with ``threads > 1`` (the count is written into the
 generated loop, so ``OMP_NUM_THREADS`` does not change it); a compiler without

@@ -104,7 +104,8 @@ measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
 ``cpu_time_s``; ``iterations``; ``status`` code, see :data:`STATUS`; ``success``;
 ``fallback`` code, see :data:`FALLBACK`; ``cost``: the plan's objective;
 ``qp_time_s``: the QP solves of the sample; ``qp_status``: HPIPM's return code of the
-first solve (0 solved, 1 iteration limit, 2 minimum step, 3 NaN); ``qp_retry``: 1
+first solve (0 solved, 1 iteration limit, 2 minimum step, 3 NaN; the ``conic`` path: 0
+solved, 1 not); ``qp_retry``: 1
 when the QP was solved again with the angle bounds relaxed) that
 :func:`spinectl.simulate.run_python` collects in ``SimResult.stats``.
 :attr:`NMPC.stats` summarises them since the last reset: feedback, preparation and
