@@ -16,7 +16,10 @@ Controllers, all in one process, the two RTI paths interleaved run by run:
 * ``converged``: IPOPT to convergence every sample (the same OCP);
 * ``do-mpc``: do-mpc's MPC as its users write it: the continuous model (the same ODE
   expression, :attr:`spinectl.model.Spine.ode` with its flux guard), do-mpc's own
-  orthogonal collocation, IPOPT with the converged NMPC's options, its own warm start.
+  orthogonal collocation (Radau, degree 2, two elements per sample), IPOPT with the
+  converged NMPC's options, its own warm start, the joint range and the current limit
+  as soft constraints (hard, IPOPT finds the NLP infeasible right after the step when
+  the controller has no preview; the NMPC relaxes its angle bounds there).
 
 Latency as a control engineer reads it: ``feedback`` is the time from the measurement
 to the duty cycles (what delays the loop), ``prep`` the preparation of the next QP
@@ -110,14 +113,23 @@ class DoMPC(PyController):
             "ipopt.acceptable_tol": s.ipopt_acceptable_tol, "ipopt.acceptable_iter": 5}
         mpc.set_objective(lterm=m.aux["lterm"], mterm=m.aux["mterm"])
         mpc.set_rterm(u=s.rate_weight)
-        lb, ub = c._lbw[ocp.ix[0]], c._ubw[ocp.ix[0]]
+        lb, ub = c._lbw[ocp.ix[0]].copy(), c._ubw[ocp.ix[0]].copy()
+        lim, ahead = c.theta_max, bool(c.preview)
+        # the joint range and the current limit as do-mpc's soft constraints (hard ones make
+        # IPOPT report the NLP infeasible right after a step without preview; the NMPC
+        # relaxes its angle bounds then)
+        lb[:n], ub[:n] = -np.inf, np.inf
+        mpc.set_nl_cons("theta_hi", x[:n], ub=lim, soft_constraint=True,
+                        penalty_term_cons=1e3)
+        mpc.set_nl_cons("theta_lo", -x[:n], ub=lim, soft_constraint=True,
+                        penalty_term_cons=1e3)
         mpc.bounds["lower", "_x", "x"] = lb
         mpc.bounds["upper", "_x", "x"] = ub
         mpc.bounds["lower", "_u", "u"] = 0.0
         mpc.bounds["upper", "_u", "u"] = 1.0
-        mpc.set_nl_cons("cur", m.aux["cur"], ub=c.i_max)
+        mpc.set_nl_cons("cur", m.aux["cur"], ub=c.i_max, soft_constraint=True,
+                        penalty_term_cons=1e3)
         tvp = mpc.get_tvp_template()
-        lim, ahead = c.theta_max, bool(c.preview)
 
         def tvp_fun(t_now):
             times = t_now + (np.arange(N + 1) * dt if ahead else np.zeros(N + 1))
