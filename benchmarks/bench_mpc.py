@@ -223,48 +223,57 @@ def qp_candidates(params, model, count: int = 12):
     run_python(model, scn.fig16(params.n, 3.0, t_step_s=0.02, duration_s=0.06), ctrl)
     ocp, s = ctrl._ocp, ctrl.settings
     qps = rec[1:count + 1]
-    hp = {"mode": s.qp_mode, "iter_max": s.qp_max_iter, "res_m_max": s.qp_comp_tol,
-          "mu0": s.qp_mu0}
-    cands = {"conic hpipm": ("hpipm", dict(ocp.hpipm_struct, hpipm=hp)),
-             "conic piqp": ("piqp", {}), "conic daqp": ("daqp", {}),
+    cands = {"conic piqp": ("piqp", {}), "conic daqp": ("daqp", {}),
              "conic proxqp": ("proxqp", {"proxqp": {"eps_abs": 1e-9}})}
     iu = ocp.iu.ravel()
-    ref = None
     print(f"\nQP candidates on {len(qps)} recorded QPs of the Fig 16 step (600 variables, "
-          "400 equalities; the RTI's scaled QP):")
+          "400 equalities; the RTI's scaled QP); times: median per QP, wall:")
+    # the two HPIPM paths interleaved QP by QP (the machine's load changes within seconds)
+    conic = ca.conic("cand_hpipm", "hpipm", {"h": ocp.H_sp, "a": ocp.A_sp},
+                     dict(ocp.hpipm_struct, error_on_fail=False,
+                          hpipm={"mode": s.qp_mode, "iter_max": s.qp_max_iter,
+                                 "res_m_max": s.qp_comp_tol, "mu0": s.qp_mu0}))
+    maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale, ocp.H_sp,
+                             ocp.A_sp)
+    direct = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, mode=s.qp_mode, iter_max=s.qp_max_iter,
+                          mu0=s.qp_mu0, tol_comp=s.qp_comp_tol)
+    out = {"conic hpipm": ([], [], []), "hpipm-ocp": ([], [], [])}
+    for _ in range(3):
+        for q in qps:
+            h, a_ = ca.DM(ocp.H_sp, q["h"]), ca.DM(ocp.A_sp, q["a"])
+            t0 = time.perf_counter()
+            x = conic(h=h, g=q["g"], a=a_, lba=q["lba"], uba=q["uba"], lbx=q["lbx"],
+                      ubx=q["ubx"])["x"]
+            t1 = time.perf_counter()
+            dz, _, it = direct.solve(q["h"], q["g"], q["a"], q["lba"], q["lbx"], q["ubx"])
+            t2 = time.perf_counter()
+            for name, dt, its, xx in (("conic hpipm", t1 - t0, conic.stats()["iter_count"],
+                                       np.array(x).ravel()), ("hpipm-ocp", t2 - t1, it,
+                                                              dz.copy())):
+                out[name][0].append(dt)
+                out[name][1].append(its)
+                out[name][2].append(xx)
+    ref = np.array(out["conic hpipm"][2])
+    for name, (ts, its, xs) in out.items():
+        print(f"  {name:<14} median {np.median(ts) * 1e3:8.3f} ms, iterations "
+              f"{np.median(its):4.0f}, {np.sum(ts) / np.sum(its) * 1e3:.3f} ms per iteration, "
+              f"duties vs conic hpipm {np.abs(np.array(xs) - ref)[:, iu].max() * 0.1:.1e}")
+    ref = ref[:len(qps)]
     for name, (plugin, opts) in cands.items():
         if not ca.has_conic(plugin):
             continue
         solver = ca.conic(name.replace(" ", "_"), plugin, {"h": ocp.H_sp, "a": ocp.A_sp},
                           dict(opts, error_on_fail=False))
-        ts, its, xs = [], [], []
+        ts, xs = [], []
         for q in qps:
             h, a_ = ca.DM(ocp.H_sp, q["h"]), ca.DM(ocp.A_sp, q["a"])
             t0 = time.perf_counter()
             x = solver(h=h, g=q["g"], a=a_, lba=q["lba"], uba=q["uba"], lbx=q["lbx"],
                        ubx=q["ubx"])["x"]
             ts.append(time.perf_counter() - t0)
-            its.append(solver.stats().get("iter_count", -1))
             xs.append(np.array(x).ravel())
-        xs = np.array(xs)
-        ref = xs if ref is None else ref
-        print(f"  {name:<14} median {np.median(ts) * 1e3:8.3f} ms, iterations "
-              f"{np.median(its):4.0f}, duties vs conic hpipm "
-              f"{np.abs(xs - ref)[:, iu].max() * 0.1:.1e}")
-    maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale, ocp.H_sp,
-                             ocp.A_sp)
-    qp = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, mode=s.qp_mode, iter_max=s.qp_max_iter,
-                      mu0=s.qp_mu0, tol_comp=s.qp_comp_tol)
-    ts, its, xs = [], [], []
-    for q in qps:
-        t0 = time.perf_counter()
-        dz, _, it = qp.solve(q["h"], q["g"], q["a"], q["lba"], q["lbx"], q["ubx"])
-        ts.append(time.perf_counter() - t0)
-        its.append(it)
-        xs.append(dz.copy())
-    print(f"  {'hpipm-ocp':<14} median {np.median(ts) * 1e3:8.3f} ms, iterations "
-          f"{np.median(its):4.0f}, duties vs conic hpipm "
-          f"{np.abs(np.array(xs) - ref)[:, iu].max() * 0.1:.1e}")
+        print(f"  {name:<14} median {np.median(ts) * 1e3:8.3f} ms, duties vs conic hpipm "
+              f"{np.abs(np.array(xs) - ref)[:, iu].max() * 0.1:.1e}")
 
 
 def main():
