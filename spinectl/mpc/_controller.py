@@ -74,7 +74,8 @@ class NMPC(_Converged, _RTI, PyController):
     def __repr__(self):
         s = self.settings
         return (f"NMPC({self.name}: N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x"
-                f"{s.substeps}, {'IPOPT' if self.mode == 'converged' else s.qp_solver.upper()})")
+                f"{s.substeps}, {'IPOPT' if self.mode == 'converged' else self.qp_path.upper()}, "
+                f"preview {'on' if s.preview else 'off'})")
 
     # ------------------------------------------------------------------ set-up
     def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
