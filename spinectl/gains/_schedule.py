@@ -369,6 +369,7 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
 
 
 _SCHEDULES: dict = {}
+_GAINS: dict = {}
 
 
 _SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_kp", "inner_ki")
@@ -533,7 +534,10 @@ def default_schedule(params: SpineParams, arch: str = "current",
     """
     targets = GainTargets.from_params(params)
     load = targets.schedule_load_kg if load_kg is None else float(load_kg)
-    return default_gain_schedule(params, arch).gains(load)
+    key = (params, arch.removeprefix("pi-").removesuffix("-sched"), targets, load)
+    if key not in _GAINS:
+        _GAINS[key] = default_gain_schedule(params, arch).gains(load)
+    return _GAINS[key]
 
 
 def default_schedule_info(params: SpineParams, arch: str = "current",
