@@ -39,6 +39,7 @@ from ._design import PIDesign, design, design_inner, design_outer
 from ._loops import LoopModel, loop_model, loop_models, with_current
 from ._schedule import (
     GainSchedule,
+    default_gain_schedule,
     default_schedule,
     default_schedule_info,
     read_schedule,
