@@ -10,8 +10,12 @@ Definitions (``t0`` = the time the joint's reference starts to change, ``r0`` /
 ``r1`` the reference before and at the end of the run, ``step = r1 - r0``):
 
 * rise time: from the first 10 % to the first 90 % crossing of the step [s];
-* settling time: from ``t0`` until the angle stays within the band
-  max(2 % |step|, ``settle_abs_rad``) of ``r1`` [s] (NaN if it never does);
+* settling time: from ``t0`` until the angle enters, for good, the band
+  max(2 % |step|, ``settle_abs_rad``) of ``r1`` [s]. It counts only when the angle
+  then dwells inside the band to the end of the run for at least
+  max(``settle_dwell_s``, ``settle_dwell_fraction`` x the run's length); otherwise
+  the joint *did not settle* (``did_not_settle`` true, settling time NaN): a trace
+  that crosses into the band in its last few samples has not settled;
 * overshoot: largest excursion past ``r1`` in the step's direction, in % of |step|;
 * steady-state error: mean of ``ref - theta`` over the final part of the run
   (the last ``tail_fraction`` of it) [rad];
@@ -23,12 +27,24 @@ Definitions (``t0`` = the time the joint's reference starts to change, ``r0`` /
 * stop contacts: number of times the joint reaches an end stop;
 * oscillation: peak-to-peak angle over the final part [rad] (a residual limit cycle
   shows here even when it is too small to count as chattering);
+* held-joint error: max |ref - theta| over the final part [rad] (every joint, stepped
+  or held: the "held joints" column of the report reads it on the joints whose
+  reference does not change);
+* limit cycle: a sustained oscillation of ref - theta over the final part that does
+  not fit in the settling band (peak-to-peak above ``lc_tol_rad``, at least
+  ``osc_crossings`` crossings of its mean) and does not decay (the last quarter of
+  the final part keeps at least 80 % of the peak-to-peak of its first quarter);
+* growing envelope: the peak-to-peak of ref - theta, in four equal windows over the
+  second half of the time after the last reference change, grows (the last window
+  above ``growth_ratio`` x the first and above ``lc_tol_rad``, and at least two of
+  the three window-to-window changes are increases);
 * chattering: repeated stop-to-stop contact (the joint alternates between the
   two stops at least ``chatter_alternations`` times) or a sustained oscillation
   (over the final part, peak-to-peak above ``osc_tol_rad`` with at least
   ``osc_crossings`` crossings of its mean, or stop contacts there).
 
-Rise, settling and overshoot are NaN for a joint whose reference does not change.
+Rise, settling and overshoot are NaN (undefined, not "did not settle") for a joint
+whose reference does not change.
 """
 
 from __future__ import annotations
@@ -46,6 +62,10 @@ SETTLE_ABS_RAD = float(np.deg2rad(0.05))
 OSC_TOL_RAD = float(np.deg2rad(0.5))
 OSC_CROSSINGS = 6
 CHATTER_ALTERNATIONS = 2
+SETTLE_DWELL_S = 0.5
+SETTLE_DWELL_FRACTION = 0.1
+LC_TOL_RAD = float(np.deg2rad(0.1))
+GROWTH_RATIO = 1.5
 
 
 @dataclass(frozen=True)
@@ -68,6 +88,16 @@ class JointMetrics:
     stop_contacts: int
     oscillation_p2p_rad: float
     chattering: bool
+    did_not_settle: bool = False
+    held_error_max_rad: float = float("nan")
+    limit_cycle: bool = False
+    growing_envelope: bool = False
+
+    @property
+    def flags(self) -> list[str]:
+        """Names of the raised flags (chattering, limit cycle, growing envelope)."""
+        return [n for n, v in (("chattering", self.chattering), ("limit cycle", self.limit_cycle),
+                               ("growing envelope", self.growing_envelope)) if v]
 
     def __str__(self):
         def f(v, scale=1.0, fmt=".3g"):
@@ -80,7 +110,8 @@ class JointMetrics:
                 f"copper {self.copper_energy_J:.3g} J, P {self.steady_power_W:.3g} W, "
                 f"sat {100 * self.duty_saturation_frac:.2g} %, contacts {self.stop_contacts}, "
                 f"p2p {np.rad2deg(self.oscillation_p2p_rad):.2g} deg"
-                + (", CHATTERING" if self.chattering else ""))
+                + (", did not settle" if self.did_not_settle else "")
+                + "".join(f", {f.upper()}" for f in self.flags))
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -105,10 +136,39 @@ def _contacts(c: np.ndarray) -> tuple[int, int]:
     return arrivals, int(np.sum(changes))
 
 
+def _limit_cycle(e: np.ndarray, tol: float, crossings: int) -> bool:
+    """A sustained, non-decaying oscillation of the error ``e`` over the final part."""
+    if e.size < 8 or np.ptp(e) <= tol:
+        return False
+    if int(np.sum(np.diff(np.sign(e - e.mean())) != 0)) < crossings:
+        return False
+    q = e.size // 4
+    return bool(np.ptp(e[-q:]) >= 0.8 * np.ptp(e[:q]))
+
+
+def _growing(t, e, ref, tol: float, ratio: float) -> bool:
+    """The peak-to-peak of ``e`` grows over four windows covering the second half of
+    the time after the last reference change."""
+    k_last = 0
+    if ref is not None:
+        ch = np.nonzero(np.diff(ref) != 0)[0]
+        k_last = int(ch[-1]) + 1 if ch.size else 0
+    start = t[k_last] + 0.5 * (t[-1] - t[k_last])
+    w = e[t >= start]
+    if w.size < 16:
+        return False
+    a = np.array([np.ptp(p) for p in np.array_split(w, 4)])
+    return bool(a[-1] > ratio * a[0] and a[-1] > tol and np.sum(np.diff(a) > 0) >= 2)
+
+
 def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             settle_abs_rad: float = SETTLE_ABS_RAD, osc_tol_rad: float = OSC_TOL_RAD,
             osc_crossings: int = OSC_CROSSINGS,
-            chatter_alternations: int = CHATTER_ALTERNATIONS) -> list[JointMetrics]:
+            chatter_alternations: int = CHATTER_ALTERNATIONS,
+            settle_dwell_s: float = SETTLE_DWELL_S,
+            settle_dwell_fraction: float = SETTLE_DWELL_FRACTION,
+            lc_tol_rad: float = LC_TOL_RAD, growth_ratio: float = GROWTH_RATIO
+            ) -> list[JointMetrics]:
     """Metrics of every joint of a run.
 
     Parameters
@@ -122,6 +182,14 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
         interface symmetry and checked for the number of joints.
     tail_fraction : float
         Share of the run at its end that counts as steady state.
+    settle_abs_rad, settle_dwell_s, settle_dwell_fraction : float
+        Settling band floor [rad], and the dwell inside the band that settling needs:
+        at least max(``settle_dwell_s`` [s], ``settle_dwell_fraction`` x run length).
+    osc_tol_rad, osc_crossings, chatter_alternations : float, int, int
+        Chattering: tail peak-to-peak [rad] and mean crossings, stop alternations.
+    lc_tol_rad, growth_ratio : float
+        Limit-cycle / growing-envelope amplitude floor (peak-to-peak [rad]) and the
+        growth of the envelope that flags it.
 
     Returns
     -------
@@ -135,7 +203,9 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
         raise DataError(f"result {result.scenario}: {n} joints, parameters have {params.n}")
     t = d["t_s"].to_numpy()
     dt = result.dt_s
-    tail = t >= t[0] + (1.0 - tail_fraction) * (t[-1] - t[0] + dt)
+    run_len = t[-1] - t[0] + dt
+    tail = t >= t[0] + (1.0 - tail_fraction) * run_len
+    dwell = max(settle_dwell_s, settle_dwell_fraction * run_len)
     il = np.column_stack([d[f"i_left{j}_A"].to_numpy() for j in range(1, n + 1)])
     ir = np.column_stack([d[f"i_right{j}_A"].to_numpy() for j in range(1, n + 1)])
     dl = np.column_stack([d[f"duty_left{j}"].to_numpy() for j in range(1, n + 1)])
@@ -154,6 +224,7 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
         ref = d[f"ref{j + 1}_rad"].to_numpy() if has_ref else np.full_like(th, np.nan)
         rise = settle = over = np.nan
         step = 0.0
+        unsettled = False
         if has_ref:
             r0, r1 = ref[0], ref[-1]
             step = r1 - r0
@@ -167,10 +238,11 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
                 rise = t90 - t10
                 band = max(0.02 * abs(step), settle_abs_rad)
                 outside = np.nonzero(np.abs(yy - r1) > band)[0]
-                if outside.size == 0:
-                    settle = 0.0
-                elif outside[-1] < yy.size - 1:
-                    settle = tt[outside[-1] + 1] - t[k0]
+                k_in = 0 if outside.size == 0 else outside[-1] + 1  # enters for good
+                if k_in < yy.size and t[-1] + dt - tt[k_in] >= dwell - 1e-12:
+                    settle = tt[k_in] - t[k0]
+                else:
+                    unsettled = True
                 over = max(0.0, float(np.max(sgn * (yy - r1)))) / abs(step) * 100.0
         ess = float(np.mean(ref[tail] - th[tail])) if has_ref else np.nan
         c = d[f"contact{j + 1}"].to_numpy()
@@ -182,6 +254,10 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
         oscillating = p2p > osc_tol_rad and crossings >= osc_crossings
         chatter = bool(alternations >= chatter_alternations or oscillating
                        or arrivals_tail >= 2)
+        err = (ref - th) if has_ref else th - th[0]
+        held = float(np.max(np.abs(err[tail]))) if has_ref and tail.any() else np.nan
+        lc = _limit_cycle(err[tail], lc_tol_rad, osc_crossings)
+        grow = _growing(t, err, ref if has_ref else None, lc_tol_rad, growth_ratio)
         out.append(JointMetrics(
             scenario=result.scenario, controller=result.controller, joint=j + 1,
             step_rad=float(step), rise_time_s=float(rise), settling_time_s=float(settle),
@@ -192,7 +268,9 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             steady_power_W=float(np.mean(power_j[tail, j])),
             duty_saturation_frac=float(np.mean((dl[:, j] >= 1 - 1e-12)
                                                | (dr[:, j] >= 1 - 1e-12))),
-            stop_contacts=arrivals, oscillation_p2p_rad=p2p, chattering=chatter))
+            stop_contacts=arrivals, oscillation_p2p_rad=p2p, chattering=chatter,
+            did_not_settle=unsettled, held_error_max_rad=held, limit_cycle=lc,
+            growing_envelope=grow))
     return out
 
 

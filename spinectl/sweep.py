@@ -62,7 +62,7 @@ DEFAULT_SPEC = "compare_default.toml"
 #: Keys of a ``[[scenarios]]`` entry that the sweep itself interprets; every other key
 #: is passed to the scenario builder.
 _ENTRY_KEYS = {"kind", "group", "vary", "controllers", "exclude_controllers", "perturb",
-               "rank_by", "label"}
+               "rank_by", "label", "sensors", "seeds"}
 _PERTURBATION_KINDS = ("coil_resistance", "springs", "supply_voltage", "flux", "param")
 _SCALE_FIELD = {"coil_resistance": "coil_resistance_ohm", "springs": "springs_Nm_per_rad",
                 "supply_voltage": "bus_voltage_V"}
@@ -86,6 +86,8 @@ class ScenarioEntry:
     perturb: bool = False
     rank_by: str | None = None
     label: str = ""
+    sensors: dict = field(default_factory=dict)  # overrides of the sweep's [sensors]
+    seeds: tuple[int, ...] | None = None  # None: the sweep's seeds
 
 
 @dataclass(frozen=True)
@@ -138,6 +140,7 @@ class SweepSpec:
     report: dict = field(default_factory=dict)
     description: str = ""
     run_time_limit_s: float | None = None
+    max_estimated_run_s: float | None = None  # Python-side runs estimated longer: not run
 
     def __repr__(self):
         return (f"SweepSpec({self.name!r} from {self.source}: {len(self.scenarios)} scenario "
@@ -241,7 +244,10 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
                              "report"))
     sw = _get(w, doc, "sweep", "", dict, {})
     _check_keys(w, "sweep.", sw, ("name", "description", "params", "seeds", "native",
-                                  "max_points", "run_time_limit_s"))
+                                  "max_points", "run_time_limit_s", "max_estimated_run_s"))
+    max_est = _get(w, sw, "max_estimated_run_s", "sweep.", float)
+    if max_est is not None and max_est <= 0:
+        raise w.err("sweep.max_estimated_run_s", f"expected a positive number, got {max_est}")
     limit = _get(w, sw, "run_time_limit_s", "sweep.", float)
     if limit is not None and limit <= 0:
         raise w.err("sweep.run_time_limit_s", f"expected a positive number, got {limit}")
@@ -256,15 +262,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
     if max_points < 10:
         raise w.err("sweep.max_points", f"expected an integer >= 10, got {max_points}")
 
-    sens = _get(w, doc, "sensors", "", dict, {})
-    _check_keys(w, "sensors.", sens, ("encoder_rad", "current_noise_A"))
-    sensors = {}  # absent keys: the parameter file's [control] sensor models
-    for k in ("encoder_rad", "current_noise_A"):
-        v = _get(w, sens, k, "sensors.", float)
-        if v is not None and v < 0:
-            raise w.err(f"sensors.{k}", f"expected a number >= 0, got {v}")
-        if v is not None:
-            sensors[k] = v
+    sensors = _parse_sensors(w, _get(w, doc, "sensors", "", dict, {}), "sensors.")
 
     ct = _get(w, doc, "controllers", "", dict, {})
     _check_keys(w, "controllers.", ct, ("include", "exclude", "options"))
@@ -314,7 +312,21 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
         source=where, text=text, params_path=params_path, seeds=seeds,
         native=_get(w, sw, "native", "sweep.", bool, True), max_points=max_points,
         sensors=sensors, controllers=names, exclude=exclude, controller_options=options,
-        scenarios=entries, perturbations=perts, report=rep, run_time_limit_s=limit)
+        scenarios=entries, perturbations=perts, report=rep, run_time_limit_s=limit,
+        max_estimated_run_s=max_est)
+
+
+def _parse_sensors(w: _Where, sens: dict, prefix: str) -> dict:
+    """A [sensors] table: absent keys use the parameter file's [control] sensor models."""
+    _check_keys(w, prefix, sens, ("encoder_rad", "current_noise_A"))
+    sensors = {}
+    for k in ("encoder_rad", "current_noise_A"):
+        v = _get(w, sens, k, prefix, float)
+        if v is not None and v < 0:
+            raise w.err(f"{prefix}{k}", f"expected a number >= 0, got {v}")
+        if v is not None:
+            sensors[k] = v
+    return sensors
 
 
 #: Scenario kinds of a [[scenarios]] entry -> builder in spinectl.scenarios.
@@ -373,7 +385,9 @@ def _parse_entry(w: _Where, i: int, e: dict, base: Path) -> ScenarioEntry:
         index=i, kind=kind, group=_get(w, e, "group", pre, str, kind), options=opts, vary=vary,
         controllers=ctrls, exclude_controllers=excl,
         perturb=_get(w, e, "perturb", pre, bool, False),
-        rank_by=_get(w, e, "rank_by", pre, str), label=_get(w, e, "label", pre, str, ""))
+        rank_by=_get(w, e, "rank_by", pre, str), label=_get(w, e, "label", pre, str, ""),
+        sensors=_parse_sensors(w, _get(w, e, "sensors", pre, dict, {}), pre + "sensors."),
+        seeds=_get(w, e, "seeds", pre, "ints") if "seeds" in e else None)
     return entry
 
 
@@ -638,12 +652,15 @@ def _available_controllers() -> tuple[list[str], list[str], str]:
     return avail, names, ""
 
 
-def _sensors(spec: SweepSpec, params) -> tuple[float, float]:
-    """(encoder resolution [rad], current noise std [A]): the spec's [sensors], else the
-    parameter file's [control] sensor fields, else ideal sensors."""
+def _sensors(spec: SweepSpec, params, entry: ScenarioEntry | None = None
+             ) -> tuple[float, float]:
+    """(encoder resolution [rad], current noise std [A]): the entry's ``sensors``, else
+    the spec's [sensors], else the parameter file's [control] sensor fields, else ideal."""
     enc = float(params.sections.get("control", {}).get("encoder_resolution_rad", 0.0))
     noise = float(params.sections.get("control", {}).get("current_noise_A", 0.0))
-    return (spec.sensors.get("encoder_rad", enc), spec.sensors.get("current_noise_A", noise))
+    own = entry.sensors if entry is not None else {}
+    return (own.get("encoder_rad", spec.sensors.get("encoder_rad", enc)),
+            own.get("current_noise_A", spec.sensors.get("current_noise_A", noise)))
 
 
 def _is_import_path(name: str) -> bool:
@@ -701,7 +718,6 @@ def expand(spec: SweepSpec) -> Plan:
             check(c, f"scenarios[{e.index}].exclude_controllers")
     requests = {c: ControllerRequest(c, tuple(sorted(spec.controller_options.get(c, {}).items())),
                                      params, spec.native) for c in names}
-    sensors = _sensors(spec, params)
     tasks: dict[str, Task] = {}
     perturbed = {}
     for pert in spec.perturbations:
@@ -722,7 +738,11 @@ def expand(spec: SweepSpec) -> Plan:
             built.append((sc, labels))
         ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
                  and c not in e.exclude_controllers]
-        for (sc, labels), c, seed in itertools.product(built, ctrls, spec.seeds):
+        ent_sensors = _sensors(spec, params, e)
+        if e.sensors:  # its own sensors: its own scenario (column) of the report
+            built = [(dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]"), lab)
+                     for sc, lab in built]
+        for (sc, labels), c, seed in itertools.product(built, ctrls, e.seeds or spec.seeds):
             variants = [("nominal", "", None, params)]
             if e.perturb:
                 variants += [(p.name, p.kind, v, perturbed[(p.name, v)])
@@ -735,7 +755,7 @@ def expand(spec: SweepSpec) -> Plan:
                     lab["label"] = e.label
                 if e.perturb:
                     lab["sensitivity"] = True
-                t = Task(requests[c], sc, plant, seed, sensors, spec.max_points, lab, pname,
+                t = Task(requests[c], sc, plant, seed, ent_sensors, spec.max_points, lab, pname,
                          pkind, pval, spec.run_time_limit_s)
                 k = t.key
                 if k in tasks:  # same run asked for twice: merge the labels
@@ -784,6 +804,7 @@ class TaskResult:
     metrics: list  # list of dicts (one per joint)
     timeseries: Any  # decimated DataFrame (None on failure)
     timeseries_csv: bytes = b""  # the same as CSV text (formatted in the worker)
+    envelope: Any = None  # per bin of the full-rate series: min and max rows (for plots)
     stats: Any = None  # per-call controller statistics (DataFrame) of Python-side controllers
     events: list = field(default_factory=list)
     wall_s: float = 0.0
@@ -960,6 +981,29 @@ def _decimate(df, max_points: int):
     return out.reset_index(drop=True)
 
 
+def envelope(df, bins: int):
+    """Peak-preserving view of a full-rate time series for plots: per bin of
+    consecutive samples, one row of each column's minimum (at the bin's first time)
+    and one of its maximum (at its last time); a series shorter than 2 ``bins`` is
+    returned as it is."""
+    import numpy as np
+    import pandas as pd
+    if len(df) <= 2 * bins:
+        return df.reset_index(drop=True)
+    a = df.to_numpy(dtype=float)
+    k = math.ceil(len(a) / bins)
+    pad = (-len(a)) % k
+    if pad:
+        a = np.vstack([a, np.repeat(a[-1:], pad, axis=0)])
+    b = a.reshape(-1, k, a.shape[1])
+    lo, hi = b.min(axis=1), b.max(axis=1)
+    ti = df.columns.get_loc("t_s")
+    lo[:, ti], hi[:, ti] = b[:, 0, ti], b[:, -1, ti]
+    out = np.empty((2 * len(b), a.shape[1]))
+    out[0::2], out[1::2] = lo, hi
+    return pd.DataFrame(out, columns=df.columns)
+
+
 def csv_bytes(df) -> bytes:
     """A numeric DataFrame as CSV (7 significant digits), fast (numpy, not pandas)."""
     import io as _io
@@ -1026,6 +1070,7 @@ def _run(task: Task, prototype: bytes | None) -> TaskResult:
         res.metrics = compute_metrics(r, task.plant)
         res.timeseries = _decimate(r.data, task.max_points)
         res.timeseries_csv = csv_bytes(res.timeseries)
+        res.envelope = envelope(r.data, task.max_points)
         if r.stats is not None and len(r.stats):
             res.stats = r.stats.copy()
         res.events = [str(e) for e in r.events][:100]
@@ -1123,6 +1168,19 @@ def _cost(task: Task, info: ControllerInfo) -> float:
     if info.kind == "python" and info.step_s and info.dt_s:
         return d / info.dt_s * info.step_s
     return 0.1 * d + 0.1
+
+
+def _too_slow(spec: SweepSpec, task: Task, info: ControllerInfo | None) -> bool:
+    """A Python-side run whose estimated time exceeds the spec's max_estimated_run_s."""
+    return bool(spec.max_estimated_run_s and info is not None and info.kind == "python"
+                and _cost(task, info) > spec.max_estimated_run_s)
+
+
+def _not_run(task: Task, est_s: float) -> TaskResult:
+    """The result of a run left out as too slow (never cached: it depends on the machine)."""
+    return TaskResult(task.key, task.run_id, task.controller.name, task.scenario.name, [],
+                      None, error=f"not run (too slow: estimated {est_s:.0f} s)",
+                      error_kind="too-slow")
 
 
 def _run_item(item) -> TaskResult:
@@ -1447,6 +1505,14 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 results[t.key] = r
                 cached.append(t.key)
     todo = [t for t in plan.tasks if t.key not in results]
+    if spec.max_estimated_run_s and not recompute:  # known too slow: no executor needed
+        known = {r.name: cache.get_info(r) for r in plan.requests
+                 if any(t.controller.name == r.name for t in todo)}
+        for t in list(todo):
+            info = known.get(t.controller.name)
+            if _too_slow(spec, t, info) and info is not None and not info.error:
+                results[t.key] = _not_run(t, _cost(t, info))
+                todo.remove(t)
     need = {t.controller.name for t in todo}
     infos: dict[str, ControllerInfo] = {}
     own = executor is None
@@ -1477,14 +1543,21 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                          unit="controller")
 
         def release(name) -> int:
-            """Make a built controller's runs ready; returns how many were dropped."""
+            """Make a built controller's runs ready; returns how many were dropped
+            (including those estimated too slow for the spec's max_estimated_run_s:
+            those get a result marked "not run", never cached)."""
             info = infos[name]
             tasks = waiting.pop(name, [])
             if info.error:
                 return len(tasks)
+            dropped = 0
             for t in tasks:
-                heapq.heappush(ready, (-_cost(t, info), next(order), t))
-            return 0
+                if _too_slow(spec, t, info):
+                    results[t.key] = _not_run(t, _cost(t, info))
+                    dropped += 1
+                else:
+                    heapq.heappush(ready, (-_cost(t, info), next(order), t))
+            return dropped
 
         def fill():
             while ready and executor.pending() < limit:

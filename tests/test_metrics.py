@@ -155,3 +155,58 @@ def test_table_has_a_row_per_run_and_joint_with_units():
     # already computed metrics pass through
     assert len(metrics.table([metrics.compute(runs[0])])) == N
     assert "joint 1" in str(metrics.compute(runs[0])[0])
+
+
+def test_a_run_entering_the_band_only_in_its_last_samples_did_not_settle():
+    # a ramp that reaches the reference band 0.2 s before the end of a 5 s run: the dwell
+    # asked for is max(0.5 s, 10 % of 5 s) = 0.5 s
+    t = np.arange(0, 5, DT)
+    amp = 0.02
+    ref = np.column_stack([np.where(t >= 0.5, amp, 0.0), np.zeros_like(t)])
+    y = np.clip((t - 0.5) / 4.3, 0, 1) * amp  # reaches amp at 4.8 s
+    th = np.column_stack([y, np.zeros_like(t)])
+    m = metrics.compute(make_run(t, th, ref), settle_abs_rad=0.0)[0]
+    assert m.did_not_settle and np.isnan(m.settling_time_s)
+    # the same ramp over 3 s settles (inside the 2 % band from 3.44 s on, 1.56 s of dwell)
+    y = np.clip((t - 0.5) / 3.0, 0, 1) * amp
+    m = metrics.compute(make_run(t, np.column_stack([y, np.zeros_like(t)]), ref),
+                        settle_abs_rad=0.0)[0]
+    assert not m.did_not_settle
+    assert m.settling_time_s == pytest.approx(0.98 * 3.0, abs=2 * DT)
+    # the held joint has no step: settling is undefined, not "did not settle"
+    assert not metrics.compute(make_run(t, th, ref))[1].did_not_settle
+
+
+def test_the_dwell_grows_with_the_run_length():
+    # inside the band for the last 0.8 s: enough for a 5 s run (0.5 s), not for a 12 s one
+    for t_end, settled in ((5.0, True), (12.0, False)):
+        t = np.arange(0, t_end, DT)
+        ref = np.column_stack([np.where(t >= 0.1, 0.02, 0.0), np.zeros_like(t)])
+        y = np.where(t < t_end - 0.8, 0.0, 0.02)
+        m = metrics.compute(make_run(t, np.column_stack([y, np.zeros_like(t)]), ref))[0]
+        assert m.did_not_settle is (not settled)
+
+
+def test_held_joint_with_a_growing_envelope_is_flagged_and_a_decaying_one_is_not():
+    t = np.arange(0, 8, DT)
+    ref = np.column_stack([np.where(t >= 0.5, 0.03, 0.0), np.zeros_like(t)])
+    step = np.where(t >= 0.5, 0.03 * (1 - np.exp(-(t - 0.5) / 0.1)), 0.0)
+    a = np.deg2rad(0.05)
+    grow = a * np.exp(0.4 * t) * np.sin(2 * np.pi * 7 * t)  # held joint 2 diverging
+    m1, m2 = metrics.compute(make_run(t, np.column_stack([step, grow]), ref))
+    assert m2.growing_envelope and not m1.growing_envelope
+    assert "growing envelope" in m2.flags and not m1.flags
+    assert m2.held_error_max_rad == pytest.approx(np.max(np.abs(grow[t >= 6])), rel=1e-6)
+    decay = np.deg2rad(1.0) * np.exp(-0.4 * t) * np.sin(2 * np.pi * 7 * t)
+    _, m3 = metrics.compute(make_run(t, np.column_stack([step, decay]), ref))
+    assert not m3.growing_envelope and not m3.limit_cycle
+
+
+def test_limit_cycle_inside_the_band_is_not_flagged_and_outside_is():
+    t = np.arange(0, 4, DT)
+    inside = np.deg2rad(0.02) * np.sin(2 * np.pi * 15 * t)  # 0.04 deg p2p: within tolerance
+    outside = np.deg2rad(0.3) * np.sin(2 * np.pi * 15 * t)
+    th = np.column_stack([inside, outside])
+    a, b = metrics.compute(make_run(t, th, np.zeros_like(th)))
+    assert not a.limit_cycle and b.limit_cycle
+    assert b.held_error_max_rad == pytest.approx(np.deg2rad(0.3), rel=1e-3)
