@@ -141,6 +141,8 @@ class SweepSpec:
     description: str = ""
     run_time_limit_s: float | None = None
     max_estimated_run_s: float | None = None  # Python-side runs estimated longer: not run
+    max_estimated_controller_s: float | None = None  # and a Python-side controller's runs
+    # (in spec order) past this estimated total: not run
 
     def __repr__(self):
         return (f"SweepSpec({self.name!r} from {self.source}: {len(self.scenarios)} scenario "
@@ -244,10 +246,13 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
                              "report"))
     sw = _get(w, doc, "sweep", "", dict, {})
     _check_keys(w, "sweep.", sw, ("name", "description", "params", "seeds", "native",
-                                  "max_points", "run_time_limit_s", "max_estimated_run_s"))
+                                  "max_points", "run_time_limit_s", "max_estimated_run_s",
+                                  "max_estimated_controller_s"))
     max_est = _get(w, sw, "max_estimated_run_s", "sweep.", float)
-    if max_est is not None and max_est <= 0:
-        raise w.err("sweep.max_estimated_run_s", f"expected a positive number, got {max_est}")
+    max_ctrl = _get(w, sw, "max_estimated_controller_s", "sweep.", float)
+    for k, v in (("max_estimated_run_s", max_est), ("max_estimated_controller_s", max_ctrl)):
+        if v is not None and v <= 0:
+            raise w.err(f"sweep.{k}", f"expected a positive number, got {v}")
     limit = _get(w, sw, "run_time_limit_s", "sweep.", float)
     if limit is not None and limit <= 0:
         raise w.err("sweep.run_time_limit_s", f"expected a positive number, got {limit}")
@@ -313,7 +318,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
         native=_get(w, sw, "native", "sweep.", bool, True), max_points=max_points,
         sensors=sensors, controllers=names, exclude=exclude, controller_options=options,
         scenarios=entries, perturbations=perts, report=rep, run_time_limit_s=limit,
-        max_estimated_run_s=max_est)
+        max_estimated_run_s=max_est, max_estimated_controller_s=max_ctrl)
 
 
 def _parse_sensors(w: _Where, sens: dict, prefix: str) -> dict:
@@ -727,6 +732,8 @@ def expand(spec: SweepSpec) -> Plan:
     for e in spec.scenarios:
         built = []
         for sc, labels in _build_scenarios(e, params.n, spec.source):
+            if e.label or e.sensors:  # a labelled entry (own sensors): its own scenarios
+                sc = dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]")
             key = sc.key()
             if names_seen.setdefault(sc.name, key) != key:
                 renamed = f"{sc.name} [{e.label or f'{e.group} {e.index}'}]"
@@ -739,9 +746,6 @@ def expand(spec: SweepSpec) -> Plan:
         ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
                  and c not in e.exclude_controllers]
         ent_sensors = _sensors(spec, params, e)
-        if e.sensors:  # its own sensors: its own scenario (column) of the report
-            built = [(dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]"), lab)
-                     for sc, lab in built]
         for (sc, labels), c, seed in itertools.product(built, ctrls, e.seeds or spec.seeds):
             variants = [("nominal", "", None, params)]
             if e.perturb:
@@ -944,7 +948,7 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
             # reset builds (and compiles, cached on disk) what the controller's steps call
             x0 = model.x0()
             c.reset(model, x0, model.pvec(req.design))
-            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, x0)
+            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, req.design, req.native)
         else:
             raise SpinectlError(f"controllers.make returned a {type(c).__name__}, not a "
                                 "Controller or PyController")
@@ -954,23 +958,17 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
     return info
 
 
-def _time_steps(model, c, x0, calls: int = 5, budget_s: float = 0.3) -> float:
-    """Median time of a few calls (at most ``calls``, stopping once ``budget_s`` is
-    spent) of a Python-side controller asked for a 2 deg step of every joint from rest
-    [s]."""
-    import numpy as np
-    n = model.n
-    meas = np.concatenate([x0[:n], np.zeros(2 * n)])
-    ref = np.full((max(int(getattr(c, "preview", 1)), 1), n), np.deg2rad(2.0))
-    times = []
-    start = time.perf_counter()
-    for k in range(calls):
-        t0 = time.perf_counter()
-        c.step(k * c.dt_s, meas, ref)
-        times.append(time.perf_counter() - t0)
-        if time.perf_counter() - start > budget_s:
-            break
-    return float(np.median(times))
+def _time_steps(model, c, params, native: bool, samples: int = 25) -> float:
+    """Wall time per controller sample [s] of a Python-side controller in closed loop:
+    a short run (``samples`` controller samples of a 2 deg step of the top joint from
+    rest), plant stepping included, as its runs will pay it (to schedule them and to
+    estimate their length)."""
+    from . import scenarios as scn
+    from . import simulate as sim
+    sc = scn.fig16(model.n, step_deg=2.0, t_step_s=2 * c.dt_s, duration_s=samples * c.dt_s)
+    r = sim.run_python(model, sc, c, params, sim.Sensors(), native)
+    calls = len(r.stats) if r.stats is not None else 0
+    return float(r.wall_s / max(calls, 1))
 
 
 def _decimate(df, max_points: int):
@@ -1170,17 +1168,33 @@ def _cost(task: Task, info: ControllerInfo) -> float:
     return 0.1 * d + 0.1
 
 
-def _too_slow(spec: SweepSpec, task: Task, info: ControllerInfo | None) -> bool:
-    """A Python-side run whose estimated time exceeds the spec's max_estimated_run_s."""
-    return bool(spec.max_estimated_run_s and info is not None and info.kind == "python"
-                and _cost(task, info) > spec.max_estimated_run_s)
+def _too_slow(spec: SweepSpec, tasks: list[Task], info: ControllerInfo | None) -> dict:
+    """The runs of one Python-side controller (``tasks``: all of its runs, in plan order)
+    left out as too slow: key -> reason. A run estimated (measured time per call x
+    samples) over ``max_estimated_run_s``; and, once the estimated total of the runs
+    kept so far would pass ``max_estimated_controller_s``, every later run."""
+    if info is None or info.kind != "python" or info.error:
+        return {}
+    out, total, full = {}, 0.0, False
+    for t in tasks:
+        est = _cost(t, info)
+        if spec.max_estimated_run_s and est > spec.max_estimated_run_s:
+            out[t.key] = f"not run (too slow: estimated {est:.0f} s)"
+            continue
+        full = full or bool(spec.max_estimated_controller_s
+                            and total + est > spec.max_estimated_controller_s)
+        if full:
+            out[t.key] = (f"not run (too slow: estimated {est:.0f} s, past the sweep's "
+                          f"{spec.max_estimated_controller_s:g} s for this controller)")
+        else:
+            total += est
+    return out
 
 
-def _not_run(task: Task, est_s: float) -> TaskResult:
+def _not_run(task: Task, why: str) -> TaskResult:
     """The result of a run left out as too slow (never cached: it depends on the machine)."""
     return TaskResult(task.key, task.run_id, task.controller.name, task.scenario.name, [],
-                      None, error=f"not run (too slow: estimated {est_s:.0f} s)",
-                      error_kind="too-slow")
+                      None, error=why, error_kind="too-slow")
 
 
 def _run_item(item) -> TaskResult:
@@ -1505,14 +1519,16 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 results[t.key] = r
                 cached.append(t.key)
     todo = [t for t in plan.tasks if t.key not in results]
-    if spec.max_estimated_run_s and not recompute:  # known too slow: no executor needed
-        known = {r.name: cache.get_info(r) for r in plan.requests
-                 if any(t.controller.name == r.name for t in todo)}
-        for t in list(todo):
-            info = known.get(t.controller.name)
-            if _too_slow(spec, t, info) and info is not None and not info.error:
-                results[t.key] = _not_run(t, _cost(t, info))
-                todo.remove(t)
+    mine = {r.name: [t for t in plan.tasks if t.controller.name == r.name]
+            for r in plan.requests}
+    if (spec.max_estimated_run_s or spec.max_estimated_controller_s) and not recompute:
+        slow = {}  # known too slow from a cached build: no executor needed for them
+        for r in plan.requests:
+            if any(t.controller.name == r.name for t in todo):
+                slow.update(_too_slow(spec, mine[r.name], cache.get_info(r)))
+        for t in [t for t in todo if t.key in slow]:
+            results[t.key] = _not_run(t, slow[t.key])
+            todo.remove(t)
     need = {t.controller.name for t in todo}
     infos: dict[str, ControllerInfo] = {}
     own = executor is None
@@ -1551,9 +1567,10 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
             if info.error:
                 return len(tasks)
             dropped = 0
+            slow = _too_slow(spec, mine.get(name, tasks), info)
             for t in tasks:
-                if _too_slow(spec, t, info):
-                    results[t.key] = _not_run(t, _cost(t, info))
+                if t.key in slow:
+                    results[t.key] = _not_run(t, slow[t.key])
                     dropped += 1
                 else:
                     heapq.heappush(ready, (-_cost(t, info), next(order), t))

@@ -1,0 +1,298 @@
+"""The report's figures (matplotlib ``Figure`` objects: no pyplot, no backend switch).
+
+Every function takes plain data (picklable, so worker processes can draw them) and
+returns PNG bytes at :data:`DPI`."""
+
+from __future__ import annotations
+
+import io as _io
+
+import numpy as np
+import pandas as pd
+
+from ._format import display, label
+
+#: Resolution of the PNGs [dots per inch].
+DPI = 150
+#: One colour and one line style per controller (in sweep order); distinct hues.
+PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
+           "#17becf", "#7f7f7f", "#bcbd22")
+STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)))
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def styles(controllers) -> dict:
+    """controller -> {"color", "ls", "marker"}: no two controllers share a colour."""
+    return {c: {"color": PALETTE[i % len(PALETTE)], "ls": STYLES[i % len(STYLES)],
+                "marker": MARKERS[i % len(MARKERS)]} for i, c in enumerate(controllers)}
+
+
+def _figure(w: float, h: float):
+    from matplotlib.figure import Figure
+    return Figure(figsize=(w, h))
+
+
+def _png(fig) -> bytes:
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    return buf.getvalue()
+
+
+def _line(ax, t, y, st, **kw):
+    return ax.plot(t, y, color=st["color"], ls=st["ls"], **{"lw": 1.2, **kw})
+
+
+def plot_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
+                  worst: dict, band_rad: float, limit_rad: float) -> bytes:
+    """One scenario, one colour and line style per controller: the shown joint's angle
+    with its reference, the settling band and the stops (contact events marked), each
+    controller's worst held joint (error to its reference), the net coil current and
+    duty of the shown joint (left coil positive, right coil negative) and the input
+    power. ``series``: controller -> time series (a min/max envelope of the full-rate
+    data); ``worst``: controller -> its worst held joint."""
+    j = joint if joint > 0 else n
+    fig = _figure(8.5, 9.6)
+    ax = fig.subplots(5, 1, sharex=True, gridspec_kw={"height_ratios": [1.4, 1, 1, 0.8, 0.8]})
+    ref_done = False
+    for c, df in series.items():
+        st = sty[c]
+        t = df["t_s"].to_numpy()
+        _line(ax[0], t, np.rad2deg(df[f"theta{j}_rad"]), st, label=c)
+        if not ref_done and f"ref{j}_rad" in df:
+            r = df[f"ref{j}_rad"].to_numpy()
+            ax[0].plot(t, np.rad2deg(r), color="k", lw=0.9, ls=(0, (2, 2)), label="reference")
+            r1 = np.rad2deg(r[-1])
+            b = np.rad2deg(band_rad) if np.ptp(r) > 0 else 0.0
+            if b > 0:
+                ax[0].axhspan(r1 - b, r1 + b, color="0.85", zorder=0, label="settling band")
+            ref_done = True
+        cc = df.get(f"contact{j}")
+        if cc is not None:
+            hit = np.nonzero(np.diff(np.abs(cc.to_numpy())) > 0)[0]
+            if hit.size:
+                ax[0].plot(t[hit + 1], np.sign(cc.to_numpy()[hit + 1]) * np.rad2deg(limit_rad),
+                           "|", color=st["color"], ms=10, mew=1.5)
+        wj = worst.get(c)
+        if wj and f"theta{wj}_rad" in df:
+            e = np.rad2deg(df[f"theta{wj}_rad"] - df[f"ref{wj}_rad"])
+            _line(ax[1], t, e, st, lw=1.0, label=f"{c}: joint {wj}")
+        il, ir = df[f"i_left{j}_A"].to_numpy(), df[f"i_right{j}_A"].to_numpy()
+        _line(ax[2], t, il - ir, st, lw=1.0)
+        _line(ax[3], t, df[f"duty_left{j}"].to_numpy() - df[f"duty_right{j}"].to_numpy(), st,
+              lw=0.9)
+        if "power_W" in df:
+            _line(ax[4], t, df["power_W"], st, lw=1.0)
+    if limit_rad:
+        for s in (-1, 1):
+            ax[0].axhline(s * np.rad2deg(limit_rad), color="0.35", lw=0.8, ls=":")
+        ax[0].text(0.995, 0.98, f"stops ±{np.rad2deg(limit_rad):.3g}° dotted; | contact",
+                   transform=ax[0].transAxes, fontsize=7, ha="right", va="top", color="0.3")
+    what = f"joint {j}" + (" (every joint has the same reference)" if joint <= 0 else "")
+    ax[0].set_ylabel(f"θ{j} [deg]")
+    ax[0].set_title(f"{scenario}: {what}", fontsize=10)
+    ax[0].legend(fontsize=7, ncol=4, loc="lower right")
+    ax[1].set_ylabel("worst held\nθ − ref [deg]")
+    if ax[1].lines:
+        ax[1].legend(fontsize=7, ncol=3, loc="upper right")
+    ax[2].set_ylabel(f"i{j} left − right\n[A]")
+    ax[3].set_ylabel(f"duty{j}\nleft − right")
+    ax[4].set_ylabel("input power [W]")
+    ax[4].set_xlabel("t [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.subplots_adjust(left=0.11, right=0.98, top=0.96, bottom=0.05, hspace=0.1)
+    return _png(fig)
+
+
+def plot_tradeoff(group: str, pts: pd.DataFrame, sty: dict, xcol: str, ycol: str) -> bytes:
+    """One marker per controller (shape and colour) and scenario (annotated): rank
+    metric ``ycol`` against ``xcol`` (copper energy); hollow markers: flagged runs;
+    runs without a value (did not settle) drawn at the top edge as open triangles."""
+    fig = _figure(7.5, 4.6)
+    ax = fig.subplots()
+    ys = pts[ycol].to_numpy(dtype=float)
+    top = np.nanmax(ys) * 1.15 if np.isfinite(ys).any() else 1.0
+    for c, g in pts.groupby("controller", sort=False):
+        st = sty[c]
+        x = g[xcol].to_numpy(dtype=float)
+        y = g[ycol].to_numpy(dtype=float)
+        bad = g["flagged"].to_numpy(dtype=bool)
+        fin = np.isfinite(y)
+        ax.scatter(x[fin & ~bad], y[fin & ~bad], color=st["color"], marker=st["marker"], s=36,
+                   label=c, zorder=3)
+        ax.scatter(x[fin & bad], y[fin & bad], facecolors="none", edgecolors=st["color"],
+                   marker=st["marker"], s=44, zorder=3,
+                   label=None if (fin & ~bad).any() else c)
+        ax.scatter(x[~fin], np.full((~fin).sum(), top), facecolors="none",
+                   edgecolors=st["color"], marker="^", s=44, zorder=3)
+        for xi, yi, tag in zip(x, np.where(fin, y, top), g["tag"], strict=True):
+            ax.annotate(tag, (xi, yi), textcoords="offset points", xytext=(4, 3), fontsize=6,
+                        color=st["color"])
+    if (~np.isfinite(ys)).any():
+        ax.axhline(top, color="0.6", lw=0.6, ls=":")
+        ax.text(0.01, 0.985, "▲ on the dotted line: did not settle", transform=ax.transAxes,
+                fontsize=7, va="top", color="0.3")
+    ax.set_xlabel(label(xcol))
+    ax.set_ylabel(label(ycol))
+    ax.set_title(f"{group}: {label(ycol)} vs {label(xcol)} (hollow: flagged)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.subplots_adjust(left=0.1, right=0.76, top=0.93, bottom=0.12)
+    return _png(fig)
+
+
+def plot_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: list,
+                     sty: dict) -> bytes:
+    """Metric vs perturbation value (nominal included), one panel per metric and
+    perturbation, one line per controller; hollow markers: flagged runs."""
+    nr, nc = len(metrics), len(perts)
+    fig = _figure(2.9 * nc + 0.8, 2.2 * nr + 1.3)
+    ax = fig.subplots(nr, nc, squeeze=False, sharex="col")
+    for jc, (pname, nominal, unit) in enumerate(perts):
+        sub = data[(data["perturbation"] == pname) | (data["perturbation"] == "nominal")]
+        for ir, m in enumerate(metrics):
+            a = ax[ir, jc]
+            for c, g in sub.groupby("controller", sort=False):
+                st = sty[c]
+                x = np.where(g["perturbation"] == "nominal", nominal, g["pert_value"])
+                order = np.argsort(x)
+                y = np.array([display(m, v) for v in g[m]], dtype=float)
+                a.plot(x[order], y[order], color=st["color"], ls=st["ls"], lw=1.2, label=c)
+                flag = (g["flags"].astype(str) != "").to_numpy() if "flags" in g \
+                    else np.zeros(len(g), bool)
+                a.scatter(x[~flag], y[~flag], color=st["color"], marker=st["marker"], s=14,
+                          zorder=3)
+                a.scatter(x[flag], y[flag], facecolors="none", edgecolors=st["color"], s=30,
+                          marker=st["marker"], zorder=3)
+            a.axvline(nominal, color="0.6", lw=0.8, ls=":")
+            _min_span(a)
+            a.grid(alpha=0.3)
+            if jc == 0:
+                a.set_ylabel(label(m), fontsize=8)
+            if ir == 0:
+                a.set_title(pname, fontsize=9)
+            if ir == nr - 1:
+                a.set_xlabel(unit, fontsize=8)
+            a.tick_params(labelsize=7)
+    h = fig.get_figheight()
+    handles, labels = ax[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, ncol=min(len(labels), 6), loc="upper center",
+               bbox_to_anchor=(0.5, 1 - 0.45 / h))
+    fig.suptitle(f"parameter sensitivity: {scenario} (plant perturbed, controller designed on "
+                 "the nominal parameters)", fontsize=10, y=1 - 0.1 / h, va="top")
+    fig.subplots_adjust(left=0.07, right=0.99, top=1 - 1.05 / h, bottom=0.5 / h, wspace=0.28,
+                        hspace=0.12)
+    return _png(fig)
+
+
+def _min_span(ax, rel: float = 0.05):
+    """Keep a panel's y span at least ``rel`` of its level, so that differences of a
+    fraction of a percent do not fill the whole panel."""
+    lo, hi = ax.get_ylim()
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    want = 0.5 * rel * abs(mid)
+    if half < want:
+        ax.set_ylim(mid - want, mid + want)
+
+
+def plot_solve_times(st: pd.DataFrame, budgets: dict, sty: dict) -> bytes:
+    """Normalised ECDF (share of calls at most x) of the per-call time of each
+    Python-side controller: total (solid) and feedback phase (dashed, where reported),
+    with each controller's sample period (its real-time budget) as a vertical line."""
+    fig = _figure(7.5, 3.8)
+    ax = fig.subplots()
+    for c, g in st.groupby("controller", sort=False):
+        s = sty[c]
+        for col, ls, what in (("time_s", "-", "total"), ("feedback_time_s", "--", "feedback")):
+            if col not in g:
+                continue
+            ms = np.sort(g[col].to_numpy(dtype=float) * 1e3)
+            ms = ms[np.isfinite(ms)]
+            if not ms.size:
+                continue
+            y = np.arange(1, ms.size + 1) / ms.size
+            ax.step(ms, y, where="post", color=s["color"], ls=ls, lw=1.3,
+                    label=f"{c} {what} ({ms.size} calls)")
+        b = budgets.get(c)
+        if b:
+            ax.axvline(b * 1e3, color=s["color"], lw=1.0, ls=":")
+    for b in sorted(set(v for v in budgets.values() if v)):
+        ax.text(b * 1e3, 0.02, f" sample period {b * 1e3:g} ms", fontsize=7, rotation=90,
+                va="bottom", ha="right", color="0.25")
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("time per controller call [ms] (log)")
+    ax.set_ylabel("share of calls ≤ x")
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3, which="both")
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.96, bottom=0.14)
+    return _png(fig)
+
+
+def plot_power(tab: pd.DataFrame, measured, sty: dict) -> bytes:
+    """Table III: steady input power vs angle per controller, with the paper's measured
+    increments over 0 deg (its 3.9 W baseline at 0 deg is electronics and imbalance)."""
+    fig = _figure(9, 3.6)
+    ax = fig.subplots(1, 2)
+    ang = np.asarray(tab.columns, dtype=float)
+    for c, row in tab.iterrows():
+        st = sty.get(c, {"color": None, "ls": "-", "marker": "o"})
+        kw = {"color": st["color"], "ls": st["ls"], "marker": st["marker"]}
+        ax[0].plot(ang, row.to_numpy(), label=c, **kw)
+        ax[1].plot(ang, row.to_numpy() - row.to_numpy()[0], **kw)
+    if measured is not None and len(measured) == len(ang):
+        m = np.asarray(measured, dtype=float)
+        ax[0].plot(ang, m, "ks--", label="paper (measured)")
+        ax[1].plot(ang, m - m[0], "ks--")
+    ax[0].set_ylabel("steady input power [W]")
+    ax[1].set_ylabel("increment over 0 deg [W]")
+    for a in ax:
+        a.set_xlabel("joint angles [deg]")
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=7)
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.15, wspace=0.25)
+    return _png(fig)
+
+
+#: Plot functions by name (the figure jobs name them: picklable).
+PLOTS = {f.__name__: f for f in (plot_scenario, plot_tradeoff, plot_sensitivity,
+                                 plot_solve_times, plot_power)}
+
+
+def render_figure(job) -> bytes:
+    """``job = (plot function name, args)`` -> PNG bytes (picklable, for worker processes)."""
+    fn, args = job
+    return PLOTS[fn](*args)
+
+
+def _render_item(item) -> bytes:
+    return render_figure(item[1])
+
+
+class Figures:
+    """Figures of the page: collected first (a placeholder goes into the page), then
+    rendered, in parallel when an executor is given, and put in as data URIs."""
+
+    def __init__(self):
+        self.jobs: dict[str, tuple] = {}
+
+    @staticmethod
+    def token(fname: str) -> str:
+        return f"@@figure:{fname}@@"
+
+    def add(self, fname: str, fn: str, *args) -> dict:
+        """Queue a figure; returns ``{"src": placeholder, "href": "png/<fname>"}``."""
+        self.jobs[fname] = (fn, args)
+        return {"src": self.token(fname), "href": f"png/{fname}"}
+
+    def render(self, executor=None) -> dict[str, bytes]:
+        items = list(self.jobs.items())
+        if executor is None or getattr(executor, "workers", 1) < 2 or len(items) < 2:
+            return {f: render_figure(job) for f, job in items}
+        out = {}
+        for (f, job), png, exc in executor.map(_render_item, items):
+            out[f] = png if exc is None else render_figure(job)
+        return out
+
+    def __len__(self):
+        return len(self.jobs)

@@ -1,0 +1,292 @@
+"""Words from the numbers: each group's findings, the real-time verdict of the
+Python-side controllers, and what each controller is."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pandas as pd
+
+from ._format import display, fmt, label, unit_of
+
+DASH = "—"
+
+
+def _val(rank: str, v) -> str:
+    u = unit_of(rank)
+    return f"{fmt(display(rank, v), 3)} {u}".strip()
+
+
+def _short(names: list[str]) -> str:
+    """Scenario names without their common prefix and suffix (fig16-1deg-j5, fig16-2deg-j5
+    -> 1deg, 2deg)."""
+    if len(names) < 2:
+        return ", ".join(names)
+    parts = [n.split("-") for n in names]
+    k = 0
+    while all(len(p) > k + 1 for p in parts) and len({p[k] for p in parts}) == 1:
+        k += 1
+    m = 0
+    while all(len(p) > k + m + 1 for p in parts) and len({p[-1 - m] for p in parts}) == 1:
+        m += 1
+    return ", ".join("-".join(p[k:len(p) - m]) for p in parts)
+
+
+def group_findings(group: str, summ, per_run: pd.DataFrame, runs: pd.DataFrame) -> str:
+    """The findings of a group of the summary, as HTML: who wins which scenarios and by
+    how much over the runner-up, at what cost (peak current, copper energy over the
+    group, against the other qualifying controllers), and which controllers cannot be
+    ranked where and why."""
+    scen = summ.in_group(group)
+    if not scen:
+        return ""
+    ctrls = [c for c in summ.controllers if any((c, s) in summ.values for s, _, _ in scen)]
+    wins: dict[str, list] = {}
+    margins = []
+    for s, rank, _ in scen:
+        best = summ.best.get(s, [])
+        if not best:
+            margins.append(f"{esc(s)}: no controller qualifies")
+            continue
+        for b in best:
+            wins.setdefault(b, []).append(s)
+        v = summ.values[(best[0], s)]
+        rest = sorted((summ.values[(c, s)], c) for c in ctrls
+                      if c not in best and (c, s) in summ.values and not summ.flags.get((c, s))
+                      and np.isfinite(summ.values[(c, s)]))
+        who = " and ".join(esc(b) for b in best)
+        if rest:
+            v2, c2 = rest[0]
+            ratio = f" ({v2 / v:.2g}× lower)" if v > 0 else ""
+            margins.append(f"{esc(s)}: {who} {_val(rank, v)} vs {esc(c2)} {_val(rank, v2)}"
+                           f"{ratio}")
+        else:
+            margins.append(f"{esc(s)}: {who} {_val(rank, v)}, the only one that qualifies")
+    out = []
+    if wins:
+        order = sorted(wins, key=lambda c: -len(wins[c]))
+        top = order[0]
+        head = (f"<b>{esc(top)}</b> is best in {len(wins[top])} of {len(scen)} scenarios"
+                + ("" if len(order) == 1 else
+                   "; " + ", ".join(f"{esc(c)} in {len(wins[c])}" for c in order[1:])) + ".")
+        cost = _cost_sentence(top, group, summ, per_run, runs, ctrls)
+        out.append(f"<p>{head} {cost}</p>")
+    else:
+        out.append("<p><b>No controller qualifies</b> for best in any scenario of this "
+                   "group.</p>")
+    items = [f"<li>{m}</li>" for m in margins]
+    items += [f"<li>{b}</li>" for b in _failures(group, summ, ctrls)]
+    out.append("<ul>" + "".join(items) + "</ul>")
+    return "".join(out)
+
+
+def esc(s) -> str:
+    from markupsafe import escape
+    return str(escape(str(s)))
+
+
+def _cost_sentence(top, group, summ, per_run, runs, ctrls) -> str:
+    nom = runs[(runs["perturbation"] == "nominal") & (runs["group"] == group)
+               & (runs["status"] == "ok")]
+    if not len(nom) or not len(per_run):
+        return ""
+    pr = per_run.set_index("run_id")
+    have = [c for c in ("peak_current_A", "copper_energy_J") if c in pr.columns]
+    if not have:
+        return ""
+    qual = {c for c in ctrls if any(not summ.flags.get((c, s)) for s, _, _ in summ.in_group(group))}
+    stats = {}
+    for c, g in nom.groupby("controller", sort=False):
+        sel = pr.loc[pr.index.intersection(g["run_id"])]
+        stats[c] = {m: float(pd.to_numeric(sel[m]).mean()) for m in have}
+    if top not in stats:
+        return ""
+    parts = []
+    for m, what in (("peak_current_A", "peak current"), ("copper_energy_J", "copper energy")):
+        if m not in have:
+            continue
+        others = [stats[c][m] for c in stats if c != top and c in qual]
+        rng = (f" (other qualifying controllers {fmt(min(others), 3)}–{fmt(max(others), 3)})"
+               if others else "")
+        parts.append(f"{what} {fmt(stats[top][m], 3)} {unit_of(m)}{rng}")
+    return (f"Its cost, mean over the group's runs: " + "; ".join(parts) + "."
+            if parts else "")
+
+
+def _failures(group, summ, ctrls) -> list[str]:
+    """One item per controller that cannot be ranked somewhere: each reason with the
+    scenarios where it holds."""
+    import re
+    why: dict[str, dict[str, list]] = {}
+    for s, _, _ in summ.in_group(group):
+        for c in ctrls:
+            f = summ.flags.get((c, s))
+            if not f:
+                continue
+            note = summ.notes.get((c, s), "")
+            if f == "flagged":
+                reasons = [re.sub(r" \(joints? [0-9, ]+\)", "", r) for r in note.split("; ")]
+                joints = {r.split(" (")[0]: r for r in note.split("; ")}
+                reasons = [joints.get(r, r) for r in dict.fromkeys(reasons)]
+            elif f == "off target":
+                reasons = [f"off target ({note})"]
+            elif f == "failed":
+                reasons = [f"failed ({note})"]
+            elif f == "not run":
+                reasons = [note or "not run"]
+            else:
+                reasons = [f]
+            for r in reasons:
+                key = re.sub(r" \(joints? [0-9, ]+\)", "", r)
+                key = re.sub(r"estimated [0-9.]+ s", "estimated @ s", key)
+                d = why.setdefault(c, {}).setdefault(key, {"scen": [], "joints": set(),
+                                                           "est": []})
+                d["scen"].append(s)
+                d["est"] += [float(x) for x in re.findall(r"estimated ([0-9.]+) s", r)]
+                d["joints"].update(re.findall(r"\d+", r.split("(joint")[1]) if "(joint" in r
+                                   else [])
+    if not why:
+        return ["Every controller qualifies in every scenario of the group."]
+    out = []
+    for c, rs in why.items():
+        parts = []
+        for r, d in rs.items():
+            js = sorted(d["joints"], key=int)
+            jt = f" on joint{'s' if len(js) > 1 else ''} {', '.join(js)}" if js else ""
+            if d["est"]:
+                lo, hi = min(d["est"]), max(d["est"])
+                r = r.replace("@", f"{lo:.0f}" if lo == hi else f"{lo:.0f}–{hi:.0f}")
+            parts.append(f"{esc(r)}{jt} in {esc(_short(d['scen']))}")
+        out.append(f"not ranked: <b>{esc(c)}</b> — " + "; ".join(parts))
+    return out
+
+
+# ------------------------------------------------------------------ real-time verdict
+
+def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
+    """Per Python-side controller: percentiles (p50/p95/p99) of the total, feedback and
+    preparation time per call [ms], the share of calls over the sample period and a
+    verdict."""
+    rows = []
+    for c, g in st.groupby("controller", sort=False):
+        b = budgets.get(c)
+        row = {"controller": c, "calls": len(g), "runs": g["run_id"].nunique(),
+               "budget": fmt(b * 1e3, 3) if b else DASH}
+        for col, key in (("time_s", "total"), ("feedback_time_s", "fb"), ("prep_time_s", "prep")):
+            if col in g:
+                ms = g[col].to_numpy(dtype=float) * 1e3
+                row[key] = [fmt(np.percentile(ms, q), 3) for q in (50, 95, 99)]
+            else:
+                row[key] = [DASH] * 3
+        tot = g["time_s"].to_numpy(dtype=float)
+        over = float(np.mean(tot > b)) if b else np.nan
+        row["over"] = fmt(100 * over, 3) if b else DASH
+        if b:
+            p99 = np.percentile(tot, 99)
+            if over == 0:
+                v = f"meets the {b * 1e3:g} ms budget on every call"
+            elif p99 <= b:
+                v = (f"meets the {b * 1e3:g} ms budget at p99; {100 * over:.2g} % of the calls "
+                     "are over")
+            else:
+                v = (f"does NOT meet the {b * 1e3:g} ms budget: p99 {p99 * 1e3:.3g} ms "
+                     f"({p99 / b:.2g}× the sample period), {100 * over:.2g} % of the calls over")
+            if "feedback_time_s" in g and p99 > b:
+                fb99 = np.percentile(g["feedback_time_s"].to_numpy(dtype=float), 99)
+                if fb99 <= b:
+                    v += (f"; its feedback phase alone (p99 {fb99 * 1e3:.3g} ms) fits, with the "
+                          "preparation run after the duty cycles are applied")
+            row["verdict"] = v
+        else:
+            row["verdict"] = "no sample period known"
+        rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------ controllers
+
+def _unpickle(info):
+    proto = getattr(info, "prototype", None)
+    if proto is None:
+        return None
+    try:
+        return pickle.loads(proto)
+    except Exception:  # noqa: BLE001 - e.g. a compiled library missing here: no details
+        return None
+
+
+def preview_of(ctrl) -> str:
+    """The NMPC's reference preview in words (``preview`` attribute: bool, or the
+    number of reference rows the controller is handed)."""
+    p = getattr(ctrl, "preview", False)
+    if isinstance(p, bool | np.bool_):
+        return "yes" if p else "no"
+    try:
+        k = int(p)
+    except (TypeError, ValueError):
+        return str(p)
+    dt = getattr(ctrl, "dt_s", None)
+    return (f"yes: {k - 1} samples ahead" + (f" ({(k - 1) * dt * 1e3:g} ms)" if dt else "")
+            if k > 1 else "no")
+
+
+def describe(name: str, info) -> dict:
+    """What a controller is, for the controllers table (read from the built controller;
+    "—" where it does not say)."""
+    c = _unpickle(info)
+    d = {"architecture": DASH, "schedule": DASH, "design_load": DASH, "gains": DASH,
+         "certificate": DASH, "mpc": None, "preview": None}
+    if c is None:
+        return d
+    arch = getattr(c, "arch", None)
+    if arch is not None:
+        d["architecture"] = {"current": "cascaded PI, inner current loop (Fig 13)",
+                             "torque": "cascaded PI, inner torque loop (Fig 14)"}.get(arch, arch)
+        sched = any(getattr(getattr(c, k, None), "scheduled", False) for k in ("outer", "inner"))
+        d["schedule"] = "scheduled in the joint angle" if sched else "fixed gains"
+        si = getattr(c, "schedule_info", None)
+        if isinstance(si, dict):
+            loads = si.get("loads_kg")
+            if loads:
+                d["design_load"] = ", ".join(f"{float(x):g}" for x in loads) + " kg"
+                if len(loads) > 1:
+                    d["schedule"] = "scheduled in the joint angle and the tip load"
+            if "certified" in si:
+                d["certificate"] = ("certified" if si["certified"] else "NOT certified") + (
+                    f": {si['certificate']}" if si.get("certificate") else "")
+        p = getattr(c, "params", None)
+        src = getattr(p, "source", None) or getattr(p, "name", None)
+        d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
+                      else f"[control] table of {src}" if src else "[control] table")
+        return d
+    s = getattr(c, "settings", None)
+    if s is not None and hasattr(s, "horizon"):
+        d["architecture"] = "nonlinear MPC on the full model (duty cycles)"
+        d["schedule"] = DASH
+        d["gains"] = "cost weights"
+        d["preview"] = preview_of(c)
+        mode = getattr(c, "mode", "")
+        solver = ("IPOPT to convergence" if mode == "converged"
+                  else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample")
+        w = {k: getattr(s, k) for k in ("track_weight", "terminal_weight", "velocity_weight",
+                                        "copper_weight", "rate_weight") if hasattr(s, k)}
+        d["mpc"] = {"mode": f"{mode} ({solver})", "horizon": f"{s.horizon} × "
+                    f"{s.dt_s * 1e3:g} ms = {s.horizon * s.dt_s * 1e3:g} ms",
+                    "dt": f"{s.dt_s * 1e3:g} ms", "weights": ", ".join(
+                        f"{k.removesuffix('_weight')} {v:g}" for k, v in w.items())}
+        return d
+    d["architecture"] = type(c).__name__
+    return d
+
+
+def controller_label(name: str, desc: dict) -> str:
+    """A controller's name with its preview status where it has one."""
+    p = desc.get("preview")
+    if p is None:
+        return name
+    return f"{name} ({'no preview' if p == 'no' else 'with preview'})"
+
+
+def rank_words(rank: str) -> str:
+    return label(rank)

@@ -1,0 +1,269 @@
+"""The report's tables: runs and metrics frames, per-run values over every joint, the
+summary with its ranking rules, and the Table III power table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+#: Rank metric of a scenario entry without ``rank_by`` (lower is better), by kind:
+#: the steady input power for the Table III holds, the settling time otherwise.
+DEFAULT_RANK = {"table3": "run_steady_power_W", "": "settling_time_s"}
+#: A run whose steady-state error exceeds this [deg] on any joint is "off target" and
+#: cannot be the best.
+TOLERANCE_DEG = 0.1
+#: Run-level columns of metrics.csv (everything else is a metric).
+RUN_COLS = ("run_id", "controller", "scenario", "group", "kind", "perturbation", "pert_kind",
+            "pert_value", "seed", "joint", "active_joint", "sensitivity")
+#: Per-joint flags: any of them on any joint removes "best" (column -> words).
+FLAG_COLS = {"chattering": "chattering", "limit_cycle": "limit cycle",
+             "growing_envelope": "growing envelope"}
+#: Sourced: Table III measured steady input power at 0, 1, 2, 3, 4 deg [W].
+PAPER_TABLE3_W = (3.905, 5.278, 6.400, 5.637, 4.189)
+#: Run states of runs.csv besides "ok".
+NOT_RUN, FAILED = "not run", "failed"
+
+
+def frames(res) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(runs, metrics) DataFrames of a sweep: one row per run, one row per run and joint.
+
+    A run's ``status`` is ``ok``, ``failed`` (it stopped with an error) or ``not run``
+    (left out before it started, e.g. estimated too slow)."""
+    runs, rows = [], []
+    cached = set(res.cached)
+    for t in res.plan.tasks:
+        r = res.results.get(t.key)
+        if r is None:
+            continue
+        joint = int(t.scenario.meta.get("joint", 0) or 0)
+        base = {"run_id": t.run_id, "controller": t.controller.name, "scenario": t.scenario.name,
+                "group": t.labels.get("group", ""), "kind": t.labels.get("kind", ""),
+                "perturbation": t.perturbation, "pert_kind": t.pert_kind,
+                "pert_value": np.nan if t.pert_value is None else t.pert_value,
+                "seed": t.seed, "active_joint": joint,
+                "sensitivity": bool(t.labels.get("sensitivity", False))}
+        status = ("ok" if not r.error else NOT_RUN if r.error_kind == "too-slow" else FAILED)
+        runs.append({**base, "key": t.key, "status": status,
+                     "error": r.error or "", "error_kind": r.error_kind,
+                     "source": "cache" if t.key in cached else "computed",
+                     "wall_s": r.wall_s, "sim_wall_s": r.sim_wall_s, "samples": r.samples,
+                     "dt_s": r.dt_s, "load_kg": t.scenario.load_kg,
+                     "duration_s": t.scenario.duration_s, "rank_by": rank_metric(t),
+                     "angle_deg": t.scenario.meta.get("amplitude_deg", np.nan),
+                     "encoder_rad": t.sensors[0], "current_noise_A": t.sensors[1],
+                     "timeseries": f"timeseries/{t.run_id}.csv" if r.timeseries is not None
+                     else "", "worker": r.worker})
+        for m in r.metrics:
+            rows.append({**m, **base})
+    runs_df = pd.DataFrame(runs)
+    met = pd.DataFrame(rows)
+    if len(met):
+        if "joint" not in met.columns:
+            met["joint"] = met.groupby("run_id").cumcount() + 1
+        lead = [c for c in RUN_COLS if c in met.columns]
+        met = met[lead + [c for c in met.columns if c not in lead]]
+    return runs_df, met
+
+
+def rank_metric(task) -> str:
+    """The rank metric of a task (its entry's ``rank_by`` or :data:`DEFAULT_RANK`)."""
+    return task.labels.get("rank_by") or DEFAULT_RANK.get(task.labels.get("kind", ""),
+                                                          DEFAULT_RANK[""])
+
+
+def _aggregate(name: str, s: pd.Series):
+    """Joint-aggregate of one metric over the joints of a run (all-joint scenarios):
+    any for flags, the sum for per-joint energies, powers and counts, the run-level
+    values as they are, the largest magnitude for errors, the worst joint otherwise."""
+    if s.dtype == bool or name in FLAG_COLS or name == "did_not_settle":
+        return bool(s.astype(bool).any())
+    if name.startswith("run_") or name.startswith("step"):
+        return s.iloc[0]
+    if any(k in name for k in ("power", "energy", "contacts")):
+        return float(s.sum())
+    if "error" in name:
+        v = s.to_numpy(dtype=float)
+        return float(v[np.nanargmax(np.abs(v))]) if np.isfinite(v).any() else np.nan
+    return float(s.max()) if len(s) else np.nan
+
+
+def run_values(met: pd.DataFrame) -> pd.DataFrame:
+    """One row per run: the active joint's metrics (or their joint-aggregate when the
+    scenario moves every joint, active joint 0), plus what every joint says:
+
+    * ``held_error_max_rad``: max |theta - ref| over the final part on the held joints
+      (the joints other than the stepped one; every joint of an all-joint scenario),
+      and ``worst_joint``, the joint where it is largest;
+    * ``flags``: the flags raised on any joint, with the joints (e.g.
+      ``"growing envelope (joint 2)"``); the flag columns are true when any joint
+      raises them; ``off_target_rad``: the largest |steady-state error| of any joint.
+    """
+    if not len(met):
+        return met
+    metric_cols = [c for c in met.columns if c not in RUN_COLS]
+    out = []
+    for _rid, g in met.groupby("run_id", sort=False):
+        aj = int(g["active_joint"].iloc[0])
+        row = {c: g[c].iloc[0] for c in RUN_COLS if c in g.columns and c != "joint"}
+        if aj > 0 and (g["joint"] == aj).any():
+            sel = g[g["joint"] == aj].iloc[0]
+            row.update({c: sel[c] for c in metric_cols})
+            row["shown_joint"] = str(aj)
+            held = g[g["joint"] != aj]
+        else:
+            for c in metric_cols:
+                num = pd.api.types.is_numeric_dtype(g[c]) or g[c].dtype == bool
+                row[c] = _aggregate(c, g[c]) if num else g[c].iloc[0]
+            row["shown_joint"] = "all"
+            held = g
+        if "held_error_max_rad" in g and len(held):
+            he = held["held_error_max_rad"].to_numpy(dtype=float)
+            ok = np.isfinite(he)
+            row["held_error_max_rad"] = float(he[ok].max()) if ok.any() else np.nan
+            row["worst_joint"] = int(held["joint"].to_numpy()[np.nanargmax(np.where(ok, he,
+                                                                                    -1))])
+        flags = []
+        for c, words in FLAG_COLS.items():
+            if c in g:
+                js = [int(j) for j in g.loc[g[c].astype(bool), "joint"]]
+                row[c] = bool(js)
+                if js:
+                    flags.append(f"{words} (joint{'s' if len(js) > 1 else ''} "
+                                 f"{', '.join(map(str, js))})")
+        row["flags"] = "; ".join(flags)
+        if "steady_state_error_rad" in g:
+            e = np.abs(g["steady_state_error_rad"].to_numpy(dtype=float))
+            row["off_target_rad"] = float(np.nanmax(e)) if np.isfinite(e).any() else np.nan
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+@dataclass
+class Summary:
+    """The summary: rank metric per controller (rows) and scenario (columns).
+
+    ``flags[(c, s)]`` is "" or one of: "not run" (with ``notes`` saying why), "failed",
+    the joint flags (chattering, limit cycle, growing envelope), "did not settle",
+    "off target"; ``values`` hold the rank metric (mean over seeds; NaN when undefined).
+    """
+
+    controllers: list
+    scenarios: list  # (scenario name, rank metric, group)
+    values: dict  # (controller, scenario) -> value of the rank metric (mean over seeds)
+    flags: dict  # (controller, scenario) -> "" or the reason it cannot be best
+    best: dict  # scenario -> list of the best controllers (empty: none qualifies)
+    notes: dict = field(default_factory=dict)  # (controller, scenario) -> detail text
+    held: dict = field(default_factory=dict)  # (controller, scenario) -> held error [rad]
+    unsettled: set = field(default_factory=set)  # (controller, scenario): did not settle
+    frame: pd.DataFrame = field(default=None, repr=False)
+
+    def groups(self) -> list[str]:
+        return list(dict.fromkeys(g for _, _, g in self.scenarios))
+
+    def in_group(self, group: str) -> list:
+        return [s for s in self.scenarios if s[2] == group]
+
+
+def best_of(values: dict, flags: dict, controllers, scenario, rtol: float = 1e-9) -> list:
+    """The best controllers of one scenario: the lowest finite value among the runs
+    without a flag (not run, failed, any joint flagged, did not settle, off target);
+    several when they tie (within ``rtol``). A controller without a value for the
+    scenario (it did not run it) is never the best."""
+    ok = [(c, values.get((c, scenario))) for c in controllers
+          if (c, scenario) in values and not flags.get((c, scenario))
+          and values.get((c, scenario)) is not None and np.isfinite(values[(c, scenario)])]
+    if not ok:
+        return []
+    low = min(v for _, v in ok)
+    return [c for c, v in ok if v <= low + rtol * max(abs(low), 1e-300)]
+
+
+def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
+            tolerance_deg: float = TOLERANCE_DEG) -> Summary:
+    """The summary of the nominal runs (mean over seeds, a flag of any seed counts).
+
+    A cell is flagged (and cannot be "best") when the run did not run or failed, when
+    any joint chatters, has a limit cycle or a growing envelope, when the rank metric
+    is a settling time and the stepped joint did not settle, or when the steady-state
+    error of any joint exceeds ``tolerance_deg``."""
+    nom = runs[runs["perturbation"] == "nominal"]
+    controllers = list(dict.fromkeys(nom["controller"]))
+    scen = list(dict.fromkeys(zip(nom["scenario"], nom["rank_by"], nom["group"], strict=True)))
+    values, flags, notes, held, rows = {}, {}, {}, {}, []
+    unsettled_set: set = set()
+    pr = per_run.set_index("run_id") if len(per_run) else None
+    tol = np.deg2rad(tolerance_deg)
+    for (c, s), g in nom.groupby(["controller", "scenario"], sort=False):
+        rank = g["rank_by"].iloc[0]
+        if (g["status"] == NOT_RUN).any():
+            flags[(c, s)], values[(c, s)] = NOT_RUN, np.nan
+            notes[(c, s)] = g.loc[g["status"] == NOT_RUN, "error"].iloc[0]
+            continue
+        if (g["status"] != "ok").any() or pr is None:
+            flags[(c, s)], values[(c, s)] = FAILED, np.nan
+            notes[(c, s)] = g.loc[g["status"] != "ok", "error"].iloc[0] if len(g) else ""
+            continue
+        sel = pr.loc[g["run_id"]]
+        v = float(pd.to_numeric(sel[rank], errors="coerce").mean()) if rank in sel else np.nan
+        values[(c, s)] = v
+        if "held_error_max_rad" in sel:
+            held[(c, s)] = float(pd.to_numeric(sel["held_error_max_rad"]).max())
+        joint_flags = [f for f in sel.get("flags", pd.Series(dtype=str)) if f]
+        err = float(pd.to_numeric(sel["off_target_rad"]).max()) if "off_target_rad" in sel \
+            else 0.0
+        unsettled = ("did_not_settle" in sel and rank == "settling_time_s"
+                     and sel["did_not_settle"].astype(bool).any())
+        if unsettled:
+            unsettled_set.add((c, s))
+        if joint_flags:
+            flags[(c, s)] = "flagged"
+            notes[(c, s)] = "; ".join(dict.fromkeys(joint_flags))
+        elif unsettled:
+            flags[(c, s)] = "did not settle"
+        elif np.isfinite(err) and err > tol:
+            flags[(c, s)] = "off target"
+            notes[(c, s)] = f"steady-state error {np.rad2deg(err):.3g} deg"
+        else:
+            flags[(c, s)] = ""
+    best = {s: best_of(values, flags, controllers, s) for s, _, _ in scen}
+    for c in controllers:
+        for s, rank, grp in scen:
+            if (c, s) in values:
+                rows.append({"controller": c, "scenario": s, "group": grp, "rank_by": rank,
+                             "value": values[(c, s)], "flag": flags[(c, s)],
+                             "detail": notes.get((c, s), ""),
+                             "held_error_max_rad": held.get((c, s), np.nan),
+                             "best": c in best[s]})
+    return Summary(controllers, scen, values, flags, best, notes, held, unsettled_set,
+                   pd.DataFrame(rows))
+
+
+def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
+    """Table III-style steady input power [W] per controller (rows) and angle (columns)
+    of the nominal ``table3`` runs, with the run's flags and length, or None."""
+    nom = runs[(runs["perturbation"] == "nominal") & (runs["kind"] == "table3")
+               & (runs["status"] == "ok")]
+    if not len(nom) or not len(per_run):
+        return None
+    col = power_col(per_run.columns)
+    if col is None:
+        return None
+    pr = per_run.set_index("run_id")
+    df = nom.assign(power_W=[float(pr.loc[r, col]) for r in nom["run_id"]],
+                    flags=[pr.loc[r, "flags"] if "flags" in pr else "" for r in nom["run_id"]])
+    tab = df.pivot_table(index="controller", columns="angle_deg", values="power_W",
+                         aggfunc="mean", sort=False)
+    tab = tab.reindex(columns=sorted(tab.columns))
+    flags = {(r.controller, r.angle_deg): r.flags for r in df.itertuples() if r.flags}
+    length = {(r.controller, r.angle_deg): r.duration_s for r in df.itertuples()}
+    return tab, col, flags, length
+
+
+def power_col(cols) -> str | None:
+    for c in ("run_steady_power_W", "steady_power_W", "steady_input_power_W", "power_W"):
+        if c in cols:
+            return c
+    cands = [c for c in cols if "power" in c and c.endswith("_W")]
+    return cands[0] if cands else None
