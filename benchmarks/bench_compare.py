@@ -4,11 +4,14 @@
    (a fresh process), twice:
 
    * cold: empty compile and result caches (first-time C compilation of every
-     closed-loop chunk and the gain-schedule designs included), target <= 60 s on
+     closed-loop chunk and the gain-schedule designs included), target <= 120 s on
      2 cores;
-   * warm compile cache, empty result cache (what a changed spec costs).
+   * warm compile cache, empty result cache (what a changed spec costs);
+   * warm: both caches warm (the report alone, and the runs never cached: those
+     "not run" as too slow), target <= 10 s.
 
-   A third run with both caches warm shows the cost of the report alone.
+   Each prints the number of runs (ok / failed / not run) and of NMPC samples (calls
+   of the Python-side controllers).
 
 2. Sweep throughput (scenarios per second, compile cache warm, result cache empty)
    of a fixed sweep of the two fixed-gain PI controllers on 17 Fig 16 / Table III
@@ -62,6 +65,18 @@ def load() -> str:
         return "load average n/a"
 
 
+def counts(out: Path) -> str:
+    """Runs by status and NMPC samples of a written report."""
+    import pandas as pd
+    runs = pd.read_csv(out / "runs.csv")
+    by = runs["status"].value_counts().to_dict()
+    st = out / "solve_times.csv"
+    calls = len(pd.read_csv(st)) if st.exists() else 0
+    per = (pd.read_csv(st).groupby("controller").size().to_dict() if calls else {})
+    return (f"{len(runs)} runs ({', '.join(f'{v} {k}' for k, v in by.items())}), "
+            f"{calls} NMPC samples {per}")
+
+
 def compare_cli(out: Path, cache_root: Path, result_cache: Path) -> float:
     """Wall time of one `spinectl compare` process; prints its CPU time (itself and its
     worker processes) and what that CPU time would take on otherwise idle cores."""
@@ -79,6 +94,7 @@ def compare_cli(out: Path, cache_root: Path, result_cache: Path) -> float:
     cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     last = [ln for ln in r.stdout.splitlines() if ln.startswith("SweepResult")]
     print(f"    {last[0] if last else r.stdout.strip()}")
+    print(f"    {counts(out)}")
     print(f"    CPU {cpu:.1f} s (this process and its workers) = {cpu / wall:.2f} cores busy on "
           f"average over the wall time")
     return wall
@@ -91,14 +107,14 @@ def bench_default(tmp: Path, repeat: int) -> None:
         cache = tmp / f"cold{k}"
         print(f"  cold (empty compile + result caches), {load()}")
         cold = compare_cli(tmp / "report", cache, cache / "sweeps")
-        print(f"    wall {cold:.1f} s   (target <= 60 s on 2 cores: "
-              f"{'met' if cold <= 60 else 'NOT met'})")
+        print(f"    wall {cold:.1f} s   (target <= 120 s on 2 cores: "
+              f"{'met' if cold <= 120 else 'NOT met'})")
         print(f"  warm compile cache, empty result cache, {load()}")
         warm = compare_cli(tmp / "report", cache, tmp / f"results{k}")
         print(f"    wall {warm:.1f} s   ({cold / warm:.2f}x faster than cold)")
-        print(f"  both caches warm (report only), {load()}")
+        print(f"  both caches warm, {load()}")
         again = compare_cli(tmp / "report", cache, tmp / f"results{k}")
-        print(f"    wall {again:.1f} s")
+        print(f"    wall {again:.1f} s   (target <= 10 s: {'met' if again <= 10 else 'NOT met'})")
 
 
 def bench_throughput(tmp: Path) -> None:

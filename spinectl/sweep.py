@@ -959,16 +959,18 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
 
 
 def _time_steps(model, c, params, native: bool, samples: int = 25) -> float:
-    """Wall time per controller sample [s] of a Python-side controller in closed loop:
+    """CPU time per controller sample [s] of a Python-side controller in closed loop:
     a short run (``samples`` controller samples of a 2 deg step of the top joint from
     rest), plant stepping included, as its runs will pay it (to schedule them and to
-    estimate their length)."""
+    estimate their length). CPU time, not wall time: the estimate does not depend on
+    what else the machine is doing."""
     from . import scenarios as scn
     from . import simulate as sim
     sc = scn.fig16(model.n, step_deg=2.0, t_step_s=2 * c.dt_s, duration_s=samples * c.dt_s)
+    c0 = time.process_time()
     r = sim.run_python(model, sc, c, params, sim.Sensors(), native)
     calls = len(r.stats) if r.stats is not None else 0
-    return float(r.wall_s / max(calls, 1))
+    return float((time.process_time() - c0) / max(calls, 1))
 
 
 def _decimate(df, max_points: int):
@@ -1170,24 +1172,30 @@ def _cost(task: Task, info: ControllerInfo) -> float:
 
 def _too_slow(spec: SweepSpec, tasks: list[Task], info: ControllerInfo | None) -> dict:
     """The runs of one Python-side controller (``tasks``: all of its runs, in plan order)
-    left out as too slow: key -> reason. A run estimated (measured time per call x
-    samples) over ``max_estimated_run_s``; and, once the estimated total of the runs
-    kept so far would pass ``max_estimated_controller_s``, every later run."""
+    left out as too slow: key -> reason. A run estimated (measured CPU time per call x
+    samples) over ``max_estimated_run_s``; and whole groups of runs (the entries'
+    ``group`` labels, in plan order): once the estimated total of the groups kept so far
+    and the next group would pass ``max_estimated_controller_s``, that group and every
+    later one (a group runs whole or not at all)."""
     if info is None or info.kind != "python" or info.error:
         return {}
-    out, total, full = {}, 0.0, False
+    out, groups = {}, {}
     for t in tasks:
         est = _cost(t, info)
         if spec.max_estimated_run_s and est > spec.max_estimated_run_s:
             out[t.key] = f"not run (too slow: estimated {est:.0f} s)"
-            continue
-        full = full or bool(spec.max_estimated_controller_s
-                            and total + est > spec.max_estimated_controller_s)
-        if full:
-            out[t.key] = (f"not run (too slow: estimated {est:.0f} s, past the sweep's "
-                          f"{spec.max_estimated_controller_s:g} s for this controller)")
         else:
-            total += est
+            groups.setdefault(t.labels.get("group", ""), []).append((t, est))
+    total, full, cap = 0.0, False, spec.max_estimated_controller_s
+    for runs in groups.values():
+        g_est = sum(e for _, e in runs)
+        full = full or bool(cap and total + g_est > cap)
+        if full:
+            for t, est in runs:
+                out[t.key] = (f"not run (too slow: estimated {est:.0f} s; this group of runs "
+                              f"would pass the sweep's {cap:g} s for this controller)")
+        else:
+            total += g_est
     return out
 
 

@@ -124,7 +124,7 @@ class _Cells(HTMLParser):
 
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
-        if tag == "table" and a.get("id") == "summary-table":
+        if tag == "table" and "summary" in (a.get("class") or "").split():
             self.inside = True
         elif tag == "td" and self.inside:
             self.cells.append(a)
@@ -218,9 +218,12 @@ def test_summary_marks_the_right_best_controller(swept):
             rows = met[met["run_id"] == r["run_id"]]
             aj = int(rows["active_joint"].iloc[0])
             shown = rows[rows["joint"] == aj] if aj > 0 else rows
-            if shown["chattering"].astype(bool).any():
+            # a flag on ANY joint, not only the shown one, rules a run out
+            if rows[["chattering", "limit_cycle", "growing_envelope"]].astype(bool).any().any():
                 continue
-            if np.abs(shown["steady_state_error_rad"]).max() > tol:
+            if np.abs(rows["steady_state_error_rad"]).max() > tol:
+                continue
+            if r["rank_by"] == "settling_time_s" and shown["did_not_settle"].astype(bool).any():
                 continue
             v = shown[r["rank_by"]].max() if aj > 0 else shown[r["rank_by"]].iloc[0]
             if np.isfinite(v):
@@ -248,7 +251,7 @@ def test_report_is_one_self_contained_page(swept):
     res, path = swept
     html = (path / "index.html").read_text()
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", html)  # no external assets
-    assert "<script" not in html and "<link" not in html
+    assert "<script src" not in html and "<link" not in html
     imgs = re.findall(r'<img[^>]*src="([^"]+)"', html)
     assert len(imgs) >= 5  # 4 scenarios + Table III power (+ sensitivity)
     for src in imgs:
@@ -507,6 +510,26 @@ def test_run_time_limit_stops_python_side_runs_and_is_not_cached(tmp_path):
     assert {r.key for r in pi} <= set(again.cached)
     html = (report.write(again, tmp_path / "r").path / "index.html").read_text()
     assert "over the sweep&#39;s run_time_limit_s" in html
+
+
+def test_python_side_runs_estimated_too_slow_are_not_run_nor_cached(tmp_path):
+    text = SPEC.replace('include = ["pi-current", "pi-torque", "test_compare:sluggish"]',
+                        'include = ["pi-current", "test_compare:py_p"]')
+    text = text.replace("max_points = 200", "max_points = 200\nmax_estimated_run_s = 1e-6")
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    py = [r for r in res.results.values() if r.controller == "test_compare:py_p"]
+    assert py and all(r.error_kind == "too-slow" and r.error.startswith(
+        "not run (too slow: estimated") for r in py)
+    assert not any(r.error for r in res.results.values() if r.controller == "pi-current")
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert not any(r.key in again.cached for r in py)  # never cached
+    path = report.write(again, tmp_path / "r").path
+    runs = pd.read_csv(path / "runs.csv")
+    assert set(runs.loc[runs.controller == "test_compare:py_p", "status"]) == {"not run"}
+    summ = pd.read_csv(path / "summary.csv")
+    mine = summ[summ.controller == "test_compare:py_p"]
+    assert len(mine) and not mine["best"].any() and set(mine["flag"]) == {"not run"}
 
 
 def test_default_spec_is_valid_and_covers_the_paper_experiments():

@@ -281,3 +281,39 @@ def test_every_file_the_page_names_is_linked_and_exists(written):
         assert (path / h).is_file(), h
     for f in ("metrics.csv", "runs.csv", "summary.csv"):
         assert f'href="{f}"' in html
+
+
+def test_too_slow_runs_and_groups_are_marked_not_run(tmp_path):
+    text = """
+[sweep]
+max_estimated_run_s = 10
+max_estimated_controller_s = 10
+[controllers]
+include = ["pi-current"]
+[[scenarios]]
+group = "a"
+kind = "fig16"
+duration_s = 3.0
+vary.step_deg = [1, 2]
+[[scenarios]]
+group = "b"
+kind = "table3"
+duration_s = 12.0
+[[scenarios]]
+group = "c"
+kind = "fig16"
+duration_s = 5.0
+step_deg = 3
+"""
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    spec = sweep.load_spec(p)
+    tasks = sweep.expand(spec).tasks
+    info = sweep.ControllerInfo("x", kind="python", dt_s=1e-3, step_s=1e-3)  # est = duration
+    slow = sweep._too_slow(spec, tasks, info)
+    by = {t.scenario.name: slow.get(t.key, "") for t in tasks}
+    assert by["fig16-1deg-j5"] == by["fig16-2deg-j5"] == ""  # group a: 6 s, fits in 10 s
+    assert by["table3-2deg"] == "not run (too slow: estimated 12 s)"  # over 10 s per run
+    assert by["fig16-3deg-j5"].startswith("not run (too slow: estimated 5 s; this group")
+    # rolled controllers are never left out
+    assert not sweep._too_slow(spec, tasks, sweep.ControllerInfo("x", kind="rolled"))

@@ -34,8 +34,19 @@ spec did not ask for in a scenario is never the best there.
 from ._figures import DPI, render_figure, styles
 from ._format import display, fmt, label
 from ._page import Report, versions, write
-from ._tables import (DEFAULT_RANK, FLAG_COLS, PAPER_TABLE3_W, RUN_COLS, TOLERANCE_DEG,
-                      Summary, best_of, frames, run_values, summary, table3)
+from ._tables import (
+                      DEFAULT_RANK,
+                      FLAG_COLS,
+                      PAPER_TABLE3_W,
+                      RUN_COLS,
+                      TOLERANCE_DEG,
+                      Summary,
+                      best_of,
+                      frames,
+                      run_values,
+                      summary,
+                      table3,
+)
 
 __all__ = ["DEFAULT_RANK", "DPI", "FLAG_COLS", "PAPER_TABLE3_W", "RUN_COLS", "TOLERANCE_DEG",
            "Report", "Summary", "best_of", "display", "fmt", "frames", "label",

@@ -5,7 +5,12 @@ returns PNG bytes at :data:`DPI`."""
 
 from __future__ import annotations
 
+import hashlib
 import io as _io
+import os
+import pickle
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -265,6 +270,24 @@ def render_figure(job) -> bytes:
     return PLOTS[fn](*args)
 
 
+def _job_key(job) -> str:
+    """Hash of a figure job (function, arguments) and of this module's source."""
+    h = hashlib.sha256(Path(__file__).read_bytes())
+    h.update(pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL))
+    return h.hexdigest()[:32]
+
+
+def _store(path: Path, data: bytes) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".fig.", dir=path.parent)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except OSError:  # a read-only cache: the figure is simply drawn again next time
+        pass
+
+
 def _render_item(item) -> bytes:
     return render_figure(item[1])
 
@@ -285,14 +308,29 @@ class Figures:
         self.jobs[fname] = (fn, args)
         return {"src": self.token(fname), "href": f"png/{fname}"}
 
-    def render(self, executor=None) -> dict[str, bytes]:
+    def render(self, executor=None, cache: Path | None = None) -> dict[str, bytes]:
+        """PNG bytes per figure file. ``cache``: a folder of PNGs keyed by a hash of
+        the figure's inputs and of this module's source (a figure drawn before is read
+        back, not drawn again)."""
+        out, keys = {}, {}
         items = list(self.jobs.items())
+        if cache is not None:
+            for f, job in items:
+                keys[f] = _job_key(job)
+                p = cache / f"{keys[f]}.png"
+                if p.is_file():
+                    out[f] = p.read_bytes()
+            items = [(f, job) for f, job in items if f not in out]
         if executor is None or getattr(executor, "workers", 1) < 2 or len(items) < 2:
-            return {f: render_figure(job) for f, job in items}
-        out = {}
-        for (f, job), png, exc in executor.map(_render_item, items):
-            out[f] = png if exc is None else render_figure(job)
-        return out
+            drawn = {f: render_figure(job) for f, job in items}
+        else:
+            drawn = {}
+            for (f, job), png, exc in executor.map(_render_item, items):
+                drawn[f] = png if exc is None else render_figure(job)
+        for f, png in drawn.items():
+            if f in keys:
+                _store(cache / f"{keys[f]}.png", png)
+        return {**out, **drawn}
 
     def __len__(self):
         return len(self.jobs)

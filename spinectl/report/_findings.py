@@ -110,7 +110,7 @@ def _cost_sentence(top, group, summ, per_run, runs, ctrls) -> str:
         rng = (f" (other qualifying controllers {fmt(min(others), 3)}–{fmt(max(others), 3)})"
                if others else "")
         parts.append(f"{what} {fmt(stats[top][m], 3)} {unit_of(m)}{rng}")
-    return (f"Its cost, mean over the group's runs: " + "; ".join(parts) + "."
+    return ("Its cost, mean over the group's runs: " + "; ".join(parts) + "."
             if parts else "")
 
 

@@ -17,8 +17,7 @@ from .. import io as sio
 from . import _findings as fnd
 from ._figures import Figures, styles
 from ._format import display, fmt, label
-from ._tables import (PAPER_TABLE3_W, TOLERANCE_DEG, frames, power_col, run_values, summary,
-                      table3)
+from ._tables import PAPER_TABLE3_W, TOLERANCE_DEG, frames, power_col, run_values, summary, table3
 
 #: Metrics of the sensitivity plots when the spec names none (those present are used).
 DEFAULT_SENSITIVITY = ("settling_time_s", "steady_state_error_rad", "overshoot_pct",
@@ -181,12 +180,21 @@ def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
                                     "table3_power.csv", "solve_times.csv", "spec.toml")
                         if (tmp / f).exists()]
         html = _render(ctx)
-        pngs = figures.render(executor)
+        pngs = figures.render(executor, _figure_cache())
         for f, png in pngs.items():
             (tmp / "png" / f).write_bytes(png)
             html = html.replace(Figures.token(f), _uri(png))
         (tmp / "index.html").write_text(html, encoding="utf-8")
     return Report(out, len(runs), n_fail, len(figures), time.perf_counter() - t0, n_not)
+
+
+def _figure_cache() -> Path | None:
+    """``$SPINECTL_CACHE/figures``: PNGs of figures drawn before (keyed by their inputs)."""
+    try:
+        from ..codegen import cache_dir
+        return cache_dir() / "figures"
+    except OSError:
+        return None
 
 
 def _render(ctx: dict) -> str:
