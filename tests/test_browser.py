@@ -8,8 +8,9 @@ link points at a file of the report folder. Screenshots go to the test's folder
 (``SPINECTL_SCREENSHOTS`` names another one to keep them).
 
 The checks run in the page: a copy of ``index.html`` with a small script that writes
-its findings into the DOM, read back with ``--dump-dom``; console messages come from
-Chromium's log on stderr.
+its findings into the DOM, read back with ``--dump-dom`` (the page is shown in an
+iframe of the viewport's width: Chromium's headless window is at least 500 px wide);
+console messages come from Chromium's log on stderr.
 """
 
 import json
@@ -61,19 +62,32 @@ window.addEventListener("load", function () {
                                     wide: wide.slice(0, 20), hidden: hidden, broken: broken,
                                     images: document.images.length});
   document.body.appendChild(out);
+  if (window.parent !== window) window.parent.postMessage(out.textContent, "*");
 });
 </script>
 """
+#: Chromium's headless window is at least 500 px wide: narrower viewports are an iframe
+#: of that width in a page that receives the check's findings.
+FRAME = """<!DOCTYPE html><html><head><meta charset="utf-8"></head>
+<body style="margin:0"><iframe src="{src}" style="border:0;width:{w}px;height:{h}px"></iframe>
+<script>
+window.addEventListener("message", function (e) {{
+  var p = document.createElement("pre"); p.id = "layout-check"; p.textContent = e.data;
+  document.body.appendChild(p);
+}});
+</script></body></html>
+"""
 
 
-def chromium(*args, width: int, timeout: float = 120) -> subprocess.CompletedProcess:
+def chromium(*args, width: int, height: int = 1000, timeout: float = 120
+             ) -> subprocess.CompletedProcess:
     profile = tempfile.mkdtemp(prefix="chromium-profile-")
     try:
         return subprocess.run(
             [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
              "--disable-background-networking", "--disable-component-update", "--disable-sync",
              "--no-first-run", "--hide-scrollbars", f"--user-data-dir={profile}",
-             f"--window-size={width},1000", "--enable-logging=stderr", "--v=0",
+             f"--window-size={max(width, 500)},{height}", "--enable-logging=stderr", "--v=0",
              "--virtual-time-budget=10000", *args],
             capture_output=True, text=True, timeout=timeout)
     finally:
@@ -108,8 +122,13 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     html = (default_report / "index.html").read_text()
     page = default_report / f"_check_{width}.html"
     page.write_text(html.replace("</body>", CHECK + "</body>"))
-    r = chromium("--dump-dom", page.as_uri(), width=width)
-    page.unlink()
+    frame = default_report / f"_frame_{width}.html"
+    frame.write_text(FRAME.format(src=page.name, w=width, h=1000))
+    try:
+        r = chromium("--dump-dom", frame.as_uri(), width=width)
+    finally:
+        page.unlink()
+        frame.unlink()
     assert r.returncode == 0, r.stderr[-2000:]
     m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, re.S)
     assert m, "the check script did not run:\n" + r.stderr[-2000:]
@@ -133,5 +152,32 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     shots = Path(os.environ.get("SPINECTL_SCREENSHOTS", tmp_path))
     shots.mkdir(parents=True, exist_ok=True)
     shot = shots / f"report_{width}px.png"
-    r = chromium(f"--screenshot={shot}", (default_report / "index.html").as_uri(), width=width)
+    frame = default_report / f"_shot_{width}.html"
+    frame.write_text(FRAME.format(src="index.html", w=width, h=4000))
+    try:
+        r = chromium(f"--screenshot={shot}", frame.as_uri(), width=width, height=4000)
+    finally:
+        frame.unlink()
     assert r.returncode == 0 and shot.stat().st_size > 10_000, r.stderr[-2000:]
+    import matplotlib.image as mpimg
+    img = mpimg.imread(shot)
+    mpimg.imsave(shot, img[:, :width])  # the viewport's width only
+
+
+def test_the_layout_check_sees_a_wide_element_and_a_broken_image(tmp_path):
+    page = tmp_path / "_check.html"
+    page.write_text('<!DOCTYPE html><html><head><meta name="viewport" content="width=device-'
+                    'width"></head><body><div id="wide" style="width:900px">x</div>'
+                    '<div style="overflow-x:auto"><table id="ok" style="width:900px"><tr><td>'
+                    'in a scroll container</td></tr></table></div><img alt="gone" '
+                    'src="missing.png">' + CHECK + "</body></html>")
+    frame = tmp_path / "_frame.html"
+    frame.write_text(FRAME.format(src=page.name, w=400, h=600))
+    r = chromium("--dump-dom", frame.as_uri(), width=400)
+    m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, re.S)
+    assert m, r.stderr[-2000:]
+    got = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    assert got["viewport"] == 400
+    assert any(w.startswith("DIV#wide") for w in got["wide"])
+    assert not any("#ok" in w for w in got["wide"])  # inside its scroll container: fine
+    assert got["broken"] == ["gone"]

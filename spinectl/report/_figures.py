@@ -90,8 +90,8 @@ def plot_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
     if limit_rad:
         for s in (-1, 1):
             ax[0].axhline(s * np.rad2deg(limit_rad), color="0.35", lw=0.8, ls=":")
-        ax[0].text(0.995, 0.98, f"stops ±{np.rad2deg(limit_rad):.3g}° dotted; | contact",
-                   transform=ax[0].transAxes, fontsize=7, ha="right", va="top", color="0.3")
+        ax[0].text(0.005, 0.03, f"stops ±{np.rad2deg(limit_rad):.3g}° dotted; | contact",
+                   transform=ax[0].transAxes, fontsize=7, ha="left", va="bottom", color="0.3")
     what = f"joint {j}" + (" (every joint has the same reference)" if joint <= 0 else "")
     ax[0].set_ylabel(f"θ{j} [deg]")
     ax[0].set_title(f"{scenario}: {what}", fontsize=10)
@@ -123,26 +123,29 @@ def plot_tradeoff(group: str, pts: pd.DataFrame, sty: dict, xcol: str, ycol: str
         y = g[ycol].to_numpy(dtype=float)
         bad = g["flagged"].to_numpy(dtype=bool)
         fin = np.isfinite(y)
-        ax.scatter(x[fin & ~bad], y[fin & ~bad], color=st["color"], marker=st["marker"], s=36,
-                   label=c, zorder=3)
-        ax.scatter(x[fin & bad], y[fin & bad], facecolors="none", edgecolors=st["color"],
-                   marker=st["marker"], s=44, zorder=3,
-                   label=None if (fin & ~bad).any() else c)
-        ax.scatter(x[~fin], np.full((~fin).sum(), top), facecolors="none",
-                   edgecolors=st["color"], marker="^", s=44, zorder=3)
+        ax.scatter([], [], color=st["color"], marker=st["marker"], s=36, label=c)  # legend
+        for sel, kw in ((fin & ~bad, {"color": st["color"], "marker": st["marker"], "s": 36}),
+                        (fin & bad, {"facecolors": "none", "edgecolors": st["color"],
+                                     "marker": st["marker"], "s": 44}),
+                        (~fin, {"facecolors": "none", "edgecolors": st["color"],
+                                "marker": "^", "s": 44})):
+            if sel.any():
+                ax.scatter(x[sel], np.where(fin, y, top)[sel], zorder=3, **kw)
         for xi, yi, tag in zip(x, np.where(fin, y, top), g["tag"], strict=True):
             ax.annotate(tag, (xi, yi), textcoords="offset points", xytext=(4, 3), fontsize=6,
                         color=st["color"])
+    note = ""
     if (~np.isfinite(ys)).any():
         ax.axhline(top, color="0.6", lw=0.6, ls=":")
-        ax.text(0.01, 0.985, "▲ on the dotted line: did not settle", transform=ax.transAxes,
-                fontsize=7, va="top", color="0.3")
+        ax.set_ylim(top=top * 1.06)
+        note = "; △ on the dotted line: did not settle"
     ax.set_xlabel(label(xcol))
     ax.set_ylabel(label(ycol))
-    ax.set_title(f"{group}: {label(ycol)} vs {label(xcol)} (hollow: flagged)", fontsize=9)
+    ax.set_title(f"{group}: {label(ycol)} vs {label(xcol)}\n(hollow: flagged{note})",
+                 fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    fig.subplots_adjust(left=0.1, right=0.76, top=0.93, bottom=0.12)
+    fig.subplots_adjust(left=0.1, right=0.76, top=0.88, bottom=0.12)
     return _png(fig)
 
 
@@ -224,7 +227,10 @@ def plot_solve_times(st: pd.DataFrame, budgets: dict, sty: dict) -> bytes:
     for b in sorted(set(v for v in budgets.values() if v)):
         ax.text(b * 1e3, 0.02, f" sample period {b * 1e3:g} ms", fontsize=7, rotation=90,
                 va="bottom", ha="right", color="0.25")
+    from matplotlib.ticker import FormatStrFormatter
     ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(FormatStrFormatter(""))
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("time per controller call [ms] (log)")
     ax.set_ylabel("share of calls ≤ x")
