@@ -139,6 +139,9 @@ def plot_tradeoff(group: str, pts: pd.DataFrame, sty: dict, xcol: str, ycol: str
         ax.axhline(top, color="0.6", lw=0.6, ls=":")
         ax.set_ylim(top=top * 1.06)
         note = "; △ on the dotted line: did not settle"
+    pos = ys[np.isfinite(ys) & (ys > 0)]
+    if pos.size >= 2 and pos.max() / pos.min() > 30:  # values decades apart: log scale
+        ax.set_yscale("log")
     ax.set_xlabel(label(xcol))
     ax.set_ylabel(label(ycol))
     ax.set_title(f"{group}: {label(ycol)} vs {label(xcol)}\n(hollow: flagged{note})",
