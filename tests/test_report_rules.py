@@ -248,6 +248,14 @@ def test_realtime_verdict_counts_the_calls_over_the_sample_period(tmp_path):
     assert "feedback phase alone" in sec  # feedback p99 < 2 ms
     p99 = np.percentile((fb + prep) * 1e3, 99)
     assert f"<td>{p99:.3g}</td>" in sec
+    # with the CPU time reported (here: the calls waited for a core), the verdict reads it
+    st["cpu_time_s"] = 0.9 * np.minimum(fb + prep, 2e-3)
+    res = fake_sweep(tmp_path, out, stats={"nmpc-rti": st})
+    html = (report.write(res, tmp_path / "r2").path / "index.html").read_text()
+    sec = html[html.index('id="realtime-table"'):html.index("</table>",
+                                                            html.index('id="realtime-table"'))]
+    assert "meets the 2 ms budget on every call (CPU time)" in sec
+    assert f"<td>{over:.3g}</td>" in sec  # the wall-time share is still shown
 
 
 def test_writing_a_report_leaves_the_matplotlib_backend_alone(tmp_path):

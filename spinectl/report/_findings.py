@@ -165,33 +165,41 @@ def _failures(group, summ, ctrls) -> list[str]:
 # ------------------------------------------------------------------ real-time verdict
 
 def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
-    """Per Python-side controller: percentiles (p50/p95/p99) of the total, feedback and
-    preparation time per call [ms], the share of calls over the sample period and a
-    verdict."""
+    """Per Python-side controller: percentiles (p50/p95/p99) of the wall time of a call
+    (total, feedback, preparation) [ms], of its CPU time where reported, the share of
+    calls over the sample period and a verdict. The verdict reads the CPU time when
+    the controller reports it (not inflated by other processes sharing the cores),
+    else the wall time."""
     rows = []
     for c, g in st.groupby("controller", sort=False):
         b = budgets.get(c)
         row = {"controller": c, "calls": len(g), "runs": g["run_id"].nunique(),
                "budget": fmt(b * 1e3, 3) if b else DASH}
-        for col, key in (("time_s", "total"), ("feedback_time_s", "fb"), ("prep_time_s", "prep")):
+        for col, key in (("time_s", "total"), ("feedback_time_s", "fb"), ("prep_time_s", "prep"),
+                         ("cpu_time_s", "cpu")):
             if col in g:
                 ms = g[col].to_numpy(dtype=float) * 1e3
                 row[key] = [fmt(np.percentile(ms, q), 3) for q in (50, 95, 99)]
             else:
                 row[key] = [DASH] * 3
-        tot = g["time_s"].to_numpy(dtype=float)
-        over = float(np.mean(tot > b)) if b else np.nan
-        row["over"] = fmt(100 * over, 3) if b else DASH
+        wall = g["time_s"].to_numpy(dtype=float)
+        basis = "cpu_time_s" if "cpu_time_s" in g else "time_s"
+        tot = g[basis].to_numpy(dtype=float)
+        what = "CPU time" if basis == "cpu_time_s" else "wall time"
+        row["over_wall"] = fmt(100 * float(np.mean(wall > b)), 3) if b else DASH
+        row["over"] = fmt(100 * float(np.mean(tot > b)), 3) if b else DASH
         if b:
+            over = float(np.mean(tot > b))
             p99 = np.percentile(tot, 99)
             if over == 0:
-                v = f"meets the {b * 1e3:g} ms budget on every call"
+                v = f"meets the {b * 1e3:g} ms budget on every call ({what})"
             elif p99 <= b:
-                v = (f"meets the {b * 1e3:g} ms budget at p99; {100 * over:.2g} % of the calls "
-                     "are over")
+                v = (f"meets the {b * 1e3:g} ms budget at p99 ({what}); {100 * over:.3g} % of "
+                     "the calls are over")
             else:
-                v = (f"does NOT meet the {b * 1e3:g} ms budget: p99 {p99 * 1e3:.3g} ms "
-                     f"({p99 / b:.2g}× the sample period), {100 * over:.2g} % of the calls over")
+                v = (f"does NOT meet the {b * 1e3:g} ms budget: {what} p99 {p99 * 1e3:.3g} ms "
+                     f"({p99 / b:.2g}× the sample period), {100 * over:.3g} % of the calls "
+                     "over")
             if "feedback_time_s" in g and p99 > b:
                 fb99 = np.percentile(g["feedback_time_s"].to_numpy(dtype=float), 99)
                 if fb99 <= b:
@@ -257,8 +265,10 @@ def describe(name: str, info) -> dict:
                     f": {si['certificate']}" if si.get("certificate") else "")
         p = getattr(c, "params", None)
         src = getattr(p, "source", None) or getattr(p, "name", None)
+        from pathlib import Path
         d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
-                      else f"[control] table of {src}" if src else "[control] table")
+                      else f"[control] table of {Path(str(src)).name}" if src
+                      else "[control] table")
         return d
     s = getattr(c, "settings", None)
     if s is not None and hasattr(s, "horizon"):
