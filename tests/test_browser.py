@@ -138,9 +138,10 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     assert not got["wide"], got["wide"]
     assert not got["hidden"], f"summary tables with hidden columns: {got['hidden']}"
     assert got["images"] > 5 and not got["broken"], got["broken"]
+    # the page logs nothing (Chromium's log shows every console message at one level,
+    # so any message counts: an error, an uncaught exception, a resource that failed)
     console = [ln for ln in r.stderr.splitlines() if "CONSOLE" in ln]
-    errors = [ln for ln in console if re.search(r"error|uncaught", ln, re.I)]
-    assert not errors, errors
+    assert not console, console[:10]
     # every link and image of the page resolves to a file of the report folder
     refs = _Refs()
     refs.feed(html)
@@ -164,13 +165,14 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     mpimg.imsave(shot, img[:, :width])  # the viewport's width only
 
 
-def test_the_layout_check_sees_a_wide_element_and_a_broken_image(tmp_path):
+def test_the_checks_see_a_wide_element_a_broken_image_and_a_console_error(tmp_path):
     page = tmp_path / "_check.html"
     page.write_text('<!DOCTYPE html><html><head><meta name="viewport" content="width=device-'
                     'width"></head><body><div id="wide" style="width:900px">x</div>'
                     '<div style="overflow-x:auto"><table id="ok" style="width:900px"><tr><td>'
                     'in a scroll container</td></tr></table></div><img alt="gone" '
-                    'src="missing.png">' + CHECK + "</body></html>")
+                    'src="missing.png"><script>console.error("boom")</script>' + CHECK
+                    + "</body></html>")
     frame = tmp_path / "_frame.html"
     frame.write_text(FRAME.format(src=page.name, w=400, h=600))
     r = chromium("--dump-dom", frame.as_uri(), width=400)
@@ -181,3 +183,4 @@ def test_the_layout_check_sees_a_wide_element_and_a_broken_image(tmp_path):
     assert any(w.startswith("DIV#wide") for w in got["wide"])
     assert not any("#ok" in w for w in got["wide"])  # inside its scroll container: fine
     assert got["broken"] == ["gone"]
+    assert any('"boom"' in ln for ln in r.stderr.splitlines() if "CONSOLE" in ln)
