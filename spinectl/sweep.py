@@ -63,7 +63,7 @@ DEFAULT_SPEC = "compare_default.toml"
 #: Keys of a ``[[scenarios]]`` entry that the sweep itself interprets; every other key
 #: is passed to the scenario builder.
 _ENTRY_KEYS = {"kind", "group", "vary", "controllers", "exclude_controllers", "perturb",
-               "rank_by", "label"}
+               "rank_by", "label", "sensors", "seeds"}
 _PERTURBATION_KINDS = ("coil_resistance", "springs", "supply_voltage", "flux", "param")
 _SCALE_FIELD = {"coil_resistance": "coil_resistance_ohm", "springs": "springs_Nm_per_rad",
                 "supply_voltage": "bus_voltage_V"}
@@ -87,6 +87,8 @@ class ScenarioEntry:
     perturb: bool = False
     rank_by: str | None = None
     label: str = ""
+    sensors: dict = field(default_factory=dict)  # overrides of the sweep's [sensors]
+    seeds: tuple[int, ...] | None = None  # None: the sweep's seeds
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,9 @@ class SweepSpec:
     report: dict = field(default_factory=dict)
     description: str = ""
     run_time_limit_s: float | None = None
+    max_estimated_run_s: float | None = None  # Python-side runs estimated longer: not run
+    max_estimated_controller_s: float | None = None  # and a Python-side controller's runs
+    # (in spec order) past this estimated total: not run
 
     def __repr__(self):
         return (f"SweepSpec({self.name!r} from {self.source}: {len(self.scenarios)} scenario "
@@ -242,7 +247,13 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
                              "report"))
     sw = _get(w, doc, "sweep", "", dict, {})
     _check_keys(w, "sweep.", sw, ("name", "description", "params", "seeds", "native",
-                                  "max_points", "run_time_limit_s"))
+                                  "max_points", "run_time_limit_s", "max_estimated_run_s",
+                                  "max_estimated_controller_s"))
+    max_est = _get(w, sw, "max_estimated_run_s", "sweep.", float)
+    max_ctrl = _get(w, sw, "max_estimated_controller_s", "sweep.", float)
+    for k, v in (("max_estimated_run_s", max_est), ("max_estimated_controller_s", max_ctrl)):
+        if v is not None and v <= 0:
+            raise w.err(f"sweep.{k}", f"expected a positive number, got {v}")
     limit = _get(w, sw, "run_time_limit_s", "sweep.", float)
     if limit is not None and limit <= 0:
         raise w.err("sweep.run_time_limit_s", f"expected a positive number, got {limit}")
@@ -257,15 +268,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
     if max_points < 10:
         raise w.err("sweep.max_points", f"expected an integer >= 10, got {max_points}")
 
-    sens = _get(w, doc, "sensors", "", dict, {})
-    _check_keys(w, "sensors.", sens, ("encoder_rad", "current_noise_A"))
-    sensors = {}  # absent keys: the parameter file's [control] sensor models
-    for k in ("encoder_rad", "current_noise_A"):
-        v = _get(w, sens, k, "sensors.", float)
-        if v is not None and v < 0:
-            raise w.err(f"sensors.{k}", f"expected a number >= 0, got {v}")
-        if v is not None:
-            sensors[k] = v
+    sensors = _parse_sensors(w, _get(w, doc, "sensors", "", dict, {}), "sensors.")
 
     ct = _get(w, doc, "controllers", "", dict, {})
     _check_keys(w, "controllers.", ct, ("include", "exclude", "options"))
@@ -315,7 +318,21 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
         source=where, text=text, params_path=params_path, seeds=seeds,
         native=_get(w, sw, "native", "sweep.", bool, True), max_points=max_points,
         sensors=sensors, controllers=names, exclude=exclude, controller_options=options,
-        scenarios=entries, perturbations=perts, report=rep, run_time_limit_s=limit)
+        scenarios=entries, perturbations=perts, report=rep, run_time_limit_s=limit,
+        max_estimated_run_s=max_est, max_estimated_controller_s=max_ctrl)
+
+
+def _parse_sensors(w: _Where, sens: dict, prefix: str) -> dict:
+    """A [sensors] table: absent keys use the parameter file's [control] sensor models."""
+    _check_keys(w, prefix, sens, ("encoder_rad", "current_noise_A"))
+    sensors = {}
+    for k in ("encoder_rad", "current_noise_A"):
+        v = _get(w, sens, k, prefix, float)
+        if v is not None and v < 0:
+            raise w.err(f"{prefix}{k}", f"expected a number >= 0, got {v}")
+        if v is not None:
+            sensors[k] = v
+    return sensors
 
 
 #: Scenario kinds of a [[scenarios]] entry -> builder in spinectl.scenarios.
@@ -374,7 +391,9 @@ def _parse_entry(w: _Where, i: int, e: dict, base: Path) -> ScenarioEntry:
         index=i, kind=kind, group=_get(w, e, "group", pre, str, kind), options=opts, vary=vary,
         controllers=ctrls, exclude_controllers=excl,
         perturb=_get(w, e, "perturb", pre, bool, False),
-        rank_by=_get(w, e, "rank_by", pre, str), label=_get(w, e, "label", pre, str, ""))
+        rank_by=_get(w, e, "rank_by", pre, str), label=_get(w, e, "label", pre, str, ""),
+        sensors=_parse_sensors(w, _get(w, e, "sensors", pre, dict, {}), pre + "sensors."),
+        seeds=_get(w, e, "seeds", pre, "ints") if "seeds" in e else None)
     return entry
 
 
@@ -622,12 +641,15 @@ def _available_controllers() -> tuple[list[str], list[str], str]:
     return avail, names, ""
 
 
-def _sensors(spec: SweepSpec, params) -> tuple[float, float]:
-    """(encoder resolution [rad], current noise std [A]): the spec's [sensors], else the
-    parameter file's [control] sensor fields, else ideal sensors."""
+def _sensors(spec: SweepSpec, params, entry: ScenarioEntry | None = None
+             ) -> tuple[float, float]:
+    """(encoder resolution [rad], current noise std [A]): the entry's ``sensors``, else
+    the spec's [sensors], else the parameter file's [control] sensor fields, else ideal."""
     enc = float(params.sections.get("control", {}).get("encoder_resolution_rad", 0.0))
     noise = float(params.sections.get("control", {}).get("current_noise_A", 0.0))
-    return (spec.sensors.get("encoder_rad", enc), spec.sensors.get("current_noise_A", noise))
+    own = entry.sensors if entry is not None else {}
+    return (own.get("encoder_rad", spec.sensors.get("encoder_rad", enc)),
+            own.get("current_noise_A", spec.sensors.get("current_noise_A", noise)))
 
 
 def _is_import_path(name: str) -> bool:
@@ -685,7 +707,6 @@ def expand(spec: SweepSpec) -> Plan:
             check(c, f"scenarios[{e.index}].exclude_controllers")
     requests = {c: ControllerRequest(c, tuple(sorted(spec.controller_options.get(c, {}).items())),
                                      params, spec.native) for c in names}
-    sensors = _sensors(spec, params)
     tasks: dict[str, Task] = {}
     perturbed = {}
     for pert in spec.perturbations:
@@ -695,6 +716,8 @@ def expand(spec: SweepSpec) -> Plan:
     for e in spec.scenarios:
         built = []
         for sc, labels in _build_scenarios(e, params.n, spec.source):
+            if e.label or e.sensors:  # a labelled entry (own sensors): its own scenarios
+                sc = dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]")
             key = sc.key()
             if names_seen.setdefault(sc.name, key) != key:
                 renamed = f"{sc.name} [{e.label or f'{e.group} {e.index}'}]"
@@ -706,7 +729,8 @@ def expand(spec: SweepSpec) -> Plan:
             built.append((sc, labels))
         ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
                  and c not in e.exclude_controllers]
-        for (sc, labels), c, seed in itertools.product(built, ctrls, spec.seeds):
+        ent_sensors = _sensors(spec, params, e)
+        for (sc, labels), c, seed in itertools.product(built, ctrls, e.seeds or spec.seeds):
             variants = [("nominal", "", None, params)]
             if e.perturb:
                 variants += [(p.name, p.kind, v, perturbed[(p.name, v)])
@@ -719,8 +743,8 @@ def expand(spec: SweepSpec) -> Plan:
                     lab["label"] = e.label
                 if e.perturb:
                     lab["sensitivity"] = True
-                t = Task(_for_load(requests[c], sc), sc, plant, seed, sensors, spec.max_points,
-                         lab, pname, pkind, pval, spec.run_time_limit_s)
+                t = Task(_for_load(requests[c], sc), sc, plant, seed, ent_sensors,
+                         spec.max_points, lab, pname, pkind, pval, spec.run_time_limit_s)
                 k = t.key
                 if k in tasks:  # same run asked for twice: merge the labels
                     old = tasks[k]
@@ -768,6 +792,7 @@ class TaskResult:
     metrics: list  # list of dicts (one per joint)
     timeseries: Any  # decimated DataFrame (None on failure)
     timeseries_csv: bytes = b""  # the same as CSV text (formatted in the worker)
+    envelope: Any = None  # per bin of the full-rate series: min and max rows (for plots)
     stats: Any = None  # per-call controller statistics (DataFrame) of Python-side controllers
     events: list = field(default_factory=list)
     wall_s: float = 0.0
@@ -907,7 +932,7 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
             # reset builds (and compiles, cached on disk) what the controller's steps call
             x0 = model.x0()
             c.reset(model, x0, model.pvec(req.design))
-            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, x0)
+            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, req.design, req.native)
         else:
             raise SpinectlError(f"controllers.make returned a {type(c).__name__}, not a "
                                 "Controller or PyController")
@@ -917,23 +942,19 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
     return info
 
 
-def _time_steps(model, c, x0, calls: int = 5, budget_s: float = 0.3) -> float:
-    """Median time of a few calls (at most ``calls``, stopping once ``budget_s`` is
-    spent) of a Python-side controller asked for a 2 deg step of every joint from rest
-    [s]."""
-    import numpy as np
-    n = model.n
-    meas = np.concatenate([x0[:n], np.zeros(2 * n)])
-    ref = np.full((max(int(getattr(c, "preview", 1)), 1), n), np.deg2rad(2.0))
-    times = []
-    start = time.perf_counter()
-    for k in range(calls):
-        t0 = time.perf_counter()
-        c.step(k * c.dt_s, meas, ref)
-        times.append(time.perf_counter() - t0)
-        if time.perf_counter() - start > budget_s:
-            break
-    return float(np.median(times))
+def _time_steps(model, c, params, native: bool, samples: int = 25) -> float:
+    """CPU time per controller sample [s] of a Python-side controller in closed loop:
+    a short run (``samples`` controller samples of a 2 deg step of the top joint from
+    rest), plant stepping included, as its runs will pay it (to schedule them and to
+    estimate their length). CPU time, not wall time: the estimate does not depend on
+    what else the machine is doing."""
+    from . import scenarios as scn
+    from . import simulate as sim
+    sc = scn.fig16(model.n, step_deg=2.0, t_step_s=2 * c.dt_s, duration_s=samples * c.dt_s)
+    c0 = time.process_time()
+    r = sim.run_python(model, sc, c, params, sim.Sensors(), native)
+    calls = len(r.stats) if r.stats is not None else 0
+    return float((time.process_time() - c0) / max(calls, 1))
 
 
 def _decimate(df, max_points: int):
@@ -942,6 +963,29 @@ def _decimate(df, max_points: int):
     if (len(df) - 1) % step:
         out = df.iloc[list(range(0, len(df), step)) + [len(df) - 1]]
     return out.reset_index(drop=True)
+
+
+def envelope(df, bins: int):
+    """Peak-preserving view of a full-rate time series for plots: per bin of
+    consecutive samples, one row of each column's minimum (at the bin's first time)
+    and one of its maximum (at its last time); a series shorter than 2 ``bins`` is
+    returned as it is."""
+    import numpy as np
+    import pandas as pd
+    if len(df) <= 2 * bins:
+        return df.reset_index(drop=True)
+    a = df.to_numpy(dtype=float)
+    k = math.ceil(len(a) / bins)
+    pad = (-len(a)) % k
+    if pad:
+        a = np.vstack([a, np.repeat(a[-1:], pad, axis=0)])
+    b = a.reshape(-1, k, a.shape[1])
+    lo, hi = b.min(axis=1), b.max(axis=1)
+    ti = df.columns.get_loc("t_s")
+    lo[:, ti], hi[:, ti] = b[:, 0, ti], b[:, -1, ti]
+    out = np.empty((2 * len(b), a.shape[1]))
+    out[0::2], out[1::2] = lo, hi
+    return pd.DataFrame(out, columns=df.columns)
 
 
 def csv_bytes(df) -> bytes:
@@ -1010,6 +1054,7 @@ def _run(task: Task, prototype: bytes | None) -> TaskResult:
         res.metrics = compute_metrics(r, task.plant)
         res.timeseries = _decimate(r.data, task.max_points)
         res.timeseries_csv = csv_bytes(res.timeseries)
+        res.envelope = envelope(r.data, task.max_points)
         if r.stats is not None and len(r.stats):
             res.stats = r.stats.copy()
         res.events = [str(e) for e in r.events][:100]
@@ -1107,6 +1152,41 @@ def _cost(task: Task, info: ControllerInfo) -> float:
     if info.kind == "python" and info.step_s and info.dt_s:
         return d / info.dt_s * info.step_s
     return 0.1 * d + 0.1
+
+
+def _too_slow(spec: SweepSpec, tasks: list[Task], info: ControllerInfo | None) -> dict:
+    """The runs of one Python-side controller (``tasks``: all of its runs, in plan order)
+    left out as too slow: key -> reason. A run estimated (measured CPU time per call x
+    samples) over ``max_estimated_run_s``; and whole groups of runs (the entries'
+    ``group`` labels, in plan order): once the estimated total of the groups kept so far
+    and the next group would pass ``max_estimated_controller_s``, that group and every
+    later one (a group runs whole or not at all)."""
+    if info is None or info.kind != "python" or info.error:
+        return {}
+    out, groups = {}, {}
+    for t in tasks:
+        est = _cost(t, info)
+        if spec.max_estimated_run_s and est > spec.max_estimated_run_s:
+            out[t.key] = f"not run (too slow: estimated {est:.0f} s)"
+        else:
+            groups.setdefault(t.labels.get("group", ""), []).append((t, est))
+    total, full, cap = 0.0, False, spec.max_estimated_controller_s
+    for runs in groups.values():
+        g_est = sum(e for _, e in runs)
+        full = full or bool(cap and total + g_est > cap)
+        if full:
+            for t, est in runs:
+                out[t.key] = (f"not run (too slow: estimated {est:.0f} s; this group of runs "
+                              f"would pass the sweep's {cap:g} s for this controller)")
+        else:
+            total += g_est
+    return out
+
+
+def _not_run(task: Task, why: str) -> TaskResult:
+    """The result of a run left out as too slow (never cached: it depends on the machine)."""
+    return TaskResult(task.key, task.run_id, task.controller.name, task.scenario.name, [],
+                      None, error=why, error_kind="too-slow")
 
 
 def _run_item(item) -> TaskResult:
@@ -1431,6 +1511,16 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 results[t.key] = r
                 cached.append(t.key)
     todo = [t for t in plan.tasks if t.key not in results]
+    mine = {r.name: [t for t in plan.tasks if t.controller.name == r.name]
+            for r in plan.requests}
+    if (spec.max_estimated_run_s or spec.max_estimated_controller_s) and not recompute:
+        slow = {}  # known too slow from a cached build: no executor needed for them
+        for r in plan.requests:
+            if any(t.controller.name == r.name for t in todo):
+                slow.update(_too_slow(spec, mine[r.name], cache.get_info(r)))
+        for t in [t for t in todo if t.key in slow]:
+            results[t.key] = _not_run(t, slow[t.key])
+            todo.remove(t)
     need = {t.controller.name for t in todo}
     infos: dict[str, ControllerInfo] = {}
     own = executor is None
@@ -1461,14 +1551,22 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                          unit="controller")
 
         def release(name) -> int:
-            """Make a built controller's runs ready; returns how many were dropped."""
+            """Make a built controller's runs ready; returns how many were dropped
+            (including those estimated too slow for the spec's max_estimated_run_s:
+            those get a result marked "not run", never cached)."""
             info = infos[name]
             tasks = waiting.pop(name, [])
             if info.error:
                 return len(tasks)
+            dropped = 0
+            slow = _too_slow(spec, mine.get(name, tasks), info)
             for t in tasks:
-                heapq.heappush(ready, (-_cost(t, info), next(order), t))
-            return 0
+                if t.key in slow:
+                    results[t.key] = _not_run(t, slow[t.key])
+                    dropped += 1
+                else:
+                    heapq.heappush(ready, (-_cost(t, info), next(order), t))
+            return dropped
 
         def fill():
             while ready and executor.pending() < limit:
