@@ -16,7 +16,7 @@ joint's own angle. So the design works on the whole spine:
    that does not help, climbing the certificate's least slack until it passes: the speed
    gives way, not the stability. What bound each point is recorded; a point no scaling
    (within :data:`_KP_RANGE`, :data:`_KI_RANGE`) certifies keeps its most certified
-   gains and is reported.
+   gains, or those of the angle next inwards where they do better, and is reported.
 
 The inner loops keep their single-joint design (:func:`spinectl.gains.design_inner`): the
 PI zero cancels the coil pole, which the coupling does not move.
@@ -224,13 +224,23 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
                 for k in range(m)] for j in range(n)]
     d.table3 = [cert_up if k == upright else quick(table3[k], d.gains(k, upright))
                 for k in range(m)]
-    for k in range(m):
+    for k in sorted(range(m), key=lambda q: abs(q - upright)):  # outwards from upright
         if k == upright:
             continue
+        inward = k - 1 if k > upright else k + 1
         for j in range(n):
             (d.fig16[j][k],), binding[j, k] = _search(
                 d, lms, fig16[j][k], [j], k, upright, targets, req,
                 lambda j=j, k=k: [quick(fig16[j][k], d.gains(k, upright, j))])
+            if not d.fig16[j][k].passed:  # the gains of the angle next inwards, if better
+                own = d.outer[j][k]
+                d.outer[j][k] = d.outer[j][inward]
+                c = quick(fig16[j][k], d.gains(k, upright, j))
+                if c.slack > d.fig16[j][k].slack:
+                    d.fig16[j][k] = c
+                    binding[j, k] = "gains of the next angle inwards"
+                else:
+                    d.outer[j][k] = own
         if not d.table3[k].passed or any(not d.fig16[j][k].passed for j in range(n)):
             d.table3[k] = quick(table3[k], d.gains(k, upright))
             certs, note = _search(
