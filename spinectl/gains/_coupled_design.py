@@ -155,6 +155,36 @@ def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req,
     return best[1], f"{_summary(first)} (kp x{fp:.3g}, ki x{fi:.3g})"
 
 
+def _repair(d: LoadDesign, fig16, table3, upright: int, quick, binding) -> None:
+    """Outwards from upright, an angle where a certificate is still unstable takes the
+    gains of the angle next inwards (of the unstable joints, or of every joint where all
+    joints at the angle are unstable) when that leaves fewer unstable systems there."""
+    n, m = len(d.outer), len(d.outer[0])
+    for k in sorted(range(m), key=lambda q: abs(q - upright)):
+        if k == upright:
+            continue
+        inward = k - 1 if k > upright else k + 1
+        certs = [d.table3[k]] + [d.fig16[j][k] for j in range(n)]
+        if all(c.stable for c in certs):
+            continue
+        joints = (range(n) if not d.table3[k].stable
+                  else [j for j in range(n) if not d.fig16[j][k].stable])
+        own = {j: d.outer[j][k] for j in joints}
+        for j in joints:
+            d.outer[j][k] = d.outer[j][inward]
+        new = [quick(table3[k], d.gains(k, upright))] + [
+            quick(fig16[j][k], d.gains(k, upright, j)) for j in range(n)]
+        if sum(not c.stable for c in new) < sum(not c.stable for c in certs):
+            d.table3[k] = new[0]
+            for j in range(n):
+                d.fig16[j][k] = new[1 + j]
+            for j in joints:
+                binding[j, k] = "gains of the next angle inwards (stability)"
+        else:
+            for j in joints:
+                d.outer[j][k] = own[j]
+
+
 def _summary(c: PointCertificate) -> str:
     return c.failures[0].split(" joint")[0].split(" <")[0] if c.failures else ""
 
@@ -254,6 +284,7 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
                     binding[j, k] = "table3 " + note
         if tick:
             tick(n)
+    _repair(d, fig16, table3, upright, quick, binding)
     # the final gains certified with the exact disk margin
     d.table3 = [certify(table3[k], *d.gains(k, upright), req) for k in range(m)]
     d.fig16 = [[d.table3[upright] if k == upright else
