@@ -421,7 +421,8 @@ class CascadedPI(Controller):
 def lookup_mode(grid) -> str:
     """CasADi interpolant index search: floored division on uniform grids, else a scan."""
     d = np.diff(np.asarray(grid, dtype=float))
-    return "exact" if d.size and np.allclose(d, d[0], rtol=1e-9, atol=0) else "linear"
+    # CasADi checks the spacing to about 1e-12 (a grid read back from 10 digits fails it)
+    return "exact" if d.size and np.allclose(d, d[0], rtol=2e-13, atol=0) else "linear"
 
 
 def _gains_at(g: PIGains, pv, th, name: str):

@@ -87,7 +87,7 @@ class TorqueTable:
         """CasADi linear interpolant ``theta -> tau_lookup`` (left coil, clamped at the ends)."""
         th = list(self.theta_rad)
         d = np.diff(th)
-        mode = "exact" if np.allclose(d, d[0], rtol=1e-9, atol=0) else "linear"
+        mode = "exact" if np.allclose(d, d[0], rtol=2e-13, atol=0) else "linear"  # as CasADi
         interp = ca.interpolant("tau_lookup_grid", "linear", [th], list(self.torque_Nm_per_A2),
                                 {"lookup_mode": [mode]})
         x = ca.SX.sym("theta")

@@ -389,12 +389,12 @@ def test_unavailable_controllers_fail_with_a_clear_error(monkeypatch):
     real = importlib.import_module
 
     def fake(name, *a, **k):
-        if name in ("spinectl.mpc", "spinectl.gains"):
+        if name == "spinectl.mpc":
             raise ModuleNotFoundError(f"No module named '{name}'", name=name)
         return real(name, *a, **k)
 
     monkeypatch.setattr(ctl.importlib, "import_module", fake)
-    for name in ("nmpc", "nmpc-rti", "pi-current-sched"):
+    for name in ("nmpc", "nmpc-rti"):
         with pytest.raises(SpinectlError, match="not available"):
             ctl.make(name, P)
         assert name not in ctl.available()

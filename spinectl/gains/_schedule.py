@@ -335,6 +335,7 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     n = params.n
     keep = list(range(n)) if joints is None else [int(j) for j in joints]
     grid = targets.grid(params) if grid is None else np.asarray(grid, dtype=float)
+    grid = np.where(np.abs(grid) < 1e-12, 0.0, grid)  # linspace's middle point is ~1e-18
     grid = np.unique(np.r_[grid, 0.0])
     m = grid.size
     upright = int(np.nonzero(grid == 0.0)[0][0])
@@ -441,7 +442,8 @@ def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     files = sorted(Path(__file__).resolve().parent.glob("*.py"))
     files += [root / f for f in _DESIGN_SOURCES]
     # the design reads the spine's numbers and the [gains] table, none of the other tables
-    par = dataclasses.replace(params, source="",
+    # nor where the files are (an installed package reads them from elsewhere)
+    par = dataclasses.replace(params, source="", flux=dataclasses.replace(params.flux, source=""),
                               sections={"gains": params.sections.get("gains")})
     doc = repr((par, arch, targets, hash_files(files, root)))
     return hashlib.sha256(doc.encode()).hexdigest()[:24]
@@ -479,13 +481,15 @@ def write_schedule_files(sch: GainSchedule, folder: Path, key: str) -> None:
 def _load_cached(folder: Path, arch: str, targets: GainTargets,
                  key: str | None = None) -> GainSchedule | None:
     try:
-        tab = pd.read_csv(folder / "schedule.csv", keep_default_na=False,
-                          na_values={"rise_time_s": ["nan"], "settling_time_s": ["nan"],
-                                     "overshoot_pct": ["nan"]})
-        cert = pd.read_csv(folder / "certificate.csv", keep_default_na=False,
-                           na_values={c: ["nan"] for c in ("damping_hz", "disk_hz")})
+        tab = pd.read_csv(folder / "schedule.csv")
+        cert = pd.read_csv(folder / "certificate.csv")
     except (OSError, ValueError, pd.errors.ParserError):
         return None
+    for df, cols in ((tab, ("coil", "binding", "note")), (cert, ("situation", "binding",
+                                                                 "failures"))):
+        for c in cols:
+            if c in df:
+                df[c] = df[c].fillna("").astype(str)  # empty text cells read as NaN
     if list(tab.columns) != _COLUMNS or list(cert.columns) != CERT_COLUMNS:
         return None
     if key is not None:
