@@ -29,9 +29,9 @@ from .. import linearize as lz
 from ..errors import ConfigError
 from ..lookup import TorqueTable
 from ..params import SpineParams
-from ._loops import with_current
+from ._loops import conducting, loop_setup
 from ._ss import _block, _connect, _gain, _pade, _pi
-from ._targets import ARCHS, GainTargets
+from ._targets import GainTargets
 
 
 @dataclass(frozen=True)
@@ -115,24 +115,13 @@ def coupled_points(model, ops, arch: str, targets: GainTargets, table: TorqueTab
     conducting current below the design's floor is raised to it (``with_current``: the
     small-signal gains of tau ~ i^2 vanish at 0 A), as in the single-joint loop models.
     """
-    if arch not in ARCHS:
-        raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
-    model = lz._as_model(model)
-    par = params or model.params
-    table = table or TorqueTable.from_coeffs(par.flux, par.mechanics.joint_limit_rad)
-    floor = targets.min_current_A if arch == "current" else targets.torque_loop_min_current_A
+    model, par, table, floor = loop_setup(model, arch, targets, table, params)
     n = model.n
     lin_ops, coil_sets, currents = [], [], []
     for op in ops:
         coils, cur = [], np.zeros(n)
         for j in range(n):
-            coil = op.coil[j]
-            if coil == "none":
-                coil = "right" if op.theta_rad[j] < 0 else "left"
-            i0 = float(op.i_left_A[j] if coil == "left" else op.i_right_A[j])
-            cur[j] = max(i0, floor)
-            if cur[j] != i0:
-                op = with_current(model, op, j, coil, cur[j], par)
+            op, coil, cur[j] = conducting(model, op, j, floor, par)
             coils.append(coil)
         lin_ops.append(op)
         coil_sets.append(tuple(coils))

@@ -143,23 +143,38 @@ def _lookup(table: TorqueTable, th):
     return np.asarray(f, float), np.asarray(slope, float)
 
 
-def loop_models(model, ops, joints, arch, targets: GainTargets, table=None, params=None):
-    """:class:`LoopModel` for every (operating point, joint) pair (one mapped Jacobian call)."""
+def loop_setup(model, arch: str, targets: GainTargets, table=None, params=None):
+    """(model, parameters, eq-20 table, current floor [A]) of a loop design, checked."""
     if arch not in ARCHS:
         raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
     model = lz._as_model(model)
     par = params or model.params
     table = table or TorqueTable.from_coeffs(par.flux, par.mechanics.joint_limit_rad)
     floor = targets.min_current_A if arch == "current" else targets.torque_loop_min_current_A
+    return model, par, table, floor
+
+
+def conducting(model, op: lz.OperatingPoint, j: int, floor: float, params: SpineParams):
+    """(operating point, coil, current [A]) joint j's small signals are taken at: its
+    conducting coil (where none conducts, the one of its angle's sign, left at 0) and its
+    current raised to ``floor`` (``with_current``: the small-signal gains of tau ~ i^2
+    vanish at 0 A)."""
+    coil = op.coil[j]
+    if coil == "none":
+        coil = "right" if op.theta_rad[j] < 0 else "left"
+    i0 = float(op.i_left_A[j] if coil == "left" else op.i_right_A[j])
+    i_lin = max(i0, floor)
+    if i_lin != i0:
+        op = with_current(model, op, j, coil, i_lin, params)
+    return op, coil, i_lin
+
+
+def loop_models(model, ops, joints, arch, targets: GainTargets, table=None, params=None):
+    """:class:`LoopModel` for every (operating point, joint) pair (one mapped Jacobian call)."""
+    model, par, table, floor = loop_setup(model, arch, targets, table, params)
     lin_ops, coils, cur = [], [], []
     for op, j in zip(ops, joints, strict=True):
-        coil = op.coil[j]
-        if coil == "none":
-            coil = "right" if op.theta_rad[j] < 0 else "left"
-        i0 = float(op.i_left_A[j] if coil == "left" else op.i_right_A[j])
-        i_lin = max(i0, floor)
-        if i_lin != i0:
-            op = with_current(model, op, j, coil, i_lin, par)
+        op, coil, i_lin = conducting(model, op, j, floor, par)
         lin_ops.append(op)
         coils.append(coil)
         cur.append(i_lin)
