@@ -64,10 +64,16 @@ def naive_point(params, model, targets, joint, theta, arch):
     return gn.design_outer(lm, inner, targets)
 
 
+def _cpu() -> float:
+    """CPU time of this process and of its finished worker processes [s]."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _timed(fn):
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), _cpu()
     out = fn()
-    return out, time.perf_counter() - t0, time.process_time() - c0
+    return out, time.perf_counter() - t0, _cpu() - c0
 
 
 def _load() -> str:
