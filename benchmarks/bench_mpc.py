@@ -200,27 +200,10 @@ def qp_candidates(params, model, count: int = 12):
     """The recorded QPs of a closed loop solved by the candidate QP solvers (median time,
     iterations, largest difference from conic HPIPM's duties)."""
     from spinectl.mpc import _hpipm
+    from spinectl.mpc._record import record_qps
 
     ctrl = NMPC(params, "rti", qp_solver="hpipm", preview=True)
-    rec = []
-    orig = ctrl.reset
-
-    def reset(m, x0, p):
-        orig(m, x0, p)
-        real = ctrl._qp
-
-        class Recorder:
-            def __call__(self, **kw):
-                rec.append({k: np.array(v.nonzeros()) for k, v in kw.items()})
-                return real(**kw)
-
-            def stats(self):
-                return real.stats()
-
-        ctrl._qp = Recorder()
-
-    ctrl.reset = reset
-    run_python(model, scn.fig16(params.n, 3.0, t_step_s=0.02, duration_s=0.06), ctrl)
+    rec = record_qps(ctrl, model, scn.fig16(params.n, 3.0, t_step_s=0.02, duration_s=0.06))
     ocp, s = ctrl._ocp, ctrl.settings
     qps = rec[1:count + 1]
     cands = {"conic piqp": ("piqp", {}), "conic daqp": ("daqp", {}),

@@ -13,6 +13,7 @@ from spinectl import scenarios as scn
 from spinectl import simulate as sim
 from spinectl.model import Spine
 from spinectl.mpc import NMPC, _hpipm, closed_loop_cost, latency_summary
+from spinectl.mpc._record import record_qps
 from spinectl.params import load_params
 
 P = load_params()
@@ -33,25 +34,7 @@ def fig16(step_deg, duration_s):
 def recorded_qps():
     """The QPs CasADi's conic HPIPM gets in a closed loop through the Fig 16 3 deg step."""
     ctrl = NMPC(P, "rti", qp_solver="hpipm", preview=True)
-    rec = []
-    orig_reset = ctrl.reset
-
-    def reset(model, x0, p):
-        orig_reset(model, x0, p)
-        real = ctrl._qp
-
-        class Recorder:
-            def __call__(self, **kw):
-                rec.append({k: np.array(v.nonzeros()) for k, v in kw.items()})
-                return real(**kw)
-
-            def stats(self):
-                return real.stats()
-
-        ctrl._qp = Recorder()
-
-    ctrl.reset = reset
-    sim.run_python(MODEL, fig16(3.0, 0.05), ctrl)
+    rec = record_qps(ctrl, MODEL, fig16(3.0, 0.05))
     return ctrl._ocp, rec
 
 
