@@ -203,7 +203,9 @@ class GainSchedule:
                 a.plot(g.theta_deg, g[col], label=f"joint {j}")
             a.set_ylabel(label)
             a.grid(True, alpha=0.3)
-            if col in ("inner_kp", "inner_ki", "outer_ki"):
+            v = tab[col].to_numpy(float)
+            if col in ("inner_kp", "inner_ki", "outer_ki") and v.min() > 0 and (
+                    v.max() > 10 * v.min()):  # log only over a decade or more (else no ticks)
                 a.set_yscale("log")
         ax[2, 0].axhline(self.targets.outer_phase_margin_deg, color="k", ls="--", lw=0.8)
         for a in ax[-1]:
