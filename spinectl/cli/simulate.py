@@ -1,49 +1,11 @@
-"""Command line: ``spinectl SUBCOMMAND ...``. Each subcommand parses its arguments,
-calls one library function and writes files; errors print as one line (exit 2)."""
+"""``spinectl simulate``: one scenario on the spine, open or closed loop."""
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import sys
-import warnings
 from pathlib import Path
 
-from .errors import SpinectlError
-
-#: Subcommands added by other modules through ``add_cli(subparsers)``, with the one-line
-#: help shown by ``spinectl --help``. A module is imported only when one of its
-#: commands runs, so the CLI starts fast.
-COMMANDS = {
-    "fit": ("identification.cli", "fit the flux-linkage coefficients alpha(theta), beta(theta)"
-            " to a CSV"),
-    "fit-steps": ("identification.cli", "coil resistance and flux coefficients from "
-                  "blocked-rotor voltage steps"),
-    "table": ("identification.cli", "torque lookup table at 1 A (eq 20) from torque data or a "
-              "flux model"),
-    "trim": ("spinectl.linearize", "steady coil currents and duties that hold target joint "
-             "angles"),
-    "linearize": ("spinectl.linearize", "linear state-space model of the spine at an operating "
-                  "point"),
-    "gains": ("spinectl.gains", "design PI gain schedules of the cascaded controllers"),
-    "design": ("spinectl.design", "Section II sizing: actuator vs geared motors (eq 1-11, "
-               "Figs 5-7)"),
-    "compare": ("spinectl.sweep", "compare controllers over a scenario sweep and write an HTML "
-                "report"),
-    "export-c": ("spinectl.export", "export a cascaded PI controller to standalone C99"),
-    "fea": ("spinectl.fea.cli", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
-}
-
-EPILOG = """\
-examples:
-  spinectl simulate --scenario fig9 --out fig9.csv       paper Fig 9, constant torques
-  spinectl simulate --duty 0.02 --duration 2 --out run/  open loop, 2 % duty on every left coil
-  spinectl compare --out report/                         the default controller comparison
-
-Units are SI and radians in files and in the library; options that take degrees
-say so in their name (--step-deg).
-"""
-
+from ..errors import SpinectlError
 
 SIMULATE_EPILOG = """\
 examples:
@@ -71,7 +33,8 @@ nmpc, nmpc-rti (those whose modules are installed).
 """
 
 
-def _add_simulate(sub):
+def add_cli(sub) -> None:
+    """Add ``spinectl simulate`` to the subcommand parsers ``sub``."""
     p = sub.add_parser(
         "simulate", help="run a scenario on the spine (open loop or closed loop)",
         description="Simulate the full electromechanical spine with contacts. Open loop: "
@@ -105,7 +68,7 @@ def _add_simulate(sub):
 
 
 def _closed_loop_scenario(a, n):
-    from . import scenarios
+    from .. import scenarios
 
     name = a.scenario or "fig16"
     kw = {}
@@ -131,9 +94,9 @@ def _closed_loop_scenario(a, n):
 
 
 def _cmd_simulate(a) -> int:
-    from . import io, scenarios, simulate
-    from .model import Spine
-    from .params import load_params
+    from .. import io, scenarios, simulate
+    from ..model import Spine
+    from ..params import load_params
 
     par = load_params(a.params)
     model = Spine(par)
@@ -162,7 +125,7 @@ def _cmd_simulate(a) -> int:
 
 
 def _simulate_closed_loop(a, par, model) -> int:
-    from . import controllers, io, metrics, plots
+    from .. import controllers, io, metrics, plots
 
     if a.duty is not None:
         raise SpinectlError("--duty: only for open-loop runs (--controller open-loop)")
@@ -183,56 +146,3 @@ def _simulate_closed_loop(a, par, model) -> int:
             plots.fig16(res, tmp / "plot.png", joint_limit_rad=par.mechanics.joint_limit_rad)
         print(f"wrote {a.out}/timeseries.csv, metrics.csv, plot.png")
     return 0
-
-
-def _command(argv) -> str | None:
-    for a in argv:
-        if not a.startswith("-"):
-            return a
-    return None
-
-
-def parser(argv=None) -> argparse.ArgumentParser:
-    """The argument parser; only the module of the command in ``argv`` is imported
-    (``argv=None``: all of them, e.g. for documentation)."""
-    ap = argparse.ArgumentParser(
-        prog="spinectl", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Model-based control and identification of the bioinspired "
-        "reluctance-actuated spine: fit flux models, design PI gains, simulate and compare "
-        "controllers offline.")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    _add_simulate(sub)
-    wanted = _command(argv) if argv is not None else None
-    modules = ({m for m, _ in COMMANDS.values()} if argv is None
-               else {COMMANDS[wanted][0]} if wanted in COMMANDS else set())
-    for cmd, (module, text) in COMMANDS.items():
-        if cmd in sub.choices:
-            continue
-        if module in modules:
-            importlib.import_module(module).add_cli(sub)
-        else:
-            sub.add_parser(cmd, help=text)  # placeholder: listed in --help, never run
-    return ap
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    ap = parser(argv)
-    a = ap.parse_args(argv)
-    if not getattr(a, "func", None):
-        ap.print_help()
-        return 2
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("default")
-            return int(a.func(a) or 0)
-    except SpinectlError as e:
-        print(f"spinectl {a.command}: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("spinectl: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
