@@ -179,50 +179,22 @@ class PIGains:
                 f"ki {self.ki.min():.4g}..{self.ki.max():.4g})")
 
 
-def control_table(params: SpineParams) -> dict:
-    """The ``[control]`` table of the parameter file (ConfigError if missing)."""
-    tab = params.sections.get("control")
-    if not isinstance(tab, dict):
-        raise ConfigError(f"{params.source or 'parameters'}: missing table [control] "
-                          "(controller gains and sensor defaults)")
-    return tab
-
-
-def _number_or_list(params: SpineParams, key: str):
-    tab = control_table(params)
-    if key not in tab:
-        raise ConfigError(f"{params.source or 'parameters'}: missing field 'control.{key}'")
-    v = tab[key]
-    ok = (isinstance(v, int | float) and not isinstance(v, bool)) or (
-        isinstance(v, list) and len(v) == params.n
-        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v))
-    if not ok:
-        raise ConfigError(f"{params.source or 'parameters'}: field 'control.{key}': expected a "
-                          f"number or a list of {params.n} numbers, got {v!r}")
-    return v
-
-
 def default_gains(params: SpineParams, arch: str = "current") -> tuple[PIGains, PIGains]:
     """(outer, inner) fixed gains of ``arch`` from the ``[control]`` table."""
     if arch not in ARCHS:
         raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
     n = params.n
-    outer = PIGains.fixed(*(_number_or_list(params, k) for k in _OUTER_KEYS), n)
-    inner = PIGains.fixed(*(_number_or_list(params, k) for k in _INNER_KEYS[arch]), n)
+    where = params.source or "parameters"
+    outer = PIGains.fixed(*(params.control.gain(k, where) for k in _OUTER_KEYS), n)
+    inner = PIGains.fixed(*(params.control.gain(k, where) for k in _INNER_KEYS[arch]), n)
     return outer, inner
 
 
 def default_sensors(params: SpineParams) -> Sensors:
     """Sensor models from the ``[control]`` table (ideal where the fields are absent)."""
-    tab = params.sections.get("control", {}) or {}
-    try:
-        return Sensors(encoder_rad=float(tab.get("encoder_resolution_rad", 0.0)),
-                       current_noise_A=float(tab.get("current_noise_A", 0.0)),
-                       seed=int(tab.get("sensor_seed", 0)))
-    except (TypeError, ValueError):
-        raise ConfigError(f"{params.source or 'parameters'}: [control] sensor fields "
-                          "(encoder_resolution_rad, current_noise_A, sensor_seed) must be "
-                          "numbers") from None
+    c = params.control
+    return Sensors(encoder_rad=c.encoder_resolution_rad, current_noise_A=c.current_noise_A,
+                   seed=c.sensor_seed)
 
 
 # --------------------------------------------------------------------------- controller

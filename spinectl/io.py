@@ -73,7 +73,7 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
     """Parse a TOML file; a missing or malformed file is a one-line :class:`ConfigError`."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is not an error
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such {what}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:

@@ -645,8 +645,8 @@ def _sensors(spec: SweepSpec, params, entry: ScenarioEntry | None = None
              ) -> tuple[float, float]:
     """(encoder resolution [rad], current noise std [A]): the entry's ``sensors``, else
     the spec's [sensors], else the parameter file's [control] sensor fields, else ideal."""
-    enc = float(params.sections.get("control", {}).get("encoder_resolution_rad", 0.0))
-    noise = float(params.sections.get("control", {}).get("current_noise_A", 0.0))
+    enc = params.control.encoder_resolution_rad
+    noise = params.control.current_noise_A
     own = entry.sensors if entry is not None else {}
     return (own.get("encoder_rad", spec.sensors.get("encoder_rad", enc)),
             own.get("current_noise_A", spec.sensors.get("current_noise_A", noise)))

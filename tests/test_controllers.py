@@ -2,6 +2,7 @@
 behaviours of Fig 16 and Table III the model reproduces."""
 
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -364,8 +365,10 @@ def test_seeded_sensor_noise_and_encoder_quantisation():
 
 
 def test_default_sensors_come_from_the_control_table():
+    import tomllib
+
     s = ctl.default_sensors(P)
-    tab = P.sections["control"]
+    tab = tomllib.loads(Path(P.source).read_text())["control"]
     assert (s.encoder_rad, s.current_noise_A, s.seed) == (
         tab["encoder_resolution_rad"], tab["current_noise_A"], tab["sensor_seed"])
 

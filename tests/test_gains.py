@@ -1,6 +1,7 @@
 """PI designs checked with python-control, schedules, files, and the nonlinear closed loop."""
 
 import tomllib
+from pathlib import Path
 
 import control
 import numpy as np
@@ -142,16 +143,20 @@ def test_default_schedule_is_cached_and_consistent():
     assert o1.kp.shape == (N, T.grid_points)
 
 
-def test_targets_validation():
+def test_targets_validation(tmp_path):
     from spinectl.errors import ConfigError
-    bad = dict(P.sections)
-    bad["gains"] = dict(bad["gains"], outer_phase_margin_deg=120.0)
-    import dataclasses
+    from spinectl.params import load_params
+    text = Path(P.source).read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("outer_phase_margin_deg = 60.0", "outer_phase_margin_deg = 120.0"))
     with pytest.raises(ConfigError, match="gains.outer_phase_margin_deg"):
-        gn.GainTargets.from_params(dataclasses.replace(P, sections=bad))
-    bad["gains"] = {k: v for k, v in P.sections["gains"].items() if k != "grid_points"}
-    with pytest.raises(ConfigError, match="gains.grid_points"):
-        gn.GainTargets.from_params(dataclasses.replace(P, sections=bad))
+        load_params(bad)
+    bad.write_text(text.replace("grid_points = 41", "# no grid points"))
+    with pytest.raises(ConfigError, match="missing field 'gains.grid_points'"):
+        load_params(bad)
+    bad.write_text(text.replace("[mpc]", "[mcp]"))
+    with pytest.raises(ConfigError, match="unknown.*did you mean 'mpc'"):
+        load_params(bad)
 
 
 def test_cli_gains(tmp_path, capsys):

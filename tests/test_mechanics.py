@@ -7,7 +7,7 @@ import pytest
 import sympy as sp
 
 from spinectl import mechanics as mech
-from spinectl.params import load_params
+from spinectl.params import ControlSettings, load_params
 
 P = load_params()
 
@@ -44,7 +44,9 @@ def sympy_chain(n):
 
 
 def params_n(n):
-    return P.with_(joints=n, springs_Nm_per_rad=tuple([3.0] * n))
+    # the file's per-joint gains are for 5 joints: no controller gains here
+    return P.with_(joints=n, springs_Nm_per_rad=tuple([3.0] * n), control=ControlSettings(),
+                   gains=None)
 
 
 @pytest.mark.parametrize("n", [2, 5])

@@ -53,13 +53,17 @@ def a_state(rng):
 # --------------------------------------------------------------------------- settings
 
 def test_settings_come_from_the_mpc_table_and_keywords():
+    import tomllib
+    from pathlib import Path
+
+    table = tomllib.loads(Path(P.source).read_text())["mpc"]
     s = MPCSettings.from_params(P)
-    assert s.horizon == P.sections["mpc"]["horizon"]
-    assert s.dt_s == P.sections["mpc"]["dt_s"]
+    assert s.horizon == table["horizon"]
+    assert s.dt_s == table["dt_s"]
     c = NMPC(P, "rti", horizon=8, dt_s=2e-3, copper_weight=0.5, preview=True)
     assert (c.settings.horizon, c.settings.dt_s, c.settings.copper_weight) == (8, 2e-3, 0.5)
     assert c.name == "nmpc-rti" and c.preview == 9 and c.dt_s == 2e-3
-    assert s.preview == P.sections["mpc"]["preview"]
+    assert s.preview == table["preview"]
     assert NMPC(P).name == "nmpc"
 
 

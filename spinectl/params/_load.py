@@ -1,0 +1,299 @@
+"""Loading and validating a spine parameter file (TOML) into :class:`SpineParams`.
+
+The shipped default is ``data/spine_p1.toml``: every value there says whether it
+is sourced from the paper, derived or assumed. :func:`load_params` validates a
+file and names the field that is wrong in one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..config import check_keys, parse, show
+from ..errors import ConfigError
+from ..flux import FluxCoeffs
+from ..io import read_toml
+from ._gains import GainTargets
+from ._mpc import MPCSettings
+from ._records import ControlSettings, Electrical, Geometry, Load, Mechanics, Timing
+
+DEFAULT_SPINE = "spine_p1.toml"
+
+
+def data_path(name: str) -> Path:
+    """Path of a file shipped in ``data/`` (installed as the package ``spinectl.data``;
+    in a source checkout, the ``data/`` folder beside the package)."""
+    try:
+        base = resources.files("spinectl.data")
+    except ModuleNotFoundError:
+        base = Path(__file__).resolve().parent.parent.parent / "data"
+    return Path(str(base.joinpath(name)))
+
+
+@dataclass(frozen=True)
+class SpineParams:
+    """All parameters of one spine, one typed record per table of the parameter file.
+    Use :func:`dataclasses.replace` (or :meth:`with_`) to derive perturbed copies; they
+    stay validated.
+
+    Attributes
+    ----------
+    name : str
+        Name of the spine.
+    mechanics, load, electrical, flux, geometry, timing
+        The physical tables.
+    control : ControlSettings
+        ``[control]``: fixed PI gains and sensor models (all defaults if absent).
+    gains : GainTargets or None
+        ``[gains]``: design targets of the gain schedules (None if absent).
+    mpc : MPCSettings
+        ``[mpc]``: NMPC settings (all defaults if absent).
+    source : str
+        The file the parameters were read from ("" if built in code).
+    """
+
+    name: str
+    mechanics: Mechanics
+    load: Load
+    electrical: Electrical
+    flux: FluxCoeffs
+    geometry: Geometry
+    timing: Timing
+    control: ControlSettings = ControlSettings()
+    gains: GainTargets | None = None
+    mpc: MPCSettings = MPCSettings()
+    source: str = ""
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.mechanics.joints
+
+    def with_(self, **changes) -> SpineParams:
+        """Copy with fields of the sub-records replaced, validated.
+
+        Parameters
+        ----------
+        **changes
+            Fields of the physical records by name (``coil_resistance_ohm=3.0``,
+            ``springs_Nm_per_rad=(...)``), or whole records: ``flux``, ``control``,
+            ``gains``, ``mpc`` (e.g. ``joints=2`` with ``control=ControlSettings()``, since
+            the per-joint gains of the file no longer fit), ``name``.
+
+        Returns
+        -------
+        SpineParams
+        """
+        new = self
+        for k, v in changes.items():
+            for sub in _RECORDS:
+                rec = getattr(new, sub)
+                if k in {f.name for f in dataclasses.fields(rec)}:
+                    rec = _reparsed(dataclasses.replace(rec, **{k: v}), "parameters", sub,
+                                    new.n if sub != "mechanics" else None)
+                    new = dataclasses.replace(new, **{sub: rec})
+                    break
+            else:
+                if k in ("flux", "control", "gains", "mpc", "name"):
+                    new = dataclasses.replace(new, **{k: v})
+                else:
+                    raise ConfigError(f"unknown parameter {k!r}")
+        validate(new)
+        return new
+
+
+# --------------------------------------------------------------------------- loading
+
+#: The physical tables of a parameter file and their records (all required).
+_RECORDS = {"mechanics": Mechanics, "load": Load, "electrical": Electrical,
+            "geometry": Geometry, "timing": Timing}
+#: Every top-level key a parameter file may hold.
+_TOP = ("name", *_RECORDS, "flux", "control", "gains", "mpc")
+#: Most bus voltage / coil resistance, in current limits: at 100, a 1 % duty drives the
+#: limit through the coil's resistance.
+_MAX_STALL_RATIO = 100.0
+_FLUX_KEYS = ("file", "alpha", "beta", "alpha_se", "beta_se", "alpha_ci95", "beta_ci95",
+              "degree", "theta_range_rad",
+              "current_range_A", "current_valid_A", "source", "stats", "covariance")
+
+
+def _numbers(where: str, key: str, value) -> tuple[float, ...]:
+    """A list of finite numbers (a field of ``[flux]``)."""
+    ok = isinstance(value, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not ok:
+        raise ConfigError(f"{where}: field '{key}': expected a list of numbers, got "
+                          f"{show(value)}")
+    if not all(np.isfinite(v) for v in value):
+        raise ConfigError(f"{where}: field '{key}': expected finite numbers, got {show(value)}")
+    return tuple(float(v) for v in value)
+
+
+def load_coeffs(path: str | Path) -> FluxCoeffs:
+    """Read flux coefficients from a TOML file with a ``[flux]`` table (as the fit writes)."""
+    path = Path(path)
+    doc = read_toml(path, "coefficient file")
+    if "flux" not in doc:
+        raise ConfigError(f"{path}: missing table [flux]")
+    return _flux_from_table(doc["flux"], str(path), path.parent)
+
+
+def _flux_from_table(tab: dict, where: str, base: Path) -> FluxCoeffs:
+    check_keys(tab, _FLUX_KEYS, where, "flux")
+    if "file" in tab:
+        return load_coeffs(base / tab["file"])
+    for key in ("alpha", "beta"):
+        if key not in tab:
+            raise ConfigError(f"{where}: missing field 'flux.{key}'")
+    kw = {}
+    alpha = _numbers(where, "flux.alpha", tab["alpha"])
+    beta = _numbers(where, "flux.beta", tab["beta"])
+    if len(alpha) != len(beta) or len(alpha) < 2:
+        raise ConfigError(
+            f"{where}: fields 'flux.alpha' and 'flux.beta': expected lists of equal "
+            f"length >= 2, got {len(alpha)} and {len(beta)}"
+        )
+    for key in ("alpha_se", "beta_se", "theta_range_rad", "current_range_A"):
+        if key in tab:
+            kw[key] = _numbers(where, f"flux.{key}", tab[key])
+    if "current_valid_A" in tab:
+        v = tab["current_valid_A"]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+            raise ConfigError(f"{where}: field 'flux.current_valid_A': expected a positive "
+                              f"number, got {show(v)}")
+        kw["current_valid_A"] = float(v)
+    kw["source"] = str(tab.get("source", where))
+    kw["stats"] = dict(tab.get("stats", {}))
+    return FluxCoeffs(alpha=alpha, beta=beta, **kw)
+
+
+def load_params(path: str | Path | None = None) -> SpineParams:
+    """Load and validate a spine parameter file (TOML).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The file; ``None`` loads the shipped default ``data/spine_p1.toml``.
+
+    Returns
+    -------
+    SpineParams
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and the field: missing, wrong type, impossible
+        value, or a joint range outside the flux model's domain.
+    """
+    path = Path(path) if path is not None else data_path(DEFAULT_SPINE)
+    where = str(path)
+    doc = read_toml(path, "parameter file")
+    check_keys(doc, _TOP, where)
+    recs = {}
+    for sec, cls in _RECORDS.items():
+        if not isinstance(doc.get(sec), dict):
+            raise ConfigError(f"{where}: missing table [{sec}]")
+        joints = recs["mechanics"].joints if "mechanics" in recs else doc[sec].get("joints")
+        recs[sec] = parse(cls, doc[sec], where, sec,
+                          joints=joints if isinstance(joints, int) else None)
+    if not isinstance(doc.get("flux"), dict):
+        raise ConfigError(f"{where}: missing table [flux]")
+    flux = _flux_from_table(doc["flux"], where, path.parent)
+    n = recs["mechanics"].joints
+    control = parse(ControlSettings, doc.get("control", {}), where, "control", joints=n)
+    gains = (parse(GainTargets, doc["gains"], where, "gains", joints=n)
+             if "gains" in doc else None)
+    mpc = parse(MPCSettings, doc.get("mpc", {}), where, "mpc")
+    mpc.check(where)
+    name = doc.get("name", path.stem)
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}: field 'name': expected a string, got {show(name)}")
+    p = SpineParams(name=name, flux=flux, control=control, gains=gains, mpc=mpc,
+                    source=where, **recs)
+    validate(p, where)
+    return p
+
+
+def _plain(value):
+    """A record's value as TOML would give it (lists, Python numbers)."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _reparsed(rec, where: str, section: str, joints: int | None):
+    """``rec`` checked again by the schema (values set in code) and normalised."""
+    table = {f.name: _plain(getattr(rec, f.name)) for f in dataclasses.fields(rec)
+             if getattr(rec, f.name) is not None}
+    return parse(type(rec), table, where, section, joints=joints)
+
+
+def validate(p: SpineParams, where: str | None = None) -> None:
+    """Raise :class:`ConfigError` naming the first impossible field of ``p``.
+
+    Every record is checked against its schema (types, ranges, list lengths), then the
+    checks that involve several fields.
+
+    Parameters
+    ----------
+    p : SpineParams
+        The parameters.
+    where : str, optional
+        Named first in the message (default: the file they were read from).
+    """
+    where = where or p.source or "parameters"
+
+    def bad(field_, expected, got):
+        raise ConfigError(f"{where}: field '{field_}': expected {expected}, got {show(got)}")
+
+    n = _reparsed(p.mechanics, where, "mechanics", None).joints
+    for sec in (*_RECORDS, "control"):
+        _reparsed(getattr(p, sec), where, sec, n)
+    if p.gains is not None:
+        g = _reparsed(p.gains, where, "gains", n)
+        if len(g.grid_span) not in (1, len(g.loads_kg)):
+            bad("gains.grid_span", f"one number or {len(g.loads_kg)} (one per load of "
+                "loads_kg)", g.grid_span)
+    m = p.mechanics
+    if m.inertia_com_kgm2 < 0:
+        ml2 = m.module_mass_kg * m.com_distance_m**2
+        bad("mechanics.module_inertia_kgm2",
+            f">= m l_c^2 = {ml2:.4g} kg m^2 (inertia about the joint)", m.module_inertia_kgm2)
+    if m.com_distance_m > m.link_length_m:
+        bad("mechanics.com_distance_m", f"<= link_length_m = {m.link_length_m}", m.com_distance_m)
+    if 2 * m.joint_limit_rad > p.geometry.flexibility_rad * (1 + 1e-9):
+        bad("mechanics.joint_limit_rad", f"at most geometry.flexibility_rad / 2 = "
+            f"{p.geometry.flexibility_rad / 2:.6g} rad (the core closes at theta_f / 2)",
+            m.joint_limit_rad)
+    e = p.electrical
+    if e.bus_voltage_V / e.coil_resistance_ohm > _MAX_STALL_RATIO * e.current_limit_A:
+        bad("electrical.bus_voltage_V", f"at most {_MAX_STALL_RATIO:g} x coil_resistance_ohm x "
+            f"current_limit_A = {_MAX_STALL_RATIO * e.coil_resistance_ohm * e.current_limit_A:g}"
+            " V (a 1 % duty must not drive more than the current limit)", e.bus_voltage_V)
+    t = p.timing
+    for key in ("inner_dt_s", "outer_dt_s"):
+        ratio = getattr(t, key) / t.plant_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            bad(f"timing.{key}", f"a whole multiple of plant_dt_s = {t.plant_dt_s}",
+                getattr(t, key))
+    lim = m.joint_limit_rad
+    if not p.flux.positive_range(-lim, lim):
+        bad("mechanics.joint_limit_rad",
+            "a joint range on which the flux model holds (alpha > 0 and beta > 0 for both "
+            f"coils; beta(theta) = {np.polyval(p.flux.beta, lim):.3g} A at +limit)", lim)
+
+
+def damping(p: SpineParams, mass_diag) -> np.ndarray:
+    """Joint damping d_j [N m s/rad]: explicit values, or 2 zeta sqrt(k_j M_jj(0))."""
+    m = p.mechanics
+    if m.damping_Nms_per_rad is not None:
+        return np.array(m.damping_Nms_per_rad)
+    k = np.array(m.springs_Nm_per_rad)
+    return 2.0 * m.damping_ratio * np.sqrt(k * np.asarray(mass_diag))

@@ -1,0 +1,178 @@
+"""The ``[mpc]`` table: settings of the nonlinear MPC (:mod:`spinectl.mpc`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..config import parse, setting
+from ..errors import ConfigError
+
+if TYPE_CHECKING:
+    from ._load import SpineParams
+
+#: Modes of the NMPC.
+MODES = ("converged", "rti")
+#: Integrators of the shooting intervals.
+INTEGRATORS = ("heun", "rk4")
+#: QP solvers of the RTI.
+QP_SOLVERS = ("hpipm-ocp", "hpipm", "osqp", "qrqp")
+#: HPIPM modes.
+QP_MODES = ("speed_abs", "speed", "balance", "robust")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """NMPC settings: horizon, sample time, cost weights, constraints and solver options.
+
+    Defaults are overridden by the ``[mpc]`` table of the parameter file
+    (:meth:`from_params`) and then by keyword arguments of :class:`NMPC`.
+
+    Attributes
+    ----------
+    horizon : int
+        Shooting intervals N.
+    dt_s : float
+        Sample time [s] of the controller and of one shooting interval.
+    substeps : int
+        Runge-Kutta steps per interval.
+    integrator : str
+        ``"heun"`` (2nd order) or ``"rk4"``.
+    track_weight : float
+        Tracking weight [1/(deg^2 s)] per joint.
+    terminal_weight : float
+        Multiplier of the tracking weight on the last node.
+    velocity_weight : float
+        Weight on the joint velocities [s/rad^2].
+    copper_weight : float
+        Weight on the copper loss R i^2 [1/J].
+    rate_weight : float
+        Weight on the duty change between samples [1 per duty^2].
+    current_limit_A : float or None
+        Coil current limit [A]; None: ``params.electrical.current_limit_A``.
+    current_margin_A : float
+        The plan keeps the node currents this far below the limit [A], so that the
+        current between nodes stays below it too.
+    observer_gain : float
+        Velocity observer gain (1: deadbeat).
+    linearization_current_A : float
+        The RTI linearises the plan with every coil at no less than this current [A]
+        (torque ~ i^2 has no slope at 0 A); also lifts IPOPT's warm start.
+    omega_bound_radps : float
+        Bound on the joint velocities in the RTI QP [rad/s] (HPIPM bounds every state).
+    flux_cap_fraction : float
+        Bound on the planned coil flux as a fraction of the smallest alpha(theta) over
+        the joint range (keeps trial points inside the flux model's domain).
+    ipopt_max_iter, ipopt_tol, ipopt_mu_init : int, float, float
+        IPOPT options (converged mode).
+    ipopt_acceptable_tol : float
+        IPOPT stops at this tolerance when five successive iterations meet it but not
+        ``ipopt_tol`` (the Gauss-Newton Hessian converges linearly; status 1).
+    preview : bool
+        True: row k of the reference handed to :meth:`NMPC.step` is the reference k
+        samples ahead (the plan sees the reference over its horizon). False (default):
+        the controller takes the current reference only and holds it over the horizon,
+        as a controller without knowledge of the future reference would.
+    qp_solver : str
+        QP solver of the RTI: ``hpipm-ocp`` (HPIPM's OCP-QP interface called directly
+        with a persistent workspace, :mod:`spinectl.mpc._hpipm`; needs a C compiler,
+        else ``hpipm``), ``hpipm`` (the same solver through CasADi's ``conic``),
+        ``osqp`` or ``qrqp``.
+    qp_mode : str
+        HPIPM mode: ``speed_abs``, ``speed``, ``balance`` or ``robust``.
+    qp_max_iter : int
+        QP iteration limit.
+    qp_comp_tol : float
+        HPIPM's complementarity tolerance (``res_m_max``): tight, so that coils that
+        should be off are off (an interior-point duty of 1e-3 would hold 20 mA).
+    qp_mu0 : float
+        HPIPM's initial barrier parameter. The QP is scaled and starts at the shifted
+        plan, so its solution is near: a small barrier halves the iterations.
+    compile : bool
+        Compile the CasADi Functions with the C compiler (cached; VM fallback).
+    threads : int
+        Threads (OpenMP, compiled Functions only) that share the shooting intervals'
+        sensitivities: the RTI preparation and IPOPT's constraint Jacobian. Default 1:
+        the written-out sensitivities take 0.45 ms on one core, and waking a second
+        thread once a sample costs about what it saves (measured: the same median
+        wall time, more CPU time, in the RTI and in IPOPT).
+    """
+
+    horizon: int = setting(20, ge=2)
+    dt_s: float = setting(2e-3, unit="s", gt=0)
+    substeps: int = setting(3, ge=1)
+    integrator: str = setting("heun", choices=INTEGRATORS)
+    track_weight: float = setting(1.0, unit="1/(deg^2 s)", gt=0)
+    terminal_weight: float = setting(10.0, ge=0)
+    velocity_weight: float = setting(0.0, unit="s/rad^2", ge=0)
+    copper_weight: float = setting(0.01, unit="1/J", ge=0)
+    rate_weight: float = setting(1e-3, ge=0)
+    current_limit_A: float | None = setting(None, unit="A", gt=0)
+    current_margin_A: float = setting(0.1, unit="A", ge=0)
+    observer_gain: float = setting(1.0, ge=0)
+    linearization_current_A: float = setting(0.01, unit="A", ge=0)
+    omega_bound_radps: float = setting(50.0, unit="rad/s", gt=0)
+    flux_cap_fraction: float = setting(0.9, gt=0, lt=1)
+    ipopt_max_iter: int = setting(600, ge=0)
+    ipopt_tol: float = setting(1e-6, gt=0)
+    ipopt_mu_init: float = setting(1e-5, gt=0)
+    ipopt_acceptable_tol: float = setting(1e-4, gt=0)
+    preview: bool = setting(False)
+    qp_solver: str = setting("hpipm-ocp", choices=QP_SOLVERS)
+    qp_mode: str = setting("speed_abs", choices=QP_MODES)
+    qp_max_iter: int = setting(30, ge=0)
+    qp_comp_tol: float = setting(1e-9, gt=0)
+    qp_mu0: float = setting(5e-7, gt=0)
+    compile: bool = setting(True)
+    threads: int = setting(1, ge=1, le=64)
+
+    @classmethod
+    def from_params(cls, params: SpineParams, **overrides) -> MPCSettings:
+        """Defaults, then the ``[mpc]`` table of ``params``, then ``overrides``.
+
+        Parameters
+        ----------
+        params : SpineParams
+            The spine parameters (their ``[mpc]`` table was checked when loaded).
+        **overrides
+            Settings by name; ``None`` values are ignored.
+
+        Returns
+        -------
+        MPCSettings
+
+        Raises
+        ------
+        ConfigError
+            An unknown key, a wrong type or an impossible value (one line naming it).
+        """
+        base = params.mpc if params.mpc is not None else cls()
+        given = {k: v for k, v in overrides.items() if v is not None}
+        s = parse(cls, given, "NMPC keyword arguments", "mpc", base=base) if given else base
+        s.check(params.source or "parameters")
+        return s
+
+    def check(self, where: str) -> None:
+        """Raise :class:`ConfigError` on the first setting that contradicts another.
+
+        Parameters
+        ----------
+        where : str
+            The file or object the settings come from (named in the message).
+        """
+        def bad(key, msg):
+            raise ConfigError(f"{where}: field 'mpc.{key}': {msg}")
+
+        if not self.rate_weight > 0 and self.qp_solver.startswith("hpipm"):
+            bad("rate_weight", "must be > 0 with hpipm (the input Hessian blocks must be "
+                "positive definite)")
+        if self.current_limit_A is not None and not self.current_limit_A > self.current_margin_A:
+            bad("current_limit_A", f"expected a limit above current_margin_A, got "
+                f"{self.current_limit_A}")
+
+    def weights(self) -> np.ndarray:
+        """The weight vector of the cost, in the order of the compiled Functions."""
+        return np.array([self.track_weight, self.terminal_weight, self.velocity_weight,
+                         self.copper_weight, self.rate_weight])
