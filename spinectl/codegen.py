@@ -38,10 +38,44 @@ _LOADED: dict[str, ca.Function] = {}
 
 
 def cache_dir() -> Path:
-    """Where compiled libraries live: ``$SPINECTL_CACHE`` or ``~/.cache/spinectl``."""
+    """Where compiled libraries live: ``$SPINECTL_CACHE`` or ``~/.cache/spinectl``,
+    created readable and writable by its owner only.
+
+    Returns
+    -------
+    Path
+    """
     d = Path(os.environ.get("SPINECTL_CACHE", Path.home() / ".cache" / "spinectl"))
-    d.mkdir(parents=True, exist_ok=True)
+    if not d.is_dir():
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
     return d
+
+
+def _digest(path: Path) -> str:
+    """SHA-256 of a file's content (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _trusted(lib: Path) -> bool:
+    """True when a cached library may be loaded: it is this user's, no other user may
+    write it or its folder, and its content has the SHA-256 recorded when it was built
+    (``NAME.so.sha256`` beside it). Anything else is rebuilt, never loaded."""
+    side = lib.with_name(lib.name + ".sha256")
+    try:
+        uid = os.getuid() if hasattr(os, "getuid") else None
+        for p in (lib, lib.parent):
+            st = p.stat()
+            if uid is not None and st.st_uid != uid:
+                return False
+            if st.st_mode & 0o022 and p == lib:
+                return False
+        return side.read_text().strip() == _digest(lib)
+    except OSError:
+        return False
 
 
 def compiler() -> str | None:
@@ -166,6 +200,11 @@ def build_library(name: str, src: str, flags: tuple[str, ...] | None = None,
     host = _host() if _NATIVE in flags else ""  # native code runs on this CPU model only
     key = hashlib.sha256((src + " ".join(flags) + " ".join(libs) + host).encode()).hexdigest()[:20]
     lib = cache_dir() / f"{name}_{key}.so"
+    if lib.exists() and not _trusted(lib):
+        if lib.with_name(lib.name + ".sha256").exists():
+            warnings.warn(f"{lib}: not the library that was built here (content hash or owner "
+                          "differs); rebuilding it", stacklevel=3)
+        lib.unlink()
     if not lib.exists():
         with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
             c_file = Path(tmp, f"{name}.c")
@@ -179,6 +218,9 @@ def build_library(name: str, src: str, flags: tuple[str, ...] | None = None,
                               f"{r.stderr.strip().splitlines()[-1] if r.stderr else r.returncode}",
                               stacklevel=3)
                 return None
+            side = Path(tmp, lib.name + ".sha256")
+            side.write_text(_digest(out) + "\n")
+            os.replace(side, lib.with_name(lib.name + ".sha256"))
             os.replace(out, lib)  # atomic: a concurrent build never sees half a library
     return lib
 
