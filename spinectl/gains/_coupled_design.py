@@ -185,6 +185,41 @@ def _repair(d: LoadDesign, fig16, table3, upright: int, quick, binding) -> None:
                 d.outer[j][k] = own[j]
 
 
+#: Where the upright gains are also checked (fractions of the largest grid angle): a held
+#: joint keeps its upright gains while the others move, so they must hold there too.
+PROBES = (0.65, 0.85)
+
+
+def _robust_upright(d: LoadDesign, lms, fig16, up: CoupledPoint, upright: int, targets,
+                    req: Requirements, quick) -> str:
+    """Scale the upright position gains, one joint at a time from the top, until the
+    upright point and the Fig 16 points at :data:`PROBES` (each moved joint designed
+    there on its coupled plant, the others at their upright gains) all pass or no scaling
+    does better. The grid is symmetric and so is the spine: one side is probed. Returns
+    the binding note ("" if nothing was scaled)."""
+    n, m = len(d.outer), len(d.outer[0])
+    probes = sorted({upright + int(round(f * (m - 1 - upright))) for f in PROBES} - {upright})
+
+    def check():
+        for j in range(n):
+            for k in probes:
+                d.outer[j][k] = d.outer[j][upright]
+                _redesign(d, lms, fig16[j][k], j, k, upright, targets)
+        return [quick(up, d.gains(upright, upright))] + [
+            quick(fig16[j][k], d.gains(k, upright, j)) for j in range(n) for k in probes]
+
+    if not probes or all(c.passed for c in check()):
+        return ""
+    notes = []
+    for j in reversed(range(n)):
+        certs, note = _search(d, lms, up, [j], upright, upright, targets, req, check)
+        if note:
+            notes.append(f"held-joint check, joint {j + 1}: {note}")
+        if all(c.passed for c in certs):
+            break
+    return "; ".join(notes)
+
+
 def _summary(c: PointCertificate) -> str:
     return c.failures[0].split(" joint")[0].split(" <")[0] if c.failures else ""
 
@@ -239,7 +274,9 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
             break
     (cert_up,), note = _search(d, lms, up, range(n), upright, upright, targets, req,
                                lambda: [quick(up, d.gains(upright, upright))])
-    binding[:, upright] = note
+    robust = _robust_upright(d, lms, fig16, up, upright, targets, req, quick)
+    cert_up = quick(up, d.gains(upright, upright))
+    binding[:, upright] = "; ".join(x for x in (note, robust) if x)
     if tick:
         tick(n)
 

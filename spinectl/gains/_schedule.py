@@ -21,7 +21,7 @@ from ..errors import ConfigError, DataError, DomainError
 from ..fingerprint import hash_files
 from ..io import numeric_column, read_csv, read_toml
 from ..lookup import TorqueTable
-from ..params import SpineParams, data_path
+from ..params import ControlSettings, MPCSettings, SpineParams, data_path
 from ._certificate import Requirements
 from ._coupled import coupled_points
 from ._coupled_design import LoadDesign, design_load
@@ -47,6 +47,8 @@ class GainSchedule:
     ----------
     arch : str
     theta_grid_rad : ndarray (m,)
+        Joint angles [rad] of the first (least) load's grid; every load has its own
+        (:meth:`grid_of`).
     table : pandas.DataFrame
         One row per (joint, load, angle), columns :data:`_COLUMNS` (units in the names;
         inner gains in duty per A or per N m, outer gains in N m per rad).
@@ -84,12 +86,33 @@ class GainSchedule:
             return pd.DataFrame(columns=CERT_COLUMNS)
         return self.certificate[~self.certificate["passed"].astype(bool)]
 
-    def _arrays(self, load: float, col: str) -> np.ndarray:
+    def grid_of(self, load_kg: float) -> np.ndarray:
+        """The grid of joint angles [rad] designed at a tip load [kg] (each load has its
+        own span, ``grid_span`` in ``[gains]``).
+
+        Parameters
+        ----------
+        load_kg : float
+            One of :attr:`loads_kg`.
+
+        Returns
+        -------
+        ndarray (m,)
+        """
+        tab = self.table[np.isclose(self.table["load_kg"], load_kg)]
+        return np.sort(tab["theta_rad"].unique())
+
+    def _arrays(self, load: float, col: str, grid: np.ndarray | None = None) -> np.ndarray:
+        """(N, m) values of ``col`` at a designed load, on its grid or interpolated onto
+        ``grid`` (held constant beyond the load's own span)."""
         tab = self.table[np.isclose(self.table["load_kg"], load)]
         n = int(tab["joint"].max())
-        a = np.zeros((n, self.theta_grid_rad.size))
+        own = self.grid_of(load)
+        grid = own if grid is None else grid
+        a = np.zeros((n, grid.size))
         for j in range(n):
-            a[j] = tab[tab["joint"] == j + 1].sort_values("theta_rad")[col].to_numpy()
+            v = tab[tab["joint"] == j + 1].sort_values("theta_rad")[col].to_numpy()
+            a[j] = v if grid is own else np.interp(grid, own, v)
         return a
 
     def gains(self, load_kg: float | None = None) -> tuple[PIGains, PIGains]:
@@ -108,10 +131,17 @@ class GainSchedule:
         hi = loads[min(k + 1, len(loads) - 1)]
         w = 0.0 if hi == lo else min(max((load - lo) / (hi - lo), 0.0), 1.0)
 
-        def arr(col):
-            return (1 - w) * self._arrays(lo, col) + w * self._arrays(hi, col)
+        if w in (0.0, 1.0):  # a designed load: its own grid
+            g = self.grid_of(lo if w == 0.0 else hi)
 
-        g = self.theta_grid_rad
+            def arr(col):
+                return self._arrays(lo if w == 0.0 else hi, col)
+        else:  # between two: both on the wider grid, blended
+            g = max(self.grid_of(lo), self.grid_of(hi), key=lambda x: x[-1] - x[0])
+
+            def arr(col):
+                return (1 - w) * self._arrays(lo, col, g) + w * self._arrays(hi, col, g)
+
         return (PIGains(arr("outer_kp"), arr("outer_ki"), g),
                 PIGains(arr("inner_kp"), arr("inner_ki"), g))
 
@@ -174,7 +204,7 @@ class GainSchedule:
             for j, g in tab.groupby("joint"):
                 g = g.sort_values("theta_rad")
                 out += [f"[[schedule]]  # load {k + 1}, joint {j}", f"load_kg = {load:g}",
-                        f"joint = {j}"]
+                        f"joint = {j}", f"theta_grid_rad = {arr(g['theta_rad'].to_numpy())}"]
                 for col in ("outer_kp", "outer_ki", "inner_kp", "inner_ki",
                             "outer_phase_margin_deg", "outer_crossover_radps",
                             "inner_phase_margin_deg"):
@@ -336,18 +366,17 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     targets = targets or GainTargets.from_params(params)
     n = params.n
     keep = list(range(n)) if joints is None else [int(j) for j in joints]
-    grid = targets.grid(params) if grid is None else np.asarray(grid, dtype=float)
-    grid = np.where(np.abs(grid) < 1e-12, 0.0, grid)  # linspace's middle point is ~1e-18
-    grid = np.unique(np.r_[grid, 0.0])
-    m = grid.size
-    upright = int(np.nonzero(grid == 0.0)[0][0])
     loads = list(targets.loads_kg) if loads is None else [float(v) for v in loads]
+    grids = [_with_zero(targets.grid(params, load) if grid is None else grid)
+             for load in loads]
+    m = grids[0].size
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(loads) * n * m, desc=f"gains {arch}", unit="point")
     workers = min(len(loads), os.cpu_count() or 1) if workers is None else max(1, workers)
-    args = [(params, arch, targets, grid, upright, load, keep, table, coupled) for load in loads]
+    args = [(params, arch, targets, g, int(np.nonzero(g == 0.0)[0][0]), load, keep, table,
+             coupled) for g, load in zip(grids, loads, strict=True)]
     rows, cert_rows = [], []
     if workers > 1 and len(loads) > 1:
         import multiprocessing as mp
@@ -368,7 +397,19 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
         bar.close()
     tab = pd.DataFrame(rows, columns=_COLUMNS)
     cert = pd.DataFrame(cert_rows, columns=CERT_COLUMNS) if coupled else None
-    return GainSchedule(arch, grid, tab, targets, time.perf_counter() - t0, cert)
+    return GainSchedule(arch, grids[0], tab, targets, time.perf_counter() - t0, cert)
+
+
+def _first_grid(tab: pd.DataFrame) -> np.ndarray:
+    """The angles [rad] of the least load's rows of a schedule table."""
+    return np.sort(tab.loc[tab["load_kg"] == tab["load_kg"].min(), "theta_rad"].unique())
+
+
+def _with_zero(grid) -> np.ndarray:
+    """``grid`` [rad] sorted, with 0 (where the held joints sit) added if missing."""
+    grid = np.asarray(grid, dtype=float)
+    grid = np.where(np.abs(grid) < 1e-12, 0.0, grid)  # linspace's middle point is ~1e-18
+    return np.unique(np.r_[grid, 0.0])
 
 
 _SCHEDULES: dict = {}
@@ -402,12 +443,16 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
         doc = read_toml(toml_path, "schedule file")
         file_arch = doc.get("arch")
     if path.suffix == ".toml":
-        grid = doc.get("theta_grid_rad")
         blocks = doc.get("schedule")
-        if not isinstance(grid, list) or not isinstance(blocks, list) or not blocks:
+        if not isinstance(doc.get("theta_grid_rad"), list) or not isinstance(blocks, list) \
+                or not blocks:
             raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
         rows = []
         for b, blk in enumerate(blocks, 1):
+            grid = blk.get("theta_grid_rad", doc["theta_grid_rad"])  # a load's own grid
+            if not isinstance(grid, list):
+                raise DataError(f"{path}: [[schedule]] entry {b}, field 'theta_grid_rad': "
+                                "expected a list of angles [rad]")
             for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
                 if key not in blk:
                     raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
@@ -427,13 +472,13 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
         raise ConfigError(f"--gains: {path} is a schedule for architecture {file_arch!r}, "
                           f"not {arch!r} (the inner-loop gains differ in units)")
     df["joint"] = df["joint"].astype(int)
-    return GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None), path
+    return GainSchedule(file_arch or arch, _first_grid(df), df, None), path
 
 
 #: Source files a default schedule is designed by (with the parameters and targets, its
 #: key): the gains package and the model, trim and linearisation it reads.
 _DESIGN_SOURCES = ("linearize.py", "model.py", "flux.py", "mechanics.py", "lookup.py",
-                   "params.py", "controllers.py")
+                   "params", "config", "controllers.py")
 
 
 def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
@@ -442,11 +487,15 @@ def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     targets and the source of the design code."""
     root = Path(__file__).resolve().parent.parent
     files = sorted(Path(__file__).resolve().parent.glob("*.py"))
-    files += [root / f for f in _DESIGN_SOURCES]
+    for name in _DESIGN_SOURCES:
+        path = root / name
+        if not path.exists():  # a moved module must not drop out of the key silently
+            raise FileNotFoundError(f"design source {path} is missing")
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
     # the design reads the spine's numbers and the [gains] table, none of the other tables
     # nor where the files are (an installed package reads them from elsewhere)
     par = dataclasses.replace(params, source="", flux=dataclasses.replace(params.flux, source=""),
-                              sections={"gains": params.sections.get("gains")})
+                              control=ControlSettings(), mpc=MPCSettings())
     doc = repr((par, arch, targets, hash_files(files, root)))
     return hashlib.sha256(doc.encode()).hexdigest()[:24]
 
@@ -500,8 +549,7 @@ def _load_cached(folder: Path, arch: str, targets: GainTargets,
                 return None
         except OSError:
             return None
-    grid = np.sort(tab["theta_rad"].unique())
-    return GainSchedule(arch, grid, tab, targets, 0.0, cert)
+    return GainSchedule(arch, _first_grid(tab), tab, targets, 0.0, cert)
 
 
 def default_gain_schedule(params: SpineParams, arch: str = "current") -> GainSchedule:
