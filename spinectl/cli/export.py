@@ -1,0 +1,117 @@
+"""``spinectl export-c``: a cascaded PI controller as standalone C99."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .. import io
+from ..codegen import compiler
+from ..errors import ConfigError
+from ..export import ARCHS, PRECISIONS, CompilerError, build_controller, export_c
+from ..model import Spine
+from ..params import load_params
+
+EXPORT_EPILOG = """\
+examples:
+  spinectl export-c --arch pi-current --out fw/ctrl
+      architecture 1 (position PI -> current PI) with the default fixed gains
+  spinectl gains --arch pi-torque --out sched/
+  spinectl export-c --arch pi-torque --gains sched/ --load-kg 0 --precision single \
+      --out fw/ctrl
+      architecture 2 with the no-load gain schedule designed by `spinectl gains`, in
+      float arithmetic
+  spinectl export-c --arch pi-current --no-build --out fw/ctrl
+      only write the sources (no host compiler needed)
+
+The folder holds NAME.h/.c (API), NAME_core.h/.c (generated step), README.md (API,
+units, sample times) and export.json. Call NAME_step every plant sample (inner loop);
+the position loop runs inside every k-th call. Without --no-build the code is
+compiled on the host with -std=c99 -Wall -Wextra -Werror, checked against the CasADi
+controller, and its object size (-Os) and time per step (-O2) are printed.
+"""
+
+
+#: Library field (the first word of an error message) -> the option that sets it.
+_FLAGS = {"arch": "--arch", "gains": "--gains", "load_kg": "--load-kg", "table": "--table"}
+
+
+def add_cli(sub) -> None:
+    """Add ``spinectl export-c`` to the subcommand parsers.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``spinectl`` subcommand parsers.
+    """
+    p = sub.add_parser(
+        "export-c", help="export a cascaded PI controller to standalone C99",
+        description="Generate standalone C99 (no dynamic allocation) of a cascaded PI "
+        "controller for the module's microcontroller: CasADi code generation of the same "
+        "controller Function the simulator runs (position PI, coil selection, torque lookup "
+        "or estimate, inner PI, saturation and anti-windup, gain-schedule interpolation), "
+        "wrapped in a small init/step API.",
+        epilog=EXPORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--arch", required=True, choices=sorted(ARCHS),
+                   help="pi-current: position PI -> current PI (paper architecture 1); "
+                   "pi-torque: position PI -> torque PI (architecture 2)")
+    p.add_argument("--gains", type=Path, metavar="SCHEDULE",
+                   help="gain schedule written by `spinectl gains` (default: fixed gains)")
+    p.add_argument("--load-kg", type=float, help="tip load [kg] whose designs to take from a "
+                   "schedule that tabulates several")
+    p.add_argument("--precision", choices=sorted(PRECISIONS), default="double",
+                   help="C floating-point type (default double; single = float)")
+    p.add_argument("--params", type=Path, help="spine parameter file (default: shipped P1)")
+    p.add_argument("--table", type=Path, help="torque lookup table CSV (theta_rad, "
+                   "torque_Nm_per_A2; default: from the flux model, eq 19)")
+    p.add_argument("--name", default="spine_ctrl",
+                   help="C prefix of the exported symbols and files (default spine_ctrl)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
+    p.add_argument("--no-build", action="store_true",
+                   help="only generate the sources: no host compile, size or timing")
+    p.set_defaults(func=_cmd_export)
+
+
+def _with_flag(e: ConfigError) -> ConfigError:
+    """The library error with the option instead of the field it names, if one sets it."""
+    head, sep, rest = str(e).partition(": ")
+    flag = _FLAGS.get(head)
+    return ConfigError(f"{flag}: {rest}") if sep and flag else e
+
+
+def _require_compiler() -> None:
+    """:class:`CompilerError` when there is no C compiler, naming the --no-build way out."""
+    if compiler() is None:
+        raise CompilerError("no C compiler found ($CC, cc, gcc or clang on PATH): install one "
+                            "(e.g. apt-get install gcc) or set CC, or pass --no-build to only "
+                            "generate the sources")
+
+
+def _cmd_export(a) -> int:
+    io.check_writable(a.out, a.force)
+    if not a.no_build:
+        _require_compiler()
+    par = load_params(a.params)
+    try:
+        ctrl = build_controller(par, a.arch, a.gains, a.table, a.load_kg)
+    except ConfigError as e:
+        raise _with_flag(e) from None
+    cmd = ["spinectl export-c", f"--arch {a.arch}"]
+    if a.gains:
+        cmd.append(f"--gains {a.gains}")
+        if a.load_kg is not None:
+            cmd.append(f"--load-kg {a.load_kg:g}")
+    if a.params:
+        cmd.append(f"--params {a.params}")
+    if a.table:
+        cmd.append(f"--table {a.table}")
+    cmd += [f"--precision {a.precision}", f"--out {a.out}"]
+    if a.name != "spine_ctrl":
+        cmd.append(f"--name {a.name}")
+    gains = f"gain schedule {a.gains.name}" if a.gains else "fixed gains"
+    title = f"{a.arch} cascaded PI, {gains}"
+    res = export_c(ctrl, Spine(par), a.out, precision=a.precision, name=a.name,
+                   force=a.force, build=not a.no_build, title=title, command=" ".join(cmd))
+    print(f"wrote {res}")
+    return 0

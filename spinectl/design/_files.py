@@ -1,0 +1,193 @@
+"""Reading the analysis inputs: the settings TOML (``data/design.toml``), the motor table
+(``data/motors.csv``) and the actuator designs (Table I, ``data/table1.csv``), with
+one-line errors naming the file, line, row and column."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from ..errors import ConfigError, DataError
+from ..io import read_toml
+from ..params import data_path
+from ._inputs import _flexibility, _fraction, _positive
+from ._machines import Actuator, Motor
+
+DEFAULT_DESIGNS = "table1.csv"
+DEFAULT_MOTORS = "motors.csv"
+DEFAULT_SETTINGS = "design.toml"
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """Assumptions and sweep settings of the analysis (``data/design.toml``)."""
+
+    fill_factor: float
+    saturation_T: float
+    resistivity_ohm_m: float
+    reference_design: str
+    paper_crossover_rad: float
+    flexibility_min_rad: float
+    flexibility_max_rad: float
+    flexibility_points: int
+    torque_points: int
+    source: str = ""
+
+
+def load_settings(path: str | Path | None = None) -> DesignSettings:
+    """Read the analysis settings (default: the shipped ``design.toml``)."""
+    path = Path(path) if path is not None else data_path(DEFAULT_SETTINGS)
+    doc = read_toml(path)
+
+    def get(table, key, conv, kind=(int, float)):
+        try:
+            v = doc[table][key]
+        except (KeyError, TypeError):
+            raise ConfigError(f"{path}: missing [{table}] {key}") from None
+        if isinstance(v, bool) or not isinstance(v, kind):
+            raise ConfigError(f"{path}: [{table}] {key}: wrong type {type(v).__name__}")
+        try:
+            return conv(f"[{table}] {key}", v)
+        except ConfigError as e:
+            raise ConfigError(f"{path}: {e}") from None
+
+    def count(name, v):
+        if int(v) != v or v < 2:
+            raise ConfigError(f"{name}: must be an integer >= 2, got {v!r}")
+        return int(v)
+
+    s = DesignSettings(
+        fill_factor=get("actuator", "fill_factor", _fraction),
+        saturation_T=get("actuator", "saturation_flux_density_T", _positive),
+        resistivity_ohm_m=get("copper", "resistivity_ohm_m", _positive),
+        reference_design=get("comparison", "reference_design", lambda n, v: v, str),
+        paper_crossover_rad=get("comparison", "paper_crossover_rad", _flexibility),
+        flexibility_min_rad=get("comparison", "flexibility_min_rad", _flexibility),
+        flexibility_max_rad=get("comparison", "flexibility_max_rad", _flexibility),
+        flexibility_points=get("comparison", "flexibility_points", count),
+        torque_points=get("comparison", "torque_points", count),
+        source=str(path))
+    if s.flexibility_min_rad >= s.flexibility_max_rad:
+        raise ConfigError(f"{path}: [comparison] flexibility_min_rad must be < "
+                          "flexibility_max_rad")
+    return s
+
+
+def _read_csv(path: Path, required: Sequence[str], key: str):
+    """Read a CSV as strings; return (frame, line number of each data row)."""
+    if not path.is_file():
+        raise DataError(f"{path}: no such file")
+    try:
+        text = path.read_text()
+        df = pd.read_csv(path, comment="#", skipinitialspace=True, dtype=str,
+                         keep_default_na=False)
+    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+    df.columns = [c.strip() for c in df.columns]
+    for c in required:
+        if c not in df.columns:
+            raise DataError(f"{path}: missing column {c!r}")
+    lines = [i + 1 for i, ln in enumerate(text.splitlines())
+             if ln.strip() and not ln.lstrip().startswith("#")][1:]
+    if len(df) == 0:
+        raise DataError(f"{path}: no data rows")
+    if len(lines) != len(df):  # quoted newlines: fall back to data-row numbers
+        lines = list(range(2, len(df) + 2))
+    names = df[key].str.strip()
+    for i, n in enumerate(names):
+        if not n:
+            raise DataError(f"{path} line {lines[i]}: empty {key!r}")
+    dup = names[names.duplicated()]
+    if len(dup):
+        i = int(dup.index[0])
+        raise DataError(f"{path} line {lines[i]}: duplicate {key} {dup.iloc[0]!r}")
+    return df, lines
+
+
+def _cell(path, line, name, col, raw, optional=False):
+    s = str(raw).strip()
+    if s == "" and optional:
+        return None
+    try:
+        v = float(s)
+    except ValueError:
+        raise DataError(f"{path} line {line} ({name}), column {col}: not a number: "
+                        f"{s!r}") from None
+    if not math.isfinite(v):
+        raise DataError(f"{path} line {line} ({name}), column {col}: must be finite, got {s!r}")
+    return v
+
+
+MOTOR_COLUMNS = ("outer_diameter_m", "inner_diameter_m", "stack_length_m", "B_g1_T",
+                 "J_s_A_per_m2", "fill_factor", "efficiency", "power_factor", "a_r", "b_r",
+                 "rotor_inertia_kgm2", "end_turn_factor")
+
+
+def load_motors(path: str | Path | None = None) -> tuple[Motor, ...]:
+    """Read a motor table (default: the shipped ``motors.csv``, typical values).
+
+    Columns: ``name``, the numeric fields of :class:`Motor` (``end_turn_factor``
+    optional, default 1), optional ``typical_columns`` (space-separated column names
+    whose values are typical rather than datasheet, or ``all``) and ``note``. Bad cells
+    raise :class:`DataError` naming the file, line, motor and column.
+    """
+    path = Path(path) if path is not None else data_path(DEFAULT_MOTORS)
+    req = [c for c in MOTOR_COLUMNS if c != "end_turn_factor"]
+    df, lines = _read_csv(path, ["name", *req], "name")
+    out = []
+    for i, row in df.iterrows():
+        name, ln = row["name"].strip(), lines[i]
+        vals = {c: _cell(path, ln, name, c, row[c]) for c in req}
+        if "end_turn_factor" in df.columns:
+            v = _cell(path, ln, name, "end_turn_factor", row["end_turn_factor"], optional=True)
+            if v is not None:
+                vals["end_turn_factor"] = v
+        typ = row.get("typical_columns", "").split()
+        if typ == ["all"]:
+            typ = list(MOTOR_COLUMNS)
+        try:
+            out.append(Motor(name, **vals, typical=tuple(typ), note=row.get("note", "").strip()))
+        except ConfigError as e:
+            raise DataError(f"{path} line {ln} ({name}): {e}") from None
+    return tuple(out)
+
+
+DESIGN_COLUMNS = ("flexibility_rad", "length_m", "height_m", "depth_m", "mass_kg",
+                  "inertia_kgm2", "torque_at_0_Nm")
+
+
+def load_designs(path: str | Path | None = None, fill_factor: float | None = None
+                 ) -> tuple[Actuator, ...]:
+    """Read actuator designs (default: Table I, ``table1.csv``).
+
+    Columns: ``design`` and ``flexibility_rad, length_m, height_m, depth_m, mass_kg,
+    inertia_kgm2, torque_at_0_Nm`` plus ``normal_stress_at_0_Pa`` (the limb width is then
+    derived) or ``limb_m``. ``fill_factor``: k_cu of the coils (default: the settings')."""
+    path = Path(path) if path is not None else data_path(DEFAULT_DESIGNS)
+    if fill_factor is None:
+        fill_factor = load_settings().fill_factor
+    df, lines = _read_csv(path, ["design", *DESIGN_COLUMNS], "design")
+    has_stress, has_limb = "normal_stress_at_0_Pa" in df.columns, "limb_m" in df.columns
+    if not (has_stress or has_limb):
+        raise DataError(f"{path}: missing column 'normal_stress_at_0_Pa' (or 'limb_m')")
+    out = []
+    for i, row in df.iterrows():
+        name, ln = row["design"].strip(), lines[i]
+        vals = {c: _cell(path, ln, name, c, row[c]) for c in DESIGN_COLUMNS}
+        stress = (_cell(path, ln, name, "normal_stress_at_0_Pa", row["normal_stress_at_0_Pa"],
+                        optional=has_limb) if has_stress else None)
+        limb = _cell(path, ln, name, "limb_m", row["limb_m"], optional=True) if has_limb else None
+        if stress is None and limb is None:
+            raise DataError(f"{path} line {ln} ({name}): give normal_stress_at_0_Pa or limb_m")
+        try:
+            out.append(Actuator.from_table(
+                name, vals["length_m"], vals["height_m"], vals["depth_m"],
+                vals["flexibility_rad"], vals["torque_at_0_Nm"], stress, fill_factor,
+                vals["mass_kg"], vals["inertia_kgm2"], limb))
+        except ConfigError as e:
+            raise DataError(f"{path} line {ln} ({name}): {e}") from None
+    return tuple(out)
