@@ -40,8 +40,23 @@ def _torque_curve(motor: Motor, basis: str, reference: Actuator | None) -> Calla
 def torque_curves(motors: Sequence[Motor], flexibility_rad, basis: str = "envelope",
                   reference: Actuator | None = None,
                   saturation_T: float = math.inf) -> pd.DataFrame:
-    """Fig 5 data: per motor and theta_f, the equal-volume actuator's torque capability
-    at the motor's k_cu B_g1 J_s and the motor's (eq 3).
+    """Fig 5 data: the equal-volume actuator's torque capability against the motor's.
+
+    Per motor and theta_f, the actuator at the motor's k_cu B_g1 J_s (eq 9) and the motor
+    at its own (eq 3).
+
+    Parameters
+    ----------
+    motors : sequence of Motor
+        The motors.
+    flexibility_rad : array_like
+        Angular flexibilities theta_f [rad] in (0, pi).
+    basis : {"envelope", "scaled"}
+        How the equal volume is built (:func:`equal_volume_actuator`).
+    reference : Actuator, optional
+        Reference design (the scaled basis needs it).
+    saturation_T : float
+        Flux density [T] above which a point is flagged ``saturated``.
 
     Returns
     -------
@@ -71,7 +86,24 @@ def torque_curves(motors: Sequence[Motor], flexibility_rad, basis: str = "envelo
 class CrossoverPoint:
     """Where one motor's torque capability meets the equal-volume actuator's.
 
-    ``flexibility_rad`` is NaN when the curves do not cross in the searched range."""
+    Parameters
+    ----------
+    motor : str
+        Motor name.
+    flexibility_rad : float
+        Crossover angular flexibility theta_f [rad]; NaN when the curves do not cross in
+        the searched range.
+    motor_torque_Nm : float
+        The motor's torque capability [N m].
+    G_m : float
+        The motor's torque coefficient (eq 3) [1].
+    actuator_B_g_T : float
+        The actuator's gap flux density at the crossover [T].
+    gap_to_limb : float
+        g_nom / a of the actuator at the crossover [1].
+    crossings : int
+        Sign changes of actuator - motor torque on the search grid.
+    """
 
     motor: str
     flexibility_rad: float
@@ -83,6 +115,7 @@ class CrossoverPoint:
 
     @property
     def flexibility_deg(self) -> float:
+        """The crossover theta_f [deg]."""
         return math.degrees(self.flexibility_rad)
 
     def __str__(self):
@@ -96,10 +129,23 @@ class CrossoverPoint:
 
 @dataclass(frozen=True)
 class Crossover:
-    """Crossover angular flexibility per motor (Fig 5): below it the gearless actuator of
-    the same volume has the higher torque capability at equal k_cu B J.
+    """Crossover angular flexibility per motor (Fig 5).
 
-    Angles are radians inside; :meth:`__str__` and :meth:`to_frame` add degrees."""
+    Below it the gearless actuator of the same volume has the higher torque capability at
+    equal k_cu B J. Angles are radians inside; :meth:`__str__` and :meth:`to_frame` add
+    degrees.
+
+    Parameters
+    ----------
+    basis : str
+        ``envelope`` or ``scaled`` (:func:`equal_volume_actuator`).
+    points : tuple of CrossoverPoint
+        One per motor.
+    search_rad : tuple of float
+        (min, max) theta_f searched [rad].
+    paper_rad : float
+        The paper's crossover [rad] (NaN: not given).
+    """
 
     basis: str
     points: tuple[CrossoverPoint, ...]
@@ -107,6 +153,18 @@ class Crossover:
     paper_rad: float = math.nan
 
     def __getitem__(self, motor: str) -> CrossoverPoint:
+        """The point of one motor.
+
+        Parameters
+        ----------
+        motor : str
+            Motor name.
+
+        Returns
+        -------
+        CrossoverPoint
+            Its crossover (KeyError when the motor is not compared).
+        """
         for p in self.points:
             if p.motor == motor:
                 return p
@@ -114,9 +172,18 @@ class Crossover:
 
     @property
     def flexibility_rad(self) -> dict[str, float]:
+        """Crossover theta_f [rad] by motor name."""
         return {p.motor: p.flexibility_rad for p in self.points}
 
     def to_frame(self) -> pd.DataFrame:
+        """One row per motor.
+
+        Returns
+        -------
+        DataFrame
+            Columns ``basis, motor, crossover_rad, crossover_deg, motor_torque_Nm, G_m,
+            actuator_B_g_T, gap_to_limb, crossings``.
+        """
         df = pd.DataFrame([{
             "basis": self.basis, "motor": p.motor, "crossover_rad": p.flexibility_rad,
             "crossover_deg": p.flexibility_deg, "motor_torque_Nm": p.motor_torque_Nm,
@@ -159,6 +226,26 @@ def find_crossover(motors: Sequence[Motor], basis: str = "envelope",
     The difference actuator torque - motor torque is sampled on a log-spaced theta_f grid
     over ``search_rad``; the first sign change brackets the root, which bisection refines
     on the same curve. ``crossings`` counts the sign changes on the grid.
+
+    Parameters
+    ----------
+    motors : sequence of Motor
+        The motors.
+    basis : {"envelope", "scaled"}
+        How the equal volume is built.
+    reference : Actuator, optional
+        Reference design (the scaled basis needs it).
+    search_rad : tuple of float
+        (min, max) theta_f searched [rad].
+    points : int
+        Grid points, >= 2.
+    paper_rad : float
+        The paper's crossover [rad], for the report (NaN: none).
+
+    Returns
+    -------
+    Crossover
+        One point per motor.
     """
     lo, hi = (_flexibility("flexibility range", v) for v in search_rad)
     if not lo < hi:
@@ -195,8 +282,23 @@ def find_crossover(motors: Sequence[Motor], basis: str = "envelope",
 def copper_loss_curves(motors: Sequence[Motor], flexibilities_rad: Sequence[float],
                        resistivity_ohm_m: float, points: int = 60,
                        saturation_T: float = math.inf) -> pd.DataFrame:
-    """Fig 6 data: copper loss vs torque up to each motor's torque capability, for the
-    motor and for the equal-volume actuator (envelope basis) at each theta_f.
+    """Fig 6 data: copper loss vs torque at equal volume (envelope basis).
+
+    Up to each motor's torque capability, for the motor and for the equal-volume actuator
+    at each theta_f.
+
+    Parameters
+    ----------
+    motors : sequence of Motor
+        The motors.
+    flexibilities_rad : sequence of float
+        Angular flexibilities theta_f [rad] of the actuators.
+    resistivity_ohm_m : float
+        Copper resistivity [ohm m].
+    points : int
+        Torque points per curve.
+    saturation_T : float
+        Flux density [T] above which an actuator point is flagged ``saturated``.
 
     Returns
     -------
@@ -223,15 +325,40 @@ def copper_loss_curves(motors: Sequence[Motor], flexibilities_rad: Sequence[floa
 
 
 def gear_ratio_to_match(motor: Motor, torque_Nm: float) -> float:
-    """Gear ratio G that gives ``motor`` the joint torque ``torque_Nm`` at its torque
-    capability (ideal gear)."""
+    """Gear ratio that gives ``motor`` a joint torque at its torque capability (ideal gear).
+
+    Parameters
+    ----------
+    motor : Motor
+        The motor.
+    torque_Nm : float
+        Joint torque to reach [N m].
+
+    Returns
+    -------
+    float
+        Gear ratio G [1].
+    """
     return torque_Nm / motor.torque_capability_Nm
 
 
 def acceleration_curves(motors: Sequence[Motor], reference: Actuator, resistivity_ohm_m: float,
                         points: int = 60) -> pd.DataFrame:
-    """Fig 7 data: joint acceleration vs copper loss up to the reference design's torque
-    at 0 deg, each motor geared to match it (eq 10), the actuator direct (eq 11).
+    """Fig 7 data: joint acceleration vs copper loss.
+
+    Up to the reference design's torque at 0 deg, each motor geared to match it (eq 10),
+    the actuator direct (eq 11).
+
+    Parameters
+    ----------
+    motors : sequence of Motor
+        The motors.
+    reference : Actuator
+        Reference design (needs ``torque_at_0_Nm`` and ``inertia_kgm2``).
+    resistivity_ohm_m : float
+        Copper resistivity [ohm m].
+    points : int
+        Torque points per curve.
 
     Returns
     -------
@@ -259,10 +386,27 @@ def acceleration_curves(motors: Sequence[Motor], reference: Actuator, resistivit
 
 def design_table(designs: Sequence[Actuator], resistivity_ohm_m: float,
                  saturation_T: float = math.inf) -> pd.DataFrame:
-    """Table I with derived columns: limb width a (from the torque and the normal stress),
-    g_nom (eq 5), G_a (eq 9), the gap flux density the stress needs (eq 7), ampere-turns
-    (eq 4), the coil current density (eq 6), eq 9's torque at that B_g J_coil (equals
-    the row's torque), the copper loss at that torque and the specific torque."""
+    """Table I with derived columns.
+
+    Limb width a (from the torque and the normal stress), g_nom (eq 5), G_a (eq 9), the gap
+    flux density the stress needs (eq 7), ampere-turns (eq 4), the coil current density
+    (eq 6), eq 9's torque at that B_g J_coil (equals the row's torque), the copper loss at
+    that torque and the specific torque.
+
+    Parameters
+    ----------
+    designs : sequence of Actuator
+        The designs.
+    resistivity_ohm_m : float
+        Copper resistivity [ohm m].
+    saturation_T : float
+        Flux density [T] above which a row is flagged ``above_saturation``.
+
+    Returns
+    -------
+    DataFrame
+        One row per design, SI units in the column names.
+    """
     rows = []
     for d in designs:
         tau = d.torque_at_0_Nm
@@ -286,9 +430,26 @@ def design_table(designs: Sequence[Actuator], resistivity_ohm_m: float,
 
 def motor_table(motors: Sequence[Motor], reference: Actuator | None,
                 resistivity_ohm_m: float) -> pd.DataFrame:
-    """Derived motor columns: D_is/D_os, G_m, torque capability (eq 3 at J_s), average
-    air-gap shear stress, volume, copper loss at the capability, gear ratio to the
-    reference design's torque at 0 deg and the typical (not datasheet) columns."""
+    """Derived motor columns.
+
+    D_is/D_os, G_m, torque capability (eq 3 at J_s), average air-gap shear stress, volume,
+    copper loss at the capability, gear ratio to the reference design's torque at 0 deg and
+    the typical (not datasheet) columns.
+
+    Parameters
+    ----------
+    motors : sequence of Motor
+        The motors.
+    reference : Actuator or None
+        Reference design (for the gear ratio; NaN without it).
+    resistivity_ohm_m : float
+        Copper resistivity [ohm m].
+
+    Returns
+    -------
+    DataFrame
+        One row per motor, SI units in the column names.
+    """
     rows = []
     for m in motors:
         rows.append({

@@ -24,7 +24,29 @@ DEFAULT_SETTINGS = "design.toml"
 
 @dataclass(frozen=True)
 class DesignSettings:
-    """Assumptions and sweep settings of the analysis (``data/design.toml``)."""
+    """Assumptions and sweep settings of the analysis (``data/design.toml``).
+
+    Parameters
+    ----------
+    fill_factor : float
+        Coil copper fill factor k_cu of the actuator designs [1] (``[actuator]``).
+    saturation_T : float
+        Flux density above which the linear eq 4 overstates the actuator [T].
+    resistivity_ohm_m : float
+        Copper resistivity [ohm m] (``[copper]``).
+    reference_design : str
+        Design of the table that Fig 7 and the scaled basis use (``[comparison]``).
+    paper_crossover_rad : float
+        The paper's crossover theta_f [rad].
+    flexibility_min_rad, flexibility_max_rad : float
+        theta_f range of Fig 5 and of the crossover search [rad].
+    flexibility_points : int
+        theta_f grid points (>= 2).
+    torque_points : int
+        Torque points of the Fig 6 and Fig 7 curves (>= 2).
+    source : str
+        The file read.
+    """
 
     fill_factor: float
     saturation_T: float
@@ -39,7 +61,18 @@ class DesignSettings:
 
 
 def load_settings(path: str | Path | None = None) -> DesignSettings:
-    """Read the analysis settings (default: the shipped ``design.toml``)."""
+    """Read the analysis settings.
+
+    Parameters
+    ----------
+    path : path, optional
+        Settings TOML (default: the shipped ``design.toml``).
+
+    Returns
+    -------
+    DesignSettings
+        The settings; errors name the file, table and key.
+    """
     path = Path(path) if path is not None else data_path(DEFAULT_SETTINGS)
     doc = read_toml(path)
 
@@ -128,12 +161,22 @@ MOTOR_COLUMNS = ("outer_diameter_m", "inner_diameter_m", "stack_length_m", "B_g1
 
 
 def load_motors(path: str | Path | None = None) -> tuple[Motor, ...]:
-    """Read a motor table (default: the shipped ``motors.csv``, typical values).
+    """Read a motor table.
 
     Columns: ``name``, the numeric fields of :class:`Motor` (``end_turn_factor``
     optional, default 1), optional ``typical_columns`` (space-separated column names
     whose values are typical rather than datasheet, or ``all``) and ``note``. Bad cells
     raise :class:`DataError` naming the file, line, motor and column.
+
+    Parameters
+    ----------
+    path : path, optional
+        Motor CSV (default: the shipped ``motors.csv``, typical values).
+
+    Returns
+    -------
+    tuple of Motor
+        One per row.
     """
     path = Path(path) if path is not None else data_path(DEFAULT_MOTORS)
     req = [c for c in MOTOR_COLUMNS if c != "end_turn_factor"]
@@ -162,11 +205,24 @@ DESIGN_COLUMNS = ("flexibility_rad", "length_m", "height_m", "depth_m", "mass_kg
 
 def load_designs(path: str | Path | None = None, fill_factor: float | None = None
                  ) -> tuple[Actuator, ...]:
-    """Read actuator designs (default: Table I, ``table1.csv``).
+    """Read actuator designs.
 
     Columns: ``design`` and ``flexibility_rad, length_m, height_m, depth_m, mass_kg,
     inertia_kgm2, torque_at_0_Nm`` plus ``normal_stress_at_0_Pa`` (the limb width is then
-    derived) or ``limb_m``. ``fill_factor``: k_cu of the coils (default: the settings')."""
+    derived) or ``limb_m``.
+
+    Parameters
+    ----------
+    path : path, optional
+        Design CSV (default: Table I, ``table1.csv``).
+    fill_factor : float, optional
+        Coil copper fill factor k_cu [1] (default: the shipped settings').
+
+    Returns
+    -------
+    tuple of Actuator
+        One per row.
+    """
     path = Path(path) if path is not None else data_path(DEFAULT_DESIGNS)
     if fill_factor is None:
         fill_factor = load_settings().fill_factor

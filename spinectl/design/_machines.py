@@ -40,6 +40,7 @@ class Motor:
     Parameters
     ----------
     name : str
+        Label of the motor (class or product).
     outer_diameter_m, inner_diameter_m, stack_length_m : float
         Stator outer and inner (bore) diameter D_os, D_is and stack length l_s [m].
     B_g1_T : float
@@ -58,6 +59,7 @@ class Motor:
     typical : tuple of str
         Names of the fields whose values are typical rather than datasheet values.
     note : str
+        Free text (source, assumptions).
     """
 
     name: str
@@ -107,6 +109,7 @@ class Motor:
 
     @property
     def bracket(self) -> float:
+        """Bracket of G_m in eq 3 at x = D_is / D_os [1] (> 0: there is slot area)."""
         return float(motor_bracket(self.diameter_ratio, self.a_r, self.b_r))
 
     @property
@@ -143,7 +146,18 @@ class Motor:
                 * self.end_turn_factor)
 
     def torque(self, current_density_A_per_m2):
-        """Torque [N m] at a slot current density (eq 3)."""
+        """Torque at a slot current density (eq 3).
+
+        Parameters
+        ----------
+        current_density_A_per_m2 : array_like
+            RMS slot current density J_s [A/m^2].
+
+        Returns
+        -------
+        ndarray or float
+            Torque [N m].
+        """
         return motor_torque(self.G_m, self.fill_factor, self.outer_diameter_m,
                             self.stack_length_m, self.B_g1_T, current_density_A_per_m2)
 
@@ -153,11 +167,35 @@ class Motor:
         return float(self.torque(self.J_s_A_per_m2))
 
     def current_density_for_torque(self, torque_Nm):
-        """Slot current density [A/m^2] for a shaft torque (eq 3 solved for J_s)."""
+        """Slot current density for a shaft torque (eq 3 solved for J_s).
+
+        Parameters
+        ----------
+        torque_Nm : array_like
+            Shaft torque [N m].
+
+        Returns
+        -------
+        ndarray or float
+            RMS slot current density [A/m^2].
+        """
         return np.asarray(torque_Nm, dtype=float) / float(self.torque(1.0))
 
     def copper_loss(self, torque_Nm, resistivity_ohm_m):
-        """Copper loss [W] at a shaft torque."""
+        """Copper loss at a shaft torque.
+
+        Parameters
+        ----------
+        torque_Nm : array_like
+            Shaft torque [N m].
+        resistivity_ohm_m : float
+            Copper resistivity [ohm m].
+
+        Returns
+        -------
+        ndarray or float
+            Loss [W].
+        """
         return copper_loss(self.current_density_for_torque(torque_Nm), self.copper_volume_m3,
                            resistivity_ohm_m)
 
@@ -183,6 +221,7 @@ class Actuator:
     Parameters
     ----------
     name : str
+        Label of the design (e.g. ``P5``).
     length_m, height_m, depth_m : float
         Module length L, height H and depth D [m].
     limb_m : float
@@ -224,8 +263,35 @@ class Actuator:
     def from_table(cls, name: str, length_m, height_m, depth_m, flexibility_rad,
                    torque_at_0_Nm, normal_stress_at_0_Pa, fill_factor, mass_kg=None,
                    inertia_kgm2=None, limb_m=None) -> Actuator:
-        """A Table I row; the limb width comes from the torque and the normal stress
-        (:func:`limb_from_torque`) unless ``limb_m`` is given."""
+        """A Table I row.
+
+        The limb width comes from the torque and the normal stress (:func:`limb_from_torque`)
+        unless ``limb_m`` is given.
+
+        Parameters
+        ----------
+        name : str
+            Label of the design.
+        length_m, height_m, depth_m : float
+            Module length L, height H and depth D [m].
+        flexibility_rad : float
+            Angular flexibility theta_f [rad].
+        torque_at_0_Nm : float
+            Torque at 0 deg [N m].
+        normal_stress_at_0_Pa : float or None
+            Normal stress at 0 deg [Pa] (needed without ``limb_m``).
+        fill_factor : float
+            Coil copper fill factor k_cu [1].
+        mass_kg, inertia_kgm2 : float, optional
+            Module mass [kg] and inertia about the joint [kg m^2].
+        limb_m : float, optional
+            Limb width a [m].
+
+        Returns
+        -------
+        Actuator
+            The design.
+        """
         L, D = _positive("length_m", length_m), _positive("depth_m", depth_m)
         tau = _positive("torque_at_0_Nm", torque_at_0_Nm)
         if limb_m is None:
@@ -235,7 +301,18 @@ class Actuator:
                    inertia_kgm2, tau, normal_stress_at_0_Pa)
 
     def with_flexibility(self, flexibility_rad: float) -> Actuator:
-        """The same core with another angular flexibility (gap, eq 5)."""
+        """The same core with another angular flexibility (gap, eq 5).
+
+        Parameters
+        ----------
+        flexibility_rad : float
+            Angular flexibility theta_f [rad] in (0, pi).
+
+        Returns
+        -------
+        Actuator
+            A copy with that theta_f.
+        """
         return replace(self, flexibility_rad=flexibility_rad)
 
     @property
@@ -291,12 +368,34 @@ class Actuator:
         return self.copper_area_m2 * self.mean_turn_m
 
     def torque(self, bj_N_per_m3):
-        """Torque capability [N m] at the product B_g J_coil (eq 9)."""
+        """Torque capability at the product B_g J_coil (eq 9).
+
+        Parameters
+        ----------
+        bj_N_per_m3 : array_like
+            B_g J_coil [N/m^3].
+
+        Returns
+        -------
+        ndarray or float
+            Torque [N m].
+        """
         return actuator_torque(self.length_m, self.depth_m, self.limb_m, self.flexibility_rad,
                                self.fill_factor, bj_N_per_m3)
 
     def ampere_turns_for_bj(self, bj_N_per_m3):
-        """N I [A] at which B_g J_coil (eq 4 times eq 6) equals ``bj_N_per_m3``."""
+        """Ampere-turns at which B_g J_coil (eq 4 times eq 6) equals ``bj_N_per_m3``.
+
+        Parameters
+        ----------
+        bj_N_per_m3 : array_like
+            B_g J_coil [N/m^3].
+
+        Returns
+        -------
+        ndarray or float
+            N I [A].
+        """
         bj = np.asarray(bj_N_per_m3, dtype=float)
         per_ni2 = float(gap_flux_density(1.0, self.gap_m)
                         * coil_current_density(1.0, self.length_m, self.limb_m,
@@ -304,27 +403,85 @@ class Actuator:
         return np.sqrt(bj / per_ni2)
 
     def torque_from_ampere_turns(self, ampere_turns_A):
-        """Pole force times moment arm [N m] at N I (eq 4, eq 2/7 and eq 8)."""
+        """Pole force times moment arm at N I (eq 4, eq 2/7 and eq 8).
+
+        Parameters
+        ----------
+        ampere_turns_A : array_like
+            N I [A].
+
+        Returns
+        -------
+        ndarray or float
+            Torque [N m].
+        """
         b = gap_flux_density(ampere_turns_A, self.gap_m)
         return normal_stress(b) * self.pole_area_m2 * self.moment_arm_m
 
     def ampere_turns_for_torque(self, torque_Nm):
-        """N I [A] for a torque (eq 8, eq 7 and eq 4 solved in turn)."""
+        """Ampere-turns for a torque (eq 8, eq 7 and eq 4 solved in turn).
+
+        Parameters
+        ----------
+        torque_Nm : array_like
+            Torque [N m].
+
+        Returns
+        -------
+        ndarray or float
+            N I [A].
+        """
         stress = np.asarray(torque_Nm, dtype=float) / (self.pole_area_m2 * self.moment_arm_m)
         return flux_density_for_stress(stress) * self.gap_m / MU0
 
     def flux_density_for_torque(self, torque_Nm):
-        """Gap flux density B_g [T] the torque needs."""
+        """Gap flux density the torque needs (eq 8, 7).
+
+        Parameters
+        ----------
+        torque_Nm : array_like
+            Torque [N m].
+
+        Returns
+        -------
+        ndarray or float
+            B_g [T].
+        """
         return gap_flux_density(self.ampere_turns_for_torque(torque_Nm), self.gap_m)
 
     def current_density_for_torque(self, torque_Nm):
-        """Coil current density J_coil [A/m^2] for a torque (eq 6)."""
+        """Coil current density for a torque (eq 6).
+
+        Parameters
+        ----------
+        torque_Nm : array_like
+            Torque [N m].
+
+        Returns
+        -------
+        ndarray or float
+            J_coil [A/m^2].
+        """
         return coil_current_density(self.ampere_turns_for_torque(torque_Nm), self.length_m,
                                     self.limb_m, self.fill_factor)
 
     def copper_loss(self, torque_Nm, resistivity_ohm_m):
-        """Copper loss [W] of the active coil at a torque; linear in the torque because
-        the reluctance torque goes with the square of the current."""
+        """Copper loss of the active coil at a torque.
+
+        Linear in the torque because the reluctance torque goes with the square of the current.
+
+        Parameters
+        ----------
+        torque_Nm : array_like
+            Torque [N m].
+        resistivity_ohm_m : float
+            Copper resistivity [ohm m].
+
+        Returns
+        -------
+        ndarray or float
+            Loss [W].
+        """
         return copper_loss(self.current_density_for_torque(torque_Nm), self.copper_volume_m3,
                            resistivity_ohm_m)
 
@@ -337,8 +494,27 @@ class Actuator:
 
 def equal_volume_actuator(motor: Motor, flexibility_rad: float, basis: str = "envelope",
                           reference: Actuator | None = None) -> Actuator:
-    """The actuator of the same volume as ``motor`` (see the module docstring for the two
-    bases); it takes the motor's fill factor."""
+    """The actuator of the same volume as ``motor``; it takes the motor's fill factor.
+
+    See :mod:`spinectl.design` for the two bases.
+
+    Parameters
+    ----------
+    motor : Motor
+        The motor.
+    flexibility_rad : float
+        Angular flexibility theta_f [rad] of the actuator.
+    basis : {"envelope", "scaled"}
+        ``envelope``: L = D_os, D = l_s, H = pi D_os / 4, a/L optimal; ``scaled``: the
+        reference design scaled uniformly to the stator volume.
+    reference : Actuator, optional
+        The reference design (needed by the scaled basis).
+
+    Returns
+    -------
+    Actuator
+        The equal-volume actuator.
+    """
     if basis == "envelope":
         L = motor.outer_diameter_m
         return Actuator(f"envelope of {motor.name}", L, math.pi / 4 * L, motor.stack_length_m,

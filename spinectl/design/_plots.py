@@ -21,7 +21,19 @@ def _figure(nrows=1, ncols=1, size=(7.0, 4.5)):
 
 def plot_fig5(curves: pd.DataFrame, crossovers: Sequence[Crossover], paper_rad: float,
               path: Path) -> None:
-    """Torque capability vs theta_f (envelope basis) and the ratio for both bases."""
+    """Fig 5: torque capability vs theta_f (envelope basis) and the ratio for both bases.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        :func:`torque_curves` of both bases, concatenated.
+    crossovers : sequence of Crossover
+        The crossovers to mark.
+    paper_rad : float
+        The paper's crossover theta_f [rad] (a vertical line).
+    path : Path
+        PNG file to write.
+    """
     fig, axs = _figure(1, 2, (12.0, 4.8))
     ax, axr = axs[0]
     colors = {}
@@ -70,7 +82,15 @@ def plot_fig5(curves: pd.DataFrame, crossovers: Sequence[Crossover], paper_rad: 
 
 
 def plot_fig6(curves: pd.DataFrame, path: Path) -> None:
-    """Copper loss vs torque, one panel per motor."""
+    """Fig 6: copper loss vs torque, one panel per motor.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        :func:`copper_loss_curves`.
+    path : Path
+        PNG file to write.
+    """
     names = list(dict.fromkeys(curves.motor))
     ncols = min(3, len(names))
     nrows = -(-len(names) // ncols)
@@ -95,7 +115,15 @@ def plot_fig6(curves: pd.DataFrame, path: Path) -> None:
 
 
 def plot_fig7(curves: pd.DataFrame, path: Path) -> None:
-    """Acceleration vs copper loss for the reference design's torque."""
+    """Fig 7: acceleration vs copper loss for the reference design's torque.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        :func:`acceleration_curves`.
+    path : Path
+        PNG file to write.
+    """
     fig, axs = _figure(1, 1, (7.0, 4.8))
     ax = axs[0][0]
     for k, (name, g) in enumerate(curves.groupby("name", sort=False)):

@@ -27,7 +27,21 @@ from ._plots import plot_fig5, plot_fig6, plot_fig7
 
 @dataclass(frozen=True)
 class DesignReport:
-    """What :func:`run_design` wrote and found."""
+    """What :func:`run_design` wrote and found.
+
+    Parameters
+    ----------
+    out : Path
+        The output folder.
+    files : tuple of str
+        Names of the files written.
+    crossover, crossover_scaled : Crossover
+        Crossovers in the envelope and the scaled basis.
+    reference : str
+        Name of the reference design.
+    motors : tuple of str
+        Names of the motors compared.
+    """
 
     out: Path
     files: tuple[str, ...]
@@ -53,6 +67,24 @@ def run_design(out: str | Path, motors: str | Path | None = None,
     .csv/.png``, ``crossover.csv``, ``fig6_copper_loss_vs_torque.csv/.png``,
     ``fig7_acceleration_vs_copper_loss.csv/.png`` and ``summary.txt``. The folder is
     written atomically and not overwritten without ``force``.
+
+    Parameters
+    ----------
+    out : path
+        Output folder.
+    motors : path, optional
+        Motor CSV (default: the shipped ``motors.csv``).
+    designs : path, optional
+        Actuator design CSV (default: Table I).
+    force : bool
+        Replace an existing ``out``.
+    settings : path, optional
+        Settings TOML (default: the shipped ``design.toml``).
+
+    Returns
+    -------
+    DesignReport
+        What was written and found.
     """
     out = io.check_writable(out, force)
     cfg = load_settings(settings)
