@@ -108,6 +108,10 @@ class ExportableController(Protocol):
         ...
 
 
+#: The members of :class:`ExportableController`, in the order an error lists the missing.
+_MEMBERS = (*ExportableController.__annotations__, "build", "pvec", "xc0", "cache_key")
+
+
 @runtime_checkable
 class MultiRateController(Protocol):
     """A controller that runs its loops at its own rates (optional).
@@ -194,8 +198,7 @@ def exportable(controller) -> ExportableController:
         not track references (``command`` is not ``"reference"``).
     """
     if not isinstance(controller, ExportableController):
-        missing = [m for m in ("name", "nxc", "command", "aux_names", "build", "pvec", "xc0",
-                               "cache_key") if not hasattr(controller, m)]
+        missing = [m for m in _MEMBERS if not hasattr(controller, m)]
         raise ConfigError(f"controller {type(controller).__name__}: not exportable, it lacks "
                           f"{', '.join(missing)} (see spinectl.export.ExportableController)")
     if controller.command != "reference":
