@@ -116,3 +116,22 @@ def test_settings_in_code_are_checked_by_the_same_schema():
     with pytest.raises(ConfigError, match="'mpc.horizon'"):
         MPCSettings.from_params(p, horizon=0)
     assert MPCSettings.from_params(p, horizon=8).horizon == 8
+
+
+@pytest.mark.parametrize("old, new, expect", [
+    ("fill_factor = 0.5", "fill_factor = 1.5", "'actuator.fill_factor': expected a number > 0"),
+    ("fill_factor = 0.5", "fill_factr = 0.5", "'actuator.fill_factr': unknown (did you mean"),
+    ("torque_points = 60", "torque_points = 1", "'comparison.torque_points': expected an integer"),
+    ("[copper]", "[coper]", "'coper': unknown (did you mean 'copper'?)"),
+])
+def test_design_settings_errors_name_file_and_field(tmp_path, old, new, expect):
+    from spinectl.design import load_settings
+    from spinectl.params import data_path
+    text = data_path("design.toml").read_text()
+    assert old in text
+    f = tmp_path / "design.toml"
+    f.write_text(text.replace(old, new, 1))
+    with pytest.raises(ConfigError) as e:
+        load_settings(f)
+    msg = str(e.value)
+    assert expect in msg and str(f) in msg and "\n" not in msg

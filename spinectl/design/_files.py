@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..config import check_keys, parse, setting
 from ..errors import ConfigError, DataError
 from ..io import read_toml
 from ..params import data_path
-from ._inputs import _flexibility, _fraction, _positive
 from ._machines import Actuator, Motor
 
 DEFAULT_DESIGNS = "table1.csv"
@@ -60,6 +60,36 @@ class DesignSettings:
     source: str = ""
 
 
+@dataclass(frozen=True)
+class _Actuator:
+    """``[actuator]`` of the settings file."""
+
+    fill_factor: float = setting(gt=0, le=1)
+    saturation_flux_density_T: float = setting(unit="T", gt=0)
+
+
+@dataclass(frozen=True)
+class _Copper:
+    """``[copper]`` of the settings file."""
+
+    resistivity_ohm_m: float = setting(unit="ohm m", gt=0)
+
+
+@dataclass(frozen=True)
+class _Comparison:
+    """``[comparison]`` of the settings file (angular flexibilities in (0, pi) rad)."""
+
+    reference_design: str = setting()
+    paper_crossover_rad: float = setting(unit="rad", gt=0, lt=math.pi)
+    flexibility_min_rad: float = setting(unit="rad", gt=0, lt=math.pi)
+    flexibility_max_rad: float = setting(unit="rad", gt=0, lt=math.pi)
+    flexibility_points: int = setting(ge=2)
+    torque_points: int = setting(ge=2)
+
+
+_TABLES = {"actuator": _Actuator, "copper": _Copper, "comparison": _Comparison}
+
+
 def load_settings(path: str | Path | None = None) -> DesignSettings:
     """Read the analysis settings.
 
@@ -75,38 +105,26 @@ def load_settings(path: str | Path | None = None) -> DesignSettings:
     """
     path = Path(path) if path is not None else data_path(DEFAULT_SETTINGS)
     doc = read_toml(path)
-
-    def get(table, key, conv, kind=(int, float)):
-        try:
-            v = doc[table][key]
-        except (KeyError, TypeError):
-            raise ConfigError(f"{path}: missing [{table}] {key}") from None
-        if isinstance(v, bool) or not isinstance(v, kind):
-            raise ConfigError(f"{path}: [{table}] {key}: wrong type {type(v).__name__}")
-        try:
-            return conv(f"[{table}] {key}", v)
-        except ConfigError as e:
-            raise ConfigError(f"{path}: {e}") from None
-
-    def count(name, v):
-        if int(v) != v or v < 2:
-            raise ConfigError(f"{name}: must be an integer >= 2, got {v!r}")
-        return int(v)
-
+    where = str(path)
+    check_keys(doc, _TABLES, where)
+    tabs = {}
+    for name, cls in _TABLES.items():
+        if not isinstance(doc.get(name), dict):
+            raise ConfigError(f"{where}: missing table [{name}]")
+        tabs[name] = parse(cls, doc[name], where, name)
+    act, cu, cmp_ = tabs["actuator"], tabs["copper"], tabs["comparison"]
     s = DesignSettings(
-        fill_factor=get("actuator", "fill_factor", _fraction),
-        saturation_T=get("actuator", "saturation_flux_density_T", _positive),
-        resistivity_ohm_m=get("copper", "resistivity_ohm_m", _positive),
-        reference_design=get("comparison", "reference_design", lambda n, v: v, str),
-        paper_crossover_rad=get("comparison", "paper_crossover_rad", _flexibility),
-        flexibility_min_rad=get("comparison", "flexibility_min_rad", _flexibility),
-        flexibility_max_rad=get("comparison", "flexibility_max_rad", _flexibility),
-        flexibility_points=get("comparison", "flexibility_points", count),
-        torque_points=get("comparison", "torque_points", count),
-        source=str(path))
+        fill_factor=act.fill_factor, saturation_T=act.saturation_flux_density_T,
+        resistivity_ohm_m=cu.resistivity_ohm_m, reference_design=cmp_.reference_design,
+        paper_crossover_rad=cmp_.paper_crossover_rad,
+        flexibility_min_rad=cmp_.flexibility_min_rad,
+        flexibility_max_rad=cmp_.flexibility_max_rad,
+        flexibility_points=cmp_.flexibility_points, torque_points=cmp_.torque_points,
+        source=where)
     if s.flexibility_min_rad >= s.flexibility_max_rad:
-        raise ConfigError(f"{path}: [comparison] flexibility_min_rad must be < "
-                          "flexibility_max_rad")
+        raise ConfigError(f"{path}: field 'comparison.flexibility_min_rad': expected less than "
+                          f"flexibility_max_rad = {s.flexibility_max_rad:g}, got "
+                          f"{s.flexibility_min_rad:g}")
     return s
 
 
