@@ -1,0 +1,112 @@
+"""The package's structure: layers that import downwards only, no import circle, no module
+over 600 lines."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("spinectl", "identification")
+
+#: Layers: a module may import from its own layer or lower ones, never from a higher one.
+LAYERS = {
+    0: ("errors", "io", "fingerprint", "config", "data", "templates"),
+    1: ("params", "flux", "lookup", "mechanics", "fluxmap"),
+    2: ("model", "codegen", "scenarios", "metrics"),
+    3: ("simulate", "linearize"),
+    4: ("registry", "controllers", "gains", "mpc"),
+    5: ("sweep", "report", "export", "design", "fea", "plots", "identification"),
+    6: ("cli",),
+}
+LAYER = {name: k for k, names in LAYERS.items() for name in names}
+
+
+def component(module: str) -> str | None:
+    """``spinectl.gains._design`` -> ``gains``; ``identification.fit`` -> ``identification``."""
+    parts = module.split(".")
+    if parts[0] == "identification":
+        return "identification"
+    if parts[0] == "spinectl" and len(parts) > 1:
+        return parts[1]
+    return None
+
+
+def modules():
+    for pkg in PACKAGES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            rel = f.relative_to(ROOT).with_suffix("")
+            parts = list(rel.parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            yield ".".join(parts), f
+
+
+def imports(name: str, path: Path):
+    """Every spinectl / identification module that ``name`` imports (anywhere in it)."""
+    tree = ast.parse(path.read_text())
+    is_pkg = path.name == "__init__.py"
+    base = name.split(".") if is_pkg else name.split(".")[:-1]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                stem = base[:len(base) - node.level + 1]
+                mod = ".".join(stem + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if node.module is None or node.level:  # "from . import x": x may be a module
+                for a in node.names:
+                    yield f"{mod}.{a.name}", node.lineno
+            yield mod, node.lineno
+
+
+def edges():
+    out = []
+    for name, path in modules():
+        src = component(name)
+        if src is None:
+            continue
+        for target, line in imports(name, path):
+            dst = component(target)
+            if dst is not None and dst != src and dst in LAYER:
+                out.append((src, dst, f"{path.relative_to(ROOT)}:{line}"))
+    return out
+
+
+def test_every_component_has_a_layer():
+    comps = {component(n) for n, _ in modules()} - {None}
+    assert comps <= set(LAYER), f"components without a layer: {sorted(comps - set(LAYER))}"
+
+
+def test_imports_go_down_the_layers():
+    bad = [f"{where}: {src} (layer {LAYER[src]}) imports {dst} (layer {LAYER[dst]})"
+           for src, dst, where in edges() if LAYER[dst] > LAYER[src]]
+    assert not bad, "\n".join(bad)
+
+
+def test_no_import_circle():
+    graph: dict[str, set] = {}
+    for src, dst, _ in edges():
+        graph.setdefault(src, set()).add(dst)
+
+    def reach(a, seen):
+        for b in graph.get(a, ()):
+            if b not in seen:
+                seen.add(b)
+                reach(b, seen)
+        return seen
+
+    circles = sorted(f"{a} <-> {b}" for a in graph for b in graph[a]
+                     if a < b and a in reach(b, set()))
+    assert not circles, circles
+
+
+@pytest.mark.parametrize("name, path", list(modules()), ids=lambda v: str(v))
+def test_no_module_over_600_lines(name, path):
+    n = len(path.read_text().splitlines())
+    assert n <= 600, f"{path.relative_to(ROOT)} has {n} lines"
