@@ -10,14 +10,57 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import ConfigError, DataError, OutputExistsError
+from .errors import ConfigError, DataError, OutputExistsError, SpinectlError
 
 
-def check_writable(path: str | Path, force: bool = False) -> Path:
-    """Raise :class:`OutputExistsError` if ``path`` exists and ``force`` is false."""
+def check_writable(path: str | Path, force: bool = False, inputs=(),
+                   folder: bool | None = None) -> Path:
+    """Check, before any work, that an output can be written at ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file or folder.
+    force : bool
+        Overwrite an existing output.
+    inputs : iterable of path
+        The files the command reads: an output that is also an input is refused.
+    folder : bool, optional
+        True: the output is a folder (an existing file there is refused); False: a file
+        (an existing folder there is refused); None: either.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OutputExistsError
+        The output exists and ``force`` is false.
+    SpinectlError
+        The output is one of the inputs, or it cannot be created there (a file where a
+        folder belongs, a folder where a file belongs, no write permission).
+    """
     path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path}: exists already; pass --force to overwrite it")
+    for src in inputs:
+        if src is not None and Path(src).exists() and path.exists() and \
+                os.path.samefile(src, path):
+            raise SpinectlError(f"{path}: is also an input of this command; write the output "
+                                "elsewhere")
+    if path.exists():
+        if folder is True and not path.is_dir():
+            raise SpinectlError(f"{path}: a file is there, expected a folder for the outputs")
+        if folder is False and path.is_dir():
+            raise SpinectlError(f"{path}: a folder is there, expected a file name")
+        if not force:
+            raise OutputExistsError(f"{path}: exists already; pass --force to overwrite it")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SpinectlError(f"{path}: cannot be created ({parent} is a file, not a folder)")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SpinectlError(f"{path}: cannot be created (no permission to write in {parent})")
     return path
 
 

@@ -74,7 +74,38 @@ def parser(argv=None) -> argparse.ArgumentParser:
     return ap
 
 
+def os_error_line(e: OSError) -> str:
+    """An operating-system error as one line naming the path and the reason.
+
+    Parameters
+    ----------
+    e : OSError
+        The error (permission denied, read-only file system, a folder where a file
+        belongs, no space left, ...).
+
+    Returns
+    -------
+    str
+    """
+    where = " -> ".join(str(p) for p in (e.filename, e.filename2) if p is not None)
+    reason = e.strerror or str(e) or type(e).__name__
+    return f"{where}: {reason.lower()}" if where else reason
+
+
 def main(argv=None) -> int:
+    """Run ``spinectl`` with the arguments ``argv`` (default: the command line).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments after the program name.
+
+    Returns
+    -------
+    int
+        Exit status: 0 done, 2 bad input or an output that cannot be written (one line on
+        stderr naming the file or field), 130 interrupted.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
     ap = parser(argv)
     a = ap.parse_args(argv)
@@ -87,6 +118,9 @@ def main(argv=None) -> int:
             return int(a.func(a) or 0)
     except SpinectlError as e:
         print(f"spinectl {a.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # an output folder that is read-only, full, a file, ...
+        print(f"spinectl {a.command}: error: {os_error_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("spinectl: interrupted", file=sys.stderr)
