@@ -6,7 +6,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from .params import data_path
+from .io import data_path
 
 _CODE_FP: str | None = None
 def fingerprint_files() -> list[Path]:

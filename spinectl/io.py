@@ -8,9 +8,30 @@ import tempfile
 import tomllib
 from collections.abc import Callable
 from contextlib import contextmanager
+from importlib import resources
 from pathlib import Path
 
 from .errors import ConfigError, DataError, OutputExistsError, SpinectlError
+
+
+def data_path(name: str) -> Path:
+    """Path of a file shipped in ``data/`` (installed as the package ``spinectl.data``; in a
+    source checkout, the ``data/`` folder beside the package).
+
+    Parameters
+    ----------
+    name : str
+        File name (or relative path) inside ``data/``.
+
+    Returns
+    -------
+    Path
+    """
+    try:
+        base = resources.files("spinectl.data")
+    except ModuleNotFoundError:
+        base = Path(__file__).resolve().parent.parent / "data"
+    return Path(str(base.joinpath(name)))
 
 
 def check_writable(path: str | Path, force: bool = False, inputs=(),
