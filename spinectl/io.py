@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io as _io
 import os
 import shutil
 import tempfile
@@ -111,3 +112,24 @@ def numeric_column(df, col: str, path: str | Path, first_row: int = 2):
         raise DataError(f"{path}: row {k + first_row}, column '{col}': expected a number, "
                         f"got {df[col].iloc[k]!r}")
     return num.to_numpy(dtype=float)
+
+
+def csv_bytes(df) -> bytes:
+    """A numeric DataFrame as CSV text (7 significant digits), fast (numpy, not pandas).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Numeric columns only (their names, with units, become the header).
+
+    Returns
+    -------
+    bytes
+        The CSV text, one header line then one line per row.
+    """
+    import numpy as np
+
+    buf = _io.StringIO()
+    np.savetxt(buf, df.to_numpy(dtype=float), fmt="%.7g", delimiter=",",
+               header=",".join(df.columns), comments="")
+    return buf.getvalue().encode()

@@ -117,6 +117,65 @@ class JointMetrics:
         return asdict(self)
 
 
+#: How each metric combines over the joints of a run, for a scenario that moves every
+#: joint (one value per run): "any" for flags, "sum" for energies, powers and counts
+#: (the run's total), "first" for run-level values (the same on every joint),
+#: "max_abs" for signed errors (the value of the largest magnitude), "max" for times,
+#: peaks and fractions (the worst joint). One entry per metric of
+#: :class:`JointMetrics` and of :func:`table`.
+JOINT_AGGREGATION = {
+    "step_rad": "first",
+    "rise_time_s": "max",
+    "settling_time_s": "max",
+    "overshoot_pct": "max",
+    "steady_state_error_rad": "max_abs",
+    "peak_current_A": "max",
+    "rms_current_A": "max",
+    "copper_energy_J": "sum",
+    "steady_power_W": "sum",
+    "duty_saturation_frac": "max",
+    "stop_contacts": "sum",
+    "oscillation_p2p_rad": "max",
+    "chattering": "any",
+    "did_not_settle": "any",
+    "held_error_max_rad": "max_abs",
+    "limit_cycle": "any",
+    "growing_envelope": "any",
+    "run_steady_power_W": "first",
+}
+
+
+def aggregate_joints(name: str, values: pd.Series):
+    """One metric of a run combined over its joints, by :data:`JOINT_AGGREGATION`.
+
+    Parameters
+    ----------
+    name : str
+        The metric (a column of :func:`table`); one not in the table combines as
+        "any" when it holds booleans, else as "max".
+    values : pandas.Series
+        Its value on every joint of the run (NaN where undefined).
+
+    Returns
+    -------
+    bool or float
+        The flag of any joint, the sum, the first value, the signed value of the
+        largest magnitude or the largest value (NaN skipped; NaN when none is
+        defined).
+    """
+    how = JOINT_AGGREGATION.get(name, "any" if values.dtype == bool else "max")
+    if how == "any":
+        return bool(values.astype(bool).any())
+    if how == "first":
+        return values.iloc[0]
+    if how == "sum":
+        return float(values.sum())
+    if how == "max_abs":
+        v = values.to_numpy(dtype=float)
+        return float(v[np.nanargmax(np.abs(v))]) if np.isfinite(v).any() else np.nan
+    return float(values.max()) if len(values) else np.nan
+
+
 def _first_crossing(t, y, level, direction):
     idx = np.nonzero(direction * (y - level) >= 0)[0]
     return t[idx[0]] if idx.size else np.nan

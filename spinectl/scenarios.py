@@ -9,8 +9,9 @@ angles. Signals are plain arrays, so a scenario hashes and pickles cleanly.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -298,11 +299,138 @@ def reference_from_csv(path: str | Path, n: int, name: str | None = None) -> Sce
                     meta={"experiment": "csv", "joint": 0, "load_kg": 0.0})
 
 
+def csv_reference(n: int = 5, *, file: str | Path, name: str | None = None,
+                  load_kg: float = 0.0, duration_s: float | None = None) -> Scenario:
+    """Closed-loop references (and disturbances) from a CSV file, with a tip load.
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    file : str or Path
+        The CSV time series (see :func:`reference_from_csv`).
+    name : str, optional
+        Scenario name (default: the file's stem).
+    load_kg : float
+        Tip load [kg].
+    duration_s : float, optional
+        Simulated time [s] (default: the file's last time).
+
+    Returns
+    -------
+    Scenario
+    """
+    sc = reference_from_csv(file, n, name)
+    ch = {"load_kg": float(load_kg), "meta": {**sc.meta, "load_kg": float(load_kg)}}
+    if duration_s is not None:
+        ch["duration_s"] = float(duration_s)
+    return replace(sc, **ch)
+
+
+#: The named closed-loop scenarios: kind -> builder ``f(n, **options)`` returning a
+#: :class:`Scenario` (or a list of them). The sweep's ``[[scenarios]]`` entries and
+#: :func:`closed_loop` pick their builder here.
+CLOSED_LOOP = {"fig16": fig16, "table3": table3, "tip-torque": tip_disturbance,
+               "csv": csv_reference}
+#: Options every kind accepts: applied to the built scenario (and named in it) when
+#: its builder has no such argument.
+GENERIC_OPTIONS = ("load_kg", "duration_s")
+
+
+def options(kind: str) -> tuple[list[str], bool]:
+    """The options a scenario kind accepts.
+
+    Parameters
+    ----------
+    kind : str
+        A key of :data:`CLOSED_LOOP`.
+
+    Returns
+    -------
+    names : list of str
+        Its builder's keyword arguments (``n`` excluded) and the generic options it
+        lacks (:data:`GENERIC_OPTIONS`).
+    any_option : bool
+        True when the builder takes ``**kwargs`` (any option is accepted).
+    """
+    params = inspect.signature(CLOSED_LOOP[kind]).parameters
+    any_option = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    names = [k for k, p in params.items()
+             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and k not in ("n", "params")]
+    return names + [g for g in GENERIC_OPTIONS if g not in params], any_option
+
+
+def build(kind: str, n: int, **opts) -> list[Scenario]:
+    """The scenarios of one kind with the given options.
+
+    Parameters
+    ----------
+    kind : str
+        A key of :data:`CLOSED_LOOP`.
+    n : int
+        Joints of the spine.
+    **opts
+        The builder's options; a generic option (:data:`GENERIC_OPTIONS`) the builder
+        lacks is applied to every built scenario by :func:`with_overrides`.
+
+    Returns
+    -------
+    list of Scenario
+    """
+    fn = CLOSED_LOOP[kind]
+    sig = inspect.signature(fn).parameters
+    generic = {k: opts.pop(k) for k in GENERIC_OPTIONS if k in opts and k not in sig}
+    if "n" in sig:
+        opts["n"] = n
+    res = fn(**opts)
+    scs = list(res) if isinstance(res, list | tuple) else [res]
+    return [with_overrides(sc, generic) for sc in scs] if generic else scs
+
+
+def with_overrides(sc: Scenario, generic: dict) -> Scenario:
+    """A scenario with the tip load and/or the duration replaced (named accordingly).
+
+    Parameters
+    ----------
+    sc : Scenario
+    generic : dict
+        ``load_kg`` [kg] and/or ``duration_s`` [s].
+
+    Returns
+    -------
+    Scenario
+        Named ``NAME-0.5kg``, ``NAME-2s`` after what changed.
+    """
+    ch, name = {}, sc.name
+    if "load_kg" in generic:
+        ch["load_kg"] = float(generic["load_kg"])
+        ch["meta"] = {**sc.meta, "load_kg": float(generic["load_kg"])}
+        name += f"-{float(generic['load_kg']):g}kg"
+    if "duration_s" in generic:
+        ch["duration_s"] = float(generic["duration_s"])
+        name += f"-{float(generic['duration_s']):g}s"
+    return replace(sc, name=name, **ch)
+
+
 def closed_loop(name: str, n: int = 5, **kw) -> Scenario:
     """A closed-loop scenario by name: ``fig16`` (``step_deg``, ``joint``), ``table3``
     (``angle_deg``, ``load_kg``), ``tip-torque`` (``torque_Nm``, ``angle_deg``), or a
-    path ending in ``.csv`` (references)."""
-    builders = {"fig16": fig16, "table3": table3, "tip-torque": tip_disturbance}
+    path ending in ``.csv`` (references).
+
+    Parameters
+    ----------
+    name : str
+        A kind of :data:`CLOSED_LOOP` other than ``csv``, or the path of a CSV file.
+    n : int
+        Joints of the spine.
+    **kw
+        The builder's options.
+
+    Returns
+    -------
+    Scenario
+    """
+    builders = {k: f for k, f in CLOSED_LOOP.items() if k != "csv"}
     if name in builders:
         return builders[name](n, **kw)
     if str(name).endswith(".csv"):

@@ -20,6 +20,7 @@ from spinectl.controllers import CascadedPI, PIGains
 from spinectl.errors import ConfigError, SpinectlError
 from spinectl.model import Spine
 from spinectl.params import load_params
+from spinectl.sweep import _worker as sweep_worker
 
 P = load_params()
 ROOT = Path(__file__).resolve().parents[1]
@@ -300,13 +301,13 @@ def test_interrupted_sweep_resumes_and_recomputes_only_missing_tasks(tmp_path, m
             return real(task, prototype)
         return run
 
-    monkeypatch.setattr(sweep, "run_task", dies_after(3))
+    monkeypatch.setattr(sweep_worker, "run_task", dies_after(3))
     with pytest.raises(KeyboardInterrupt):
         sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
     assert len(calls) == 3
     first = list(calls)
     calls.clear()
-    monkeypatch.setattr(sweep, "run_task", dies_after(10**6))
+    monkeypatch.setattr(sweep_worker, "run_task", dies_after(10**6))
     res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
     assert len(calls) == total - 3 and not set(calls) & set(first)
     assert sorted(res.cached) == sorted(first) and len(res.computed) == total - 3

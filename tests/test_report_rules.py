@@ -15,6 +15,7 @@ import pytest
 
 from spinectl import report, sweep
 from spinectl.simulate import SimResult
+from spinectl.sweep._run import _too_slow
 
 DT = 1e-3
 DUR = 4.0
@@ -318,10 +319,10 @@ step_deg = 3
     spec = sweep.load_spec(p)
     tasks = sweep.expand(spec).tasks
     info = sweep.ControllerInfo("x", kind="python", dt_s=1e-3, step_s=1e-3)  # est = duration
-    slow = sweep._too_slow(spec, tasks, info)
+    slow = _too_slow(spec, tasks, info)
     by = {t.scenario.name: slow.get(t.key, "") for t in tasks}
     assert by["fig16-1deg-j5"] == by["fig16-2deg-j5"] == ""  # group a: 6 s, fits in 10 s
     assert by["table3-2deg"] == "not run (too slow: estimated 12 s)"  # over 10 s per run
     assert by["fig16-3deg-j5"].startswith("not run (too slow: estimated 5 s; this group")
     # rolled controllers are never left out
-    assert not sweep._too_slow(spec, tasks, sweep.ControllerInfo("x", kind="rolled"))
+    assert not _too_slow(spec, tasks, sweep.ControllerInfo("x", kind="rolled"))

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.ticker import FormatStrFormatter
 
 from ._format import display, label
 
@@ -33,7 +35,6 @@ def styles(controllers) -> dict:
 
 
 def _figure(w: float, h: float):
-    from matplotlib.figure import Figure
     return Figure(figsize=(w, h))
 
 
@@ -230,7 +231,6 @@ def plot_solve_times(st: pd.DataFrame, budgets: dict, sty: dict) -> bytes:
     for b in sorted(set(v for v in budgets.values() if v)):
         ax.text(b * 1e3, 0.02, f" sample period {b * 1e3:g} ms", fontsize=7, rotation=90,
                 va="bottom", ha="right", color="0.25")
-    from matplotlib.ticker import FormatStrFormatter
     ax.set_xscale("log")
     ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
     ax.xaxis.set_minor_formatter(FormatStrFormatter(""))

@@ -4,9 +4,12 @@ Python-side controllers, and what each controller is."""
 from __future__ import annotations
 
 import pickle
+import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from markupsafe import escape
 
 from ._format import display, fmt, label, unit_of
 
@@ -82,7 +85,17 @@ def group_findings(group: str, summ, per_run: pd.DataFrame, runs: pd.DataFrame) 
 
 
 def esc(s) -> str:
-    from markupsafe import escape
+    """HTML-escaped text of ``s``.
+
+    Parameters
+    ----------
+    s : object
+        Anything; its ``str``.
+
+    Returns
+    -------
+    str
+    """
     return str(escape(str(s)))
 
 
@@ -117,7 +130,6 @@ def _cost_sentence(top, group, summ, per_run, runs, ctrls) -> str:
 def _failures(group, summ, ctrls) -> list[str]:
     """One item per controller that cannot be ranked somewhere: each reason with the
     scenarios where it holds."""
-    import re
     why: dict[str, dict[str, list]] = {}
     for s, _, _ in summ.in_group(group):
         for c in ctrls:
@@ -265,7 +277,6 @@ def describe(name: str, info) -> dict:
                     f": {si['certificate']}" if si.get("certificate") else "")
         p = getattr(c, "params", None)
         src = getattr(p, "source", None) or getattr(p, "name", None)
-        from pathlib import Path
         d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
                       else f"[control] table of {Path(str(src)).name}" if src
                       else "[control] table")

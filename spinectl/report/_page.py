@@ -8,12 +8,17 @@ import re
 import sys
 import time
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+import jinja2
 import numpy as np
 import pandas as pd
 
+from .. import codegen
 from .. import io as sio
+from .. import metrics as mx
+from ..sweep import SweepResult, TaskResult
 from . import _findings as fnd
 from ._figures import Figures, styles
 from ._format import display, fmt, label
@@ -49,7 +54,6 @@ def _own_version() -> str:
         from .. import __version__
         return __version__
     except ImportError:  # the package imported as a namespace (some editable installs)
-        from importlib.metadata import PackageNotFoundError, version
         try:
             return version("spinectl")
         except PackageNotFoundError:
@@ -57,11 +61,15 @@ def _own_version() -> str:
 
 
 def versions() -> dict:
-    """Versions of Python, spinectl and the numerical libraries (and the C compiler)."""
-    from .. import codegen
+    """Versions of Python, spinectl and the numerical libraries (and the C compiler).
+
+    Returns
+    -------
+    dict
+        Name -> version text (``not installed`` for an optional library that is not).
+    """
     out = {"python": sys.version.split()[0], "platform": platform.platform(),
            "spinectl": _own_version()}
-    from importlib.metadata import PackageNotFoundError, version
     for dist in ("casadi", "numpy", "scipy", "pandas", "matplotlib", "control", "jinja2",
                  "tqdm", "distributed"):
         try:
@@ -81,21 +89,34 @@ def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9.+-]+", "-", s).strip("-")
 
 
-def _csv_bytes(df) -> bytes:
-    from ..sweep import csv_bytes
-    return csv_bytes(df)
-
-
-def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
+def write(res: SweepResult, out: str | Path, force: bool = False, executor=None) -> Report:
     """Write the report folder of a sweep (atomically; refuses to overwrite ``out``
-    without ``force``). ``executor``: a local :mod:`spinectl.sweep` executor whose
-    workers render the figures in parallel (default: in this process)."""
+    without ``force``).
+
+    Parameters
+    ----------
+    res : SweepResult
+        The finished sweep.
+    out : str or Path
+        The folder to write.
+    force : bool
+        Replace an existing ``out``.
+    executor : optional
+        A local :mod:`spinectl.sweep` executor whose workers render the figures in
+        parallel (default: in this process).
+
+    Returns
+    -------
+    Report
+    """
     t0 = time.perf_counter()
     out = Path(out)
     sio.check_writable(out, force)
-    runs, met = frames(res)
+    runs, met, scen_df = frames(res)
     spec = res.spec
-    tasks = {t.run_id: t for t in res.plan.tasks if t.key in res.results}
+    results: dict[str, TaskResult] = (
+        {rid: res.results[k] for rid, k in zip(runs["run_id"], runs["key"], strict=True)}
+        if len(runs) else {})
     per_run = run_values(met)
     tol = float(spec.report.get("tolerance_deg", TOLERANCE_DEG))
     summ = summary(runs, per_run, tol) if len(runs) else None
@@ -113,11 +134,10 @@ def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
     with sio.output_dir(out, force=True) as tmp:
         (tmp / "timeseries").mkdir()
         (tmp / "png").mkdir()
-        for rid, t in tasks.items():
-            r = res.results[t.key]
+        for rid, r in results.items():
             if r.timeseries is not None:
                 (tmp / "timeseries" / f"{rid}.csv").write_bytes(r.timeseries_csv
-                                                                or _csv_bytes(r.timeseries))
+                                                                or sio.csv_bytes(r.timeseries))
         runs.to_csv(tmp / "runs.csv", index=False)
         met.to_csv(tmp / "metrics.csv", index=False)
         per_run.to_csv(tmp / "per_run.csv", index=False)
@@ -125,7 +145,7 @@ def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
             summ.frame.to_csv(tmp / "summary.csv", index=False)
         (tmp / "spec.toml").write_text(spec.text or "")
 
-        scen = _scenario_sections(res, runs, per_run, tasks, sty, figures)
+        scen = _scenario_sections(res, runs, per_run, results, scen_df, sty, figures)
         ctx["groups"] = _groups(summ, runs, per_run, scen, sty, figures) if summ else []
         ctx["summary"] = summ
         ctx["scenarios"] = scen
@@ -152,30 +172,30 @@ def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
                                                        "paper Table III (measured, 0.458 kg "
                                                        "load)")}
         # ---- solve times
-        st = _solve_times(res, tasks)
+        st = _solve_times(runs, results)
         ctx["solve"] = None
         if st is not None:
             st.to_csv(tmp / "solve_times.csv", index=False, float_format="%.6g")
             budgets = _budgets(res, st)
             img = figures.add("solve_times.png", "plot_solve_times", st, budgets, sty)
-            ctx["solve"] = {"rows": _solve_rows(st, res, tasks), "img": img,
+            ctx["solve"] = {"rows": _solve_rows(st, runs, results), "img": img,
                             "verdict": fnd.realtime_rows(st, budgets)}
         ctx["sensitivity"] = _sensitivity(res, runs, per_run, sty, figures)
         ctx["controllers"] = _controller_rows(res, runs, desc)
         ctx["failures"] = (runs[runs["status"] != "ok"][["run_id", "controller", "scenario",
                                                          "perturbation", "status", "error"]]
                            .to_dict("records") if len(runs) else [])
-        ctx["notes"] = list(res.plan.notes)
-        ctx["warnings"] = _warnings(res, tasks)
+        ctx["notes"] = res.notes
+        ctx["warnings"] = _warnings(res, runs, results)
         ctx["versions"] = versions()
-        ctx["params"] = res.plan.params
-        ctx["params_text"] = _params_text(res.plan.params)
+        ctx["params"] = res.params
+        ctx["params_text"] = _params_text(res.params)
         ctx["seeds"] = list(spec.seeds)
         ctx["sensors"] = _sensor_rows(runs)
         ctx["perturbations"] = spec.perturbations
         ctx["generated"] = time.strftime("%Y-%m-%d %H:%M:%S %Z")
         ctx["figures"] = list(figures.jobs)
-        ctx["plant_dt"] = res.plan.params.timing.plant_dt_s
+        ctx["plant_dt"] = res.params.timing.plant_dt_s
         ctx["files"] = [f for f in ("metrics.csv", "per_run.csv", "runs.csv", "summary.csv",
                                     "table3_power.csv", "solve_times.csv", "spec.toml")
                         if (tmp / f).exists()]
@@ -191,14 +211,12 @@ def write(res, out: str | Path, force: bool = False, executor=None) -> Report:
 def _figure_cache() -> Path | None:
     """``$SPINECTL_CACHE/figures``: PNGs of figures drawn before (keyed by their inputs)."""
     try:
-        from ..codegen import cache_dir
-        return cache_dir() / "figures"
+        return codegen.cache_dir() / "figures"
     except OSError:
         return None
 
 
 def _render(ctx: dict) -> str:
-    import jinja2
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(Path(__file__).parents[1] / "templates")),
         autoescape=jinja2.select_autoescape(["html", "j2"]), undefined=jinja2.StrictUndefined,
@@ -259,26 +277,25 @@ def _groups(summ, runs, per_run, scen_sections, sty, figures) -> list[dict]:
     return out
 
 
-def _scenario_sections(res, runs, per_run, tasks, sty, figures) -> list[dict]:
-    from .. import metrics as mx
+def _scenario_sections(res, runs, per_run, results, scen_df, sty, figures) -> list[dict]:
     out = []
     if not len(runs):
         return out
     nom = runs[(runs["perturbation"] == "nominal")]
     pr = per_run.set_index("run_id") if len(per_run) else None
-    p = res.plan.params
+    p = res.params
+    scen_of = scen_df.set_index("scenario")
     n, lim = p.n, float(p.mechanics.joint_limit_rad)
     for k, (sc, g) in enumerate(nom.groupby("scenario", sort=False)):
         series, worst, rows = {}, {}, []
         cols = [c for c in DETAIL if pr is not None and c in pr.columns]
         seed0 = g["seed"].min()
         for _, r in g.iterrows():
-            t = tasks[r["run_id"]]
-            tr = res.results[t.key]
+            tr = results[r["run_id"]]
             vals = pr.loc[r["run_id"]] if pr is not None and r["run_id"] in pr.index else None
             if r["seed"] == seed0 and tr.timeseries is not None:
-                env = getattr(tr, "envelope", None)
-                series[r["controller"]] = env if env is not None else tr.timeseries
+                series[r["controller"]] = (tr.envelope if tr.envelope is not None
+                                           else tr.timeseries)
                 if vals is not None and "worst_joint" in vals and np.isfinite(vals["worst_joint"]):
                     worst[r["controller"]] = int(vals["worst_joint"])
             cells = []
@@ -294,16 +311,17 @@ def _scenario_sections(res, runs, per_run, tasks, sty, figures) -> list[dict]:
                          "joint": vals["shown_joint"] if vals is not None else "",
                          "flags": vals["flags"] if vals is not None and "flags" in vals else "",
                          "cells": cells, "csv": r["timeseries"], "wall": fmt(r["wall_s"], 3)})
-        t0 = tasks[g["run_id"].iloc[0]]
-        step = np.deg2rad(float(t0.scenario.meta.get("amplitude_deg", 0) or 0))
+        sd = scen_of.loc[sc]
+        amp = float(sd["amplitude_deg"])
+        step = np.deg2rad(amp if np.isfinite(amp) else 0.0)
         band = max(0.02 * abs(step), mx.SETTLE_ABS_RAD)
         img = None
         if series:
             img = figures.add(f"scenario_{k:02d}_{_slug(sc)}.png", "plot_scenario", sc, series,
                               int(g["active_joint"].iloc[0]), n, sty, worst, band, lim)
-        dur = t0.scenario.duration_s
-        out.append({"name": sc, "anchor": f"sc{k}", "description": t0.scenario.description,
-                    "group": g["group"].iloc[0], "load": t0.scenario.load_kg, "duration": dur,
+        dur = float(sd["duration_s"])
+        out.append({"name": sc, "anchor": f"sc{k}", "description": sd["description"],
+                    "group": g["group"].iloc[0], "load": float(sd["load_kg"]), "duration": dur,
                     "cols": [label(c) for c in cols], "rows": rows, "img": img,
                     "rank_by": label(g["rank_by"].iloc[0]),
                     "dwell": max(mx.SETTLE_DWELL_S, mx.SETTLE_DWELL_FRACTION * dur),
@@ -313,16 +331,15 @@ def _scenario_sections(res, runs, per_run, tasks, sty, figures) -> list[dict]:
     return out
 
 
-def _solve_times(res, tasks) -> pd.DataFrame | None:
+def _solve_times(runs, results) -> pd.DataFrame | None:
     """Per-call statistics of the nominal runs of Python-side controllers; ``time_s`` is
     the controller's own ``solve_time_s`` where it reports one, else the wall time of
     the call measured by the simulator."""
     parts = []
-    for rid, t in tasks.items():
-        r = res.results[t.key]
-        if r.stats is not None and "wall_s" in r.stats and t.perturbation == "nominal":
-            st = r.stats.assign(controller=t.controller.name, scenario=t.scenario.name,
-                                run_id=rid)
+    for rid, ctrl, scen, pert in _run_labels(runs):
+        r = results[rid]
+        if r.stats is not None and "wall_s" in r.stats and pert == "nominal":
+            st = r.stats.assign(controller=ctrl, scenario=scen, run_id=rid)
             st["time_s"] = st["solve_time_s"] if "solve_time_s" in st else st["wall_s"]
             parts.append(st)
     return pd.concat(parts, ignore_index=True) if parts else None
@@ -333,7 +350,7 @@ def _budgets(res, st) -> dict:
     out = {}
     for c, g in st.groupby("controller", sort=False):
         info = res.controllers.get(c)
-        dt = getattr(info, "dt_s", 0.0) or 0.0
+        dt = (info.dt_s if info is not None else 0.0) or 0.0
         if not dt and "t_s" in g:
             d = np.diff(g.sort_values("t_s")["t_s"].to_numpy())
             d = d[d > 0]
@@ -342,15 +359,14 @@ def _budgets(res, st) -> dict:
     return out
 
 
-def _solve_rows(st: pd.DataFrame, res, tasks) -> list[dict]:
+def _solve_rows(st: pd.DataFrame, runs, results) -> list[dict]:
     rows = []
     it_col = next((c for c in ("iterations", "iter", "iters", "sqp_iter") if c in st), None)
     ok_col = next((c for c in ("success", "ok", "converged") if c in st), None)
     ev = {}
-    for t in tasks.values():
-        r = res.results[t.key]
-        if t.perturbation == "nominal":
-            ev[t.controller.name] = ev.get(t.controller.name, 0) + len(r.events)
+    for rid, ctrl, _, pert in _run_labels(runs):
+        if pert == "nominal":
+            ev[ctrl] = ev.get(ctrl, 0) + len(results[rid].events)
     for c, g in st.groupby("controller", sort=False):
         ms = g["time_s"].to_numpy() * 1e3
         rows.append({"controller": c, "runs": g["run_id"].nunique(), "calls": len(g),
@@ -401,6 +417,14 @@ def _sensitivity(res, runs, per_run, sty, figures) -> list[dict]:
     return out
 
 
+def _run_labels(runs: pd.DataFrame):
+    """(run_id, controller, scenario, perturbation) of every run, in plan order."""
+    if not len(runs):
+        return []
+    return zip(runs["run_id"], runs["controller"], runs["scenario"], runs["perturbation"],
+               strict=True)
+
+
 def _sensor_rows(runs) -> list[dict]:
     if not len(runs):
         return []
@@ -415,17 +439,17 @@ def _sensor_rows(runs) -> list[dict]:
     return out
 
 
-def _warnings(res, tasks) -> list[dict]:
+def _warnings(res, runs, results) -> list[dict]:
     """Distinct warnings raised while building controllers and running, with counts."""
     seen: dict = {}
     for name, info in res.controllers.items():
-        for w in getattr(info, "warnings", []):
+        for w in info.warnings:
             seen.setdefault(w, {"message": w, "runs": 0, "where": set()})["where"].add(name)
-    for t in tasks.values():
-        for w in getattr(res.results[t.key], "warnings", []):
+    for rid, ctrl, _, _ in _run_labels(runs):
+        for w in results[rid].warnings:
             d = seen.setdefault(w, {"message": w, "runs": 0, "where": set()})
             d["runs"] += 1
-            d["where"].add(t.controller.name)
+            d["where"].add(ctrl)
     return [{**d, "where": ", ".join(sorted(d["where"]))} for d in seen.values()]
 
 

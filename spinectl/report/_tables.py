@@ -8,85 +8,42 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ..metrics import aggregate_joints
+from ..sweep import FAILED, NOT_RUN, RUN_COLS, SweepFrames, SweepResult
+
 #: Rank metric of a scenario entry without ``rank_by`` (lower is better), by kind:
 #: the steady input power for the Table III holds, the settling time otherwise.
 DEFAULT_RANK = {"table3": "run_steady_power_W", "": "settling_time_s"}
 #: A run whose steady-state error exceeds this [deg] on any joint is "off target" and
 #: cannot be the best.
 TOLERANCE_DEG = 0.1
-#: Run-level columns of metrics.csv (everything else is a metric).
-RUN_COLS = ("run_id", "controller", "scenario", "group", "kind", "perturbation", "pert_kind",
-            "pert_value", "seed", "joint", "active_joint", "sensitivity")
 #: Per-joint flags: any of them on any joint removes "best" (column -> words).
 FLAG_COLS = {"chattering": "chattering", "limit_cycle": "limit cycle",
              "growing_envelope": "growing envelope"}
 #: Sourced: Table III measured steady input power at 0, 1, 2, 3, 4 deg [W].
 PAPER_TABLE3_W = (3.905, 5.278, 6.400, 5.637, 4.189)
-#: Run states of runs.csv besides "ok".
-NOT_RUN, FAILED = "not run", "failed"
 
 
-def frames(res) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(runs, metrics) DataFrames of a sweep: one row per run, one row per run and joint.
+def frames(res: SweepResult) -> SweepFrames:
+    """The tables of a sweep (:meth:`~spinectl.sweep.SweepResult.to_frames`) with every
+    run's rank metric resolved.
 
-    A run's ``status`` is ``ok``, ``failed`` (it stopped with an error) or ``not run``
-    (left out before it started, e.g. estimated too slow)."""
-    runs, rows = [], []
-    cached = set(res.cached)
-    for t in res.plan.tasks:
-        r = res.results.get(t.key)
-        if r is None:
-            continue
-        joint = int(t.scenario.meta.get("joint", 0) or 0)
-        base = {"run_id": t.run_id, "controller": t.controller.name, "scenario": t.scenario.name,
-                "group": t.labels.get("group", ""), "kind": t.labels.get("kind", ""),
-                "perturbation": t.perturbation, "pert_kind": t.pert_kind,
-                "pert_value": np.nan if t.pert_value is None else t.pert_value,
-                "seed": t.seed, "active_joint": joint,
-                "sensitivity": bool(t.labels.get("sensitivity", False))}
-        status = ("ok" if not r.error else NOT_RUN if r.error_kind == "too-slow" else FAILED)
-        runs.append({**base, "key": t.key, "status": status,
-                     "error": r.error or "", "error_kind": r.error_kind,
-                     "source": "cache" if t.key in cached else "computed",
-                     "wall_s": r.wall_s, "sim_wall_s": r.sim_wall_s, "samples": r.samples,
-                     "dt_s": r.dt_s, "load_kg": t.scenario.load_kg,
-                     "duration_s": t.scenario.duration_s, "rank_by": rank_metric(t),
-                     "angle_deg": t.scenario.meta.get("amplitude_deg", np.nan),
-                     "encoder_rad": t.sensors[0], "current_noise_A": t.sensors[1],
-                     "timeseries": f"timeseries/{t.run_id}.csv" if r.timeseries is not None
-                     else "", "worker": r.worker})
-        for m in r.metrics:
-            rows.append({**m, **base})
-    runs_df = pd.DataFrame(runs)
-    met = pd.DataFrame(rows)
-    if len(met):
-        if "joint" not in met.columns:
-            met["joint"] = met.groupby("run_id").cumcount() + 1
-        lead = [c for c in RUN_COLS if c in met.columns]
-        met = met[lead + [c for c in met.columns if c not in lead]]
-    return runs_df, met
+    Parameters
+    ----------
+    res : SweepResult
 
-
-def rank_metric(task) -> str:
-    """The rank metric of a task (its entry's ``rank_by`` or :data:`DEFAULT_RANK`)."""
-    return task.labels.get("rank_by") or DEFAULT_RANK.get(task.labels.get("kind", ""),
-                                                          DEFAULT_RANK[""])
-
-
-def _aggregate(name: str, s: pd.Series):
-    """Joint-aggregate of one metric over the joints of a run (all-joint scenarios):
-    any for flags, the sum for per-joint energies, powers and counts, the run-level
-    values as they are, the largest magnitude for errors, the worst joint otherwise."""
-    if s.dtype == bool or name in FLAG_COLS or name == "did_not_settle":
-        return bool(s.astype(bool).any())
-    if name.startswith("run_") or name.startswith("step"):
-        return s.iloc[0]
-    if any(k in name for k in ("power", "energy", "contacts")):
-        return float(s.sum())
-    if "error" in name:
-        v = s.to_numpy(dtype=float)
-        return float(v[np.nanargmax(np.abs(v))]) if np.isfinite(v).any() else np.nan
-    return float(s.max()) if len(s) else np.nan
+    Returns
+    -------
+    SweepFrames
+        ``runs`` (one row per run; ``status`` is ``ok``, ``failed`` or ``not run``;
+        ``rank_by`` is the entry's or :data:`DEFAULT_RANK` of its kind), ``metrics``
+        (one row per run and joint) and ``scenarios`` (one row per scenario).
+    """
+    fr = res.to_frames()
+    if len(fr.runs):
+        fr.runs["rank_by"] = [r or DEFAULT_RANK.get(k, DEFAULT_RANK[""])
+                              for r, k in zip(fr.runs["rank_by"], fr.runs["kind"], strict=True)]
+    return fr
 
 
 def run_values(met: pd.DataFrame) -> pd.DataFrame:
@@ -115,7 +72,7 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
         else:
             for c in metric_cols:
                 num = pd.api.types.is_numeric_dtype(g[c]) or g[c].dtype == bool
-                row[c] = _aggregate(c, g[c]) if num else g[c].iloc[0]
+                row[c] = aggregate_joints(c, g[c]) if num else g[c].iloc[0]
             row["shown_joint"] = "all"
             held = g
         if "held_error_max_rad" in g and len(held):

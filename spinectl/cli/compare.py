@@ -1,0 +1,82 @@
+"""``spinectl compare``: controllers over a scenario sweep, written as an HTML report."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from ..errors import ConfigError
+
+COMPARE_EPILOG = """\
+examples:
+  spinectl compare --out report/         the shipped default sweep; open report/index.html
+  spinectl compare --spec my.toml --out r2/ --workers 2
+  spinectl compare --spec my.toml --out r2/ --scheduler tcp://10.0.0.5:8786
+                                         the same runs on a Dask cluster
+
+A sweep spec (TOML) lists controllers, [[scenarios]] entries (kind fig16, table3,
+tip-torque or csv; lists under 'vary' expand to one run each), [[perturbations]] of
+coil resistance, springs, supply voltage and the flux coefficients (within their
+confidence intervals) and seeds; see data/compare_default.toml. Every run is
+cached by a hash of its inputs: an interrupted compare picks up where it stopped.
+"""
+
+
+def add_cli(subparsers) -> None:
+    """Add ``spinectl compare`` to the subcommand parsers ``subparsers``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The ``spinectl`` command's subparsers.
+    """
+    p = subparsers.add_parser(
+        "compare", help="compare controllers over a scenario sweep and write an HTML report",
+        description="Run every controller on every scenario of a sweep spec (with parameter "
+        "perturbations and seeds), locally on all cores or on a Dask cluster, and write a "
+        "report folder: index.html (self-contained), metrics.csv, time series and plots.",
+        epilog=COMPARE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--spec", type=Path, help="sweep spec TOML (default: the shipped "
+                   "compare_default.toml: Fig 16 steps, Table III, small perturbations)")
+    p.add_argument("--out", type=Path, required=True, help="report folder to write")
+    p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address "
+                   "tcp://HOST:PORT (default: local processes)")
+    p.add_argument("--workers", type=int, metavar="N", help="local worker processes "
+                   "(default: all cores; 1 = in this process)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out folder")
+    p.add_argument("--cache", type=Path, metavar="DIR", help="result cache folder (default "
+                   "$SPINECTL_CACHE/sweeps or ~/.cache/spinectl/sweeps)")
+    p.add_argument("--recompute", action="store_true", help="ignore cached results")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_compare)
+
+
+def _cmd_compare(a) -> int:
+    # the library is imported here, not at the top: ``spinectl --help`` stays fast
+    from .. import io, report, sweep
+
+    io.check_writable(a.out, a.force)
+    if a.workers is not None and a.workers < 1:
+        raise ConfigError(f"--workers: expected an integer >= 1, got {a.workers}")
+    t0 = time.perf_counter()
+    spec = sweep.load_spec(a.spec)
+    try:
+        ex = sweep.make_executor(a.workers, a.scheduler)
+    except ConfigError as e:
+        raise ConfigError(f"--{e}") from None  # "scheduler: ..." -> "--scheduler: ..."
+    try:
+        res = sweep.run_sweep(spec, cache=a.cache, progress=not a.quiet,
+                              recompute=a.recompute, executor=ex)
+        # the local workers, once started, also draw the report's figures
+        plots = ex if isinstance(ex, sweep.ProcessExecutor) and res.computed else None
+        rep = report.write(res, a.out, force=a.force, executor=plots)
+    except BaseException:
+        ex.close(wait=False)
+        raise
+    else:
+        ex.close()
+    print(res)
+    print(rep)
+    print(f"wrote {a.out / 'index.html'} in {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -1,0 +1,313 @@
+"""Sweep plans: a spec expanded into controller requests and tasks, each task with a
+stable key (a hash of everything that defines its result)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import itertools
+import json
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import controllers
+from .. import scenarios as scn
+from ..errors import ConfigError, SpinectlError
+from ..fingerprint import code_fingerprint
+from ..params import SpineParams, load_coeffs, load_params
+from ..scenarios import Scenario
+from ._spec import Perturbation, ScenarioEntry, SweepSpec
+
+_SCALE_FIELD = {"coil_resistance": "coil_resistance_ohm", "springs": "springs_Nm_per_rad",
+                "supply_voltage": "bus_voltage_V"}
+
+
+def _build_scenarios(entry: ScenarioEntry, n: int, where: str
+                     ) -> list[tuple[Scenario, dict]]:
+    """All (Scenario, labels) of one entry (Cartesian product over ``vary``)."""
+    keys = list(entry.vary)
+    out = []
+    for combo in itertools.product(*(entry.vary[k] for k in keys)):
+        kw = {**entry.options, **dict(zip(keys, combo, strict=True))}
+        try:
+            scs = scn.build(entry.kind, n, **kw)
+        except SpinectlError as e:
+            raise ConfigError(f"{where}: scenarios[{entry.index}] ({entry.kind}): {e}") from None
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"{where}: scenarios[{entry.index}] ({entry.kind}): "
+                              f"{str(e).splitlines()[0]}") from None
+        for sc in scs:
+            labels = {"group": entry.group, "kind": entry.kind,
+                      **dict(zip(keys, combo, strict=True))}
+            out.append((sc, labels))
+    return out
+
+
+@dataclass(frozen=True)
+class ControllerRequest:
+    """A controller to build: name, keyword options, the parameters it is designed on."""
+
+    name: str
+    options: tuple  # sorted (key, value) pairs
+    design: SpineParams
+    native: bool = True
+
+    def kwargs(self) -> dict:
+        """The keyword options of :func:`spinectl.controllers.make`.
+
+        Returns
+        -------
+        dict
+        """
+        return dict(self.options)
+
+
+def _for_load(req: ControllerRequest, scenario: Scenario) -> ControllerRequest:
+    """The request of a load-scheduled controller (``controllers.takes_load``) for the
+    scenario's tip load: its ``load_kg`` option, unless the spec sets one."""
+    opts = dict(req.options)
+    if not controllers.takes_load(req.name) or "load_kg" in opts:
+        return req
+    opts["load_kg"] = float(scenario.load_kg)
+    return dataclasses.replace(req, options=tuple(sorted(opts.items())))
+
+
+@dataclass(frozen=True)
+class Task:
+    """One simulation: a controller on a scenario with (perturbed) plant parameters."""
+
+    controller: ControllerRequest
+    scenario: Scenario
+    plant: SpineParams
+    seed: int
+    sensors: tuple  # (encoder_rad, current_noise_A)
+    max_points: int
+    labels: dict = field(default_factory=dict, compare=False)
+    perturbation: str = "nominal"  # perturbation name
+    pert_kind: str = ""
+    pert_value: float | None = None
+    time_limit_s: float | None = None  # Python-side controllers: wall-time limit (not in key)
+
+    @functools.cached_property
+    def key(self) -> str:
+        return task_key(self)
+
+    @functools.cached_property
+    def run_id(self) -> str:
+        """Readable, unique file stem for this run."""
+        pert = "" if self.perturbation == "nominal" else f"_{self.perturbation}{self.pert_value:g}"
+        return _slug(f"{self.controller.name}_{self.scenario.name}{pert}_s{self.seed}"
+                     ) + "_" + self.key[:8]
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.+-]+", "-", s).strip("-")
+
+
+def _strip(obj):
+    """A JSON-able view of a dataclass tree without provenance strings."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _strip(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if f.name not in ("source", "stats")}
+    if isinstance(obj, dict):
+        return {str(k): _strip(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def request_key(req: ControllerRequest) -> str:
+    """Stable hash of a controller request."""
+    doc = {"controller": req.name, "options": _strip(list(req.options)),
+           "design": _strip(req.design), "native": req.native, "code": code_fingerprint()}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:24]
+
+
+def task_key(t: Task) -> str:
+    """Stable hash of a task's inputs (not of its labels)."""
+    doc = {"controller": t.controller.name, "options": _strip(list(t.controller.options)),
+           "design": _strip(t.controller.design), "native": t.controller.native,
+           "scenario": t.scenario.key(), "plant": _strip(t.plant), "seed": t.seed,
+           "sensors": list(t.sensors), "max_points": t.max_points, "code": code_fingerprint()}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:24]
+
+
+def _perturbed(params: SpineParams, pert: Perturbation, value: float, where: str
+               ) -> SpineParams:
+    """``params`` with one perturbation applied."""
+    try:
+        if pert.kind in _SCALE_FIELD or pert.kind == "param":
+            fld = _SCALE_FIELD.get(pert.kind, pert.field)
+            cur = _find_field(params, fld)
+            if cur is None:
+                raise ConfigError(f"unknown parameter {fld!r}")
+            new = (tuple(float(c) * value for c in cur) if isinstance(cur, tuple)
+                   else float(cur) * value)
+            return params.with_(**{fld: new})
+        c = params.flux
+        a_se, b_se = c.alpha_se, c.beta_se
+        if pert.se_file:
+            src = load_coeffs(pert.se_file)
+            a_se, b_se = src.alpha_se, src.beta_se
+            if a_se is None or b_se is None:
+                raise ConfigError(f"{pert.se_file} has no alpha_se / beta_se")
+            if len(a_se) != len(c.alpha):
+                raise ConfigError(f"{pert.se_file}: degree differs from the spine's flux model")
+        if a_se is None or b_se is None:
+            if pert.rel_se is None:
+                raise ConfigError("the flux coefficients carry no standard errors: give rel_se "
+                                  "or se_file")
+            m = len(c.alpha)
+            rel = pert.rel_se * 2 * m if len(pert.rel_se) == 1 else pert.rel_se
+            if len(rel) != 2 * m:
+                raise ConfigError(f"rel_se: expected 1 or {2 * m} values (alpha then beta), "
+                                  f"got {len(rel)}")
+            a_se = tuple(abs(a) * r for a, r in zip(c.alpha, rel[:m], strict=True))
+            b_se = tuple(abs(b) * r for b, r in zip(c.beta, rel[m:], strict=True))
+        alpha = np.asarray(c.alpha) + value * np.asarray(a_se)
+        beta = np.asarray(c.beta) - value * np.asarray(b_se)
+        new = dataclasses.replace(c, alpha=tuple(alpha), beta=tuple(beta),
+                                  source=f"{c.source} shifted by z = {value:g} se")
+        return params.with_(flux=new)
+    except SpinectlError as e:
+        raise ConfigError(f"{where}: perturbations[{pert.index}] ({pert.name} = {value:g}): "
+                          f"{e}") from None
+
+
+def _find_field(params, name):
+    for sub in ("mechanics", "load", "electrical", "geometry", "timing"):
+        rec = getattr(params, sub)
+        if name in {f.name for f in dataclasses.fields(rec)}:
+            return getattr(rec, name)
+    return None
+
+
+def _sensors(spec: SweepSpec, params: SpineParams, entry: ScenarioEntry | None = None
+             ) -> tuple[float, float]:
+    """(encoder resolution [rad], current noise std [A]): the entry's ``sensors``, else
+    the spec's [sensors], else the parameter file's [control] sensor models
+    (:func:`spinectl.controllers.default_sensors`: ideal where absent)."""
+    base = controllers.default_sensors(params)
+    own = entry.sensors if entry is not None else {}
+    return (own.get("encoder_rad", spec.sensors.get("encoder_rad", base.encoder_rad)),
+            own.get("current_noise_A", spec.sensors.get("current_noise_A",
+                                                        base.current_noise_A)))
+
+
+def _is_import_path(name: str) -> bool:
+    return ":" in name
+
+
+@dataclass
+class Plan:
+    """What a spec expands to: controller requests, tasks and notes for the report."""
+
+    spec: SweepSpec
+    params: SpineParams
+    requests: list[ControllerRequest]
+    tasks: list[Task]
+    notes: list[str]
+
+
+def expand(spec: SweepSpec) -> Plan:
+    """Expand a spec into controller requests and tasks (deduplicated by key).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    ConfigError
+        An unknown controller, a scenario its builder rejects or a perturbation that
+        cannot be applied (naming the spec file and the entry).
+    """
+    params = load_params(spec.params_path)
+    notes = []
+    avail, registered = list(controllers.available()), list(controllers.names())
+    known = set(avail) | set(registered)
+
+    def check(c, key):
+        if c not in known and not _is_import_path(c):
+            raise ConfigError(f"{spec.source}: key '{key}': unknown controller {c!r} (known: "
+                              f"{', '.join(registered or avail) or 'none'}; or give "
+                              "module:Class)")
+
+    for c in spec.exclude:
+        check(c, "controllers.exclude")
+    if spec.controllers is None:
+        names = [c for c in avail if c not in spec.exclude]
+        missing = [c for c in registered if c not in avail and c not in spec.exclude]
+    else:
+        for c in spec.controllers:
+            check(c, "controllers.include")
+        names = [c for c in spec.controllers if c not in spec.exclude
+                 and (c in avail or _is_import_path(c))]
+        missing = [c for c in spec.controllers if c not in spec.exclude and c not in names]
+    for c in missing:
+        notes.append(f"Controller {c} is not available in this installation (its module is "
+                     "missing or incomplete): not compared.")
+    for k in spec.controller_options:
+        check(k, f"controllers.options.{k}")
+    for e in spec.scenarios:
+        for c in e.controllers or ():
+            check(c, f"scenarios[{e.index}].controllers")
+        for c in e.exclude_controllers:
+            check(c, f"scenarios[{e.index}].exclude_controllers")
+    requests = {c: ControllerRequest(c, tuple(sorted(spec.controller_options.get(c, {}).items())),
+                                     params, spec.native) for c in names}
+    tasks: dict[str, Task] = {}
+    perturbed = {}
+    for pert in spec.perturbations:
+        for v in pert.values:
+            perturbed[(pert.name, v)] = _perturbed(params, pert, v, spec.source)
+    names_seen: dict[str, str] = {}  # scenario name -> key: a name means one scenario
+    for e in spec.scenarios:
+        built = []
+        for sc, labels in _build_scenarios(e, params.n, spec.source):
+            if e.label or e.sensors:  # a labelled entry (own sensors): its own scenarios
+                sc = dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]")
+            key = sc.key()
+            if names_seen.setdefault(sc.name, key) != key:
+                renamed = f"{sc.name} [{e.label or f'{e.group} {e.index}'}]"
+                sc = dataclasses.replace(sc, name=renamed)
+                if names_seen.setdefault(renamed, sc.key()) != sc.key():
+                    raise ConfigError(f"{spec.source}: scenarios[{e.index}]: two different "
+                                      f"scenarios are named {renamed!r}; give the entry a "
+                                      "distinct label")
+            built.append((sc, labels))
+        ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
+                 and c not in e.exclude_controllers]
+        ent_sensors = _sensors(spec, params, e)
+        for (sc, labels), c, seed in itertools.product(built, ctrls, e.seeds or spec.seeds):
+            variants = [("nominal", "", None, params)]
+            if e.perturb:
+                variants += [(p.name, p.kind, v, perturbed[(p.name, v)])
+                             for p in spec.perturbations for v in p.values]
+            for pname, pkind, pval, plant in variants:
+                lab = dict(labels)
+                if e.rank_by:
+                    lab["rank_by"] = e.rank_by
+                if e.label:
+                    lab["label"] = e.label
+                if e.perturb:
+                    lab["sensitivity"] = True
+                t = Task(_for_load(requests[c], sc), sc, plant, seed, ent_sensors,
+                         spec.max_points, lab, pname, pkind, pval, spec.run_time_limit_s)
+                k = t.key
+                if k in tasks:  # same run asked for twice: merge the labels
+                    old = tasks[k]
+                    merged = {**lab, **old.labels}
+                    if e.perturb or old.labels.get("sensitivity"):
+                        merged["sensitivity"] = True
+                    tasks[k] = dataclasses.replace(old, labels=merged)
+                else:
+                    tasks[k] = t
+    return Plan(spec, params, list(requests.values()), list(tasks.values()), notes)

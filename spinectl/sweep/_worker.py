@@ -1,0 +1,355 @@
+"""The worker side of a sweep: building a controller once (and compiling what its
+runs need), running one task and measuring it. Everything here runs in a worker
+process, on a Dask worker or in this process, and never raises for a failing
+controller or simulation: the outcome carries a one-line error."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+import os
+import pickle
+import platform
+import time
+import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .. import controllers, metrics
+from .. import scenarios as scn
+from .. import simulate as sim
+from ..errors import SimulationError, SpinectlError
+from ..io import csv_bytes
+from ..model import Spine
+from ..params import SpineParams
+from ._plan import ControllerRequest, Task, _is_import_path, request_key
+
+
+@dataclass
+class ControllerInfo:
+    """The outcome of building one controller (in a worker)."""
+
+    name: str
+    kind: str = ""  # "rolled" (CasADi, simulate.run) or "python" (simulate.run_python)
+    cls: str = ""
+    description: str = ""
+    error: str | None = None
+    wall_s: float = 0.0
+    prototype: bytes | None = field(default=None, repr=False)  # the pickled controller
+    warnings: list = field(default_factory=list)  # warnings raised while building it
+    started: float = 0.0  # epoch time the build started [s]
+    dt_s: float = 0.0  # Python-side controllers: sample time [s]
+    step_s: float = 0.0  # and the measured time of one call [s] (to schedule the runs)
+
+    def __repr__(self):
+        what = f"error: {self.error}" if self.error else f"{self.kind} {self.cls}"
+        return f"ControllerInfo({self.name}: {what}, built in {self.wall_s:.2f} s)"
+
+
+@dataclass
+class TaskResult:
+    """What a task returns (and what the cache stores)."""
+
+    key: str
+    run_id: str
+    controller: str
+    scenario: str
+    metrics: list  # list of dicts (one per joint)
+    timeseries: pd.DataFrame | None  # decimated time series (None on failure)
+    timeseries_csv: bytes = b""  # the same as CSV text (formatted in the worker)
+    envelope: pd.DataFrame | None = None  # per bin of the full-rate series: min and max
+    # rows (for plots)
+    stats: pd.DataFrame | None = None  # per-call statistics of Python-side controllers
+    events: list = field(default_factory=list)
+    wall_s: float = 0.0
+    sim_wall_s: float = 0.0
+    samples: int = 0
+    dt_s: float = 0.0
+    error: str | None = None
+    error_kind: str = ""  # "simulation" (deterministic, cached) or "build"/"internal"
+    worker: str = ""
+    warnings: list = field(default_factory=list)  # distinct warning messages of the run
+    started: float = 0.0  # epoch time the run started [s]
+
+    def __repr__(self):
+        what = f"error: {self.error}" if self.error else f"{len(self.metrics)} joints"
+        return f"TaskResult({self.controller} on {self.scenario}: {what}, {self.wall_s:.2f} s)"
+
+
+_MODELS: dict = {}
+_CONTROLLERS: dict = {}
+
+
+def _model(params: SpineParams) -> Spine:
+    """One Spine per process and structure (N joints, flux degree): its numeric values
+    enter through pvec, and simulate caches the compiled chunks per model object."""
+    k = (params.n, params.flux.degree)
+    if k not in _MODELS:
+        _MODELS[k] = Spine(params)
+    return _MODELS[k]
+
+
+def _make_controller(req: ControllerRequest):
+    if _is_import_path(req.name):
+        mod, _, cls = req.name.partition(":")
+        try:
+            factory = getattr(importlib.import_module(mod), cls)
+        except (ImportError, AttributeError) as e:
+            raise SpinectlError(f"controller {req.name!r}: cannot import ({e})") from None
+        return factory(req.design, **req.kwargs())
+    return controllers.make(req.name, req.design, **req.kwargs())
+
+
+def _controller(req: ControllerRequest, prototype: bytes | None = None):
+    """The controller of a request in this process.
+
+    Rolled controllers are stateless objects (their state lives in the run), so one
+    per process serves every task. A Python-side controller (NMPC) carries state, so
+    every task gets a fresh copy, unpickled from a prototype (built once; designing a
+    controller, e.g. a gain schedule, can take seconds). ``prototype`` is the pickled
+    controller the sweep built before fanning out, so that workers skip the design.
+    """
+    k = request_key(req)
+    if k in _CONTROLLERS:
+        c = _CONTROLLERS[k]
+        if isinstance(c, sim.Controller):
+            return c
+        prototype = c
+    c = None
+    if prototype is not None:
+        try:
+            c = pickle.loads(prototype)
+        except Exception:  # noqa: BLE001 - e.g. a compiled library missing on this host
+            c = None
+    if c is None:
+        c = _make_controller(req)
+    if isinstance(c, sim.Controller):
+        _CONTROLLERS[k] = c
+    elif k not in _CONTROLLERS:
+        _CONTROLLERS[k] = _pickled(c)
+        if _CONTROLLERS[k] is None:
+            del _CONTROLLERS[k]
+    return c
+
+
+def _pickled(obj) -> bytes | None:
+    try:
+        return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # noqa: BLE001 - not every controller pickles; then it is rebuilt
+        return None
+
+
+def _one_line(e: BaseException) -> str:
+    msg = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {msg[0] if msg else ''}"
+
+
+@contextmanager
+def _collect_warnings(into: list):
+    """Record warnings (distinct messages) instead of printing them over the progress bar."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for w in caught:
+                msg = f"{w.category.__name__}: {str(w.message).splitlines()[0]}"
+                if msg not in into and len(into) < 20:
+                    into.append(msg)
+
+
+def prepare_controller(req: ControllerRequest) -> ControllerInfo:
+    """Build a controller and compile what its runs need (the rolled closed-loop chunk;
+    for a Python-side controller the plant chunk it steps and, through its ``reset``,
+    its own Functions), so that later tasks only load the compiled libraries from the
+    shared cache. A Python-side controller is also timed over a few calls (to schedule
+    its runs). Never raises: a controller that cannot be built comes back with
+    ``error`` set."""
+    info = ControllerInfo(req.name, started=time.time())
+    with _collect_warnings(info.warnings):
+        return _prepare(req, info)
+
+
+def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
+    t0 = time.perf_counter()
+    try:
+        model = _model(req.design)
+        c = _controller(req)
+        info.cls = type(c).__name__
+        info.description = (inspect.getdoc(c) or "").split("\n\n")[0].replace("\n", " ")
+        if isinstance(c, sim.Controller):
+            info.kind = "rolled"
+            sim.chunk_function(model, c, sim.CHUNK, req.native)
+            info.prototype = _pickled(c)
+        elif isinstance(c, sim.PyController):
+            info.kind = "python"
+            ratio = int(round(c.dt_s / req.design.timing.plant_dt_s))
+            sim.chunk_function(model, sim.OpenLoop(), max(ratio, 1), req.native)
+            info.prototype = _pickled(c)  # before reset: a fresh controller for every task
+            # reset builds (and compiles, cached on disk) what the controller's steps call
+            x0 = model.x0()
+            c.reset(model, x0, model.pvec(req.design))
+            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, req.design, req.native)
+        else:
+            raise SpinectlError(f"controllers.make returned a {type(c).__name__}, not a "
+                                "Controller or PyController")
+    except Exception as e:  # noqa: BLE001 - one line in the report
+        info.error = _one_line(e)
+    info.wall_s = time.perf_counter() - t0
+    return info
+
+
+def _time_steps(model, c, params, native: bool, samples: int = 25) -> float:
+    """CPU time per controller sample [s] of a Python-side controller in closed loop:
+    a short run (``samples`` controller samples of a 2 deg step of the top joint from
+    rest), plant stepping included, as its runs will pay it (to schedule them and to
+    estimate their length). CPU time, not wall time: the estimate does not depend on
+    what else the machine is doing."""
+    sc = scn.fig16(model.n, step_deg=2.0, t_step_s=2 * c.dt_s, duration_s=samples * c.dt_s)
+    c0 = time.process_time()
+    r = sim.run_python(model, sc, c, params, sim.Sensors(), native)
+    calls = len(r.stats) if r.stats is not None else 0
+    return float((time.process_time() - c0) / max(calls, 1))
+
+
+def _decimate(df, max_points: int):
+    step = max(1, math.ceil(len(df) / max_points))
+    out = df.iloc[::step]
+    if (len(df) - 1) % step:
+        out = df.iloc[list(range(0, len(df), step)) + [len(df) - 1]]
+    return out.reset_index(drop=True)
+
+
+def envelope(df, bins: int):
+    """Peak-preserving view of a full-rate time series for plots: per bin of
+    consecutive samples, one row of each column's minimum (at the bin's first time)
+    and one of its maximum (at its last time); a series shorter than 2 ``bins`` is
+    returned as it is."""
+    if len(df) <= 2 * bins:
+        return df.reset_index(drop=True)
+    a = df.to_numpy(dtype=float)
+    k = math.ceil(len(a) / bins)
+    pad = (-len(a)) % k
+    if pad:
+        a = np.vstack([a, np.repeat(a[-1:], pad, axis=0)])
+    b = a.reshape(-1, k, a.shape[1])
+    lo, hi = b.min(axis=1), b.max(axis=1)
+    ti = df.columns.get_loc("t_s")
+    lo[:, ti], hi[:, ti] = b[:, 0, ti], b[:, -1, ti]
+    out = np.empty((2 * len(b), a.shape[1]))
+    out[0::2], out[1::2] = lo, hi
+    return pd.DataFrame(out, columns=df.columns)
+
+
+def compute_metrics(result, params) -> list[dict]:
+    """Per-joint metrics of a run as plain dicts (:func:`spinectl.metrics.compute`).
+
+    Parameters
+    ----------
+    result : SimResult
+        A closed-loop run.
+    params : SpineParams
+        The plant parameters of the run.
+
+    Returns
+    -------
+    list of dict
+        One dict per joint: the :class:`~spinectl.metrics.JointMetrics` fields (SI
+        units, names with units) but the scenario and controller names, plus the
+        run-level ``run_steady_power_W`` [W].
+    """
+    run_p = float(metrics.steady_power(result))
+    rows = []
+    for m in metrics.compute(result, params):
+        row = {k: (v.item() if hasattr(v, "item") else v) for k, v in m.as_dict().items()
+               if k not in ("scenario", "controller")}
+        row["run_steady_power_W"] = run_p
+        rows.append(row)
+    return rows
+
+
+def run_task(task: Task, prototype: bytes | None = None) -> TaskResult:
+    """Run one task (in a worker process, a Dask worker or in-process). Never raises for
+    a failing controller or simulation: the result carries the one-line error.
+    ``prototype``: the pickled controller (see :func:`_controller`)."""
+    caught: list = []
+    started = time.time()
+    with _collect_warnings(caught):
+        res = _run_one(task, prototype)
+    res.warnings, res.started = caught, started
+    return res
+
+
+def _run_one(task: Task, prototype: bytes | None) -> TaskResult:
+    t0 = time.perf_counter()
+    res = TaskResult(task.key, task.run_id, task.controller.name, task.scenario.name, [], None,
+                     worker=f"{platform.node()}:{os.getpid()}")
+    try:
+        model = _model(task.controller.design)
+        ctrl = _controller(task.controller, prototype)
+    except Exception as e:  # noqa: BLE001
+        res.error, res.error_kind = _one_line(e), "build"
+        res.wall_s = time.perf_counter() - t0
+        return res
+    sensors = sim.Sensors(encoder_rad=task.sensors[0], current_noise_A=task.sensors[1],
+                          seed=task.seed)
+    try:
+        if isinstance(ctrl, sim.PyController) and task.time_limit_s:
+            ctrl = _TimeLimited(ctrl, task.time_limit_s)
+        r = controllers.run(model, task.scenario, ctrl, params=task.plant, sensors=sensors,
+                            native=task.controller.native)
+        res.metrics = compute_metrics(r, task.plant)
+        res.timeseries = _decimate(r.data, task.max_points)
+        res.timeseries_csv = csv_bytes(res.timeseries)
+        res.envelope = envelope(r.data, task.max_points)
+        if r.stats is not None and len(r.stats):
+            res.stats = r.stats.copy()
+        res.events = [str(e) for e in r.events][:100]
+        res.sim_wall_s, res.samples, res.dt_s = r.wall_s, len(r.data), r.dt_s
+    except SimulationError as e:
+        res.error, res.error_kind = _one_line(e), "simulation"
+    except TimeLimitExceeded as e:
+        res.error, res.error_kind = str(e), "time-limit"
+    except Exception as e:  # noqa: BLE001
+        res.error, res.error_kind = _one_line(e), "internal"
+    res.wall_s = time.perf_counter() - t0
+    return res
+
+
+class TimeLimitExceeded(SpinectlError):
+    """A run of a Python-side controller went over the sweep's ``run_time_limit_s``."""
+
+
+class _TimeLimited(sim.PyController):
+    """Wraps a Python-side controller: a call after ``limit_s`` of wall time since
+    ``reset`` raises :class:`TimeLimitExceeded` (the run is reported, not cached: its
+    outcome depends on the machine)."""
+
+    def __init__(self, inner: sim.PyController, limit_s: float):
+        self.inner, self.limit_s = inner, limit_s
+        self.name, self.dt_s, self.preview = inner.name, inner.dt_s, inner.preview
+        self._t0 = time.perf_counter()
+
+    @property
+    def events(self):
+        return getattr(self.inner, "events", [])
+
+    def reset(self, model, x0, p):
+        self.inner.reset(model, x0, p)
+        self._t0 = time.perf_counter()
+
+    def step(self, t, meas, ref):
+        if time.perf_counter() - self._t0 > self.limit_s:
+            raise TimeLimitExceeded(f"stopped at t = {t:.4g} s of the scenario: over the "
+                                    f"sweep's run_time_limit_s = {self.limit_s:g} s of wall "
+                                    "time")
+        return self.inner.step(t, meas, ref)
+
+
+def _run_item(item: tuple[Task, bytes | None]) -> TaskResult:
+    """Executor entry point: ``item = (task, prototype)``."""
+    return run_task(*item)
