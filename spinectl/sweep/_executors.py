@@ -25,12 +25,32 @@ class _Executor:
     description = ""
 
     def map(self, fn, items):
+        """Submit every item and iterate over the outcomes as they finish.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (picklable), called as ``fn(item)``.
+        items : iterable
+
+        Yields
+        ------
+        tuple
+            ``(item, result, exception)``.
+        """
         for it in items:
             self.submit(fn, it)
         for _, it, r, exc in self.completed():
             yield it, r, exc
 
     def close(self, wait: bool = True):
+        """Stop the executor (cancel the work not started).
+
+        Parameters
+        ----------
+        wait : bool
+            Wait for the work in progress (False: leave at once).
+        """
         pass
 
 
@@ -43,12 +63,36 @@ class SerialExecutor(_Executor):
         self._queue: list = []
 
     def submit(self, fn, item, priority: float = 0.0):
+        """Hand over one piece of work.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (picklable), called as ``fn(item)``.
+        item : object
+            Its argument.
+        priority : float
+            Higher runs first where the executor orders its queue (Dask).
+        """
         self._queue.append((fn, item))
 
     def pending(self) -> int:
+        """Work submitted and not yet handed back by :meth:`completed`.
+
+        Returns
+        -------
+        int
+        """
         return len(self._queue)
 
     def completed(self):
+        """The submitted work as it finishes (work submitted while iterating included).
+
+        Yields
+        ------
+        tuple
+            ``(fn, item, result, exception)``: ``result`` is None when ``exception`` is set.
+        """
         while self._queue:
             fn, item = self._queue.pop(0)
             try:
@@ -73,6 +117,13 @@ class ProcessExecutor(_Executor):
 
     A worker that dies (killed, out of memory) breaks the pool: the pool is started
     again and the unfinished work is submitted again, up to ``retries`` times.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    retries : int
+        Restarts of a broken pool.
     """
 
     def __init__(self, workers: int, retries: int = 2):
@@ -90,12 +141,36 @@ class ProcessExecutor(_Executor):
                                        initializer=_worker_init)
 
     def submit(self, fn, item, priority: float = 0.0):
+        """Hand over one piece of work.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (picklable), called as ``fn(item)``.
+        item : object
+            Its argument.
+        priority : float
+            Higher runs first where the executor orders its queue (Dask).
+        """
         self._pending[self.pool.submit(fn, item)] = (fn, item)
 
     def pending(self) -> int:
+        """Work submitted and not yet handed back by :meth:`completed`.
+
+        Returns
+        -------
+        int
+        """
         return len(self._pending)
 
     def completed(self):
+        """The submitted work as it finishes (work submitted while iterating included).
+
+        Yields
+        ------
+        tuple
+            ``(fn, item, result, exception)``: ``result`` is None when ``exception`` is set.
+        """
         while self._pending:
             done, _ = wait(list(self._pending), return_when=FIRST_COMPLETED)
             broken = []
@@ -121,6 +196,13 @@ class ProcessExecutor(_Executor):
                     self.submit(fn, item)
 
     def close(self, wait: bool = True):
+        """Stop the executor (cancel the work not started).
+
+        Parameters
+        ----------
+        wait : bool
+            Wait for the work in progress (False: leave at once).
+        """
         for f in self._pending:
             f.cancel()
         self.pool.shutdown(wait=wait, cancel_futures=True)
@@ -147,6 +229,19 @@ class DaskExecutor(_Executor):
 
     A task that raises is retried ``retries`` times; a task whose worker dies is
     rescheduled by the scheduler on another worker (up to its ``allowed-failures``).
+
+    Parameters
+    ----------
+    scheduler : str or distributed.Client
+        The scheduler's address ``tcp://HOST:PORT`` or a connected client (then the
+        caller closes it).
+    retries : int
+        Retries of a task that raises.
+
+    Raises
+    ------
+    ConfigError
+        ``dask.distributed`` is not installed, or the scheduler cannot be reached.
     """
 
     def __init__(self, scheduler, retries: int = 2):
@@ -173,6 +268,17 @@ class DaskExecutor(_Executor):
         self._futures: list = []
 
     def submit(self, fn, item, priority: float = 0.0):
+        """Hand over one piece of work.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (picklable), called as ``fn(item)``.
+        item : object
+            Its argument.
+        priority : float
+            Higher runs first where the executor orders its queue (Dask).
+        """
         key = f"spinectl-{fn.__name__}-{_item_key(item)}"
         f = self.client.submit(fn, item, key=key, retries=self.retries, pure=False,
                                priority=priority)
@@ -181,9 +287,22 @@ class DaskExecutor(_Executor):
         self._ac.add(f)
 
     def pending(self) -> int:
+        """Work submitted and not yet handed back by :meth:`completed`.
+
+        Returns
+        -------
+        int
+        """
         return len(self._pending)
 
     def completed(self):
+        """The submitted work as it finishes (work submitted while iterating included).
+
+        Yields
+        ------
+        tuple
+            ``(fn, item, result, exception)``: ``result`` is None when ``exception`` is set.
+        """
         for f in self._ac:
             fn, item = self._pending.pop(f.key)
             try:
@@ -195,6 +314,13 @@ class DaskExecutor(_Executor):
             f.release()
 
     def close(self, wait: bool = True):
+        """Stop the executor (cancel the work not started).
+
+        Parameters
+        ----------
+        wait : bool
+            Wait for the work in progress (False: leave at once).
+        """
         if self._futures:
             self.client.cancel(self._futures)
         if self._own:
@@ -210,8 +336,24 @@ def _item_key(it) -> str:
 
 
 def make_executor(workers: int | None = None, scheduler=None):
-    """The executor for ``workers`` local processes (default: all cores) or a Dask
-    ``scheduler`` (address ``tcp://HOST:PORT`` or a ``distributed.Client``)."""
+    """The executor of a sweep.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local worker processes (default: all cores; 1: in this process).
+    scheduler : str or distributed.Client, optional
+        A Dask scheduler (address ``tcp://HOST:PORT`` or a client) instead.
+
+    Returns
+    -------
+    SerialExecutor, ProcessExecutor or DaskExecutor
+
+    Raises
+    ------
+    ConfigError
+        ``workers`` below 1, or the Dask scheduler cannot be used.
+    """
     if scheduler is not None:
         return DaskExecutor(scheduler)
     workers = workers or os.cpu_count() or 1

@@ -48,7 +48,19 @@ def _build_scenarios(entry: ScenarioEntry, n: int, where: str
 
 @dataclass(frozen=True)
 class ControllerRequest:
-    """A controller to build: name, keyword options, the parameters it is designed on."""
+    """A controller to build: name, keyword options, the parameters it is designed on.
+
+    Parameters
+    ----------
+    name : str
+        A registered controller name or ``module:Class``.
+    options : tuple
+        Sorted ``(key, value)`` pairs of keyword options.
+    design : SpineParams
+        The (nominal) parameters the controller is designed on.
+    native : bool
+        Compile to C (False: CasADi VM).
+    """
 
     name: str
     options: tuple  # sorted (key, value) pairs
@@ -77,7 +89,31 @@ def _for_load(req: ControllerRequest, scenario: Scenario) -> ControllerRequest:
 
 @dataclass(frozen=True)
 class Task:
-    """One simulation: a controller on a scenario with (perturbed) plant parameters."""
+    """One simulation: a controller on a scenario with (perturbed) plant parameters.
+
+    Parameters
+    ----------
+    controller : ControllerRequest
+    scenario : Scenario
+    plant : SpineParams
+        The parameters of the simulated plant.
+    seed : int
+        Seed of the sensor noise.
+    sensors : tuple of float
+        ``(encoder resolution [rad], current noise std [A])``.
+    max_points : int
+        Time-series rows kept.
+    labels : dict
+        Report labels (group, kind, varied options, ...); not part of the key.
+    perturbation : str
+        Name of the perturbation (``nominal`` when none).
+    pert_kind : str
+        Its kind.
+    pert_value : float, optional
+        Its value (scale [-] or z [standard errors]).
+    time_limit_s : float, optional
+        Wall-time limit of a Python-side controller's run [s] (not part of the key).
+    """
 
     controller: ControllerRequest
     scenario: Scenario
@@ -93,6 +129,7 @@ class Task:
 
     @functools.cached_property
     def key(self) -> str:
+        """Stable hash of the task's inputs (:func:`task_key`)."""
         return task_key(self)
 
     @functools.cached_property
@@ -120,14 +157,36 @@ def _strip(obj):
 
 
 def request_key(req: ControllerRequest) -> str:
-    """Stable hash of a controller request."""
+    """Stable hash of a controller request.
+
+    Parameters
+    ----------
+    req : ControllerRequest
+
+    Returns
+    -------
+    str
+        24 hex digits over the name, options, design parameters, ``native`` and the code
+        fingerprint.
+    """
     doc = {"controller": req.name, "options": _strip(list(req.options)),
            "design": _strip(req.design), "native": req.native, "code": code_fingerprint()}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:24]
 
 
 def task_key(t: Task) -> str:
-    """Stable hash of a task's inputs (not of its labels)."""
+    """Stable hash of a task's inputs (not of its labels).
+
+    Parameters
+    ----------
+    t : Task
+
+    Returns
+    -------
+    str
+        24 hex digits over the controller request, scenario, plant parameters, seed,
+        sensors, ``max_points`` and the code fingerprint.
+    """
     doc = {"controller": t.controller.name, "options": _strip(list(t.controller.options)),
            "design": _strip(t.controller.design), "native": t.controller.native,
            "scenario": t.scenario.key(), "plant": _strip(t.plant), "seed": t.seed,
@@ -203,7 +262,20 @@ def _is_import_path(name: str) -> bool:
 
 @dataclass
 class Plan:
-    """What a spec expands to: controller requests, tasks and notes for the report."""
+    """What a spec expands to: controller requests, tasks and notes for the report.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    params : SpineParams
+        The nominal parameters.
+    requests : list of ControllerRequest
+        One per controller (at nominal load).
+    tasks : list of Task
+        Every run, deduplicated by key, in spec order.
+    notes : list of str
+        Remarks for the report (e.g. controllers not available here).
+    """
 
     spec: SweepSpec
     params: SpineParams

@@ -72,7 +72,17 @@ def _not_run(task: Task, why: str) -> TaskResult:
 
 
 class SweepFrames(NamedTuple):
-    """The tables of a finished sweep (see :meth:`SweepResult.to_frames`)."""
+    """The tables of a finished sweep (see :meth:`SweepResult.to_frames`).
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per run.
+    metrics : DataFrame
+        One row per run and joint.
+    scenarios : DataFrame
+        One row per scenario.
+    """
 
     runs: pd.DataFrame
     metrics: pd.DataFrame

@@ -29,7 +29,36 @@ _PERTURBATION_KINDS = ("coil_resistance", "springs", "supply_voltage", "flux", "
 @dataclass(frozen=True)
 class ScenarioEntry:
     """One ``[[scenarios]]`` entry: a builder (``kind``) with fixed options and options
-    varied over a Cartesian product (``vary``)."""
+    varied over a Cartesian product (``vary``).
+
+    Parameters
+    ----------
+    index : int
+        Position of the entry in the spec (0-based).
+    kind : str
+        The builder, a key of :data:`spinectl.scenarios.CLOSED_LOOP`.
+    group : str
+        Label of the entry's summary table (default: the kind).
+    options : dict
+        Fixed options of the builder (SI units but where a name says ``_deg``).
+    vary : dict
+        Option -> list of values: one scenario per combination.
+    controllers : tuple of str, optional
+        Only these controllers (None: every controller of the sweep).
+    exclude_controllers : tuple of str
+        Controllers left out of this entry.
+    perturb : bool
+        Also run every ``[[perturbations]]`` value.
+    rank_by : str, optional
+        The summary's rank metric of the entry (lower is better).
+    label : str
+        Added to the entry's scenario names, ``"[label]"``.
+    sensors : dict
+        Overrides of the sweep's ``[sensors]`` (``encoder_rad`` [rad],
+        ``current_noise_A`` [A]).
+    seeds : tuple of int, optional
+        The entry's own seeds (None: the sweep's).
+    """
 
     index: int
     kind: str
@@ -49,11 +78,27 @@ class ScenarioEntry:
 class Perturbation:
     """One ``[[perturbations]]`` entry: a parameter changed over a list of values.
 
-    ``kind`` is coil_resistance, springs or supply_voltage (``values`` are scale
-    factors of the nominal value), flux (``values`` are shifts ``z`` in standard
-    errors: alpha + z se_alpha and beta - z se_beta, so z > 0 is a stronger actuator;
-    z = +-1.96 are the 95 % confidence bounds) or param (``field`` of
-    :meth:`SpineParams.with_`, scaled).
+    Parameters
+    ----------
+    index : int
+        Position of the entry in the spec (0-based).
+    name : str
+        Its name in run names and the report.
+    kind : str
+        ``coil_resistance``, ``springs`` or ``supply_voltage`` (``values`` are scale
+        factors of the nominal value), ``flux`` (``values`` are shifts ``z`` in standard
+        errors: alpha + z se_alpha and beta - z se_beta, so z > 0 is a stronger actuator;
+        z = +-1.96 are the 95 % confidence bounds) or ``param`` (``field`` of
+        :meth:`SpineParams.with_`, scaled).
+    values : tuple of float
+        Scale factors [-] or shifts z [standard errors].
+    field : str
+        The scaled field of a ``param`` perturbation.
+    rel_se : tuple of float, optional
+        Flux: relative standard errors when the parameters carry none, one value for
+        every coefficient or one per coefficient (alpha..., beta...).
+    se_file : str, optional
+        Flux: coefficient TOML whose standard errors to use.
     """
 
     index: int
@@ -72,12 +117,51 @@ class Perturbation:
 
     @property
     def unit(self) -> str:
+        """The unit of :attr:`values`: ``scale [-]`` or ``z [standard errors]``."""
         return "z [standard errors]" if self.kind == "flux" else "scale [-]"
 
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """A parsed and validated sweep spec (see ``data/compare_default.toml``)."""
+    """A parsed and validated sweep spec (see ``data/compare_default.toml``).
+
+    Parameters
+    ----------
+    name : str
+        The sweep's name (default: the file's stem).
+    source : str
+        The spec file (in error messages).
+    text : str
+        The spec as written (copied into the report).
+    params_path : str, optional
+        The spine parameter file (None: the shipped P1).
+    seeds : tuple of int
+        One run per seed (sensor noise).
+    native : bool
+        Compile the closed loops to C (False: CasADi VM, same numbers).
+    max_points : int
+        Time-series rows kept per run.
+    sensors : dict
+        ``encoder_rad`` [rad] and ``current_noise_A`` [A] of the scenarios without their
+        own (absent: the parameter file's ``[control]`` sensor models).
+    controllers : tuple of str, optional
+        The controllers compared (None: every available one).
+    exclude : tuple of str
+        Controllers left out.
+    controller_options : dict
+        Controller name -> keyword options of :func:`spinectl.controllers.make`.
+    scenarios : tuple of ScenarioEntry
+    perturbations : tuple of Perturbation
+    report : dict
+        The ``[report]`` table (title, ``tolerance_deg``, Table III data, ...).
+    description : str
+    run_time_limit_s : float, optional
+        Wall-time limit of one Python-side run [s].
+    max_estimated_run_s : float, optional
+        Python-side runs estimated longer [s] are not run.
+    max_estimated_controller_s : float, optional
+        Nor the groups of a Python-side controller's runs past this estimated total [s].
+    """
 
     name: str
     source: str
@@ -191,7 +275,28 @@ def _get(w, table, key, prefix, kind, default=None, required=False):
 
 def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
                text: str = "") -> SweepSpec:
-    """Validate a spec already read from TOML (``base``: folder for relative paths)."""
+    """Validate a spec already read from TOML.
+
+    Parameters
+    ----------
+    doc : dict
+        The parsed TOML.
+    where : str
+        The spec's file name (in error messages).
+    base : Path, optional
+        Folder of relative paths (default: the working directory).
+    text : str
+        The spec as written.
+
+    Returns
+    -------
+    SweepSpec
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and the key that is wrong.
+    """
     w = _Where(where)
     base = Path(base) if base is not None else Path.cwd()
     _check_keys(w, "", doc, ("sweep", "sensors", "controllers", "scenarios", "perturbations",

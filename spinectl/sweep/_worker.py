@@ -31,7 +31,33 @@ from ._plan import ControllerRequest, Task, _is_import_path, request_key
 
 @dataclass
 class ControllerInfo:
-    """The outcome of building one controller (in a worker)."""
+    """The outcome of building one controller (in a worker).
+
+    Parameters
+    ----------
+    name : str
+    kind : str
+        ``rolled`` (CasADi, rolled with the plant), ``python`` (stepped from Python) or
+        ``cached`` (every run came from the cache).
+    cls : str
+        Its class name.
+    description : str
+        First paragraph of its docstring.
+    error : str, optional
+        One line when it could not be built.
+    wall_s : float
+        Build time [s].
+    prototype : bytes, optional
+        The pickled controller.
+    warnings : list of str
+        Warnings raised while building it.
+    started : float
+        Epoch time the build started [s].
+    dt_s : float
+        Python-side controllers: sample time [s].
+    step_s : float
+        And the measured CPU time of one call [s] (to schedule the runs).
+    """
 
     name: str
     kind: str = ""  # "rolled" (CasADi, simulate.run) or "python" (simulate.run_python)
@@ -52,7 +78,44 @@ class ControllerInfo:
 
 @dataclass
 class TaskResult:
-    """What a task returns (and what the cache stores)."""
+    """What a task returns (and what the cache stores).
+
+    Parameters
+    ----------
+    key, run_id : str
+        The task's key and readable file stem.
+    controller, scenario : str
+        Their names.
+    metrics : list of dict
+        One per joint (:func:`compute_metrics`).
+    timeseries : DataFrame, optional
+        The decimated time series (None on failure).
+    timeseries_csv : bytes
+        The same as CSV text (formatted in the worker).
+    envelope : DataFrame, optional
+        Per bin of the full-rate series, its min and max rows (for plots).
+    stats : DataFrame, optional
+        Per-call statistics of a Python-side controller.
+    events : list of str
+        Events of the run (contacts, fallbacks, ...).
+    wall_s, sim_wall_s : float
+        Wall time of the task and of its simulation [s].
+    samples : int
+        Plant samples simulated.
+    dt_s : float
+        Plant sample time [s].
+    error : str, optional
+        One line when it failed.
+    error_kind : str
+        ``simulation`` (deterministic, cached), ``build``, ``internal``, ``time-limit``
+        or ``too-slow``.
+    worker : str
+        ``host:pid`` of the worker.
+    warnings : list of str
+        Distinct warning messages of the run.
+    started : float
+        Epoch time the run started [s].
+    """
 
     key: str
     run_id: str
@@ -163,12 +226,22 @@ def _collect_warnings(into: list):
 
 
 def prepare_controller(req: ControllerRequest) -> ControllerInfo:
-    """Build a controller and compile what its runs need (the rolled closed-loop chunk;
-    for a Python-side controller the plant chunk it steps and, through its ``reset``,
-    its own Functions), so that later tasks only load the compiled libraries from the
-    shared cache. A Python-side controller is also timed over a few calls (to schedule
-    its runs). Never raises: a controller that cannot be built comes back with
-    ``error`` set."""
+    """Build a controller and compile what its runs need.
+
+    The rolled closed-loop chunk; for a Python-side controller the plant chunk it
+    steps and, through its ``reset``, its own Functions, so that later tasks only
+    load the compiled libraries from the shared cache. A Python-side controller is
+    also timed over a few calls (to schedule its runs).
+
+    Parameters
+    ----------
+    req : ControllerRequest
+
+    Returns
+    -------
+    ControllerInfo
+        Never raises: a controller that cannot be built comes back with ``error`` set.
+    """
     info = ControllerInfo(req.name, started=time.time())
     with _collect_warnings(info.warnings):
         return _prepare(req, info)
@@ -225,10 +298,21 @@ def _decimate(df, max_points: int):
 
 
 def envelope(df, bins: int):
-    """Peak-preserving view of a full-rate time series for plots: per bin of
-    consecutive samples, one row of each column's minimum (at the bin's first time)
-    and one of its maximum (at its last time); a series shorter than 2 ``bins`` is
-    returned as it is."""
+    """Peak-preserving view of a full-rate time series for plots.
+
+    Parameters
+    ----------
+    df : DataFrame
+        Numeric columns, ``t_s`` [s] among them.
+    bins : int
+        Bins of consecutive samples.
+
+    Returns
+    -------
+    DataFrame
+        Per bin, one row of each column's minimum (at the bin's first time) and one of
+        its maximum (at its last time); a series shorter than 2 ``bins`` as it is.
+    """
     if len(df) <= 2 * bins:
         return df.reset_index(drop=True)
     a = df.to_numpy(dtype=float)
@@ -273,9 +357,21 @@ def compute_metrics(result, params) -> list[dict]:
 
 
 def run_task(task: Task, prototype: bytes | None = None) -> TaskResult:
-    """Run one task (in a worker process, a Dask worker or in-process). Never raises for
-    a failing controller or simulation: the result carries the one-line error.
-    ``prototype``: the pickled controller (see :func:`_controller`)."""
+    """Run one task (in a worker process, a Dask worker or in-process).
+
+    Parameters
+    ----------
+    task : Task
+    prototype : bytes, optional
+        The pickled controller built before the fan-out (the worker then skips its
+        design).
+
+    Returns
+    -------
+    TaskResult
+        Never raises for a failing controller or simulation: the result carries the
+        one-line error.
+    """
     caught: list = []
     started = time.time()
     with _collect_warnings(caught):
