@@ -563,3 +563,11 @@ def test_default_compare_reports_every_available_controller(tmp_path):
         if c == "open-loop":
             continue
         assert c in set(runs["controller"]) or f"{c}</b> was skipped" in html, c
+
+
+def test_the_sweep_library_does_not_import_the_report_nor_the_cli():
+    """The report reads a sweep, never the reverse; the CLI sits on top of both."""
+    code = ("import sys, spinectl.sweep; bad = [m for m in sys.modules if m.startswith("
+            "('spinectl.report', 'spinectl.cli'))]; print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

@@ -1,5 +1,7 @@
 """Closed-loop metrics on synthetic runs whose answers are known in closed form."""
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -210,3 +212,38 @@ def test_limit_cycle_inside_the_band_is_not_flagged_and_outside_is():
     a, b = metrics.compute(make_run(t, th, np.zeros_like(th)))
     assert not a.limit_cycle and b.limit_cycle
     assert b.held_error_max_rad == pytest.approx(np.deg2rad(0.3), rel=1e-3)
+
+
+def test_every_metric_declares_how_it_combines_over_the_joints():
+    declared = set(metrics.JOINT_AGGREGATION)
+    fields = {f.name for f in dataclasses.fields(metrics.JointMetrics)} - {
+        "scenario", "controller", "joint"}
+    assert fields | {"run_steady_power_W"} == declared
+    assert set(metrics.JOINT_AGGREGATION.values()) <= {"any", "sum", "first", "max", "max_abs"}
+
+
+def test_joint_aggregates_are_the_run_totals_and_the_worst_joint():
+    """An all-joint run: the summed copper energy is the integral of the logged total
+    copper loss, the summed steady power the mean total bus power over the final part;
+    the signed error of largest magnitude and the latest settling are kept."""
+    t = np.arange(0, 2, DT)
+    k = t.size
+    il = np.column_stack([np.full(k, 1.0), np.full(k, 0.5)])
+    ir = np.column_stack([np.zeros(k), np.where(t < 1, 0.0, 2.0)])
+    dl = np.column_stack([np.full(k, 0.1), np.full(k, 0.3)])
+    dr = np.column_stack([np.zeros(k), np.where(t < 1, 0.0, 0.2)])
+    th = np.column_stack([np.full(k, 0.001), np.full(k, -0.004)])
+    run = make_run(t, th, np.zeros((k, N)), il, ir, dl, dr)
+    df = metrics.table([run])
+    agg = {c: metrics.aggregate_joints(c, df[c]) for c in metrics.JOINT_AGGREGATION}
+    d = run.data
+    assert agg["copper_energy_J"] == pytest.approx(d["copper_W"].sum() * DT, rel=1e-12)
+    tail = t >= 1.5
+    assert agg["steady_power_W"] == pytest.approx(d["power_W"][tail].mean(), rel=1e-12)
+    assert agg["steady_power_W"] == pytest.approx(agg["run_steady_power_W"], rel=1e-12)
+    assert agg["steady_state_error_rad"] == pytest.approx(0.004)  # ref - theta of joint 2
+    assert agg["peak_current_A"] == 2.0
+    assert agg["chattering"] is False and isinstance(agg["did_not_settle"], bool)
+    flags = pd.Series([False, True])
+    assert metrics.aggregate_joints("limit_cycle", flags) is True
+    assert np.isnan(metrics.aggregate_joints("settling_time_s", pd.Series([np.nan, np.nan])))

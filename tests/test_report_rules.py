@@ -326,3 +326,25 @@ step_deg = 3
     assert by["fig16-3deg-j5"].startswith("not run (too slow: estimated 5 s; this group")
     # rolled controllers are never left out
     assert not _too_slow(spec, tasks, sweep.ControllerInfo("x", kind="rolled"))
+
+
+def test_a_sweep_result_hands_over_its_tables(tmp_path):
+    res = fake_sweep(tmp_path, fair_outcomes())
+    fr = res.to_frames()
+    n = res.params.n
+    assert len(fr.runs) == len(res.plan.tasks) and fr.runs["run_id"].is_unique
+    status = dict(zip(fr.runs["controller"] + "/" + fr.runs["scenario"], fr.runs["status"],
+                      strict=True))
+    assert status["nmpc-rti/fig16-2deg-j5"] == "not run"
+    assert status["pi-torque/fig16-1deg-j5"] == "ok"
+    per_run = fr.metrics.groupby("run_id").size()
+    ok = fr.runs.loc[fr.runs["status"] == "ok", "run_id"]
+    assert set(per_run.index) == set(ok) and (per_run == n).all()
+    assert list(fr.metrics.columns[:len(sweep.RUN_COLS)]) == list(sweep.RUN_COLS)
+    sc = fr.scenarios.set_index("scenario")
+    assert set(sc.index) == set(fr.runs["scenario"])
+    assert sc.loc["fig16-2deg-j5", "amplitude_deg"] == 2.0
+    assert sc.loc["fig16-1deg-j5", "duration_s"] == DUR
+    # the entry's rank metric ("" when it names none) is resolved by the report's rules
+    assert set(fr.runs["rank_by"]) == {""}
+    assert set(report.frames(res).runs["rank_by"]) == {report.DEFAULT_RANK[""]}

@@ -55,3 +55,29 @@ def test_constant_torque_and_duty_validate():
         scn.constant_duty(5, 1.2)
     with pytest.raises(DataError, match="finite"):
         scn.constant_torque(5, np.nan)
+
+
+def test_one_registry_builds_every_named_kind_with_the_generic_options(tmp_path):
+    f = tmp_path / "refs.csv"
+    f.write_text("t_s,ref5_deg\n0,0\n0.1,2\n")
+    kinds = {"fig16": {"step_deg": 2.0}, "table3": {"angle_deg": 1.0},
+             "tip-torque": {"torque_Nm": 0.01}, "csv": {"file": str(f)}}
+    assert set(kinds) == set(scn.CLOSED_LOOP)
+    for kind, opts in kinds.items():
+        names, any_option = scn.options(kind)
+        assert not any_option and set(opts) <= set(names)
+        assert set(scn.GENERIC_OPTIONS) <= set(names)
+        (sc,) = scn.build(kind, 5, **opts, duration_s=0.7)
+        assert sc.duration_s == 0.7 and sc.reference is not None
+        assert sc.reference.width == 5
+    # fig16 has no load argument: the generic option sets the tip load and the name
+    (sc,) = scn.build("fig16", 5, step_deg=1.0, load_kg=0.3)
+    assert sc.load_kg == 0.3 and sc.meta["load_kg"] == 0.3 and sc.name.endswith("-0.3kg")
+    assert sc.key() != scn.fig16(5, step_deg=1.0).key()
+    # the csv kind reads degrees: 2 deg on joint 5 from 0.1 s
+    (sc,) = scn.build("csv", 5, file=str(f), load_kg=0.1)
+    assert sc.load_kg == 0.1 and sc.reference.sample([0.2])[0, 4] == pytest.approx(
+        np.deg2rad(2.0))
+    assert scn.closed_loop("table3", 5, angle_deg=1.0) == scn.table3(5, angle_deg=1.0)
+    with pytest.raises(DataError, match="unknown closed-loop scenario"):
+        scn.closed_loop("fig99", 5)
