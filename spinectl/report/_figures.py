@@ -29,7 +29,18 @@ MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 
 
 def styles(controllers) -> dict:
-    """controller -> {"color", "ls", "marker"}: no two controllers share a colour."""
+    """One style per controller: no two controllers share a colour.
+
+    Parameters
+    ----------
+    controllers : iterable of str
+        Controller names, in sweep order.
+
+    Returns
+    -------
+    dict
+        Controller -> ``{"color", "ls", "marker"}``.
+    """
     return {c: {"color": PALETTE[i % len(PALETTE)], "ls": STYLES[i % len(STYLES)],
                 "marker": MARKERS[i % len(MARKERS)]} for i, c in enumerate(controllers)}
 
@@ -50,12 +61,37 @@ def _line(ax, t, y, st, **kw):
 
 def plot_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
                   worst: dict, band_rad: float, limit_rad: float) -> bytes:
-    """One scenario, one colour and line style per controller: the shown joint's angle
-    with its reference, the settling band and the stops (contact events marked), each
-    controller's worst held joint (error to its reference), the net coil current and
-    duty of the shown joint (left coil positive, right coil negative) and the input
-    power. ``series``: controller -> time series (a min/max envelope of the full-rate
-    data); ``worst``: controller -> its worst held joint."""
+    """One scenario, one colour and line style per controller.
+
+    Panels: the shown joint's angle with its reference, the settling band and the
+    stops (contact events marked), each controller's worst held joint (error to its
+    reference), the net coil current and duty of the shown joint (left coil positive,
+    right coil negative) and the input power.
+
+    Parameters
+    ----------
+    scenario : str
+        Its name (the title).
+    series : dict
+        Controller -> time series (a min/max envelope of the full-rate data).
+    joint : int
+        The shown joint, 1-based (0: every joint moves; the top one is shown).
+    n : int
+        Joints of the spine.
+    sty : dict
+        Controller -> line style (:func:`styles`).
+    worst : dict
+        Controller -> its worst held joint.
+    band_rad : float
+        Half-width of the settling band [rad].
+    limit_rad : float
+        The end stops [rad].
+
+    Returns
+    -------
+    bytes
+        The PNG.
+    """
     j = joint if joint > 0 else n
     fig = _figure(8.5, 9.6)
     ax = fig.subplots(5, 1, sharex=True, gridspec_kw={"height_ratios": [1.4, 1, 1, 0.8, 0.8]})
@@ -111,9 +147,29 @@ def plot_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
 
 
 def plot_tradeoff(group: str, pts: pd.DataFrame, sty: dict, xcol: str, ycol: str) -> bytes:
-    """One marker per controller (shape and colour) and scenario (annotated): rank
-    metric ``ycol`` against ``xcol`` (copper energy); hollow markers: flagged runs;
-    runs without a value (did not settle) drawn at the top edge as open triangles."""
+    """Rank metric against copper energy, one marker per controller and scenario.
+
+    Marker shape and colour per controller, the scenario annotated; hollow markers:
+    flagged runs; runs without a value (did not settle) at the top edge as open
+    triangles.
+
+    Parameters
+    ----------
+    group : str
+        The summary group (the title).
+    pts : DataFrame
+        One row per controller and scenario: ``controller``, ``tag``, ``flagged``,
+        ``xcol`` and ``ycol``.
+    sty : dict
+        Controller -> line style (:func:`styles`).
+    xcol, ycol : str
+        The columns on the axes (``ycol`` in its display unit).
+
+    Returns
+    -------
+    bytes
+        The PNG.
+    """
     fig = _figure(7.5, 4.6)
     ax = fig.subplots()
     ys = pts[ycol].to_numpy(dtype=float)
@@ -155,8 +211,29 @@ def plot_tradeoff(group: str, pts: pd.DataFrame, sty: dict, xcol: str, ycol: str
 
 def plot_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: list,
                      sty: dict) -> bytes:
-    """Metric vs perturbation value (nominal included), one panel per metric and
-    perturbation, one line per controller; hollow markers: flagged runs."""
+    """Metric against perturbation value (nominal included).
+
+    One panel per metric and perturbation, one line per controller; hollow markers:
+    flagged runs.
+
+    Parameters
+    ----------
+    scenario : str
+        Its name (the title).
+    data : DataFrame
+        The per-run values of the scenario's runs (nominal and perturbed).
+    metrics : list of str
+        The metrics (rows of panels).
+    perts : list of tuple
+        ``(name, nominal value, unit)`` per perturbation (columns of panels).
+    sty : dict
+        Controller -> line style (:func:`styles`).
+
+    Returns
+    -------
+    bytes
+        The PNG.
+    """
     nr, nc = len(metrics), len(perts)
     fig = _figure(2.9 * nc + 0.8, 2.2 * nr + 1.3)
     ax = fig.subplots(nr, nc, squeeze=False, sharex="col")
@@ -209,8 +286,25 @@ def _min_span(ax, rel: float = 0.05):
 
 def plot_solve_times(st: pd.DataFrame, budgets: dict, sty: dict) -> bytes:
     """Normalised ECDF (share of calls at most x) of the per-call time of each
-    Python-side controller: total (solid) and feedback phase (dashed, where reported),
-    with each controller's sample period (its real-time budget) as a vertical line."""
+    Python-side controller.
+
+    Total (solid) and feedback phase (dashed, where reported), with each
+    controller's sample period (its real-time budget) as a vertical line.
+
+    Parameters
+    ----------
+    st : DataFrame
+        One row per call: ``controller``, ``time_s`` [s] (and ``feedback_time_s``).
+    budgets : dict
+        Controller -> sample period [s] (or None).
+    sty : dict
+        Controller -> line style (:func:`styles`).
+
+    Returns
+    -------
+    bytes
+        The PNG.
+    """
     fig = _figure(7.5, 3.8)
     ax = fig.subplots()
     for c, g in st.groupby("controller", sort=False):
@@ -244,8 +338,25 @@ def plot_solve_times(st: pd.DataFrame, budgets: dict, sty: dict) -> bytes:
 
 
 def plot_power(tab: pd.DataFrame, measured, sty: dict) -> bytes:
-    """Table III: steady input power vs angle per controller, with the paper's measured
-    increments over 0 deg (its 3.9 W baseline at 0 deg is electronics and imbalance)."""
+    """Table III: steady input power against angle per controller.
+
+    With the paper's measured increments over 0 deg (its 3.9 W baseline at 0 deg is
+    electronics and imbalance).
+
+    Parameters
+    ----------
+    tab : DataFrame
+        Steady input power [W], controllers (rows) by angle [deg] (columns).
+    measured : sequence of float
+        The paper's measured power at the same angles [W].
+    sty : dict
+        Controller -> line style (:func:`styles`).
+
+    Returns
+    -------
+    bytes
+        The PNG.
+    """
     fig = _figure(9, 3.6)
     ax = fig.subplots(1, 2)
     ang = np.asarray(tab.columns, dtype=float)
@@ -274,7 +385,18 @@ PLOTS = {f.__name__: f for f in (plot_scenario, plot_tradeoff, plot_sensitivity,
 
 
 def render_figure(job) -> bytes:
-    """``job = (plot function name, args)`` -> PNG bytes (picklable, for worker processes)."""
+    """Draw one queued figure (picklable, for worker processes).
+
+    Parameters
+    ----------
+    job : tuple
+        ``(plot function name, args)``.
+
+    Returns
+    -------
+    bytes
+        The PNG.
+    """
     fn, args = job
     return PLOTS[fn](*args)
 
@@ -310,17 +432,56 @@ class Figures:
 
     @staticmethod
     def token(fname: str) -> str:
+        """The placeholder of a figure in the page until its PNG is drawn.
+
+        Parameters
+        ----------
+        fname : str
+            The figure's file name.
+
+        Returns
+        -------
+        str
+        """
         return f"@@figure:{fname}@@"
 
     def add(self, fname: str, fn: str, *args) -> dict:
-        """Queue a figure; returns ``{"src": placeholder, "href": "png/<fname>"}``."""
+        """Queue a figure.
+
+        Parameters
+        ----------
+        fname : str
+            Its file name in ``png/``.
+        fn : str
+            The plot function (a key of ``PLOTS``).
+        *args
+            Its arguments (picklable).
+
+        Returns
+        -------
+        dict
+            ``{"src": placeholder, "href": "png/<fname>"}``.
+        """
         self.jobs[fname] = (fn, args)
         return {"src": self.token(fname), "href": f"png/{fname}"}
 
     def render(self, executor=None, cache: Path | None = None) -> dict[str, bytes]:
-        """PNG bytes per figure file. ``cache``: a folder of PNGs keyed by a hash of
-        the figure's inputs and of this module's source (a figure drawn before is read
-        back, not drawn again)."""
+        """Draw every queued figure.
+
+        Parameters
+        ----------
+        executor : optional
+            A local :mod:`spinectl.sweep` executor whose workers draw them (default: in
+            this process).
+        cache : Path, optional
+            A folder of PNGs keyed by a hash of the figure's inputs and of this module's
+            source (a figure drawn before is read back, not drawn again).
+
+        Returns
+        -------
+        dict
+            File name -> PNG bytes.
+        """
         out, keys = {}, {}
         items = list(self.jobs.items())
         if cache is not None:

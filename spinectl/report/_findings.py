@@ -37,10 +37,25 @@ def _short(names: list[str]) -> str:
 
 
 def group_findings(group: str, summ, per_run: pd.DataFrame, runs: pd.DataFrame) -> str:
-    """The findings of a group of the summary, as HTML: who wins which scenarios and by
-    how much over the runner-up, at what cost (peak current, copper energy over the
-    group, against the other qualifying controllers), and which controllers cannot be
-    ranked where and why."""
+    """The findings of a group of the summary, as HTML.
+
+    Who wins which scenarios and by how much over the runner-up, at what cost (peak
+    current, copper energy over the group, against the other qualifying
+    controllers), and which controllers cannot be ranked where and why.
+
+    Parameters
+    ----------
+    group : str
+    summ : Summary
+    per_run : DataFrame
+        One row per run (:func:`run_values`).
+    runs : DataFrame
+        One row per run (``runs`` of :func:`frames`).
+
+    Returns
+    -------
+    str
+    """
     scen = summ.in_group(group)
     if not scen:
         return ""
@@ -177,11 +192,26 @@ def _failures(group, summ, ctrls) -> list[str]:
 # ------------------------------------------------------------------ real-time verdict
 
 def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
-    """Per Python-side controller: percentiles (p50/p95/p99) of the wall time of a call
-    (total, feedback, preparation) [ms], of its CPU time where reported, the share of
-    calls over the sample period and a verdict. The verdict reads the CPU time when
-    the controller reports it (not inflated by other processes sharing the cores),
-    else the wall time."""
+    """The real-time verdict of every Python-side controller.
+
+    Per controller: percentiles (p50/p95/p99) of the wall time of a call (total,
+    feedback, preparation) [ms], of its CPU time where reported, the share of calls
+    over the sample period and a verdict. The verdict reads the CPU time when the
+    controller reports it (not inflated by other processes sharing the cores), else
+    the wall time.
+
+    Parameters
+    ----------
+    st : DataFrame
+        One row per call (``controller``, ``run_id``, ``time_s`` [s], ...).
+    budgets : dict
+        Controller -> sample period [s] (or None).
+
+    Returns
+    -------
+    list of dict
+        One row per controller for the page.
+    """
     rows = []
     for c, g in st.groupby("controller", sort=False):
         b = budgets.get(c)
@@ -237,8 +267,18 @@ def _unpickle(info):
 
 
 def preview_of(ctrl) -> str:
-    """The NMPC's reference preview in words (``preview`` attribute: bool, or the
-    number of reference rows the controller is handed)."""
+    """The NMPC's reference preview in words.
+
+    Parameters
+    ----------
+    ctrl : object
+        A controller; its ``preview`` attribute is a bool or the number of reference
+        rows it is handed, ``dt_s`` its sample time [s].
+
+    Returns
+    -------
+    str
+    """
     p = getattr(ctrl, "preview", False)
     if isinstance(p, bool | np.bool_):
         return "yes" if p else "no"
@@ -252,8 +292,21 @@ def preview_of(ctrl) -> str:
 
 
 def describe(name: str, info) -> dict:
-    """What a controller is, for the controllers table (read from the built controller;
-    "—" where it does not say)."""
+    """What a controller is, for the controllers table (read from the built controller).
+
+    Parameters
+    ----------
+    name : str
+        The controller's name.
+    info : ControllerInfo
+        Its build outcome (the pickled controller in ``prototype``).
+
+    Returns
+    -------
+    dict
+        architecture, schedule, design_load, gains, certificate, mpc, preview ("—"
+        where the controller does not say).
+    """
     c = _unpickle(info)
     d = {"architecture": DASH, "schedule": DASH, "design_load": DASH, "gains": DASH,
          "certificate": DASH, "mpc": None, "preview": None}
@@ -302,7 +355,18 @@ def describe(name: str, info) -> dict:
 
 
 def controller_label(name: str, desc: dict) -> str:
-    """A controller's name with its preview status where it has one."""
+    """A controller's name with its preview status where it has one.
+
+    Parameters
+    ----------
+    name : str
+    desc : dict
+        Its :func:`describe`.
+
+    Returns
+    -------
+    str
+    """
     p = desc.get("preview")
     if p is None:
         return name
@@ -310,4 +374,15 @@ def controller_label(name: str, desc: dict) -> str:
 
 
 def rank_words(rank: str) -> str:
+    """The heading of a rank metric.
+
+    Parameters
+    ----------
+    rank : str
+        The metric.
+
+    Returns
+    -------
+    str
+    """
     return label(rank)

@@ -26,14 +26,37 @@ NAMES = {"held_error_max_rad": "held joints: max |θ − ref|",
 
 
 def label(name: str) -> str:
-    """Column heading with its display unit (radians shown in degrees)."""
+    """Column heading with its display unit (radians shown in degrees).
+
+    Parameters
+    ----------
+    name : str
+        A metric named with its SI unit suffix.
+
+    Returns
+    -------
+    str
+    """
     lab, _, u = _unit(name)
     lab = NAMES.get(name, lab)
     return f"{lab} [{u}]" if u else lab
 
 
 def display(name: str, v) -> float | None:
-    """A metric value in its display unit (degrees for radians)."""
+    """A metric value in its display unit (degrees for radians).
+
+    Parameters
+    ----------
+    name : str
+        The metric (its unit suffix picks the scale).
+    v : object
+        Its value in SI units.
+
+    Returns
+    -------
+    float or object
+        The scaled number; None, booleans and non-numbers as they are.
+    """
     if v is None or isinstance(v, bool | np.bool_):
         return v
     try:
@@ -44,7 +67,20 @@ def display(name: str, v) -> float | None:
 
 
 def fmt(v, digits: int = 4) -> str:
-    """Compact number formatting for the page."""
+    """Compact number formatting for the page.
+
+    Parameters
+    ----------
+    v : object
+        A number (or anything: its ``str``).
+    digits : int
+        Significant digits of a float.
+
+    Returns
+    -------
+    str
+        ``–`` for None and NaN, ``yes``/``no`` for booleans.
+    """
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "–"
     if isinstance(v, bool | np.bool_):
@@ -61,5 +97,16 @@ def fmt(v, digits: int = 4) -> str:
 
 
 def unit_of(name: str) -> str:
-    """The display unit of a metric ("" when it has none)."""
+    """The display unit of a metric.
+
+    Parameters
+    ----------
+    name : str
+        A metric named with its SI unit suffix.
+
+    Returns
+    -------
+    str
+        "" when it has none.
+    """
     return _unit(name)[2]

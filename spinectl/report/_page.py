@@ -35,7 +35,19 @@ DETAIL = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error
 
 @dataclass
 class Report:
-    """A written report folder."""
+    """A written report folder.
+
+    Parameters
+    ----------
+    path : Path
+        The folder.
+    runs, failed, not_run : int
+        Runs in it, failed and not run.
+    figures : int
+        Figures drawn.
+    wall_s : float
+        Time to write it [s].
+    """
 
     path: Path
     runs: int

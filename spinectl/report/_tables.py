@@ -47,8 +47,9 @@ def frames(res: SweepResult) -> SweepFrames:
 
 
 def run_values(met: pd.DataFrame) -> pd.DataFrame:
-    """One row per run: the active joint's metrics (or their joint-aggregate when the
-    scenario moves every joint, active joint 0), plus what every joint says:
+    """One row per run: the active joint's metrics, or their joint-aggregate when the
+    scenario moves every joint (active joint 0; :func:`spinectl.metrics.aggregate_joints`),
+    plus what every joint says.
 
     * ``held_error_max_rad``: max |theta - ref| over the final part on the held joints
       (the joints other than the stepped one; every joint of an all-joint scenario),
@@ -56,6 +57,15 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
     * ``flags``: the flags raised on any joint, with the joints (e.g.
       ``"growing envelope (joint 2)"``); the flag columns are true when any joint
       raises them; ``off_target_rad``: the largest |steady-state error| of any joint.
+
+    Parameters
+    ----------
+    met : DataFrame
+        One row per run and joint (``metrics`` of :func:`frames`).
+
+    Returns
+    -------
+    DataFrame
     """
     if not len(met):
         return met
@@ -101,9 +111,28 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
 class Summary:
     """The summary: rank metric per controller (rows) and scenario (columns).
 
-    ``flags[(c, s)]`` is "" or one of: "not run" (with ``notes`` saying why), "failed",
-    the joint flags (chattering, limit cycle, growing envelope), "did not settle",
-    "off target"; ``values`` hold the rank metric (mean over seeds; NaN when undefined).
+    Parameters
+    ----------
+    controllers : list of str
+    scenarios : list of tuple
+        ``(scenario name, rank metric, group)``.
+    values : dict
+        ``(controller, scenario)`` -> the rank metric (mean over seeds; NaN when
+        undefined).
+    flags : dict
+        ``(controller, scenario)`` -> "" or one of: "not run" (with ``notes`` saying
+        why), "failed", "flagged" (a joint chatters, has a limit cycle or a growing
+        envelope), "did not settle", "off target".
+    best : dict
+        Scenario -> the best controllers (empty: none qualifies).
+    notes : dict
+        ``(controller, scenario)`` -> detail text.
+    held : dict
+        ``(controller, scenario)`` -> largest held-joint error [rad].
+    unsettled : set
+        ``(controller, scenario)`` pairs that did not settle.
+    frame : DataFrame
+        The summary as a table (``summary.csv``).
     """
 
     controllers: list
@@ -117,17 +146,52 @@ class Summary:
     frame: pd.DataFrame = field(default=None, repr=False)
 
     def groups(self) -> list[str]:
+        """The summary's groups, in spec order.
+
+        Returns
+        -------
+        list of str
+        """
         return list(dict.fromkeys(g for _, _, g in self.scenarios))
 
     def in_group(self, group: str) -> list:
+        """The scenarios of one group.
+
+        Parameters
+        ----------
+        group : str
+
+        Returns
+        -------
+        list of tuple
+            ``(scenario name, rank metric, group)``.
+        """
         return [s for s in self.scenarios if s[2] == group]
 
 
 def best_of(values: dict, flags: dict, controllers, scenario, rtol: float = 1e-9) -> list:
-    """The best controllers of one scenario: the lowest finite value among the runs
-    without a flag (not run, failed, any joint flagged, did not settle, off target);
-    several when they tie (within ``rtol``). A controller without a value for the
-    scenario (it did not run it) is never the best."""
+    """The best controllers of one scenario.
+
+    The lowest finite value among the runs without a flag (not run, failed, any
+    joint flagged, did not settle, off target); several when they tie. A controller
+    without a value for the scenario (it did not run it) is never the best.
+
+    Parameters
+    ----------
+    values : dict
+        ``(controller, scenario)`` -> value of the rank metric.
+    flags : dict
+        ``(controller, scenario)`` -> "" or the reason it cannot be best.
+    controllers : iterable of str
+    scenario : str
+    rtol : float
+        Relative tolerance of a tie.
+
+    Returns
+    -------
+    list of str
+        Empty when none qualifies.
+    """
     ok = [(c, values.get((c, scenario))) for c in controllers
           if (c, scenario) in values and not flags.get((c, scenario))
           and values.get((c, scenario)) is not None and np.isfinite(values[(c, scenario)])]
@@ -144,7 +208,21 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
     A cell is flagged (and cannot be "best") when the run did not run or failed, when
     any joint chatters, has a limit cycle or a growing envelope, when the rank metric
     is a settling time and the stepped joint did not settle, or when the steady-state
-    error of any joint exceeds ``tolerance_deg``."""
+    error of any joint exceeds ``tolerance_deg``.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per run (``runs`` of :func:`frames`).
+    per_run : DataFrame
+        One row per run (:func:`run_values`).
+    tolerance_deg : float
+        The largest steady-state error on target [deg].
+
+    Returns
+    -------
+    Summary
+    """
     nom = runs[runs["perturbation"] == "nominal"]
     controllers = list(dict.fromkeys(nom["controller"]))
     scen = list(dict.fromkeys(zip(nom["scenario"], nom["rank_by"], nom["group"], strict=True)))
@@ -198,8 +276,22 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
 
 
 def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
-    """Table III-style steady input power [W] per controller (rows) and angle (columns)
-    of the nominal ``table3`` runs, with the run's flags and length, or None."""
+    """Table III-style steady input power of the nominal ``table3`` runs.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per run (``runs`` of :func:`frames`).
+    per_run : DataFrame
+        One row per run (:func:`run_values`).
+
+    Returns
+    -------
+    tuple or None
+        ``(table, power column, flags, lengths)``: the power [W] per controller (rows)
+        and angle [deg] (columns), the column it was read from, ``(controller, angle)``
+        -> flags and -> run length [s]; None without such runs.
+    """
     nom = runs[(runs["perturbation"] == "nominal") & (runs["kind"] == "table3")
                & (runs["status"] == "ok")]
     if not len(nom) or not len(per_run):
@@ -219,6 +311,17 @@ def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
 
 
 def power_col(cols) -> str | None:
+    """The steady input power column of a per-run table.
+
+    Parameters
+    ----------
+    cols : iterable of str
+        Its columns.
+
+    Returns
+    -------
+    str or None
+    """
     for c in ("run_steady_power_W", "steady_power_W", "steady_input_power_W", "power_W"):
         if c in cols:
             return c
