@@ -70,7 +70,44 @@ GROWTH_RATIO = 1.5
 
 @dataclass(frozen=True)
 class JointMetrics:
-    """Metrics of one joint in one run (SI units; the field names carry them)."""
+    """Metrics of one joint in one run (SI units; the field names carry them).
+
+    See the module docstring for the definitions; how each combines over the joints
+    of a run is :data:`JOINT_AGGREGATION`.
+
+    Parameters
+    ----------
+    scenario, controller : str
+        Names of the run.
+    joint : int
+        1-based.
+    step_rad : float
+        Reference change over the run [rad].
+    rise_time_s, settling_time_s : float
+        [s]; NaN when undefined or (settling) when the joint did not settle.
+    overshoot_pct : float
+        [% of the step].
+    steady_state_error_rad : float
+        Mean ref - theta over the final part [rad].
+    peak_current_A, rms_current_A : float
+        Both coils of the joint [A].
+    copper_energy_J : float
+        Copper loss integrated over the run [J].
+    steady_power_W : float
+        Mean DC-bus input power over the final part [W].
+    duty_saturation_frac : float
+        Share of samples with a coil's duty at 1.
+    stop_contacts : int
+        Arrivals at an end stop.
+    oscillation_p2p_rad : float
+        Peak-to-peak angle over the final part [rad].
+    chattering : bool
+    did_not_settle : bool
+    held_error_max_rad : float
+        Max |ref - theta| over the final part [rad].
+    limit_cycle : bool
+    growing_envelope : bool
+    """
 
     scenario: str
     controller: str
@@ -114,6 +151,12 @@ class JointMetrics:
                 + "".join(f", {f.upper()}" for f in self.flags))
 
     def as_dict(self) -> dict:
+        """The fields as a dict.
+
+        Returns
+        -------
+        dict
+        """
         return asdict(self)
 
 
@@ -334,7 +377,19 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
 
 
 def steady_power(result, tail_fraction: float = TAIL_FRACTION) -> float:
-    """The run's steady DC-bus input power [W]: mean of ``power_W`` over the final part."""
+    """The run's steady DC-bus input power: mean of ``power_W`` over the final part.
+
+    Parameters
+    ----------
+    result : SimResult
+    tail_fraction : float
+        Share of the run at its end that counts as steady state.
+
+    Returns
+    -------
+    float
+        [W]
+    """
     d = result.data
     t = d["t_s"].to_numpy()
     tail = t >= t[0] + (1.0 - tail_fraction) * (t[-1] - t[0] + result.dt_s)

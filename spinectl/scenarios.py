@@ -40,10 +40,34 @@ class Signal:
 
     @classmethod
     def constant(cls, value) -> Signal:
+        """A signal that holds one value from time 0.
+
+        Parameters
+        ----------
+        value : float or array_like
+            One value per channel.
+
+        Returns
+        -------
+        Signal
+        """
         return cls((0.0,), (tuple(float(v) for v in np.atleast_1d(value)),))
 
     @classmethod
     def from_arrays(cls, times, values) -> Signal:
+        """A signal from break times and a table of values.
+
+        Parameters
+        ----------
+        times : array_like
+            Break times [s], increasing, starting at 0.
+        values : array_like
+            One row per break time (or one column; transposed to match).
+
+        Returns
+        -------
+        Signal
+        """
         t = np.asarray(times, dtype=float).ravel()
         v = np.atleast_2d(np.asarray(values, dtype=float))
         if v.shape[0] != t.size:
@@ -52,10 +76,22 @@ class Signal:
 
     @property
     def width(self) -> int:
+        """The number of channels."""
         return len(self.values[0])
 
     def sample(self, t) -> np.ndarray:
-        """Values at times ``t`` [s], shape (len(t), width)."""
+        """Values at times ``t`` (zero-order hold).
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+
+        Returns
+        -------
+        ndarray
+            Shape (len(t), width).
+        """
         idx = np.searchsorted(np.asarray(self.times), np.asarray(t), side="right") - 1
         return np.asarray(self.values)[np.clip(idx, 0, None)]
 
@@ -95,13 +131,31 @@ class Scenario:
     meta: dict = field(default_factory=dict)
 
     def key(self) -> str:
-        """Stable hash of everything that defines the scenario."""
+        """Stable hash of everything that defines the scenario.
+
+        Returns
+        -------
+        str
+            16 hex digits.
+        """
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=str).encode()
                               ).hexdigest()[:16]
 
 
 def fig9(n: int = 5, duration_s: float = 3.0) -> Scenario:
-    """Paper Fig 9: constant joint torques applied directly (no coils)."""
+    """Paper Fig 9: constant joint torques applied directly (no coils).
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine (the test is defined for 5).
+    duration_s : float
+        Simulated time [s].
+
+    Returns
+    -------
+    Scenario
+    """
     if n != len(FIG9_TORQUES_NM):
         raise DataError(f"scenario fig9: defined for 5 joints, the spine has {n}")
     return Scenario("fig9", duration_s, torque=Signal.constant(FIG9_TORQUES_NM),
@@ -109,7 +163,21 @@ def fig9(n: int = 5, duration_s: float = 3.0) -> Scenario:
 
 
 def constant_torque(n: int, torque_Nm, duration_s: float = 1.0) -> Scenario:
-    """Open loop with constant external joint torques [N m] (scalar broadcast), no coils."""
+    """Open loop with constant external joint torques, no coils.
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    torque_Nm : float or array_like
+        Joint torques [N m] (a scalar is broadcast).
+    duration_s : float
+        Simulated time [s].
+
+    Returns
+    -------
+    Scenario
+    """
     tau = np.broadcast_to(np.asarray(torque_Nm, dtype=float), (n,))
     if not np.all(np.isfinite(tau)):
         raise DataError(f"joint torques: expected finite values, got {tau.tolist()}")
@@ -118,7 +186,21 @@ def constant_torque(n: int, torque_Nm, duration_s: float = 1.0) -> Scenario:
 
 
 def constant_duty(n: int, duty_left, duty_right=0.0, duration_s: float = 1.0) -> Scenario:
-    """Open loop with constant duty cycles per coil (scalars broadcast over joints)."""
+    """Open loop with constant duty cycles per coil (scalars broadcast over joints).
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    duty_left, duty_right : float or array_like
+        Duty cycles in [0, 1] of the left and right coils.
+    duration_s : float
+        Simulated time [s].
+
+    Returns
+    -------
+    Scenario
+    """
     d = np.concatenate([np.broadcast_to(duty_left, (n,)), np.broadcast_to(duty_right, (n,))])
     if np.any(d < 0) or np.any(d > 1):
         raise DataError(f"duty cycles: expected values in [0, 1], got {d.tolist()}")
@@ -132,6 +214,24 @@ def from_csv(path: str | Path, n: int, name: str | None = None) -> Scenario:
     Columns: ``t_s`` and any of ``duty_left{j}``/``duty_right{j}`` (open loop),
     ``tau{j}_Nm`` (external joint torques), ``ref{j}_rad`` or ``ref{j}_deg``
     (references), for j = 1..N; missing channels of a group are 0.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    n : int
+        Joints of the spine.
+    name : str, optional
+        Scenario name (default: the file's stem).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    DataError
+        Naming the file, the row and the column that is wrong.
     """
     path = Path(path)
     df = read_csv(path)
@@ -222,6 +322,10 @@ def fig16(n: int = 5, step_deg: float = 1.0, joint: int = 5, t_step_s: float = 0
         Optional constant torque on every joint [N m] standing in for the slight
         spring imbalance of the paper's hardware (which made coil 2 hold the spine at
         0 before the steps); default 0 (the model's springs are balanced).
+
+    Returns
+    -------
+    Scenario
     """
     if not 1 <= joint <= n:
         raise DataError(f"scenario fig16: joint {joint} outside 1..{n}")
@@ -237,7 +341,21 @@ def fig16(n: int = 5, step_deg: float = 1.0, joint: int = 5, t_step_s: float = 0
 
 
 def fig16_steps(n: int = 5, steps_deg=FIG16_STEPS_DEG, **kw) -> list[Scenario]:
-    """The four Fig 16 steps (1, 2, 3, 4 deg of joint 5), one scenario each."""
+    """The four Fig 16 steps (1, 2, 3, 4 deg of joint 5), one scenario each.
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    steps_deg : sequence of float
+        Step amplitudes [deg].
+    **kw
+        Further options of :func:`fig16`.
+
+    Returns
+    -------
+    list of Scenario
+    """
     return [fig16(n, step_deg=s, **kw) for s in steps_deg]
 
 
@@ -250,6 +368,21 @@ def table3(n: int = 5, angle_deg: float = 2.0, load_kg: float = TABLE3_LOAD_KG,
     over the end of the run (:func:`spinectl.metrics.compute`). The default run is
     long because the loaded chain's first sway mode is lightly damped and the
     lower joints' integral action is slow (see the ``[control]`` table).
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    angle_deg : float
+        Angle of every joint [deg].
+    load_kg : float
+        Tip load [kg] (the paper: 0.458 kg).
+    t_start_s, ramp_s, duration_s : float
+        Start and length of the ramp, simulated time [s].
+
+    Returns
+    -------
+    Scenario
     """
     return Scenario(
         f"table3-{angle_deg:g}deg", duration_s,
@@ -261,7 +394,21 @@ def table3(n: int = 5, angle_deg: float = 2.0, load_kg: float = TABLE3_LOAD_KG,
 
 
 def table3_angles(n: int = 5, angles_deg=TABLE3_ANGLES_DEG, **kw) -> list[Scenario]:
-    """The five Table III runs (0, 1, 2, 3, 4 deg on every joint)."""
+    """The five Table III runs (0, 1, 2, 3, 4 deg on every joint).
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    angles_deg : sequence of float
+        Angles [deg].
+    **kw
+        Further options of :func:`table3`.
+
+    Returns
+    -------
+    list of Scenario
+    """
     return [table3(n, angle_deg=a, **kw) for a in angles_deg]
 
 
@@ -273,6 +420,27 @@ def tip_disturbance(n: int = 5, torque_Nm: float = 0.02, angle_deg: float = 2.0,
     A pure torque T [N m] on the top module does virtual work T d(phi_N) with
     phi_N = theta_1 + ... + theta_N, so it is the generalised torque T on every
     joint. It acts from ``t_on_s`` to ``t_off_s``.
+
+    Parameters
+    ----------
+    n : int
+        Joints of the spine.
+    torque_Nm : float
+        The torque on the top link [N m].
+    angle_deg : float
+        Angle of every joint [deg].
+    t_on_s, t_off_s : float
+        When the torque acts [s].
+    duration_s : float
+        Simulated time [s].
+    load_kg : float
+        Tip load [kg].
+    ramp_s : float
+        Length of the reference ramp [s].
+
+    Returns
+    -------
+    Scenario
     """
     if t_off_s <= t_on_s or t_on_s <= 0:
         raise DataError(f"scenario tip-torque: need 0 < t_on_s < t_off_s, got {t_on_s}, "
@@ -290,7 +458,21 @@ def tip_disturbance(n: int = 5, torque_Nm: float = 0.02, angle_deg: float = 2.0,
 
 def reference_from_csv(path: str | Path, n: int, name: str | None = None) -> Scenario:
     """Closed-loop scenario from a CSV of joint references (``t_s``, ``ref{j}_rad`` or
-    ``ref{j}_deg``, optional ``tau{j}_Nm`` disturbances); see :func:`from_csv`."""
+    ``ref{j}_deg``, optional ``tau{j}_Nm`` disturbances); see :func:`from_csv`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    n : int
+        Joints of the spine.
+    name : str, optional
+        Scenario name (default: the file's stem).
+
+    Returns
+    -------
+    Scenario
+    """
     sc = from_csv(path, n, name)
     if sc.reference is None:
         raise DataError(f"{path}: no reference columns (expected ref1_rad.. or ref1_deg..)")
