@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 from markupsafe import escape
 
-from ._format import display, fmt, label, unit_of
+from ._format import display, fmt, unit_of
 
 DASH = "—"
 
@@ -371,18 +371,3 @@ def controller_label(name: str, desc: dict) -> str:
     if p is None:
         return name
     return f"{name} ({'no preview' if p == 'no' else 'with preview'})"
-
-
-def rank_words(rank: str) -> str:
-    """The heading of a rank metric.
-
-    Parameters
-    ----------
-    rank : str
-        The metric.
-
-    Returns
-    -------
-    str
-    """
-    return label(rank)
