@@ -1,8 +1,11 @@
 """Output files: refused without --force, atomic, usual permissions."""
 
+import io as _io
 import os
 import stat
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from spinectl import io
@@ -50,3 +53,13 @@ def test_output_dir_is_atomic(tmp_path):
     assert (target / "index.html").read_text() == "done"
     with pytest.raises(OutputExistsError), io.output_dir(target):
         pass
+
+
+def test_csv_bytes_round_trips_to_seven_significant_digits():
+    df = pd.DataFrame({"t_s": np.arange(4) * 1e-4, "theta1_rad": [1 / 3, -2e-9, 7.0, np.nan]})
+    text = io.csv_bytes(df)
+    assert text.splitlines()[0] == b"t_s,theta1_rad"
+    back = pd.read_csv(_io.BytesIO(text))
+    assert list(back.columns) == list(df.columns)
+    np.testing.assert_allclose(back.to_numpy(), df.to_numpy(), rtol=5e-7, equal_nan=True)
+    assert back["theta1_rad"].iloc[0] != df["theta1_rad"].iloc[0]  # 7 digits, not 17

@@ -209,7 +209,7 @@ def load_spec(path: str | Path | None = None) -> SweepSpec:
     if path.is_dir():
         raise ConfigError(f"{path}: not a readable text file (a folder)")
     doc = read_toml(path, "sweep spec")
-    return parse_spec(doc, str(path), path.parent, path.read_text())
+    return parse_spec(doc, str(path), path.parent, path.read_text(encoding="utf-8-sig"))
 
 
 class _Where:
