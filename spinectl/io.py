@@ -69,6 +69,19 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], force: bool = 
     """Write a file atomically: ``write(tmp_path)`` then rename onto ``path``.
 
     A failure in ``write`` leaves no file (and an existing one untouched).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write.
+    write : callable
+        ``write(tmp_path)`` writes the content to a temporary file beside ``path``.
+    force : bool
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
     """
     path = check_writable(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -85,7 +98,19 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], force: bool = 
 
 
 def write_text(path: str | Path, text: str, force: bool = False) -> Path:
-    """Atomically write ``text`` to ``path``."""
+    """Atomically write ``text`` to ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+    text : str
+    force : bool
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
+    """
     return atomic_write(path, lambda p: p.write_text(text), force)
 
 
@@ -97,8 +122,23 @@ def _umask() -> int:
 
 @contextmanager
 def output_dir(path: str | Path, force: bool = False):
-    """Build an output folder atomically: yields a temporary sibling folder that
-    replaces ``path`` only when the block succeeds (deleted on failure)."""
+    """Build an output folder atomically.
+
+    Yields a temporary sibling folder that replaces ``path`` only when the block
+    succeeds (deleted on failure).
+
+    Parameters
+    ----------
+    path : str or Path
+        The folder to write.
+    force : bool
+        Replace an existing one.
+
+    Yields
+    ------
+    Path
+        The temporary folder to fill.
+    """
     path = check_writable(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
@@ -114,7 +154,18 @@ def output_dir(path: str | Path, force: bool = False):
 
 
 def read_toml(path: str | Path, what: str = "file") -> dict:
-    """Parse a TOML file; a missing or malformed file is a one-line :class:`ConfigError`."""
+    """Parse a TOML file; a missing or malformed file is a one-line :class:`ConfigError`.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file is (in the message of a missing one).
+
+    Returns
+    -------
+    dict
+    """
     path = Path(path)
     try:
         return tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is not an error
@@ -125,8 +176,23 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
 
 
 def read_csv(path: str | Path, **kw):
-    """Read a CSV with pandas (``#`` lines are comments); a missing or unreadable file
-    is a one-line :class:`DataError`."""
+    """Read a CSV with pandas (``#`` lines are comments).
+
+    Parameters
+    ----------
+    path : str or Path
+    **kw
+        Options of :func:`pandas.read_csv`.
+
+    Returns
+    -------
+    DataFrame
+
+    Raises
+    ------
+    DataError
+        One line naming the file when it is missing or unreadable.
+    """
     import pandas as pd
 
     path = Path(path)
@@ -140,9 +206,28 @@ def read_csv(path: str | Path, **kw):
 
 
 def numeric_column(df, col: str, path: str | Path, first_row: int = 2):
-    """Column ``col`` as floats; a cell that is not a number is a :class:`DataError`
-    naming the file, the row (``first_row`` is the line of the first data row) and the
-    column."""
+    """Column ``col`` of a table read from a file, as floats.
+
+    Parameters
+    ----------
+    df : DataFrame
+    col : str
+        The column.
+    path : str or Path
+        The file it was read from (in the message).
+    first_row : int
+        The line of the file that holds the first data row.
+
+    Returns
+    -------
+    ndarray
+
+    Raises
+    ------
+    DataError
+        The column is missing, or a cell is not a number (naming the file, the row and
+        the column).
+    """
     import numpy as np
     import pandas as pd
 

@@ -405,6 +405,8 @@ def table(results, params=None, **kw) -> pd.DataFrame:
         SimResults (metrics computed here with ``kw``) or lists of JointMetrics.
     params : SpineParams, optional
         Passed to :func:`compute`.
+    **kw
+        Options of :func:`compute` (``tail_fraction``, ...).
 
     Returns
     -------

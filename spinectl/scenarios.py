@@ -481,27 +481,10 @@ def reference_from_csv(path: str | Path, n: int, name: str | None = None) -> Sce
                     meta={"experiment": "csv", "joint": 0, "load_kg": 0.0})
 
 
-def csv_reference(n: int = 5, *, file: str | Path, name: str | None = None,
-                  load_kg: float = 0.0, duration_s: float | None = None) -> Scenario:
-    """Closed-loop references (and disturbances) from a CSV file, with a tip load.
-
-    Parameters
-    ----------
-    n : int
-        Joints of the spine.
-    file : str or Path
-        The CSV time series (see :func:`reference_from_csv`).
-    name : str, optional
-        Scenario name (default: the file's stem).
-    load_kg : float
-        Tip load [kg].
-    duration_s : float, optional
-        Simulated time [s] (default: the file's last time).
-
-    Returns
-    -------
-    Scenario
-    """
+def _csv_reference(n: int = 5, *, file: str | Path, name: str | None = None,
+                   load_kg: float = 0.0, duration_s: float | None = None) -> Scenario:
+    """Closed-loop references (and disturbances) from the CSV ``file``
+    (:func:`reference_from_csv`) with a tip load [kg] and, optionally, a duration [s]."""
     sc = reference_from_csv(file, n, name)
     ch = {"load_kg": float(load_kg), "meta": {**sc.meta, "load_kg": float(load_kg)}}
     if duration_s is not None:
@@ -513,7 +496,7 @@ def csv_reference(n: int = 5, *, file: str | Path, name: str | None = None,
 #: :class:`Scenario` (or a list of them). The sweep's ``[[scenarios]]`` entries and
 #: :func:`closed_loop` pick their builder here.
 CLOSED_LOOP = {"fig16": fig16, "table3": table3, "tip-torque": tip_disturbance,
-               "csv": csv_reference}
+               "csv": _csv_reference}
 #: Options every kind accepts: applied to the built scenario (and named in it) when
 #: its builder has no such argument.
 GENERIC_OPTIONS = ("load_kg", "duration_s")
@@ -553,7 +536,7 @@ def build(kind: str, n: int, **opts) -> list[Scenario]:
         Joints of the spine.
     **opts
         The builder's options; a generic option (:data:`GENERIC_OPTIONS`) the builder
-        lacks is applied to every built scenario by :func:`with_overrides`.
+        lacks is applied to every built scenario (and named in it).
 
     Returns
     -------
@@ -566,23 +549,12 @@ def build(kind: str, n: int, **opts) -> list[Scenario]:
         opts["n"] = n
     res = fn(**opts)
     scs = list(res) if isinstance(res, list | tuple) else [res]
-    return [with_overrides(sc, generic) for sc in scs] if generic else scs
+    return [_with_overrides(sc, generic) for sc in scs] if generic else scs
 
 
-def with_overrides(sc: Scenario, generic: dict) -> Scenario:
-    """A scenario with the tip load and/or the duration replaced (named accordingly).
-
-    Parameters
-    ----------
-    sc : Scenario
-    generic : dict
-        ``load_kg`` [kg] and/or ``duration_s`` [s].
-
-    Returns
-    -------
-    Scenario
-        Named ``NAME-0.5kg``, ``NAME-2s`` after what changed.
-    """
+def _with_overrides(sc: Scenario, generic: dict) -> Scenario:
+    """``sc`` with the tip load ``load_kg`` [kg] and/or the duration ``duration_s`` [s]
+    replaced, named after what changed (``NAME-0.5kg``, ``NAME-2s``)."""
     ch, name = {}, sc.name
     if "load_kg" in generic:
         ch["load_kg"] = float(generic["load_kg"])
