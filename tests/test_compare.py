@@ -20,6 +20,7 @@ from spinectl.controllers import CascadedPI, PIGains
 from spinectl.errors import ConfigError, SpinectlError
 from spinectl.model import Spine
 from spinectl.params import load_params
+from spinectl.sweep import _worker as sweep_worker
 
 P = load_params()
 ROOT = Path(__file__).resolve().parents[1]
@@ -300,13 +301,13 @@ def test_interrupted_sweep_resumes_and_recomputes_only_missing_tasks(tmp_path, m
             return real(task, prototype)
         return run
 
-    monkeypatch.setattr(sweep, "run_task", dies_after(3))
+    monkeypatch.setattr(sweep_worker, "run_task", dies_after(3))
     with pytest.raises(KeyboardInterrupt):
         sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
     assert len(calls) == 3
     first = list(calls)
     calls.clear()
-    monkeypatch.setattr(sweep, "run_task", dies_after(10**6))
+    monkeypatch.setattr(sweep_worker, "run_task", dies_after(10**6))
     res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "cache", progress=False)
     assert len(calls) == total - 3 and not set(calls) & set(first)
     assert sorted(res.cached) == sorted(first) and len(res.computed) == total - 3
@@ -562,3 +563,11 @@ def test_default_compare_reports_every_available_controller(tmp_path):
         if c == "open-loop":
             continue
         assert c in set(runs["controller"]) or f"{c}</b> was skipped" in html, c
+
+
+def test_the_sweep_library_does_not_import_the_report_nor_the_cli():
+    """The report reads a sweep, never the reverse; the CLI sits on top of both."""
+    code = ("import sys, spinectl.sweep; bad = [m for m in sys.modules if m.startswith("
+            "('spinectl.report', 'spinectl.cli'))]; print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
