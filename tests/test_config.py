@@ -135,3 +135,20 @@ def test_design_settings_errors_name_file_and_field(tmp_path, old, new, expect):
         load_settings(f)
     msg = str(e.value)
     assert expect in msg and str(f) in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("change, expect", [
+    ({"sweep": {"nmae": "x"}}, "field 'sweep.nmae': unknown (did you mean 'name'?)"),
+    ({"sweep": {"max_points": 3}}, "field 'sweep.max_points': expected an integer >= 10, got 3"),
+    ({"sweep": {"seeds": [0, "1"]}}, "field 'sweep.seeds': expected a list of integers"),
+    ({"sweep": {"run_time_limit_s": float("nan")}}, "'sweep.run_time_limit_s': expected a finite"),
+    ({"sensors": {"current_noise_A": -1.0}}, "'sensors.current_noise_A': expected a number >= 0"),
+    ({"sensor": {}}, "'sensor': unknown (did you mean 'sensors'?)"),
+])
+def test_sweep_spec_errors_name_file_and_field(change, expect):
+    from spinectl.sweep import parse_spec
+    doc = {"scenarios": [{"kind": "fig16"}], **change}
+    with pytest.raises(ConfigError) as e:
+        parse_spec(doc, "spec.toml")
+    msg = str(e.value)
+    assert expect in msg and msg.startswith("spec.toml: ") and "\n" not in msg

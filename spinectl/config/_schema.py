@@ -136,6 +136,20 @@ def _convert(value, kind, m: dict, name: str, joints: int | None):
         if not _in_bounds(value, m):
             raise ConfigError(f"{name}: expected a number {rng}, got {show(value)}")
         return float(value)
+    if typing.get_origin(kind) is tuple and typing.get_args(kind)[0] in (str, int):
+        item = typing.get_args(kind)[0]
+        what = "strings" if item is str else "integers"
+        if item is str and isinstance(value, str):
+            value = [value]
+        ok = isinstance(value, list | tuple) and len(value) >= m["min_len"] and all(
+            isinstance(v, item) and not isinstance(v, bool) for v in value)
+        if not ok:
+            raise ConfigError(f"{name}: expected a list of {what}, got {show(value)}")
+        for i, v in enumerate(value):
+            if item is int and not _in_bounds(v, m):
+                raise ConfigError(f"{name}: element {i + 1} of {show(value)}: expected an "
+                                  f"integer {rng}, got {v}")
+        return tuple(value)
     if typing.get_origin(kind) is tuple:
         n = joints if m["per_joint"] else None
         count = f"{n} numbers (one per joint)" if n else "a list of numbers"
@@ -155,6 +169,31 @@ def _convert(value, kind, m: dict, name: str, joints: int | None):
                                   f"got {show(v)}")
         return tuple(float(v) for v in value)
     raise TypeError(f"unsupported setting type {kind!r} of {name}")  # a schema bug
+
+
+def convert(value, kind, name: str, **checks):
+    """One value checked as :func:`parse` checks a field of type ``kind``.
+
+    Parameters
+    ----------
+    value : object
+        The value as read from TOML.
+    kind : type
+        ``bool``, ``int``, ``float``, ``str``, ``tuple[float, ...]``, ``tuple[int, ...]``
+        or ``tuple[str, ...]``.
+    name : str
+        Prefix of the error message, e.g. ``"spec.toml: field 'sweep.seeds'"``.
+    **checks
+        The keyword arguments of :func:`setting` (``ge``, ``gt``, ``le``, ``lt``,
+        ``choices``, ``min_len``).
+
+    Returns
+    -------
+    object
+        The value converted (floats as float, lists as tuples).
+    """
+    m = setting(**checks).metadata[_KEY]
+    return _convert(value, kind, m, name, None)
 
 
 def unknown_key(key: str, valid, name: str) -> ConfigError:

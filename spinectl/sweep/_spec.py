@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import scenarios
+from ..config import check_keys, convert, show
 from ..errors import ConfigError
 from ..io import read_toml
 from ..params import data_path
@@ -213,64 +213,51 @@ def load_spec(path: str | Path | None = None) -> SweepSpec:
 
 
 class _Where:
-    """Builds 'file: key' messages."""
+    """Builds "file: field 'key'" messages."""
 
     def __init__(self, where: str):
         self.where = where
 
     def err(self, key: str, msg: str) -> ConfigError:
-        return ConfigError(f"{self.where}: key '{key}': {msg}")
+        """The error naming ``key`` of this file.
+
+        Parameters
+        ----------
+        key : str
+            Dotted key, e.g. ``"sweep.seeds"``.
+        msg : str
+            What is wrong.
+
+        Returns
+        -------
+        ConfigError
+        """
+        return ConfigError(f"{self.where}: field '{key}': {msg}")
 
 
 def _check_keys(w: _Where, prefix: str, table: dict, allowed: Iterable[str]):
-    allowed = set(allowed)
-    for k in table:
-        if k not in allowed:
-            raise w.err(f"{prefix}{k}",
-                        f"unknown key (expected one of {', '.join(sorted(allowed))})")
+    """Unknown keys of a table refused, the closest valid name suggested (the schema's)."""
+    check_keys(table, sorted(allowed), w.where, prefix.removesuffix(".") or None)
 
 
-def _get(w, table, key, prefix, kind, default=None, required=False):
+#: The schema's types of the spec's value kinds.
+_KINDS = {bool: bool, int: int, float: float, str: str, "strs": tuple[str, ...],
+          "floats": tuple[float, ...], "ints": tuple[int, ...]}
+
+
+def _get(w, table, key, prefix, kind, default=None, required=False, **checks):
+    """``table[key]`` checked by the configuration schema (``checks``: its bounds), or
+    ``default`` when absent (an error if ``required``)."""
     if key not in table:
         if required:
-            raise w.err(prefix + key, "missing")
+            raise ConfigError(f"{w.where}: missing field '{prefix}{key}'")
         return default
     v = table[key]
-    name = prefix + key
-    if kind is bool:
-        if not isinstance(v, bool):
-            raise w.err(name, f"expected true or false, got {v!r}")
-    elif kind is int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise w.err(name, f"expected an integer, got {v!r}")
-    elif kind is float:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise w.err(name, f"expected a finite number, got {v!r}")
-        v = float(v)
-    elif kind is str:
-        if not isinstance(v, str):
-            raise w.err(name, f"expected a string, got {v!r}")
-    elif kind is dict:
+    if kind is dict:
         if not isinstance(v, dict):
-            raise w.err(name, f"expected a table, got {v!r}")
-    elif kind == "strs":
-        if isinstance(v, str):
-            v = [v]
-        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-            raise w.err(name, f"expected a list of strings, got {v!r}")
-        v = tuple(v)
-    elif kind == "floats":
-        if not isinstance(v, list) or not v or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                for x in v):
-            raise w.err(name, f"expected a non-empty list of numbers, got {v!r}")
-        v = tuple(float(x) for x in v)
-    elif kind == "ints":
-        if not isinstance(v, list) or not v or not all(
-                isinstance(x, int) and not isinstance(x, bool) for x in v):
-            raise w.err(name, f"expected a non-empty list of integers, got {v!r}")
-        v = tuple(v)
-    return v
+            raise w.err(prefix + key, f"expected a table, got {show(v)}")
+        return v
+    return convert(v, _KINDS[kind], f"{w.where}: field '{prefix}{key}'", **checks)
 
 
 def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
@@ -305,14 +292,9 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
     _check_keys(w, "sweep.", sw, ("name", "description", "params", "seeds", "native",
                                   "max_points", "run_time_limit_s", "max_estimated_run_s",
                                   "max_estimated_controller_s"))
-    max_est = _get(w, sw, "max_estimated_run_s", "sweep.", float)
-    max_ctrl = _get(w, sw, "max_estimated_controller_s", "sweep.", float)
-    for k, v in (("max_estimated_run_s", max_est), ("max_estimated_controller_s", max_ctrl)):
-        if v is not None and v <= 0:
-            raise w.err(f"sweep.{k}", f"expected a positive number, got {v}")
-    limit = _get(w, sw, "run_time_limit_s", "sweep.", float)
-    if limit is not None and limit <= 0:
-        raise w.err("sweep.run_time_limit_s", f"expected a positive number, got {limit}")
+    max_est = _get(w, sw, "max_estimated_run_s", "sweep.", float, gt=0)
+    max_ctrl = _get(w, sw, "max_estimated_controller_s", "sweep.", float, gt=0)
+    limit = _get(w, sw, "run_time_limit_s", "sweep.", float, gt=0)
     params_path = _get(w, sw, "params", "sweep.", str)
     if params_path is not None:
         pp = (base / params_path) if not Path(params_path).is_absolute() else Path(params_path)
@@ -320,9 +302,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
             raise w.err("sweep.params", f"no such parameter file {str(pp)!r}")
         params_path = str(pp.resolve())
     seeds = _get(w, sw, "seeds", "sweep.", "ints", (0,))
-    max_points = _get(w, sw, "max_points", "sweep.", int, 500)
-    if max_points < 10:
-        raise w.err("sweep.max_points", f"expected an integer >= 10, got {max_points}")
+    max_points = _get(w, sw, "max_points", "sweep.", int, 500, ge=10)
 
     sensors = _parse_sensors(w, _get(w, doc, "sensors", "", dict, {}), "sensors.")
 
@@ -361,9 +341,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
     rep = _get(w, doc, "report", "", dict, {})
     _check_keys(w, "report.", rep, ("title", "table3_measured_W", "table3_measured_source",
                                     "sensitivity_metrics", "tolerance_deg"))
-    if "tolerance_deg" in rep and _get(w, rep, "tolerance_deg", "report.", float) <= 0:
-        raise w.err("report.tolerance_deg", f"expected a positive number, got "
-                    f"{rep['tolerance_deg']}")
+    _get(w, rep, "tolerance_deg", "report.", float, gt=0)
     if "table3_measured_W" in rep:
         _get(w, rep, "table3_measured_W", "report.", "floats")
     if "sensitivity_metrics" in rep:
@@ -383,9 +361,7 @@ def _parse_sensors(w: _Where, sens: dict, prefix: str) -> dict:
     _check_keys(w, prefix, sens, ("encoder_rad", "current_noise_A"))
     sensors = {}
     for k in ("encoder_rad", "current_noise_A"):
-        v = _get(w, sens, k, prefix, float)
-        if v is not None and v < 0:
-            raise w.err(f"{prefix}{k}", f"expected a number >= 0, got {v}")
+        v = _get(w, sens, k, prefix, float, ge=0)
         if v is not None:
             sensors[k] = v
     return sensors
