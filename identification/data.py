@@ -28,7 +28,6 @@ tau_R(theta, i) = -tau_L(-theta, i), so every fit is of the left coil (coil 1).
 from __future__ import annotations
 
 import hashlib
-import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +36,11 @@ import pandas as pd
 
 from spinectl import flux as fx
 from spinectl.errors import DataError
+
+from ._csv import Table as _Table
+from ._csv import cell_problem as _cell_problem
+from ._csv import load as _load
+from ._csv import open_csv as _open
 
 #: Accepted units per quantity: unit suffix -> factor to SI.
 UNITS = {
@@ -53,66 +57,15 @@ NEGATIVE_NOISE_FRACTION = 0.02
 ANGLE_TOL_RAD = 1e-7
 
 
-@dataclass
-class _Table:
-    """A CSV read as strings, with the file line number of every data row."""
-
-    path: str
-    df: pd.DataFrame
-    lines: np.ndarray
-    sha256: str
-
-    def where(self, k: int | None = None, column: str | None = None) -> str:
-        s = self.path
-        if k is not None:
-            s += f": row {int(self.lines[k])}"
-        if column is not None:
-            s += f", column '{column}'" if k is not None else f": column '{column}'"
-        return s
-
-    def fail(self, msg: str, k: int | None = None, column: str | None = None):
-        raise DataError(f"{self.where(k, column)}: {msg}")
-
-
 def sha256_of(path: str | Path) -> str:
     """Hex SHA-256 of a file's bytes."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _read(path: str | Path) -> _Table:
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise DataError(f"{path}: is a folder, expected a CSV file") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(f"{path}: not a text CSV file (byte {e.start} is not UTF-8)") from None
-    content = [k + 1 for k, ln in enumerate(text.splitlines())
-               if ln.strip() and not ln.lstrip().startswith("#")]
-    if not content:
-        raise DataError(f"{path}: empty file (no header row)")
-    try:
-        df = pd.read_csv(io.StringIO(text), comment="#", dtype=str, keep_default_na=False,
-                         skipinitialspace=True)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-        raise DataError(f"{path}: not a readable CSV ({str(e).strip().splitlines()[0]})") from None
-    df.columns = [str(c).strip() for c in df.columns]
-    lines = np.asarray(content[1:], dtype=int)
-    if lines.size != len(df):  # quoted line breaks: fall back to data-row numbers
-        lines = np.arange(len(df)) + 2
-    if len(df) == 0:
-        raise DataError(f"{path}: no data rows after the header")
-    return _Table(str(path), df, lines, hashlib.sha256(raw).hexdigest())
-
-
 def _column(t: _Table, quantity: str, required: bool = True) -> tuple[str, float] | None:
     """Find the column of ``quantity`` (e.g. ``theta`` -> ``theta_deg``) and its SI factor."""
     units = UNITS[quantity]
-    cands = [c for c in t.df.columns if c == quantity or c.startswith(quantity + "_")]
+    cands = [c for c in t.columns if c == quantity or c.startswith(quantity + "_")]
     known = [c for c in cands if c[len(quantity) + 1:] in units]
     expected = " or ".join(f"'{quantity}_{u}'" for u in units)
     if len(known) > 1:
@@ -125,50 +78,55 @@ def _column(t: _Table, quantity: str, required: bool = True) -> tuple[str, float
         what = f"unknown unit '{unit}'" if unit else "no unit in the column name"
         t.fail(f"{what} (expected {expected})", column=c)
     if required:
-        t.fail(f"missing column {expected} (columns are {list(t.df.columns)})")
+        t.fail(f"missing column {expected} (columns are {list(t.columns)})")
     return None
 
 
-def _numbers(t: _Table, col: str, factor: float = 1.0, finite: bool = True) -> np.ndarray:
-    """Column as floats; a non-numeric, empty, NaN or infinite cell names its row."""
-    s = t.df[col].astype(str).str.strip()
-    v = pd.to_numeric(s, errors="coerce").to_numpy(dtype=float)
-    bad = ~np.isfinite(v) if finite else np.isnan(v)
-    if bad.any():
+def _numbers(t: _Table, col: str, factor: float = 1.0) -> np.ndarray:
+    """A loaded column in SI units (scaled in place); a non-finite value names its row."""
+    v = t.numbers[col]
+    bad = ~np.isfinite(v)
+    if bad.any():  # e.g. 1e999: parsed, but not finite
         k = int(np.argmax(bad))
-        cell = s.iloc[k]
-        if cell == "":
-            msg = "empty cell, expected a number"
-        elif np.isnan(v[k]) and cell.lower() in ("nan", "na", "n/a", "null", "none"):
-            msg = f"expected a number, got {cell!r} (missing value)"
-        elif np.isnan(v[k]):
-            msg = f"expected a number, got {cell!r}"
-        else:
-            msg = f"expected a finite number, got {cell!r}"
-        t.fail(msg, k, col)
-    return v * factor
+        cell = t.cell(k, col)
+        t.fail(_cell_problem(cell) or f"expected a finite number, got {cell!r}", k, col)
+    if factor != 1.0:
+        v *= factor
+    return v
 
 
 def _nonnegative(t: _Table, col: str, v: np.ndarray, what: str) -> None:
     if np.any(v < 0):
         k = int(np.argmax(v < 0))
-        t.fail(f"{what} must be >= 0, got {t.df[col].iloc[k].strip()}", k, col)
+        t.fail(f"{what} must be >= 0, got {t.cell(k, col)}", k, col)
+
+
+_COIL_ALIAS = {"1": "left", "l": "left", "coil1": "left", "2": "right", "r": "right",
+               "coil2": "right"}
 
 
 def _coil_sign(t: _Table) -> tuple[np.ndarray, np.ndarray]:
-    """Coil names and mirror signs per row (default: all left)."""
-    n = len(t.df)
-    if "coil" not in t.df.columns:
-        return np.full(n, "left", dtype=object), np.ones(n)
-    names = t.df["coil"].astype(str).str.strip().str.lower().to_numpy(dtype=object)
-    alias = {"1": "left", "l": "left", "coil1": "left", "2": "right", "r": "right",
-             "coil2": "right"}
-    names = np.array([alias.get(c, c) for c in names], dtype=object)
-    bad = ~np.isin(names, fx.COILS)
-    if bad.any():
-        k = int(np.argmax(bad))
-        t.fail(f"expected 'left' or 'right', got {t.df['coil'].iloc[k]!r}", k, "coil")
-    return names, np.array([fx.mirror(c) for c in names])
+    """Coil names and mirror signs per row (default: all left, sign a scalar 1)."""
+    if "coil" not in t.text:
+        names = np.empty(t.n, dtype=object)
+        names.fill("left")  # one shared str (np.full would make one object per row)
+        return names, np.float64(1.0)
+    cat = t.text["coil"]
+    names = [_COIL_ALIAS.get(c.lower(), c.lower()) for c in cat.categories]
+    codes = np.asarray(cat.codes)
+    bad = np.flatnonzero(~np.isin(names, fx.COILS))
+    if bad.size and np.isin(codes, bad).any():
+        k = int(np.argmax(np.isin(codes, bad)))
+        t.fail(f"expected 'left' or 'right', got {cat[k]!r}", k, "coil")
+    sign = np.array([fx.mirror(c) for c in names], dtype=float)
+    return np.array(names, dtype=object)[codes], sign[codes]
+
+
+def _mirrored(v: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """``sign * v`` in place (no copy when every row is of the left coil)."""
+    if np.any(sign != 1.0):
+        v *= sign
+    return v
 
 
 def distinct_angles(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -273,23 +231,25 @@ def read_flux_csv(path: str | Path) -> FluxData:
     DataError
         One line naming the file, row and column of the first problem.
     """
-    t = _read(path)
+    t = _open(path)
     tcol, tfac = _column(t, "theta")
     icol, ifac = _column(t, "current")
     fcol, ffac = _column(t, "flux")
+    has_w = "weight" in t.raw
+    _load(t, [tcol, icol, fcol] + ["weight"] * has_w, ["coil"])
     theta = _numbers(t, tcol, tfac)
     cur = _numbers(t, icol, ifac)
     lam = _numbers(t, fcol, ffac)
     _nonnegative(t, icol, cur, "current")
-    if "weight" in t.df.columns:
+    if has_w:
         w = _numbers(t, "weight")
         _nonnegative(t, "weight", w, "weight")
         if not np.any(w > 0):
             t.fail("all weights are 0", column="weight")
     else:
-        w = np.ones(len(t.df))
+        w = np.ones(t.n)
     coils, sign = _coil_sign(t)
-    return FluxData(sign * theta, cur, lam, w, coils, t.lines, t.path, t.sha256, tcol,
+    return FluxData(_mirrored(theta, sign), cur, lam, w, coils, t.lines, t.path, t.sha256, tcol,
                     meta={"columns": {"theta": tcol, "current": icol, "flux": fcol}})
 
 
@@ -336,17 +296,19 @@ class TorqueData:
 def read_torque_csv(path: str | Path) -> TorqueData:
     """Read and check a torque CSV: ``theta_rad``/``theta_deg``, ``current_A``,
     ``torque_Nm``, optional ``coil``."""
-    t = _read(path)
+    t = _open(path)
     tcol, tfac = _column(t, "theta")
     icol, ifac = _column(t, "current")
     qcol, qfac = _column(t, "torque")
+    _load(t, [tcol, icol, qcol], ["coil"])
     theta = _numbers(t, tcol, tfac)
     cur = _numbers(t, icol, ifac)
     tau = _numbers(t, qcol, qfac)
     _nonnegative(t, icol, cur, "current")
     coils, sign = _coil_sign(t)
     # tau_R(theta, i) = -tau_L(-theta, i): both angle and torque flip
-    return TorqueData(sign * theta, cur, sign * tau, coils, t.lines, t.path, t.sha256, tcol)
+    return TorqueData(_mirrored(theta, sign), cur, _mirrored(tau, sign), coils, t.lines, t.path,
+                      t.sha256, tcol)
 
 
 # --------------------------------------------------------------------------- voltage steps
@@ -373,19 +335,25 @@ def read_steps_csv(path: str | Path) -> StepsData:
     """Read and check a voltage-step CSV: ``experiment``, ``t_s``, ``voltage_V``,
     ``current_A``, ``theta_rad``/``theta_deg``, optional ``coil``.
 
-    Each experiment must have at least 3 samples, strictly increasing times and a
-    single coil. Currents slightly below 0 (down to 2 % of the peak) are accepted as
-    sensor noise around 0 (dropping them would bias the integral of i); a more
-    negative current is an error.
+    Each experiment must have at least 3 samples, strictly increasing times, a single
+    coil and contiguous rows. Currents slightly below 0 (down to 2 % of the peak) are
+    accepted as sensor noise around 0 (dropping them would bias the integral of i); a
+    more negative current is an error.
+
+    A repeated time stamp within an experiment is an error naming both rows: an
+    identical row (the same sample logged twice) as well as a row with other values at
+    the same time. Neither is dropped silently: which copy is right, or whether a whole
+    block was appended twice, is for the person who logged the data to say.
     """
-    t = _read(path)
-    if "experiment" not in t.df.columns:
-        t.fail(f"missing column 'experiment' (columns are {list(t.df.columns)})")
+    t = _open(path)
+    if "experiment" not in t.raw:
+        t.fail(f"missing column 'experiment' (columns are {list(t.columns)})")
     tcol, tfac = _column(t, "theta")
     scol, sfac = _column(t, "t")
     vcol, vfac = _column(t, "voltage")
     icol, ifac = _column(t, "current")
-    exp = t.df["experiment"].astype(str).str.strip().to_numpy(dtype=object)
+    _load(t, [tcol, scol, vcol, icol], ["experiment", "coil"])
+    exp = np.asarray(t.text["experiment"], dtype=object)
     if np.any(exp == ""):
         t.fail("empty experiment label", int(np.argmax(exp == "")), "experiment")
     theta = _numbers(t, tcol, tfac)
@@ -398,16 +366,17 @@ def read_steps_csv(path: str | Path) -> StepsData:
     if np.any(cur < floor):
         k = int(np.argmax(cur < floor))
         t.fail(f"current must be >= 0 (sensor noise down to {floor:.3g} A is accepted), got "
-               f"{t.df[icol].iloc[k].strip()}", k, icol)
+               f"{t.cell(k, icol)}", k, icol)
     coils, sign = _coil_sign(t)
     frame = pd.DataFrame({"experiment": exp, "t_s": ts, "voltage_V": v, "current_A": cur,
-                          "theta_rad": sign * theta, "coil": coils, "line": t.lines,
+                          "theta_rad": _mirrored(theta, sign), "coil": coils, "line": t.lines,
                           "row": np.arange(len(exp))})
     for name, g in frame.groupby("experiment", sort=False):
         k = g["row"].to_numpy()
         if k.size < 3:
             t.fail(f"experiment {name!r} has {k.size} sample(s); at least 3 needed", k[0],
                    "experiment")
+        _check_duplicates(t, name, g, scol)
         dt = np.diff(g["t_s"].to_numpy())
         if np.any(dt <= 0):
             j = int(np.argmax(dt <= 0)) + 1
@@ -418,3 +387,26 @@ def read_steps_csv(path: str | Path) -> StepsData:
             j = int(np.argmax(np.diff(k) != 1)) + 1
             t.fail(f"experiment {name!r}: its rows must be contiguous", k[j], "experiment")
     return StepsData(frame.drop(columns="row"), t.path, t.sha256, tcol)
+
+
+def _check_duplicates(t: _Table, name, g: pd.DataFrame, scol: str) -> None:
+    """A time stamp that occurs twice in one experiment: a DataError naming the later
+    row and the earlier one, saying whether the rows are identical."""
+    ts = g["t_s"].to_numpy()
+    order = np.argsort(ts, kind="stable")
+    same = np.flatnonzero(np.diff(ts[order]) == 0)
+    if same.size == 0:
+        return
+    later = order[same + 1]  # stable sort: the later row of each equal pair
+    j = int(np.argmin(later))
+    a, b = int(order[same[j]]), int(later[j])
+    cols = ["t_s", "voltage_V", "current_A", "theta_rad", "coil"]
+    rows = g.iloc[[a, b]][cols]
+    k = g["row"].to_numpy()
+    first = int(t.lines[k[a]])
+    if rows.iloc[0].equals(rows.iloc[1]):
+        what = f"duplicate of row {first} (an identical row: the same sample logged twice)"
+    else:
+        what = (f"the time stamp {float(ts[b]):.9g} s of row {first} again, with other values "
+                "(a duplicate time stamp)")
+    t.fail(f"experiment {name!r}: {what}; times must increase strictly", k[b], scol)

@@ -16,7 +16,12 @@ Coil resistance, per experiment:
   (i = 0) starts and ends at lambda = 0, so int v dt = R int i dt over the whole
   record: R = int v dt / int i dt.
 * **steady state**: otherwise, from the settled tail, R = mean(v) / mean(i) over
-  the last 10 % of the samples (the current must be flat there).
+  the last 10 % of the samples (:func:`tail_trend`). The current has settled when a
+  straight line i = a + b t fitted over the later half of the step changes by at
+  most 1 % of the current plus three standard errors over it, the noise being
+  estimated from the data (the median absolute deviation of the line's residuals):
+  noisy data that have settled pass, a current still rising (or decaying) by more
+  than the noise can hide is refused.
 
 The pooled estimate is sum(int v) / sum(int i) over the flux-return experiments
 (else the mean of the steady-state ones); its standard error is the spread of the
@@ -43,10 +48,20 @@ from spinectl.errors import DataError
 from .data import FluxData, StepsData, read_steps_csv
 from .fit import FitResult, fit_flux
 
-#: A current below this fraction of an experiment's peak counts as de-energised.
+#: A current below this fraction of an experiment's peak counts as de-energised (at the
+#: start, plus SETTLED_SIGMAS x the noise of the tail: a single sample is noisy).
 ZERO_CURRENT_FRACTION = 0.02
-#: Fraction of the samples that form the settled tail (steady-state method).
+#: Fraction of the samples that form the settled tail (steady-state method) ...
 TAIL_FRACTION = 0.10
+#: ... and the fewest samples it has.
+TAIL_MIN_SAMPLES = 5
+#: Whether the current has settled is judged over this later fraction of the step.
+SETTLE_WINDOW_FRACTION = 0.5
+#: A tail has settled when its fitted trend changes the current by at most this
+#: fraction of the tail's mean current ...
+SETTLED_DRIFT_FRACTION = 0.01
+#: ... plus this many standard errors of that change (noise estimated from the tail).
+SETTLED_SIGMAS = 3.0
 HOLDS = ("zoh", "linear")
 #: Samples below this fraction of their experiment's peak current are not used as
 #: flux points: there the current noise is a large fraction of the current, and as an
@@ -66,7 +81,9 @@ class StepsResult:
         "given", "flux-return" or "steady-state".
     experiments : pandas.DataFrame
         Per experiment: experiment, theta_rad, coil, samples, i_max_A, i_end_A,
-        R_ohm, method, end_flux_Wb (lambda left at the end with the pooled R).
+        R_ohm, method ("flux-return", "steady-state" or "none"), tail_mean_A,
+        tail_drift_A, tail_noise_A (the settled-tail test, :func:`tail_trend`), note
+        (why no R came from it), end_flux_Wb (lambda left at the end with the pooled R).
     points : FluxData
         (theta, i, lambda) points, one per sample with i >= min_fraction x peak.
     fit : FitResult or None
@@ -93,6 +110,8 @@ class StepsResult:
             lines.append(f"    {str(e['experiment']):<12} theta {e['theta_rad']:+.4f} rad "
                          f"({e['coil']}), i_max {e['i_max_A']:.3g} A, R {r} ({e['method']}), "
                          f"end flux {e['end_flux_Wb']:+.2e} Wb")
+            if e["note"]:
+                lines.append(f"      no R from it: {e['note']}")
         if self.fit is not None:
             lines.append(str(self.fit))
         return "\n".join(lines)
@@ -104,6 +123,98 @@ class StepsResult:
                 "resistance_method": self.resistance_method, "voltage_hold": self.voltage_hold,
                 "experiments": len(self.experiments), "csv": self.source,
                 "csv_sha256": self.sha256}
+
+
+@dataclass
+class Tail:
+    """The end of an experiment: its mean over the tail and its trend over the step.
+
+    Attributes
+    ----------
+    samples : int
+        Samples of the tail (the last :data:`TAIL_FRACTION` of the record).
+    mean_A, mean_V : float
+        Mean current [A] and voltage [V] over the tail.
+    end_A : float
+        A straight line's current at the last sample [A] (a smoothed i(t_end)).
+    window_samples : int
+        Samples of the settling window: the later :data:`SETTLE_WINDOW_FRACTION` of the
+        samples since the current first reached half its peak (at least the tail).
+    window_s : float
+        Its duration [s].
+    drift_A, drift_se_A : float
+        Change of current over the window of the straight line fitted to it [A], and
+        its standard error.
+    noise_A : float
+        Standard deviation of the current noise about that line [A] (1.4826 x the
+        median absolute deviation of the residuals; their standard deviation if that is 0).
+    settled : bool
+        |drift| <= SETTLED_DRIFT_FRACTION x |mean| + SETTLED_SIGMAS x drift_se.
+    """
+
+    samples: int
+    mean_A: float
+    mean_V: float
+    end_A: float
+    window_samples: int
+    window_s: float
+    drift_A: float
+    drift_se_A: float
+    noise_A: float
+    settled: bool
+
+    def describe(self) -> str:
+        """How far the current still moves over the window, in words."""
+        how = "rises" if self.drift_A > 0 else "falls"
+        rel = abs(self.drift_A) / abs(self.mean_A) if self.mean_A else np.inf
+        return (f"the current still {how} by {abs(self.drift_A):.3g} A ({rel:.1%}) over the "
+                f"last {self.window_s * 1e3:.3g} ms ({self.window_samples} samples, noise "
+                f"{self.noise_A:.2g} A; settled allows {SETTLED_DRIFT_FRACTION:.0%} of the "
+                f"current + {SETTLED_SIGMAS:g} x {self.drift_se_A:.2g} A)")
+
+
+def _line(t: np.ndarray, y: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """Least-squares line y = mean + slope (t - mean(t)): mean, slope, t - mean(t), residuals."""
+    x = t - t.mean()
+    mean = float(np.mean(y))
+    slope = float(np.sum(x * (y - mean)) / np.sum(x * x))
+    return mean, slope, x, y - mean - slope * x
+
+
+def tail_trend(t: np.ndarray, i: np.ndarray, v: np.ndarray) -> Tail:
+    """The tail's mean and whether the current has settled (see :class:`Tail`).
+
+    The mean comes from the last :data:`TAIL_FRACTION` of the samples (at least
+    :data:`TAIL_MIN_SAMPLES`). Whether the current has settled is judged over a longer
+    window, the later half of the step (the samples since the current first reached
+    half its peak): its straight-line trend must change the current by at most
+    :data:`SETTLED_DRIFT_FRACTION` of the mean plus :data:`SETTLED_SIGMAS` standard
+    errors, the noise being estimated from the window's residuals. A window that long
+    sees a first-order rise that a short tail would hide: the current still to come at
+    the end of a rise is then at most about the change over the window.
+
+    Parameters
+    ----------
+    t, i, v : ndarray
+        Time [s], current [A], voltage [V] of one experiment, times increasing.
+    """
+    n = t.size
+    m = min(n, max(TAIL_MIN_SAMPLES, int(np.ceil(TAIL_FRACTION * n))))
+    mean, slope, x, _ = _line(t[-m:], i[-m:])
+    end = mean + slope * float(x[-1])
+    k0 = int(np.argmax(i >= 0.5 * i.max()))
+    w = min(n, max(m, int(np.ceil(SETTLE_WINDOW_FRACTION * (n - k0)))))
+    tw = t[-w:]
+    _, slope_w, xw, r = _line(tw, i[-w:])
+    noise = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    if noise == 0.0 and w > 2:  # e.g. a quantised clean signal
+        noise = float(np.sqrt(np.sum(r * r) / (w - 2)))
+    dur = float(tw[-1] - tw[0])
+    drift = slope_w * dur
+    drift_se = noise * dur / float(np.sqrt(np.sum(xw * xw)))
+    settled = abs(drift) <= SETTLED_DRIFT_FRACTION * abs(mean) + SETTLED_SIGMAS * drift_se
+    return Tail(m, mean, float(np.mean(v[-m:])), end, w, dur, drift, drift_se, noise,
+                bool(settled))
 
 
 def _integrals(t, v, i, hold):
@@ -152,28 +263,37 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
             raise DataError(f"{src}: row {ln[k]}, column '{tcol}': experiment {name!r}: the "
                             f"angle moves by {np.ptp(th):.3g} rad; a blocked-rotor experiment "
                             "holds one angle")
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            k = int(np.argmax(dt <= 0)) + 1
+            raise DataError(f"{src}: row {ln[k]}, column 't_s': experiment {name!r}: times must "
+                            "increase strictly")
         imax = float(i.max())
         if imax <= 0:
             raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r}: the "
                             "current is 0 throughout (no voltage step?)")
         tol = ZERO_CURRENT_FRACTION * imax
-        if i[0] > tol:
+        tail = tail_trend(t, i, v)
+        # one noisy first sample: allow the noise the tail shows (SETTLED_SIGMAS of it)
+        if i[0] > tol + SETTLED_SIGMAS * tail.noise_A:
             raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r} starts "
                             f"at {i[0]:.3g} A; the flux integral needs a de-energised start "
                             "(i = 0)")
         qv, qi = _integrals(t, v, i, voltage_hold)
-        r_k, method = np.nan, "none"
-        if i[-1] <= tol:
+        r_k, method, note = np.nan, "none", ""
+        if tail.end_A <= tol:  # de-energised at the end (the line: robust to noise)
             r_k, method = qv[-1] / qi[-1], "flux-return"
+        elif tail.settled and tail.mean_A > tol:
+            r_k, method = tail.mean_V / tail.mean_A, "steady-state"
         else:
-            m = max(3, int(np.ceil(TAIL_FRACTION * t.size)))
-            it, vt = i[-m:], v[-m:]
-            if np.ptp(it) <= 0.02 * np.mean(it) and np.mean(it) > 0:
-                r_k, method = float(np.mean(vt) / np.mean(it)), "steady-state"
+            note = tail.describe()
         rows.append({"experiment": name, "theta_rad": float(np.mean(th)),
                      "coil": g["coil"].iloc[0], "samples": int(t.size), "i_max_A": imax,
                      "i_end_A": float(i[-1]), "R_ohm": float(r_k), "method": method,
-                     "q_v": qv[-1], "q_i": qi[-1], "first_row": int(ln[0])})
+                     "tail_mean_A": tail.mean_A, "tail_drift_A": tail.drift_A,
+                     "tail_noise_A": tail.noise_A, "note": note,
+                     "q_v": qv[-1], "q_i": qi[-1], "first_row": int(ln[0]),
+                     "tail_rows": (int(ln[-tail.window_samples]), int(ln[-1]))})
         series.append((name, th, i, qv, qi, ln, g["coil"].to_numpy()))
     ex = pd.DataFrame(rows)
     if resistance is not None:
@@ -188,10 +308,13 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
             vals, how = ss["R_ohm"].to_numpy(), "steady-state"
             r = float(np.mean(vals))
         else:
+            e = ex.iloc[0]
+            more = f" (and {len(ex) - 1} more experiment(s) like it)" if len(ex) > 1 else ""
             raise DataError(
-                f"{src}: row {ex['first_row'].iloc[0]}, column 'current_A': no experiment "
-                "returns to i = 0 or settles to a flat current, so the coil resistance cannot "
-                "be estimated; pass the resistance (--resistance OHM)")
+                f"{src}: rows {e['tail_rows'][0]}-{e['tail_rows'][1]}, column 'current_A': "
+                f"experiment {e['experiment']!r} has not settled: {e['note']}; it does not "
+                f"return to i = 0 either{more}, so the coil resistance cannot be estimated; "
+                "log until the current settles, or pass the resistance (--resistance OHM)")
         r_se = float(np.std(vals, ddof=1) / np.sqrt(vals.size)) if vals.size > 1 else np.nan
         if not r > 0:
             raise DataError(f"{src}: column 'voltage_V': the estimated coil resistance is "
@@ -208,7 +331,7 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
         ln_all.append(ln[keep])
         coil_all.append(coil[keep])
     ex["end_flux_Wb"] = end_flux
-    ex = ex.drop(columns=["q_v", "q_i"])
+    ex = ex.drop(columns=["q_v", "q_i", "tail_rows"])
     # angles are in the left coil's frame already; keep the coil names for the record
     points = FluxData.from_arrays(np.concatenate(th_all), np.concatenate(i_all),
                                   np.concatenate(lam_all), source=src,
