@@ -18,21 +18,48 @@ machine hits all of them alike; medians and the median of the per-round ratios):
 
 Targets: fit with intervals <= 1 s; >= 5x faster than curve_fit.
 
-    /work/venv/bin/python benchmarks/bench_fit.py [--repeats 25]
+Large CSV (the second part): a synthetic flux CSV of ``--rows`` rows (default 1 M:
+``theta_rad``, ``current_A``, ``flux_Wb``; eq 16, 1 % noise; written to a temporary
+folder) is read with :func:`identification.read_flux_csv` (streamed, float columns
+parsed directly) and with the former reader (the whole text in a string, then pandas
+with ``dtype=str`` and ``pandas.to_numeric``; copied below as the baseline), and fitted
+with :func:`identification.fit_flux`. Time: the two readers interleaved in this
+process (median of ``--csv-repeats`` rounds). Memory, two measures:
+
+* ``tracemalloc`` peak in this process: Python and numpy allocations only (pandas' C
+  tokenizer allocates outside it, so this is a lower bound);
+* RSS: each step in a fresh process (``multiprocessing`` spawn, Linux): the peak
+  resident set during the step (``VmHWM`` of /proc/self/status, reset through
+  /proc/self/clear_refs just before it) minus the resident set before it (modules
+  imported, both readers and the fit run once on a small file; for the fit, the data
+  already read).
+
+Target: reading peak <= 3x the file.
+
+    .venv/bin/python benchmarks/bench_fit.py [--repeats 25] [--part fit|csv|all]
+        [--rows 1000000] [--csv-repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import io
+import multiprocessing
 import os
+import queue
 import statistics
+import tempfile
 import time
+import tracemalloc
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import pandas as pd
 from scipy.optimize import curve_fit
 
-from identification.data import FluxData
+from identification.data import FluxData, read_flux_csv
 from identification.fit import CHUNK, fit_flux, per_angle_start, start_values
 from identification.synthetic import flux_sweep, paper_coeffs
 from spinectl import flux as fx
@@ -55,7 +82,20 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=25, help="rounds (default 25)")
+    ap.add_argument("--part", choices=("fit", "csv", "all"), default="all",
+                    help="the 10,000-point fit against curve_fit, the large CSV, or both")
+    ap.add_argument("--rows", type=int, default=1_000_000, help="rows of the large CSV")
+    ap.add_argument("--csv-repeats", type=int, default=3, help="rounds of the CSV readers")
     a = ap.parse_args(argv)
+    if a.part in ("fit", "all"):
+        bench_small_fit(a.repeats)
+    if a.part in ("csv", "all"):
+        bench_large_csv(a.rows, a.csv_repeats)
+
+
+def bench_small_fit(repeats: int):
+    """The 10,000-point fit with intervals against curve_fit (the first part)."""
+    a = argparse.Namespace(repeats=repeats)
 
     angles = np.linspace(-4.5, 4.5, 50)
     currents = np.linspace(0.025, 5.0, 200)
@@ -160,6 +200,168 @@ def main(argv=None):
     c = paper_coeffs()
     print(f"  recovered vs the paper's coefficients (max relative error): "
           f"{np.max(np.abs(fit.coeffs.vector / c.vector - 1)):.2%} (1 % noise)")
+
+
+
+# --------------------------------------------------------------------------- large CSV
+
+def baseline_read_flux_csv(path):
+    """The former reader (identification/data.py before the streamed one), as the
+    baseline: the file's text in a string, every cell a Python str (pandas dtype=str),
+    then pandas.to_numeric per column. Returns (theta, current, flux, weight, coil, lines)
+    like FluxData (a file without coil or weight columns, as the benchmark writes)."""
+    path = Path(path)
+    raw = path.read_bytes()
+    text = raw.decode("utf-8-sig")
+    content = [k + 1 for k, ln in enumerate(text.splitlines())
+               if ln.strip() and not ln.lstrip().startswith("#")]
+    df = pd.read_csv(io.StringIO(text), comment="#", dtype=str, keep_default_na=False,
+                     skipinitialspace=True)
+    df.columns = [str(c).strip() for c in df.columns]
+    lines = np.asarray(content[1:], dtype=int)
+    sha = hashlib.sha256(raw).hexdigest()
+    del raw, text, content
+
+    def numbers(col):
+        s = df[col].astype(str).str.strip()
+        v = pd.to_numeric(s, errors="coerce").to_numpy(dtype=float)
+        assert np.all(np.isfinite(v))
+        return v
+
+    theta, cur, lam = (numbers(c) for c in ("theta_rad", "current_A", "flux_Wb"))
+    n = len(df)
+    coil = np.full(n, "left", dtype=object)
+    sign = np.ones(n)
+    return sign * theta, cur, lam, np.ones(n), coil, lines, sha
+
+
+def write_large_csv(path, rows: int) -> int:
+    """A flux sweep of ``rows`` points (eq 16, paper's coefficients, 1 % noise, seed 0)."""
+    n_angles = 200
+    df = flux_sweep(angles_deg=np.linspace(-4.5, 4.5, n_angles),
+                    currents_A=np.linspace(0.025, 5.0, -(-rows // n_angles)), noise=0.01,
+                    seed=0).iloc[:rows]
+    df = pd.DataFrame({"theta_rad": np.deg2rad(df["theta_deg"]),
+                       "current_A": df["current_A"], "flux_Wb": df["flux_Wb"]})
+    with open(path, "w") as fh:
+        fh.write("# synthetic: eq 16 with the paper's coefficients, 1 % noise, seed 0\n")
+        df.to_csv(fh, index=False, float_format="%.10g")
+    return os.path.getsize(path)
+
+
+def _status_kb(key: str) -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) * 1024
+    raise KeyError(key)
+
+
+def _step(what: str, path: str, results) -> None:
+    """In a fresh process: the peak resident memory a step adds (bytes) and its time."""
+    warm = Path(path).with_name(f"warm_{what}.csv")
+    write_large_csv(warm, 2000)  # 200 angles x 10 currents
+    read_flux_csv(warm)  # load pandas' parser and the readers' code paths
+    baseline_read_flux_csv(warm)
+    data = read_flux_csv(path) if what == "fit" else None
+    if what == "fit":
+        fit_flux(read_flux_csv(warm))  # load the compiled library
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")  # reset the peak (VmHWM) to the current resident set
+    before = _status_kb("VmRSS")
+    t0 = time.perf_counter()
+    if what == "read":
+        out = read_flux_csv(path)
+    elif what == "baseline":
+        out = baseline_read_flux_csv(path)
+    else:
+        out = fit_flux(data)
+    dt = time.perf_counter() - t0
+    results.put((_status_kb("VmHWM") - before, dt))
+    del out
+
+
+def _rss_of(what: str, path: str) -> tuple[int, float]:
+    ctx = multiprocessing.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=_step, args=(what, path, q))
+    p.start()
+    while True:
+        try:
+            out = q.get(timeout=1.0)
+            break
+        except queue.Empty:
+            if not p.is_alive():
+                raise RuntimeError(f"the {what} step failed (exit code {p.exitcode})") from None
+    p.join()
+    return out
+
+
+def _tracemalloc_peak(fn) -> int:
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def bench_large_csv(rows: int, repeats: int):
+    """Time and peak memory of reading and fitting a ``rows``-row flux CSV."""
+    mb = 1e6
+    with tempfile.TemporaryDirectory(prefix="bench_fit_") as tmp:
+        path = str(Path(tmp) / "flux_large.csv")
+        t0 = time.perf_counter()
+        size = write_large_csv(path, rows)
+        print(f"\nlarge CSV: {rows:,} rows, {size / mb:.1f} MB (written in "
+              f"{time.perf_counter() - t0:.1f} s); cores {os.cpu_count()}, load average "
+              f"{os.getloadavg()[0]:.2f}")
+        new = read_flux_csv(path)  # the readers agree
+        old = baseline_read_flux_csv(path)
+        for a, b in zip((new.theta_rad, new.current_A, new.flux_Wb, new.weight, new.lines),
+                        old[:4] + (old[5],), strict=True):
+            assert np.array_equal(a, b)
+        assert new.sha256 == old[6] and new.n == rows
+        del new, old
+        times = {"read_flux_csv": [], "baseline reader": []}
+        for _ in range(repeats):
+            for k, fn in (("read_flux_csv", read_flux_csv),
+                          ("baseline reader", baseline_read_flux_csv)):
+                t0 = time.perf_counter()
+                fn(path)
+                times[k].append(time.perf_counter() - t0)
+        data = read_flux_csv(path)
+        t0 = time.perf_counter()
+        fit = fit_flux(data)
+        fit_first = time.perf_counter() - t0
+        fit_times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fit_flux(data)
+            fit_times.append(time.perf_counter() - t0)
+        trace = {"read_flux_csv": _tracemalloc_peak(lambda: read_flux_csv(path)),
+                 "baseline reader": _tracemalloc_peak(lambda: baseline_read_flux_csv(path)),
+                 "fit_flux": _tracemalloc_peak(lambda: fit_flux(data))}
+        rss = {"read_flux_csv": _rss_of("read", path),
+               "baseline reader": _rss_of("baseline", path),
+               "fit_flux": _rss_of("fit", path)}
+        print(f"  {'step':<17}{'median s':>9}{'tracemalloc peak':>18}{'RSS peak (fresh)':>18}"
+              f"{'RSS / file':>11}")
+        med = {k: statistics.median(v) for k, v in times.items()}
+        med["fit_flux"] = statistics.median(fit_times)
+        for k in ("read_flux_csv", "baseline reader", "fit_flux"):
+            print(f"  {k:<17}{med[k]:>9.2f}{trace[k] / mb:>15.0f} MB{rss[k][0] / mb:>15.0f} MB"
+                  f"{rss[k][0] / size:>10.2f}x")
+        print(f"  fit_flux: first call {fit_first:.2f} s (library load), {fit.iterations} LM "
+              f"iterations, {data.n:,} points; the fit's RSS is measured with the data read")
+        r_t = statistics.median(np.array(times["baseline reader"]) / np.array(
+            times["read_flux_csv"]))
+        print("summary")
+        print(f"  reading {rows:,} rows: {med['read_flux_csv']:.2f} s, {r_t:.1f}x faster than "
+              f"the baseline; peak RSS {rss['read_flux_csv'][0] / size:.2f}x the file "
+              f"(baseline {rss['baseline reader'][0] / size:.1f}x; target <= 3x: "
+              f"{'met' if rss['read_flux_csv'][0] <= 3 * size else 'NOT met'})")
+        print(f"  reading + fitting: {med['read_flux_csv'] + med['fit_flux']:.2f} s")
 
 
 if __name__ == "__main__":
