@@ -3,15 +3,19 @@
 The truth is spinectl's model (blocked-rotor steps simulated by
 ``identification.synthetic.voltage_steps`` with R = 2.5 ohm) or, for the rule itself, a
 plain R-L circuit i(t) = V/R (1 - exp(-t/tau)) with known R; the noise is 1 % of the
-current plus 10 mA (and 20 mV on the voltage), Gaussian, seeded.
+current plus 10 mA (and 20 mV on the voltage), Gaussian, seeded. The last part checks
+the streamed CSV reading the steps (and flux) files go through: values, line numbers
+and messages across chunk boundaries, and memory.
 """
+
+import tracemalloc
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from identification import synthetic
-from identification.data import StepsData, read_steps_csv
+from identification.data import StepsData, read_flux_csv, read_steps_csv
 from identification.steps import TAIL_FRACTION, flux_points, tail_trend
 from spinectl.errors import DataError
 from spinectl.params import load_params
@@ -209,3 +213,95 @@ def steps_frame(df, name="sim") -> StepsData:
                           "theta_rad": np.deg2rad(df["theta_deg"]), "coil": "left",
                           "line": np.arange(len(df)) + 2})
     return StepsData(frame, name)
+
+
+# --------------------------------------------------------------------------- reading
+# The readers stream a CSV in chunks (identification._csv); these check that the rows,
+# values and messages are those of the file, also across chunk boundaries.
+
+def flux_text(n, seed=0):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(-0.08, 0.08, n)
+    i = rng.uniform(0.1, 5.0, n)
+    lam = 0.02 * i / (0.8 + i) * (1 + 0.01 * rng.standard_normal(n))
+    return [f"{a!r},{b!r},{c!r}" for a, b, c in zip(th.tolist(), i.tolist(), lam.tolist(),
+                                                    strict=True)]
+
+
+def test_values_and_lines_across_chunks_with_comments_bom_and_crlf(tmp_path, monkeypatch):
+    monkeypatch.setattr("identification._csv.CHUNK_ROWS", 37)
+    rows = flux_text(500)
+    lines = ["# synthetic", "", "theta_rad,current_A,flux_Wb"]
+    line_of = []
+    for k, r in enumerate(rows):
+        if k in (100, 250):
+            lines += ["# a note in the middle", "   "]
+        lines.append(r)
+        line_of.append(len(lines))
+    f = tmp_path / "f.csv"
+    f.write_bytes(b"\xef\xbb\xbf" + "\r\n".join(lines).encode() + b"\r\n")
+    d = read_flux_csv(f)
+    np.testing.assert_array_equal(d.lines, line_of)
+    want = np.array([[float(c) for c in r.split(",")] for r in rows])
+    # every value is the file's decimal text read by Python's float(), exactly
+    np.testing.assert_array_equal(np.c_[d.theta_rad, d.current_A, d.flux_Wb], want)
+    # a bad cell in a later chunk names its own line
+    k = 420
+    lines[line_of[k] - 1] = rows[k].rsplit(",", 1)[0] + ",0.0l2"
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=rf"f.csv: row {line_of[k]}, column 'flux_Wb': "
+                       r"expected a number, got '0.0l2'"):
+        read_flux_csv(f)
+
+
+@pytest.mark.parametrize("edit,words", [
+    (lambda t: t[:1] + [t[1] + ",7"] + t[2:], ["row 2", "more fields than the header"]),
+    (lambda t: t[:50] + [t[50] + ",7"] + t[51:], ["not a readable CSV", "Expected 3 fields"]),
+    (lambda t: t[:40] + [t[40].replace(",", ",,", 1)] + t[41:], ["Expected 3 fields"]),
+], ids=["first row", "later row", "empty extra field"])
+def test_a_row_with_more_fields_than_the_header_is_refused(tmp_path, edit, words):
+    t = ["theta_rad,current_A,flux_Wb"] + flux_text(100)
+    f = tmp_path / "x.csv"
+    f.write_text("\n".join(edit([t[0]] + t[1:])) + "\n")
+    with pytest.raises(DataError) as e:
+        read_flux_csv(f)
+    assert "\n" not in str(e.value) and str(f) in str(e.value)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_a_byte_that_is_not_utf8_is_named_by_its_offset(tmp_path, monkeypatch):
+    monkeypatch.setattr("identification._csv._BLOCK", 64)  # the byte in a later block
+    head = "theta_rad,current_A,flux_Wb\n" + "\n".join(flux_text(20)) + "\n# caf"
+    f = tmp_path / "latin.csv"
+    f.write_bytes(head.encode() + b"\xe9\n")
+    with pytest.raises(DataError, match=rf"not a text CSV file \(byte {len(head)} is not UTF-8"):
+        read_flux_csv(f)
+
+
+def test_other_columns_are_not_checked(tmp_path):
+    t = ["theta_rad,note,current_A,flux_Wb,torque_Nm"]
+    for r in flux_text(30):
+        th, i, lam = r.split(",")
+        t.append(f"{th},x y,{i},{lam},oops")
+    f = tmp_path / "o.csv"
+    f.write_text("\n".join(t) + "\n")
+    d = read_flux_csv(f)
+    assert d.n == 30 and np.all(d.current_A > 0.1)
+
+
+def test_reading_holds_less_than_three_times_the_file(tmp_path):
+    """tracemalloc (numpy and Python allocations) over reading a 60,000-row flux CSV: the
+    peak stays below 3x the file (the former reader, all cells as Python strings, took
+    about 10x; benchmarks/bench_fit.py measures the process's resident memory too)."""
+    f = tmp_path / "big.csv"
+    f.write_text("theta_rad,current_A,flux_Wb\n" + "\n".join(flux_text(60_000)) + "\n")
+    size = f.stat().st_size
+    tracemalloc.start()
+    try:
+        d = read_flux_csv(f)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert d.n == 60_000
+    assert peak < 3 * size, (peak, size)
