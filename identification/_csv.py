@@ -165,14 +165,16 @@ def chunks(t: Table, columns: list, dtype):
     """
     dt = {t.raw[c]: (dtype[c] if isinstance(dtype, dict) else dtype) for c in columns}
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", pd.errors.ParserWarning)
-            warnings.simplefilter("ignore", pd.errors.DtypeWarning)
-            with pd.read_csv(t.path, dtype=dt, chunksize=CHUNK_ROWS,
-                             **pandas_options()) as reader:
-                for chunk in reader:
-                    chunk.columns = [str(c).strip() for c in chunk.columns]
-                    yield chunk[columns]
+        with pd.read_csv(t.path, dtype=dt, chunksize=CHUNK_ROWS, **pandas_options()) as reader:
+            while True:
+                with warnings.catch_warnings():  # only around pandas, not across a yield
+                    warnings.simplefilter("error", pd.errors.ParserWarning)
+                    warnings.simplefilter("ignore", pd.errors.DtypeWarning)
+                    chunk = next(reader, None)
+                if chunk is None:
+                    return
+                chunk.columns = [str(c).strip() for c in chunk.columns]
+                yield chunk[columns]
     except pd.errors.ParserWarning:
         raise DataError(f"{t.path}: row {int(t.lines[0])}: more fields than the header's "
                         f"{len(t.raw)} columns") from None

@@ -57,10 +57,10 @@ TAIL_FRACTION = 0.10
 TAIL_MIN_SAMPLES = 5
 #: Whether the current has settled is judged over this later fraction of the step.
 SETTLE_WINDOW_FRACTION = 0.5
-#: A tail has settled when its fitted trend changes the current by at most this
-#: fraction of the tail's mean current ...
+#: The current has settled when the trend fitted over that window changes it by at most
+#: this fraction of the tail's mean current ...
 SETTLED_DRIFT_FRACTION = 0.01
-#: ... plus this many standard errors of that change (noise estimated from the tail).
+#: ... plus this many standard errors of that change (noise estimated from the window).
 SETTLED_SIGMAS = 3.0
 HOLDS = ("zoh", "linear")
 #: Samples below this fraction of their experiment's peak current are not used as

@@ -96,8 +96,8 @@ def test_a_small_step_where_10_mA_is_2_percent(clean_steps, seed):
 
 @pytest.mark.parametrize("seed", [None, 0, 1, 2])
 def test_a_step_still_rising_is_refused_naming_the_experiment(tmp_path, clean_steps, seed):
-    """Cut 8 ms after the step (the current has reached about 90 % of its final value):
-    the tail's mean would give R about 10 % high."""
+    """Cut 8 ms after the step: the current is below 95 % of its final value, so the
+    tail's mean would give R more than 5 % high."""
     cut = clean_steps[clean_steps["t_s"] < STEP_START_S + 0.008].reset_index(drop=True)
     i_end = cut.groupby("experiment")["current_A"].last().to_numpy()
     assert np.all(i_end < 0.95 * 12.5 / R_TRUE)  # really not settled
