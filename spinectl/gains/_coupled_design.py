@@ -6,14 +6,16 @@ joint's own angle. So the design works on the whole spine:
 
 1. **Upright.** All joints at 0: each joint's position PI is designed on the plant it
    sees with every other joint's loops closed (:func:`spinectl.gains._coupled.outer_plant`),
-   joint after joint, until the gains settle (Gauss-Seidel sweeps).
+   joint after joint, until the gains settle (Gauss-Seidel sweeps). A held joint keeps
+   its upright gains while another joint moves, so they are then scaled, joint by joint
+   from the top, until the Fig 16 points at :data:`PROBES` pass as well.
 2. **One joint at an angle** (Fig 16): joint j at grid angle theta_k, the others upright
    with their upright gains: joint j designed on its coupled plant.
 3. **Certificate** (:func:`spinectl.gains._certificate.certify`) of every Fig 16 point and
    of every "all joints at theta_k" point (Table III). A failing point's position gains
    (the joint's at a Fig 16 point, every joint's at a Table III point) are scaled, by
    steps of ``backoff``, slower first (kp and, twice as fast in log, ki) and faster where
-   that does not help, climbing the certificate's least slack until it passes: the speed
+   that does not help, climbing the certificates' total shortfall until they pass: the speed
    gives way, not the stability. What bound each point is recorded; a point no scaling
    (within :data:`_KP_RANGE`, :data:`_KI_RANGE`) certifies keeps its most certified
    gains, or those of the angle next inwards where they do better, and is reported.
@@ -115,9 +117,9 @@ def _report(d: LoadDesign, lms, cp: CoupledPoint, joints, k: int, upright: int, 
 def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req, check):
     """Scale the position gains of ``joints`` at angle k until ``check()`` (the
     certificates involved, as a list) all pass: a pattern search in (ln kp scale, ln ki
-    scale) that climbs the least slack of the certificates, from steps of ``backoff``
-    down to a fifth of that; the best scaling is kept if none passes. Returns
-    (certificates, binding note)."""
+    scale) that climbs the certificates' total shortfall (the sum of their negative
+    slacks), from steps of ``backoff`` down to a fifth of that; the best scaling is kept
+    if none passes. Returns (certificates, binding note)."""
     base = {j: d.outer[j][k] for j in joints}
     certs = check()
     first = min(certs, key=lambda c: c.slack)
@@ -125,7 +127,7 @@ def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req,
         return certs, ""
 
     def score(cs):
-        return np.inf if all(c.passed for c in cs) else min(c.slack for c in cs)
+        return np.inf if all(c.passed for c in cs) else _shortfall(cs)
 
     x = np.zeros(2)
     best = (score(certs), certs)
@@ -220,6 +222,12 @@ def _robust_upright(d: LoadDesign, lms, fig16, up: CoupledPoint, upright: int, t
     return "; ".join(notes)
 
 
+def _shortfall(certs) -> float:
+    """The certificates' total shortfall, the sum of their negative slacks (0 when all pass):
+    any failing certificate that improves counts, and none may get worse unnoticed."""
+    return float(sum(min(c.slack, 0.0) for c in certs))
+
+
 def _summary(c: PointCertificate) -> str:
     return c.failures[0].split(" joint")[0].split(" <")[0] if c.failures else ""
 
@@ -296,15 +304,18 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
             continue
         inward = k - 1 if k > upright else k + 1
         for j in range(n):
-            (d.fig16[j][k],), binding[j, k] = _search(
+            # joint j's gains at angle k also act in Table III at k: both are checked
+            (d.fig16[j][k], d.table3[k]), binding[j, k] = _search(
                 d, lms, fig16[j][k], [j], k, upright, targets, req,
-                lambda j=j, k=k: [quick(fig16[j][k], d.gains(k, upright, j))])
+                lambda j=j, k=k: [quick(fig16[j][k], d.gains(k, upright, j)),
+                                  quick(table3[k], d.gains(k, upright))])
             if not d.fig16[j][k].passed:  # the gains of the angle next inwards, if better
                 own = d.outer[j][k]
                 d.outer[j][k] = d.outer[j][inward]
                 c = quick(fig16[j][k], d.gains(k, upright, j))
-                if c.slack > d.fig16[j][k].slack:
-                    d.fig16[j][k] = c
+                c3 = quick(table3[k], d.gains(k, upright))
+                if _shortfall((c, c3)) > _shortfall((d.fig16[j][k], d.table3[k])):
+                    d.fig16[j][k], d.table3[k] = c, c3
                     binding[j, k] = "gains of the next angle inwards"
                 else:
                     d.outer[j][k] = own

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -17,22 +16,12 @@ import numpy as np
 from ..config import check_keys, parse, show
 from ..errors import ConfigError
 from ..flux import FluxCoeffs
-from ..io import read_toml
+from ..io import data_path, read_toml
 from ._gains import GainTargets
 from ._mpc import MPCSettings
 from ._records import ControlSettings, Electrical, Geometry, Load, Mechanics, Timing
 
 DEFAULT_SPINE = "spine_p1.toml"
-
-
-def data_path(name: str) -> Path:
-    """Path of a file shipped in ``data/`` (installed as the package ``spinectl.data``;
-    in a source checkout, the ``data/`` folder beside the package)."""
-    try:
-        base = resources.files("spinectl.data")
-    except ModuleNotFoundError:
-        base = Path(__file__).resolve().parent.parent.parent / "data"
-    return Path(str(base.joinpath(name)))
 
 
 @dataclass(frozen=True)
