@@ -79,27 +79,83 @@ class FluxCoeffs:
 
     @classmethod
     def from_vector(cls, v, **kw) -> FluxCoeffs:
-        """Inverse of :attr:`vector`."""
+        """Inverse of :attr:`vector`.
+
+        Parameters
+        ----------
+        v : array_like
+            ``[alpha..., beta...]``: the alpha coefficients [Wb] then the beta coefficients [A],
+            each highest power first, of equal length.
+        **kw
+            Other fields of :class:`FluxCoeffs` (``current_valid_A``, ``source``, ...).
+
+        Returns
+        -------
+        FluxCoeffs
+        """
         v = np.asarray(v, dtype=float).ravel()
         n = v.size // 2
         return cls(alpha=tuple(v[:n]), beta=tuple(v[n:]), **kw)
 
     def alpha_at(self, theta):
-        """alpha(theta) [Wb] (eq 16)."""
+        """alpha(theta) [Wb] (eq 16).
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angle [rad].
+
+        Returns
+        -------
+        numpy.ndarray or float
+            alpha at each angle [Wb].
+        """
         return np.polyval(self.alpha, np.asarray(theta, dtype=float))
 
     def beta_at(self, theta):
-        """beta(theta) [A] (eq 16)."""
+        """beta(theta) [A] (eq 16).
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angle [rad].
+
+        Returns
+        -------
+        numpy.ndarray or float
+            beta at each angle [A].
+        """
         return np.polyval(self.beta, np.asarray(theta, dtype=float))
 
     def positive_range(self, lo: float, hi: float) -> bool:
         """True when alpha > 0 and beta > 0 on all of [lo, hi] (and so for both coils
-        on [-max(|lo|, |hi|), max(|lo|, |hi|)] when lo = -hi)."""
+        on [-max(|lo|, |hi|), max(|lo|, |hi|)] when lo = -hi).
+
+        Parameters
+        ----------
+        lo, hi : float
+            Ends of the angle interval [rad], ``lo <= hi``.
+
+        Returns
+        -------
+        bool
+        """
         return _poly_positive(self.alpha, lo, hi) and _poly_positive(self.beta, lo, hi)
 
     def domain_half_width(self, at_most: float) -> float:
         """Largest a <= ``at_most`` [rad] with alpha > 0 and beta > 0 on all of (-a, a),
-        and so for both coils: the smallest |real root| of alpha and beta."""
+        and so for both coils: the smallest |real root| of alpha and beta.
+
+        Parameters
+        ----------
+        at_most : float
+            Upper bound of the half-width [rad] (returned when no real root is closer).
+
+        Returns
+        -------
+        float
+            Half-width of the symmetric angle interval [rad].
+        """
         edge = float(at_most)
         for c in (self.alpha, self.beta):
             for r in np.roots(c) if len(c) > 1 else []:
@@ -121,7 +177,20 @@ def _poly_positive(c, lo, hi) -> bool:
 
 def polyval(c, x):
     """Horner evaluation of a polynomial with coefficients ``c`` (highest power first);
-    works for floats, numpy arrays and CasADi expressions alike."""
+    works for floats, numpy arrays and CasADi expressions alike.
+
+    Parameters
+    ----------
+    c : sequence
+        Coefficients, highest power first (numbers or CasADi expressions).
+    x : float, numpy.ndarray or casadi.SX/MX
+        Point(s) at which the polynomial is evaluated.
+
+    Returns
+    -------
+    same type as ``x`` (or the coefficients)
+        c[0] x^n + c[1] x^(n-1) + ... + c[n].
+    """
     out = c[0] * 1.0
     for ck in c[1:]:
         out = out * x + ck
@@ -173,7 +242,23 @@ def current_function(degree: int) -> ca.Function:
 
 
 def mirror(coil: str) -> float:
-    """Sign s with which a coil sees the joint angle: lambda_coil(theta) = lambda_L(s theta)."""
+    """Sign s with which a coil sees the joint angle: lambda_coil(theta) = lambda_L(s theta).
+
+    Parameters
+    ----------
+    coil : {"left", "right"}
+        Which coil.
+
+    Returns
+    -------
+    float
+        +1.0 for the left coil, -1.0 for the right coil.
+
+    Raises
+    ------
+    DomainError
+        If ``coil`` is not one of :data:`COILS`.
+    """
     if coil not in COILS:
         raise DomainError(f"coil: expected one of {COILS}, got {coil!r}")
     return 1.0 if coil == "left" else -1.0
@@ -185,6 +270,25 @@ def coil_symbolic(theta, i, alpha, beta, coil: str = "left"):
     ``alpha`` and ``beta`` may be numbers or CasADi symbols (the fit uses symbols).
     The derivatives and the torque are with respect to the joint angle, so the
     mirror's chain rule is applied for the right coil.
+
+    Parameters
+    ----------
+    theta : casadi.SX or casadi.MX or float
+        Joint angle [rad].
+    i : casadi.SX or casadi.MX or float
+        Coil current [A].
+    alpha : sequence of float or casadi.SX/MX
+        Coefficients of alpha(theta) [Wb], highest power first (eq 16).
+    beta : sequence of float or casadi.SX/MX
+        Coefficients of beta(theta) [A], highest power first (eq 16).
+    coil : {"left", "right"}
+        Which coil.
+
+    Returns
+    -------
+    tuple of casadi expressions
+        Flux linkage [Wb] (eq 16), d lambda / d i [H] and d lambda / d theta [Wb/rad]
+        (eq 17), co-energy [J] (eq 18) and torque [N m] (eq 19).
     """
     s = mirror(coil)
     deg = (alpha.numel() if hasattr(alpha, "numel") else len(alpha)) - 1
@@ -198,6 +302,25 @@ def check_domain(theta, current, coeffs: FluxCoeffs, on_error: str = "raise", wh
     alpha > 0 and beta > 0 at every angle and i >= 0 are required (``on_error``
     = "raise" raises :class:`DomainError`, "warn" warns); a current above
     ``coeffs.current_valid_A`` only warns (the fit is not trusted there).
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Angles [rad] at which alpha and beta are evaluated (already mirrored for the
+        right coil).
+    current : float or array_like
+        Coil currents [A].
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta).
+    on_error : {"raise", "warn"}
+        What to do when alpha, beta or the current is out of its domain.
+    what : str
+        Name of the caller used in the message.
+
+    Raises
+    ------
+    DomainError
+        When ``on_error`` is "raise" and the inputs are outside the domain.
     """
     theta = np.asarray(theta, dtype=float)
     current = np.asarray(current, dtype=float)
@@ -246,32 +369,146 @@ def _evaluate(theta, current, coeffs: FluxCoeffs, coil: str, out: int, check: st
 
 
 def flux_linkage(theta, current, coeffs: FluxCoeffs, coil: str = "left", check: str = "raise"):
-    """Flux linkage lambda(theta, i) [Wb] of one coil (eq 16); numpy broadcasting."""
+    """Flux linkage lambda(theta, i) [Wb] of one coil (eq 16); numpy broadcasting.
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Joint angle [rad] of the module carrying the coil.
+    current : float or array_like
+        Coil current [A], >= 0; broadcast against ``theta``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta) (eq 16).
+    coil : {"left", "right"}
+        Which coil; the right coil is the mirror image of the left one.
+    check : {"raise", "warn", "off"}
+        What to do outside the model's domain (see :func:`check_domain`).
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Flux linkage [Wb], of the broadcast shape (a float for scalar inputs).
+    """
     return _evaluate(theta, current, coeffs, coil, 0, check)
 
 
 def incremental_inductance(theta, current, coeffs, coil="left", check="raise"):
-    """d lambda / d i [H] at fixed angle (eq 17): alpha beta / (beta + i)^2."""
+    """d lambda / d i [H] at fixed angle (eq 17): alpha beta / (beta + i)^2.
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Joint angle [rad] of the module carrying the coil.
+    current : float or array_like
+        Coil current [A], >= 0; broadcast against ``theta``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta) (eq 16).
+    coil : {"left", "right"}
+        Which coil; the right coil is the mirror image of the left one.
+    check : {"raise", "warn", "off"}
+        What to do outside the model's domain (see :func:`check_domain`).
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Incremental inductance [H].
+    """
     return _evaluate(theta, current, coeffs, coil, 1, check)
 
 
 def motional_coefficient(theta, current, coeffs, coil="left", check="raise"):
-    """d lambda / d theta [Wb/rad] at fixed current (eq 17, the back-emf per rad/s)."""
+    """d lambda / d theta [Wb/rad] at fixed current (eq 17, the back-emf per rad/s).
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Joint angle [rad] of the module carrying the coil.
+    current : float or array_like
+        Coil current [A], >= 0; broadcast against ``theta``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta) (eq 16).
+    coil : {"left", "right"}
+        Which coil; the right coil is the mirror image of the left one.
+    check : {"raise", "warn", "off"}
+        What to do outside the model's domain (see :func:`check_domain`).
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Motional coefficient [Wb/rad] (equivalently V s/rad).
+    """
     return _evaluate(theta, current, coeffs, coil, 2, check)
 
 
 def coenergy(theta, current, coeffs, coil="left", check="raise"):
-    """Magnetic co-energy W'(theta, i) [J] (eq 18)."""
+    """Magnetic co-energy W'(theta, i) [J] (eq 18).
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Joint angle [rad] of the module carrying the coil.
+    current : float or array_like
+        Coil current [A], >= 0; broadcast against ``theta``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta) (eq 16).
+    coil : {"left", "right"}
+        Which coil; the right coil is the mirror image of the left one.
+    check : {"raise", "warn", "off"}
+        What to do outside the model's domain (see :func:`check_domain`).
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Co-energy [J].
+    """
     return _evaluate(theta, current, coeffs, coil, 3, check)
 
 
 def torque(theta, current, coeffs: FluxCoeffs, coil: str = "left", check: str = "raise"):
-    """Electromagnetic torque tau(theta, i) = dW'/dtheta [N m] of one coil (eq 19)."""
+    """Electromagnetic torque tau(theta, i) = dW'/dtheta [N m] of one coil (eq 19).
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Joint angle [rad] of the module carrying the coil.
+    current : float or array_like
+        Coil current [A], >= 0; broadcast against ``theta``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta) (eq 16).
+    coil : {"left", "right"}
+        Which coil; the right coil is the mirror image of the left one.
+    check : {"raise", "warn", "off"}
+        What to do outside the model's domain (see :func:`check_domain`).
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Torque on the joint [N m] (positive for the left coil, negative for the right).
+    """
     return _evaluate(theta, current, coeffs, coil, 4, check)
 
 
 def current_from_flux(flux, theta, coeffs: FluxCoeffs, coil: str = "left"):
-    """Coil current i(lambda, theta) [A], the closed-form inverse of eq 16."""
+    """Coil current i(lambda, theta) [A], the closed-form inverse of eq 16.
+
+    i = beta lambda / (alpha - lambda); no domain check is made.
+
+    Parameters
+    ----------
+    flux : float or array_like
+        Flux linkage [Wb].
+    theta : float or array_like
+        Joint angle [rad]; broadcast against ``flux``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta).
+    coil : {"left", "right"}
+        Which coil.
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Coil current [A].
+    """
     flux, theta = np.broadcast_arrays(np.asarray(flux, float), np.asarray(theta, float))
     s = mirror(coil)
     n = flux.size
@@ -282,6 +519,25 @@ def current_from_flux(flux, theta, coeffs: FluxCoeffs, coil: str = "left"):
 
 
 def field_energy(theta, current, coeffs, coil="left", check="raise"):
-    """Stored magnetic field energy W = lambda i - W' [J]."""
+    """Stored magnetic field energy W = lambda i - W' [J].
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Joint angle [rad] of the module carrying the coil.
+    current : float or array_like
+        Coil current [A], >= 0; broadcast against ``theta``.
+    coeffs : FluxCoeffs
+        Coefficients of alpha(theta) and beta(theta) (eq 16).
+    coil : {"left", "right"}
+        Which coil; the right coil is the mirror image of the left one.
+    check : {"raise", "warn", "off"}
+        What to do outside the model's domain (see :func:`check_domain`).
+
+    Returns
+    -------
+    numpy.ndarray or float
+        Field energy [J].
+    """
     return (flux_linkage(theta, current, coeffs, coil, check) * np.asarray(current, float)
             - coenergy(theta, current, coeffs, coil, check))
