@@ -94,7 +94,29 @@ class FluxMap:
         also interpolated in theta by cubic Hermite pieces through the values *and* their
         theta-derivatives, on a grid ``subdivide`` times finer in theta, so that the map's
         torque follows the data's between and at the angles (the torque grows steeply
-        toward the stop, which W' values alone resolve poorly)."""
+        toward the stop, which W' values alone resolve poorly).
+
+        Parameters
+        ----------
+        theta_rad : array_like
+            Increasing joint angles [rad], one per row of ``flux_Wb``.
+        current_A : array_like
+            Increasing currents [A], one per column; a leading 0 A column is added when the
+            first current is > 0.
+        flux_Wb : array_like
+            Flux linkage [Wb] of the left coil, shape (angles, currents).
+        torque_Nm : array_like, optional
+            Torque [N m] on the same grid; when given (and ``subdivide`` > 1), W' is refined in
+            theta with it as described above.
+        source : str
+            Where the data come from (kept in the map and its file).
+        subdivide : int
+            Number of sub-intervals per data angle interval of the refined theta grid.
+
+        Returns
+        -------
+        FluxMap
+        """
         th = np.asarray(theta_rad, float)
         cur = np.asarray(current_A, float)
         lam = np.asarray(flux_Wb, float)
@@ -121,7 +143,26 @@ class FluxMap:
     @classmethod
     def from_data(cls, data, torque_Nm=None, source: str | None = None) -> FluxMap:
         """From :class:`identification.data.FluxData` on a full (angle x current) grid;
-        ``torque_Nm`` (one per point, optional) as in :meth:`from_grid`."""
+        ``torque_Nm`` (one per point, optional) as in :meth:`from_grid`.
+
+        Parameters
+        ----------
+        data : identification.data.FluxData
+            Flux-linkage measurements (or FEA results) with the same currents at every angle.
+        torque_Nm : array_like, optional
+            Torque [N m], one value per data point, in the order of ``data``.
+        source : str, optional
+            Source text of the map; by default "flux map of <data source>".
+
+        Returns
+        -------
+        FluxMap
+
+        Raises
+        ------
+        DataError
+            When the currents differ between angles (not a full grid).
+        """
         angles, gid = data.groups()
         cur_sets = [np.unique(np.round(data.current_A[gid == k], 12)) for k in range(angles.size)]
         cur = cur_sets[0]
@@ -168,7 +209,22 @@ class FluxMap:
     def coil_symbolic(self, theta, i, coil: str = "left"):
         """Symbolic flux, dflux/di, dflux/dtheta, co-energy and torque of one coil, as
         :func:`spinectl.flux.coil_symbolic` (the right coil mirrored, its theta-derivatives
-        with the mirror's sign)."""
+        with the mirror's sign).
+
+        Parameters
+        ----------
+        theta : casadi.SX or casadi.MX or float
+            Joint angle [rad].
+        i : casadi.SX or casadi.MX or float
+            Coil current [A].
+        coil : {"left", "right"}
+            Which coil.
+
+        Returns
+        -------
+        tuple of casadi expressions
+            Flux [Wb], dflux/di [H], dflux/dtheta [Wb/rad], co-energy [J], torque [N m].
+        """
         sgn = mirror(coil)
         lam, li, lth, w, tau = self.coil_function()(sgn * theta, i)
         return lam, li, sgn * lth, w, sgn * tau
@@ -176,7 +232,22 @@ class FluxMap:
     # ------------------------------------------------------------ numpy
     def evaluate(self, theta, current, coil: str = "left"):
         """flux [Wb], dflux/di [H], dflux/dtheta [Wb/rad], co-energy [J], torque [N m] as
-        numpy arrays (broadcast), the right coil mirrored (lambda_R(theta) = lambda_L(-theta))."""
+        numpy arrays (broadcast), the right coil mirrored (lambda_R(theta) = lambda_L(-theta)).
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angle [rad] of the module carrying the coil.
+        current : float or array_like
+            Coil current [A]; broadcast against ``theta``.
+        coil : {"left", "right"}
+            Which coil; the right coil is the mirror of the left one.
+
+        Returns
+        -------
+        list of numpy.ndarray
+            The five quantities above, each of the broadcast shape.
+        """
         s = mirror(coil)
         theta, current = np.broadcast_arrays(np.asarray(theta, float),
                                              np.asarray(current, float))
@@ -188,13 +259,55 @@ class FluxMap:
         return out
 
     def flux_linkage(self, theta, current, coil="left"):
+        """Flux linkage lambda = dW'/di [Wb] of one coil from the map.
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angle [rad] of the module carrying the coil.
+        current : float or array_like
+            Coil current [A]; broadcast against ``theta``.
+        coil : {"left", "right"}
+            Which coil; the right coil is the mirror of the left one.
+
+        Returns
+        -------
+        numpy.ndarray
+            Flux linkage [Wb], of the broadcast shape.
+        """
         return self.evaluate(theta, current, coil)[0]
 
     def torque(self, theta, current, coil="left"):
+        """Torque tau = dW'/dtheta [N m] of one coil from the map (eq 19).
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angle [rad] of the module carrying the coil.
+        current : float or array_like
+            Coil current [A]; broadcast against ``theta``.
+        coil : {"left", "right"}
+            Which coil; the right coil is the mirror of the left one.
+
+        Returns
+        -------
+        numpy.ndarray
+            Torque [N m], of the broadcast shape.
+        """
         return self.evaluate(theta, current, coil)[4]
 
     def monotone(self, points: int = 60) -> bool:
-        """dlambda/di > 0 on a fine grid over the map (lambda increases with i)."""
+        """dlambda/di > 0 on a fine grid over the map (lambda increases with i).
+
+        Parameters
+        ----------
+        points : int
+            Number of grid points along each of the angle and current ranges.
+
+        Returns
+        -------
+        bool
+        """
         th = np.linspace(*self.theta_range_rad, points)
         cur = np.linspace(0.0, self.current_A[-1], points)
         tt, cc = np.meshgrid(th, cur, indexing="ij")
@@ -220,6 +333,23 @@ class FluxMap:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> FluxMap:
+        """Read a flux-map file written by :meth:`to_toml`.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The TOML file with a ``[fluxmap]`` table (``theta_rad``, ``current_A``,
+            ``coenergy_J``, optional ``source``).
+
+        Returns
+        -------
+        FluxMap
+
+        Raises
+        ------
+        ConfigError
+            When the table or one of its keys is missing.
+        """
         doc = io.read_toml(path, "flux-map file")
         tab = doc.get("fluxmap")
         if not isinstance(tab, dict):

@@ -27,7 +27,21 @@ MECH_PARAMS = ("module_mass_kg", "link_length_m", "com_distance_m", "inertia_com
 
 
 def mech_vector(p: SpineParams, load_kg: float = 0.0) -> np.ndarray:
-    """Numeric mechanical parameter vector in the order of :data:`MECH_PARAMS`."""
+    """Numeric mechanical parameter vector in the order of :data:`MECH_PARAMS`.
+
+    Parameters
+    ----------
+    p : SpineParams
+        Spine parameters (mechanics and the load arm).
+    load_kg : float
+        Tip load mass [kg].
+
+    Returns
+    -------
+    numpy.ndarray
+        Module mass [kg], link length [m], centre-of-mass distance [m], inertia about the
+        centre of mass [kg m^2], load [kg], load arm [m], gravity [m/s^2].
+    """
     m = p.mechanics
     return np.array([m.module_mass_kg, m.link_length_m, m.com_distance_m, m.inertia_com_kgm2,
                      float(load_kg), p.load.arm_m, m.gravity_mps2])
@@ -129,28 +143,117 @@ def _eval(theta, omega, p, load_kg):
 
 
 def mass_matrix(theta, params: SpineParams, load_kg: float = 0.0) -> np.ndarray:
-    """Mass matrix M(theta) [kg m^2], shape (N, N) (eq 13, reconstructed)."""
+    """Mass matrix M(theta) [kg m^2], shape (N, N) (eq 13, reconstructed).
+
+    Parameters
+    ----------
+    theta : array_like
+        Joint angles [rad], N values, each relative to the module below (upright = 0).
+    params : SpineParams
+        Spine parameters (module mass, link length, centre of mass, inertia, load arm,
+        gravity).
+    load_kg : float
+        Tip load mass [kg].
+
+    Returns
+    -------
+    numpy.ndarray
+        M(theta) [kg m^2], symmetric positive definite, shape (N, N).
+    """
     return np.asarray(_eval(theta, None, params, load_kg)[0])
 
 
 def coriolis(theta, omega, params: SpineParams, load_kg: float = 0.0) -> np.ndarray:
-    """Coriolis and centrifugal torques c(theta, theta_d) [N m], shape (N,)."""
+    """Coriolis and centrifugal torques c(theta, theta_d) [N m], shape (N,) (eq 14,
+    reconstructed).
+
+    Parameters
+    ----------
+    theta : array_like
+        Joint angles [rad], N values, each relative to the module below (upright = 0).
+    omega : array_like
+        Joint angular velocities [rad/s], N values.
+    params : SpineParams
+        Spine parameters (module mass, link length, centre of mass, inertia, load arm,
+        gravity).
+    load_kg : float
+        Tip load mass [kg].
+
+    Returns
+    -------
+    numpy.ndarray
+        c(theta, theta_d) [N m], shape (N,).
+    """
     return np.asarray(_eval(theta, omega, params, load_kg)[1]).ravel()
 
 
 def gravity_torque(theta, params: SpineParams, load_kg: float = 0.0) -> np.ndarray:
-    """Gravity torques g(theta) = dV/dtheta [N m], exact tip-load term, shape (N,)."""
+    """Gravity torques g(theta) = dV/dtheta [N m], exact tip-load term, shape (N,).
+
+    Parameters
+    ----------
+    theta : array_like
+        Joint angles [rad], N values, each relative to the module below (upright = 0).
+    params : SpineParams
+        Spine parameters (module mass, link length, centre of mass, inertia, load arm,
+        gravity).
+    load_kg : float
+        Tip load mass [kg].
+
+    Returns
+    -------
+    numpy.ndarray
+        g(theta) [N m], shape (N,).
+    """
     return np.asarray(_eval(theta, None, params, load_kg)[2]).ravel()
 
 
 def gravity_torque_paper(theta, params: SpineParams, load_kg: float = 0.0) -> np.ndarray:
-    """Gravity torques as printed in eq 21 (approximate load term), shape (N,)."""
+    """Gravity torques as printed in eq 21 (approximate load term), shape (N,).
+
+    For comparison with :func:`gravity_torque` only (see :func:`gravity_paper_function`).
+
+    Parameters
+    ----------
+    theta : array_like
+        Joint angles [rad], N values, each relative to the module below (upright = 0).
+    params : SpineParams
+        Spine parameters (module mass, link length, centre of mass, inertia, load arm,
+        gravity).
+    load_kg : float
+        Tip load mass [kg].
+
+    Returns
+    -------
+    numpy.ndarray
+        g(theta) of eq 21 [N m], shape (N,).
+    """
     theta = np.asarray(theta, dtype=float).ravel()
     g = gravity_paper_function(theta.size)(theta, mech_vector(params, load_kg))
     return np.asarray(g).ravel()
 
 
 def energy(theta, omega, params: SpineParams, load_kg: float = 0.0) -> tuple[float, float]:
-    """Kinetic and potential energy (T, V) [J]."""
+    """Kinetic and potential energy (T, V) [J].
+
+    V = 0 with the spine upright.
+
+    Parameters
+    ----------
+    theta : array_like
+        Joint angles [rad], N values, each relative to the module below (upright = 0).
+    omega : array_like
+        Joint angular velocities [rad/s], N values.
+    params : SpineParams
+        Spine parameters (module mass, link length, centre of mass, inertia, load arm,
+        gravity).
+    load_kg : float
+        Tip load mass [kg].
+
+    Returns
+    -------
+    tuple of float
+        Kinetic energy T [J] and potential energy V [J].
+    """
     r = _eval(theta, omega, params, load_kg)
     return float(r[3]), float(r[4])

@@ -43,16 +43,37 @@ class Layout:
         return 2 * self.n
 
     def x_names(self):
+        """Names of the 4N state components, with units: angles [rad], velocities
+        [rad/s], left then right coil flux linkages [Wb].
+
+        Returns
+        -------
+        list of str
+        """
         n = self.n
         return ([f"theta{j + 1}_rad" for j in range(n)] + [f"omega{j + 1}_radps" for j in range(n)]
                 + [f"flux_left{j + 1}_Wb" for j in range(n)]
                 + [f"flux_right{j + 1}_Wb" for j in range(n)])
 
     def u_names(self):
+        """Names of the 2N inputs: the left then the right buck duty cycles (in [0, 1]).
+
+        Returns
+        -------
+        list of str
+        """
         return ([f"duty_left{j + 1}" for j in range(self.n)]
                 + [f"duty_right{j + 1}" for j in range(self.n)])
 
     def p_names(self):
+        """Names of the parameter vector ``p``: mechanics (:data:`MECH_PARAMS`), spring
+        stiffness [N m/rad] and damping [N m s/rad] per joint, coil resistance [ohm], bus
+        voltage [V], joint limit [rad], then the alpha and beta flux coefficients (eq 16).
+
+        Returns
+        -------
+        list of str
+        """
         n, d = self.n, self.degree
         return (list(MECH_PARAMS) + [f"spring{j + 1}" for j in range(n)]
                 + [f"damping{j + 1}" for j in range(n)]
@@ -65,7 +86,23 @@ class Layout:
 
 
 def spd_solve(a, b):
-    """Solve a x = b for a symmetric positive definite (symbolic) a by LDL^T."""
+    """Solve a x = b for a symmetric positive definite (symbolic) a by LDL^T.
+
+    The factorisation is written out element by element, so it stays a CasADi expression
+    without pivoting.
+
+    Parameters
+    ----------
+    a : casadi.SX
+        Symmetric positive definite n x n matrix (the mass matrix, eq 13).
+    b : casadi.SX
+        Right-hand side, n x 1.
+
+    Returns
+    -------
+    casadi.SX
+        The solution x, n x 1.
+    """
     n = a.shape[0]
     lo = [[None] * n for _ in range(n)]
     d = [None] * n
@@ -195,7 +232,25 @@ class Spine:
     # ------------------------------------------------------------ numeric helpers
     def pvec(self, params: SpineParams | None = None, load_kg: float = 0.0) -> np.ndarray:
         """Numeric parameter vector (order :meth:`Layout.p_names`) for ``params``
-        (default: the ones the model was built with) and a tip load [kg]."""
+        (default: the ones the model was built with) and a tip load [kg].
+
+        Parameters
+        ----------
+        params : SpineParams, optional
+            Parameters with the model's number of joints and flux degree.
+        load_kg : float
+            Tip load mass [kg].
+
+        Returns
+        -------
+        numpy.ndarray
+            The parameter vector ``p``.
+
+        Raises
+        ------
+        ValueError
+            When ``params`` has another number of joints or flux degree than the model.
+        """
         p = params or self.params
         if p.n != self.n or p.flux.degree != self.layout.degree:
             raise ValueError("parameters do not match the model's joints / flux degree")
@@ -210,7 +265,18 @@ class Spine:
         ])
 
     def x0(self, theta=None) -> np.ndarray:
-        """State at rest with the coils off, at angles ``theta`` (default upright)."""
+        """State at rest with the coils off, at angles ``theta`` (default upright).
+
+        Parameters
+        ----------
+        theta : array_like, optional
+            Joint angles [rad], N values; zero (upright) by default.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state vector (4N): angles, zero velocities, zero flux linkages.
+        """
         x = np.zeros(self.layout.nx)
         if theta is not None:
             x[: self.n] = np.asarray(theta, dtype=float)
@@ -218,7 +284,22 @@ class Spine:
 
     def flux_for_current(self, theta, i_left, i_right, p=None) -> tuple[np.ndarray, np.ndarray]:
         """Flux states [Wb] that give coil currents i_left, i_right [A] at angles theta
-        (:attr:`flux_of_current` at the parameter vector ``p``, default :meth:`pvec`)."""
+        (:attr:`flux_of_current` at the parameter vector ``p``, default :meth:`pvec`).
+
+        Parameters
+        ----------
+        theta : array_like
+            Joint angles [rad], N values.
+        i_left, i_right : array_like
+            Currents [A] of the left and the right coils, N values each.
+        p : array_like, optional
+            Parameter vector (:meth:`pvec`); the model's own parameters by default.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            Flux linkages of the left and the right coils [Wb] (eq 16, right coil mirrored).
+        """
         p = self.pvec() if p is None else p
         lam_l, lam_r = self.flux_of_current(np.asarray(theta, float), np.asarray(i_left, float),
                                             np.asarray(i_right, float), p)
