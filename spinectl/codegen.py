@@ -100,6 +100,20 @@ def compiled(f: ca.Function, flags: tuple[str, ...] | None = None,
 
     ``flags`` default to :func:`default_flags`. With ``threads > 1`` its OpenMP maps
     run on that many threads (``-fopenmp``).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function to generate C code for.
+    flags : tuple of str, optional
+        C compiler flags; :func:`default_flags` by default.
+    threads : int
+        OpenMP threads of the Function's maps (``-fopenmp`` when > 1 and available).
+
+    Returns
+    -------
+    casadi.Function
+        The compiled Function (``casadi.external``), or ``f`` without a compiler.
     """
     lib = library_path(f, flags, threads)
     if lib is None:
@@ -114,7 +128,22 @@ def library_path(f: ca.Function, flags: tuple[str, ...] | None = None,
                  threads: int = 1) -> Path | None:
     """The shared library of ``f`` as :func:`compiled` builds it (built once, cached), or
     None without a compiler. Its entry point is CasADi's C API: ``name(arg, res, iw, w,
-    mem)`` with ``name_work`` giving the work sizes (see :class:`CCall`)."""
+    mem)`` with ``name_work`` giving the work sizes (see :class:`CCall`).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function to generate C code for.
+    flags : tuple of str, optional
+        C compiler flags; :func:`default_flags` by default.
+    threads : int
+        OpenMP threads of the Function's maps (``-fopenmp`` when > 1 and available).
+
+    Returns
+    -------
+    pathlib.Path or None
+        Path of the shared library in :func:`cache_dir`, or None.
+    """
     if not compile_enabled():
         return None
     flags = default_flags() if flags is None else tuple(flags)
@@ -177,7 +206,20 @@ class CCall:
 
     def bind(self, i: int, array) -> None:
         """Read input ``i`` from ``array`` (float64, contiguous, the input's nonzeros; kept
-        alive by the caller) instead of :attr:`inputs` ``[i]``."""
+        alive by the caller) instead of :attr:`inputs` ``[i]``.
+
+        Parameters
+        ----------
+        i : int
+            Index of the Function input.
+        array : numpy.ndarray
+            float64, C-contiguous, with as many values as the input has nonzeros.
+
+        Raises
+        ------
+        ValueError
+            When ``array`` has another dtype, layout or size.
+        """
         if array.dtype != float or not array.flags.c_contiguous or array.size != \
                 self.inputs[i].size:
             raise ValueError(f"{self.name}: input {i} needs {self.inputs[i].size} contiguous "
@@ -195,7 +237,24 @@ def build_library(name: str, src: str, flags: tuple[str, ...] | None = None,
     """Build the C source ``src`` into a shared library in the cache (once; keyed by a
     hash of the source, flags, libraries and, for native builds, the CPU) and return its
     path, or None (with a warning) when the compiler fails. ``libs`` are extra compiler
-    arguments after the source (``-L``, ``-l``, ``-I``, rpath)."""
+    arguments after the source (``-L``, ``-l``, ``-I``, rpath).
+
+    Parameters
+    ----------
+    name : str
+        Base name of the library file (and of the C file compiled).
+    src : str
+        The C source.
+    flags : tuple of str, optional
+        Compiler flags; :func:`default_flags` by default.
+    libs : tuple of str
+        Extra compiler arguments placed after the source file.
+
+    Returns
+    -------
+    pathlib.Path or None
+        Path of the shared library, or None when compilation failed.
+    """
     flags = default_flags() if flags is None else tuple(flags)
     host = _host() if _NATIVE in flags else ""  # native code runs on this CPU model only
     key = hashlib.sha256((src + " ".join(flags) + " ".join(libs) + host).encode()).hexdigest()[:20]
@@ -227,7 +286,22 @@ def build_library(name: str, src: str, flags: tuple[str, ...] | None = None,
 
 def parallel_map(f: ca.Function, n: int, threads: int) -> ca.Function:
     """``f.map(n)``, parallel over ``threads`` OpenMP threads once :func:`compiled` with
-    the same ``threads`` (serial in CasADi's VM)."""
+    the same ``threads`` (serial in CasADi's VM).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function to map.
+    n : int
+        Number of evaluations (columns) of the map.
+    threads : int
+        Number of threads; 1 or fewer gives a serial map.
+
+    Returns
+    -------
+    casadi.Function
+        The mapped Function.
+    """
     if threads <= 1:
         return f.map(n)
     # CasADi's own build has no OpenMP and warns (on stderr, from C++) that the VM evaluates

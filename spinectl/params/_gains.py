@@ -110,7 +110,18 @@ class GainTargets:
         return params.gains
 
     def with_(self, **kw) -> GainTargets:
-        """Copy with fields replaced (``outer_crossover_radps`` may be a scalar)."""
+        """Copy with fields replaced (``outer_crossover_radps`` may be a scalar).
+
+        Parameters
+        ----------
+        **kw
+            Fields of :class:`GainTargets` and their new values; a scalar
+            ``outer_crossover_radps`` [rad/s] is repeated for every entry.
+
+        Returns
+        -------
+        GainTargets
+        """
         if "outer_crossover_radps" in kw:
             v = np.atleast_1d(np.asarray(kw["outer_crossover_radps"], dtype=float))
             if v.size == 1:

@@ -27,7 +27,17 @@ DEFAULT_SPINE = "spine_p1.toml"
 
 def data_path(name: str) -> Path:
     """Path of a file shipped in ``data/`` (installed as the package ``spinectl.data``;
-    in a source checkout, the ``data/`` folder beside the package)."""
+    in a source checkout, the ``data/`` folder beside the package).
+
+    Parameters
+    ----------
+    name : str
+        File name inside ``data/`` ("" for the folder itself).
+
+    Returns
+    -------
+    pathlib.Path
+    """
     try:
         base = resources.files("spinectl.data")
     except ModuleNotFoundError:
@@ -135,7 +145,23 @@ def _numbers(where: str, key: str, value) -> tuple[float, ...]:
 
 
 def load_coeffs(path: str | Path) -> FluxCoeffs:
-    """Read flux coefficients from a TOML file with a ``[flux]`` table (as the fit writes)."""
+    """Read flux coefficients from a TOML file with a ``[flux]`` table (as the fit writes).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The coefficient file.
+
+    Returns
+    -------
+    FluxCoeffs
+        The alpha [Wb] and beta [A] coefficients of eq 16.
+
+    Raises
+    ------
+    ConfigError
+        When the file has no ``[flux]`` table or the table is not valid.
+    """
     path = Path(path)
     doc = read_toml(path, "coefficient file")
     if "flux" not in doc:
@@ -291,7 +317,20 @@ def validate(p: SpineParams, where: str | None = None) -> None:
 
 
 def damping(p: SpineParams, mass_diag) -> np.ndarray:
-    """Joint damping d_j [N m s/rad]: explicit values, or 2 zeta sqrt(k_j M_jj(0))."""
+    """Joint damping d_j [N m s/rad]: explicit values, or 2 zeta sqrt(k_j M_jj(0)).
+
+    Parameters
+    ----------
+    p : SpineParams
+        Parameters: the explicit damping, or the springs [N m/rad] and the damping ratio.
+    mass_diag : array_like
+        Diagonal of the mass matrix at the upright pose, M_jj(0) [kg m^2], N values.
+
+    Returns
+    -------
+    numpy.ndarray
+        Damping per joint [N m s/rad], N values.
+    """
     m = p.mechanics
     if m.damping_Nms_per_rad is not None:
         return np.array(m.damping_Nms_per_rad)
