@@ -105,7 +105,17 @@ class Geometry:
         return (0.0, self.gap_m)
 
     def replace(self, **kw) -> Geometry:
-        """A copy with some values changed (tests and convergence studies)."""
+        """A copy with some values changed (tests and convergence studies).
+
+        Parameters
+        ----------
+        **kw
+            Fields of :class:`Geometry` and their new values (SI units, radians).
+
+        Returns
+        -------
+        Geometry
+        """
         d = asdict(self)
         d.update(kw)
         return Geometry(**d)
@@ -122,6 +132,15 @@ class Geometry:
 
 def load_geometry(path: str | Path | None = None) -> Geometry:
     """Read and check a geometry file (default: the shipped ``geometry_p1.toml``).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path, optional
+        The geometry TOML file; the shipped P1 geometry by default.
+
+    Returns
+    -------
+    Geometry
 
     Raises
     ------
@@ -156,7 +175,18 @@ def load_geometry(path: str | Path | None = None) -> Geometry:
 
 
 def values_sha256(g: Geometry) -> str:
-    """SHA-256 of the geometry's values (not of the file: comments may change)."""
+    """SHA-256 of the geometry's values (not of the file: comments may change).
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+
+    Returns
+    -------
+    str
+        Hex digest.
+    """
     d = {k: v for k, v in asdict(g).items() if k not in ("source", "sha256")}
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
@@ -184,7 +214,18 @@ def _value(path, tab, k, v):
 
 
 def validate(g: Geometry) -> None:
-    """Checks that do not depend on the angle: derived values, B-H curve, dimensions."""
+    """Checks that do not depend on the angle: derived values, B-H curve, dimensions.
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+
+    Raises
+    ------
+    ConfigError
+        A value that fails a check (one line naming the source and the key).
+    """
     src = g.source or "geometry"
     if g.topology != "E-I":
         raise ConfigError(f"{src}: [geometry] topology: only 'E-I' is modelled, got "
@@ -231,7 +272,18 @@ def _rotate(pts: np.ndarray, theta: float, centre) -> np.ndarray:
 
 
 def ecore_pieces(g: Geometry) -> dict[str, np.ndarray]:
-    """The E-core as convex pieces (yoke, three limbs), for the clearance checks."""
+    """The E-core as convex pieces (yoke, three limbs), for the clearance checks.
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        Convex polygons by name, each of shape (k, 2), counter-clockwise [m].
+    """
     half, a, ac = g.length_m / 2, g.limb_m, g.centre_limb_m / 2
     yb = -g.limb_height_m
     return {"yoke": _rect(-half, yb - g.yoke_m, half, yb),
@@ -241,7 +293,18 @@ def ecore_pieces(g: Geometry) -> dict[str, np.ndarray]:
 
 
 def ecore_outline(g: Geometry) -> np.ndarray:
-    """The E-core's outline, counter-clockwise [m]."""
+    """The E-core's outline, counter-clockwise [m].
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+
+    Returns
+    -------
+    numpy.ndarray
+        Polygon vertices, shape (k, 2), counter-clockwise [m].
+    """
     half, a, ac = g.length_m / 2, g.limb_m, g.centre_limb_m / 2
     yb = -g.limb_height_m
     yy = yb - g.yoke_m
@@ -251,7 +314,20 @@ def ecore_outline(g: Geometry) -> np.ndarray:
 
 
 def armature(g: Geometry, theta: float) -> np.ndarray:
-    """The armature (I-core) at joint angle ``theta`` [rad], counter-clockwise [m]."""
+    """The armature (I-core) at joint angle ``theta`` [rad], counter-clockwise [m].
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+    theta : float
+        Joint angle [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        Polygon vertices, shape (k, 2), counter-clockwise [m].
+    """
     hl = g.armature_length_m / 2
     r = _rect(-hl, g.gap_m, hl, g.gap_m + g.armature_thickness_m)
     return _rotate(r, theta, g.pivot)
@@ -259,7 +335,18 @@ def armature(g: Geometry, theta: float) -> np.ndarray:
 
 def coil_sides(g: Geometry) -> dict[str, np.ndarray]:
     """The four coil sides (fixed): ``left_go``, ``left_return``, ``right_go``,
-    ``right_return``. A go side carries +N i / area, a return side -N i / area."""
+    ``right_return``. A go side carries +N i / area, a return side -N i / area.
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        Convex polygons by name, each of shape (k, 2), counter-clockwise [m].
+    """
     half, a, c = g.length_m / 2, g.limb_m, g.clearance_m
     y1 = -c
     y0 = y1 - g.height_m
@@ -275,7 +362,18 @@ def coil_sides(g: Geometry) -> dict[str, np.ndarray]:
 
 
 def air_box(g: Geometry) -> np.ndarray:
-    """The outer boundary (A_z = 0) around every part [m]."""
+    """The outer boundary (A_z = 0) around every part [m].
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+
+    Returns
+    -------
+    numpy.ndarray
+        Polygon vertices, shape (k, 2), counter-clockwise [m].
+    """
     m = g.air_margin_m
     half = g.length_m / 2 + g.clearance_m + g.width_m + m
     top = g.gap_m + g.armature_thickness_m + g.length_m / 2 * math.sin(g.theta_max_rad) + m
@@ -306,7 +404,18 @@ def _seg_dist(p, a, b) -> float:
 
 
 def clearance(p, q) -> float:
-    """Smallest distance between two convex polygons [m]; 0 when they overlap or touch."""
+    """Smallest distance between two convex polygons [m]; 0 when they overlap or touch.
+
+    Parameters
+    ----------
+    p, q : numpy.ndarray
+        Convex polygons, shape (k, 2) [m].
+
+    Returns
+    -------
+    float
+        Distance [m].
+    """
     if _overlap(p, q):
         return 0.0
     best = math.inf
@@ -319,7 +428,20 @@ def clearance(p, q) -> float:
 
 
 def parts(g: Geometry, theta: float) -> dict[str, np.ndarray]:
-    """Every convex part at ``theta``: E-core pieces, armature, coil sides."""
+    """Every convex part at ``theta``: E-core pieces, armature, coil sides.
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+    theta : float
+        Joint angle [rad].
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        Convex polygons by name, each of shape (k, 2), counter-clockwise [m].
+    """
     out = dict(ecore_pieces(g))
     out["armature"] = armature(g, theta)
     out.update(coil_sides(g))
@@ -328,6 +450,18 @@ def parts(g: Geometry, theta: float) -> dict[str, np.ndarray]:
 
 def check_angle(g: Geometry, theta: float) -> float:
     """Check the parts at one joint angle; returns the armature's gap [m].
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+    theta : float
+        Joint angle [rad].
+
+    Returns
+    -------
+    float
+        Gap between the armature and the E-core [m].
 
     Raises
     ------
@@ -369,5 +503,18 @@ def check_angle(g: Geometry, theta: float) -> float:
 
 
 def check_angles(g: Geometry, thetas) -> np.ndarray:
-    """:func:`check_angle` at every angle (before any meshing); the gaps [m]."""
+    """:func:`check_angle` at every angle (before any meshing); the gaps [m].
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry (lengths in m).
+    thetas : float or array_like
+        Joint angles [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        Gap at each angle [m].
+    """
     return np.array([check_angle(g, float(t)) for t in np.atleast_1d(thetas)])
