@@ -23,7 +23,13 @@ Angles are spread evenly over +-theta_max of the geometry file (degrees only in
 
 
 def add_cli(sub) -> None:
-    """Register ``fea`` on spinectl's subparsers."""
+    """Register ``fea`` on spinectl's subparsers.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``spinectl`` command line.
+    """
     p = sub.add_parser(
         "fea", help="flux-linkage and torque map of one actuator by 2D nonlinear FEA",
         description="Mesh the E-I actuator of a geometry file at each joint angle (Netgen), "
@@ -49,6 +55,27 @@ def add_cli(sub) -> None:
 
 
 def cmd_fea(a) -> int:
+    """Run ``spinectl fea``: the flux-linkage and torque map of one actuator by 2D FEA.
+
+    Angles are spaced evenly over [-theta_max, theta_max] (0 alone for one angle),
+    currents evenly over (0, current_max].
+
+    Parameters
+    ----------
+    a : argparse.Namespace
+        The parsed arguments (geometry, out, angles, currents, current_max, theta_max_deg,
+        refine, jobs, force).
+
+    Returns
+    -------
+    int
+        Exit status 0.
+
+    Raises
+    ------
+    SpinectlError
+        Without NGSolve, or for a bad number of angles or currents or a bad current.
+    """
     try:
         import ngsolve  # noqa: F401
     except ImportError:

@@ -50,6 +50,16 @@ def reluctivity_knots(g: Geometry) -> tuple[np.ndarray, np.ndarray, float]:
     shipped curve, increasing); at B = 0 it takes the first segment's H / B. Beyond the
     last point H = H_last + (B - B_last) / mu0 (saturated iron), i.e.
     nu = 1 / mu0 + c / sqrt(s) with c = H_last - B_last / mu0 (returned third).
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry, with its B-H curve (``B_T``, ``H_A_per_m``).
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, numpy.ndarray, float)
+        The knots s = B^2 [T^2], nu at the knots [m/H] and c [A/m].
     """
     b, h = np.asarray(g.B_T), np.asarray(g.H_A_per_m)
     nu = np.empty_like(b)
@@ -61,7 +71,21 @@ def reluctivity_knots(g: Geometry) -> tuple[np.ndarray, np.ndarray, float]:
 def reluctivity(g: Geometry, s):
     """nu(s) [m/H], int_0^s nu ds' and dnu/ds at s = B^2, as NGSolve CoefficientFunctions
     of the CoefficientFunction ``s`` (see :func:`reluctivity_knots`). The energy density
-    of the iron is w(B) = int_0^{B^2} nu ds' / 2, so that dw/dB = nu B = H."""
+    of the iron is w(B) = int_0^{B^2} nu ds' / 2, so that dw/dB = nu B = H.
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry, with its B-H curve (``B_T``, ``H_A_per_m``).
+    s : ngsolve.CoefficientFunction
+        The squared flux density B^2 [T^2].
+
+    Returns
+    -------
+    tuple of ngsolve.CoefficientFunction
+        nu [m/H], int_0^s nu ds' [J/m^3] (twice the energy density) and dnu/ds
+        [m/(H T^2)].
+    """
     import ngsolve as ng
 
     sk, nk, c = reluctivity_knots(g)
@@ -173,7 +197,23 @@ class FieldModel:
                           f"decrement {rel:.3g}); refine the mesh or raise [solver] max_newton")
 
     def solve(self, current_A: float) -> Point:
-        """Solve at ``current_A`` [A] in the left coil and post-process."""
+        """Solve at ``current_A`` [A] in the left coil and post-process.
+
+        Parameters
+        ----------
+        current_A : float
+            Current of the driven (left) coil [A].
+
+        Returns
+        -------
+        Point
+            Flux linkages [Wb], co-energy [J], torque [N m] and solver diagnostics.
+
+        Raises
+        ------
+        SolverError
+            When Newton's method does not converge.
+        """
         import ngsolve as ng
 
         g = self.g
@@ -224,7 +264,24 @@ class FieldModel:
 
 
 def solve_angle(g: Geometry, theta: float, currents, refine: float = 1.0) -> list[Point]:
-    """Mesh once at ``theta`` [rad] and solve at every current [A] (ascending order)."""
+    """Mesh once at ``theta`` [rad] and solve at every current [A] (ascending order).
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry, with its B-H curve (``B_T``, ``H_A_per_m``).
+    theta : float
+        Joint angle [rad].
+    currents : sequence of float
+        Currents of the driven (left) coil [A], in any order.
+    refine : float
+        Mesh refinement factor: divides every mesh size; 1 = the file's sizes.
+
+    Returns
+    -------
+    list of Point
+        One solution per current, in the order of ``currents``.
+    """
     fm = FieldModel(g, theta, refine)
     order = np.argsort(np.asarray(currents, dtype=float), kind="stable")
     out = [None] * len(order)

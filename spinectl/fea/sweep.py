@@ -43,7 +43,24 @@ def versions() -> dict[str, str]:
 
 
 def header(g: Geometry, thetas, currents, note: str = "") -> str:
-    """The '#' comment header of a map file."""
+    """The '#' comment header of a map file.
+
+    Parameters
+    ----------
+    g : Geometry
+        The actuator geometry, with its B-H curve (``B_T``, ``H_A_per_m``).
+    thetas : sequence of float
+        Joint angles of the map [rad].
+    currents : sequence of float
+        Currents of the map [A].
+    note : str
+        An extra line for the header (none when empty).
+
+    Returns
+    -------
+    str
+        The header lines, each starting with "# ".
+    """
     lines = ["FEA map: 2D planar nonlinear magnetostatics (spinectl fea), left coil driven.",
              "Assumptions: planar model of depth D (no end windings, no 3D fringing at the",
              "stack ends), B-H curve of [material], coils wound around the outer limbs; see",
