@@ -37,7 +37,20 @@ def code_fingerprint() -> str:
 
 def hash_files(files, root: Path) -> str:
     """Hash (16 hex digits) of the names (relative to ``root``, else ``data/NAME``) and the
-    contents of ``files``."""
+    contents of ``files``.
+
+    Parameters
+    ----------
+    files : iterable of str or pathlib.Path
+        The files to hash (in sorted order).
+    root : pathlib.Path
+        Directory the recorded names are relative to.
+
+    Returns
+    -------
+    str
+        The first 16 hex digits of the SHA-256 of names and contents.
+    """
     h = hashlib.sha256()
     for p in sorted(files):
         try:

@@ -54,7 +54,24 @@ class TorqueTable:
     @classmethod
     def from_coeffs(cls, coeffs: fx.FluxCoeffs, theta_max_rad: float, points: int = 37,
                     current_A: float = 1.0) -> TorqueTable:
-        """Table from the flux model (eq 19) at ``current_A`` over [-theta_max, theta_max]."""
+        """Table from the flux model (eq 19) at ``current_A`` over [-theta_max, theta_max].
+
+        Parameters
+        ----------
+        coeffs : FluxCoeffs
+            Flux coefficients of the left coil (eq 16).
+        theta_max_rad : float
+            Half-width of the angle grid [rad].
+        points : int
+            Number of equally spaced angles.
+        current_A : float
+            Current [A] at which the torque is evaluated and normalised by ``current_A**2``.
+
+        Returns
+        -------
+        TorqueTable
+            tau(theta, current_A) / current_A^2 [N m/A^2] over the grid.
+        """
         th = np.linspace(-theta_max_rad, theta_max_rad, points)
         tau = fx.torque(th, current_A, coeffs) / current_A**2
         return cls(tuple(th), tuple(tau), source=f"eq 19 at {current_A:g} A")
@@ -62,7 +79,22 @@ class TorqueTable:
     @classmethod
     def from_csv(cls, path: str | Path) -> TorqueTable:
         """Read a table CSV with columns ``theta_rad`` (or ``theta_deg``) and
-        ``torque_Nm_per_A2``."""
+        ``torque_Nm_per_A2``.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The CSV file.
+
+        Returns
+        -------
+        TorqueTable
+
+        Raises
+        ------
+        DataError
+            When a column is missing or not numeric, or the table is not valid.
+        """
         path = Path(path)
         df = read_csv(path)
         if "theta_rad" in df.columns:
@@ -75,6 +107,13 @@ class TorqueTable:
         return cls(tuple(th), tuple(tv), source=str(path))
 
     def to_csv(self, path: str | Path) -> None:
+        """Write the table as a CSV with columns ``theta_rad`` and ``torque_Nm_per_A2``.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The CSV file to write (overwritten).
+        """
         pd.DataFrame({"theta_rad": self.theta_rad,
                       "torque_Nm_per_A2": self.torque_Nm_per_A2}).to_csv(path, index=False)
 

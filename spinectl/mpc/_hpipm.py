@@ -76,6 +76,31 @@ def block_maps(N: int, nx: int, nu: int, iu: np.ndarray, ix: np.ndarray, scale: 
     (its blocks R_k, Q_k; a coupling between stages is an error), of A (A_k, B_k;
     -1 for the -S of the next state), the factor of A's nonzeros and of the gaps
     (1 / scale of the next state: HPIPM's dynamics are x_k+1 = A x_k + B u_k + b).
+
+    Parameters
+    ----------
+    N : int
+        Number of stages of the horizon.
+    nx, nu : int
+        Numbers of states and inputs per stage.
+    iu, ix : numpy.ndarray
+        Per stage k, the indices in the decision vector of the input u_k and of the
+        next state x_k+1, shape (N, nu) and (N, nx).
+    scale : numpy.ndarray
+        Scaling of every decision variable (the QP's variables are the scaled ones).
+    h_sp, a_sp : casadi.Sparsity
+        Sparsity patterns of the QP's Hessian H and of its equality constraint matrix A
+        (nx rows per stage).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``h_dst`` (int32), ``a_dst`` (int32), ``a_mul`` and ``b_mul`` (float64).
+
+    Raises
+    ------
+    ValueError
+        When H or A does not have the stage-wise structure.
     """
     off = {}
     p = 0
@@ -168,7 +193,27 @@ class OcpQP:
     def solve(self, h, g, a, ba, lbx, ubx) -> tuple[np.ndarray, int, int]:
         """Solve with H, A as their nonzeros (CasADi's order) and dense g, ba, bounds
         (float64 numpy arrays, contiguous): (step dz, HPIPM status, iterations). ``dz``
-        is overwritten by the next call."""
+        is overwritten by the next call.
+
+        Parameters
+        ----------
+        h : numpy.ndarray
+            Nonzeros of the Hessian H in the order of its sparsity pattern.
+        g : numpy.ndarray
+            Dense gradient of the QP's cost.
+        a : numpy.ndarray
+            Nonzeros of the dynamics constraint matrix A.
+        ba : numpy.ndarray
+            Dense right-hand side (the gaps) of the dynamics constraints.
+        lbx, ubx : numpy.ndarray
+            Lower and upper bounds of the step of every decision variable.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, int, int)
+            The step ``dz``, HPIPM's status (see :data:`HPIPM_STATUS`) and the number of
+            iterations.
+        """
         self._lib.spc_qp_solve(self._h, h.ctypes.data, g.ctypes.data, a.ctypes.data,
                                ba.ctypes.data, lbx.ctypes.data, ubx.ctypes.data, *self._out)
         return self.dz, int(self.info[0]), int(self.info[1])

@@ -11,7 +11,22 @@ from ..simulate import run_python
 def record_qps(ctrl, model, scenario) -> list[dict]:
     """Run ``scenario`` with ``ctrl`` (an RTI NMPC on the ``qp_solver = "hpipm"`` path) and
     return every QP its conic solver got: one dict of numpy arrays (the inputs' nonzeros,
-    keyed by the conic's input names) per call, in order."""
+    keyed by the conic's input names) per call, in order.
+
+    Parameters
+    ----------
+    ctrl : NMPC
+        The controller; its ``reset`` is wrapped for the run and restored afterwards.
+    model : Spine
+        The plant model the scenario is simulated on.
+    scenario : Scenario
+        The closed-loop run (references, loads, duration).
+
+    Returns
+    -------
+    list of dict
+        One dict per QP solved, mapping the conic's input names to numpy arrays.
+    """
     rec: list[dict] = []
     orig = ctrl.reset
 

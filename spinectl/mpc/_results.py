@@ -19,6 +19,21 @@ def closed_loop_cost(result: SimResult, settings: MPCSettings,
     the squared duty changes (the first one from 0); no terminal weight. With
     ``theta_max_rad`` the references are clipped to the joint range, as the
     controller sees them.
+
+    Parameters
+    ----------
+    result : SimResult
+        The closed-loop run (angles [rad], references [rad], velocities [rad/s], duty
+        cycles, copper loss [W] per sample).
+    settings : MPCSettings
+        The weights of the cost.
+    theta_max_rad : float, optional
+        Joint limit [rad] to which the references are clipped.
+
+    Returns
+    -------
+    float
+        The cost (the weights' units times seconds).
     """
     df = result.data
     n = sum(c.startswith("theta") and c.endswith("_rad") for c in df.columns)
@@ -51,6 +66,20 @@ class SolveStats:
 
     @classmethod
     def of(cls, result: SimResult, column: str = "solve_time_s") -> SolveStats:
+        """Solver statistics of a run: calls, median, 95th percentile and maximum time,
+        mean iterations, failures and fallbacks.
+
+        Parameters
+        ----------
+        result : SimResult
+            The closed-loop run; its ``stats`` table has one row per controller call.
+        column : str
+            The time column [s] summarised (``solve_time_s``, ``feedback_time_s``, ...).
+
+        Returns
+        -------
+        SolveStats
+        """
         st = result.stats
         t = st[column].to_numpy()
         return cls(result.controller, len(st), float(np.median(t)), float(np.percentile(t, 95)),

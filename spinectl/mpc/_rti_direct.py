@@ -65,7 +65,20 @@ class DirectRTI:
 
     def prepare(self, w, dz, x_hat, num) -> None:
         """The preparation: ``w`` the linearisation point, ``dz`` the scaled step (or
-        None), ``x_hat`` the state now, ``num`` its numeric vector."""
+        None), ``x_hat`` the state now, ``num`` its numeric vector.
+
+        Parameters
+        ----------
+        w : numpy.ndarray
+            The plan (decision vector) around which the QP is built, unscaled (SI units).
+        dz : numpy.ndarray or None
+            Scaled step added to ``w`` before the preparation; None for no step.
+        x_hat : numpy.ndarray
+            The state estimate now (angles [rad], velocities [rad/s], flux linkages [Wb]).
+        num : numpy.ndarray
+            The preparation's numeric input: the stage parameters (present input, reference,
+            ...) followed by the shift flag (1.0 to shift the plan by one sample).
+        """
         ins = self.prep.inputs
         ins[0][:] = w
         if dz is None:
@@ -80,7 +93,17 @@ class DirectRTI:
             dst[proj] = src
 
     def feedback(self, num, x_prev) -> None:
-        """The feedback's compiled part (state estimate, QP corrections, bounds)."""
+        """The feedback's compiled part (state estimate, QP corrections, bounds).
+
+        Parameters
+        ----------
+        num : numpy.ndarray
+            The feedback's numeric input [meas, u_prev, first, use_given, x_given, ref,
+            prep_ref] (see the feedback Function of
+            :mod:`spinectl.mpc._ocp`).
+        x_prev : numpy.ndarray
+            The previous state estimate.
+        """
         self.fb.inputs[0][:] = num
         self.fb.inputs[1][:] = x_prev
         self.fb()
@@ -94,7 +117,18 @@ class DirectRTI:
         return self.fb.outputs[k]
 
     def solve(self, relaxed: bool = False) -> tuple[np.ndarray, int, int]:
-        """The QP on the prepared and fed-back data: (dz, HPIPM status, iterations)."""
+        """The QP on the prepared and fed-back data: (dz, HPIPM status, iterations).
+
+        Parameters
+        ----------
+        relaxed : bool
+            Use the bounds with the joint-angle bounds relaxed (after an infeasible QP).
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, int, int)
+            The scaled step ``dz``, HPIPM's status and its number of iterations.
+        """
         lo, hi = (5, 6) if relaxed else (3, 4)
         po = self.prep.outputs
         return self.qp.solve(po[2], self._out(1), po[4], self._out(2), self._out(lo),
