@@ -49,7 +49,19 @@ def _value(v) -> str:
 
 
 def dumps(doc: dict, comment: str = "") -> str:
-    """TOML text of a nested dict (tables, arrays of tables, scalars and arrays)."""
+    """TOML text of a nested dict (tables, arrays of tables, scalars and arrays).
+
+    Parameters
+    ----------
+    doc : dict
+        The document: nested dicts are tables, lists of dicts arrays of tables.
+    comment : str
+        Comment written first, each of its lines as ``# line``.
+
+    Returns
+    -------
+    str
+    """
     out = [f"# {ln}".rstrip() for ln in comment.splitlines()] if comment else []
 
     def table(prefix: str, tab: dict):
@@ -76,7 +88,21 @@ def dumps(doc: dict, comment: str = "") -> str:
 
 
 def coefficient_document(fit: FitResult, steps=None) -> dict:
-    """The coefficient file's content as a dict (see the module docstring)."""
+    """The coefficient file's content as a dict (see the module docstring).
+
+    Parameters
+    ----------
+    fit : FitResult
+        The flux fit (coefficients, their errors and statistics).
+    steps : StepsResult, optional
+        The fit of voltage steps (coil resistance and the experiments), written as the
+        ``[steps]`` table when given.
+
+    Returns
+    -------
+    dict
+        ``{"flux": {...}}`` and, with ``steps``, ``"steps"``.
+    """
     c = fit.coeffs
     flux = {
         "alpha": list(c.alpha), "beta": list(c.beta),
@@ -103,7 +129,20 @@ def coefficient_document(fit: FitResult, steps=None) -> dict:
 
 
 def coefficient_text(fit: FitResult, steps=None) -> str:
-    """TOML text of the coefficient file."""
+    """TOML text of the coefficient file.
+
+    Parameters
+    ----------
+    fit : FitResult
+        The flux fit (coefficients, their errors and statistics).
+    steps : StepsResult, optional
+        The fit of voltage steps (coil resistance and the experiments), written as the
+        ``[steps]`` table when given.
+
+    Returns
+    -------
+    str
+    """
     d = fit.degree
     comment = (
         "Flux-linkage coefficients of eq 16, lambda(theta, i) = alpha(theta) i / (beta(theta) + "
@@ -116,5 +155,28 @@ def coefficient_text(fit: FitResult, steps=None) -> str:
 
 
 def write_coefficients(path: str | Path, fit: FitResult, steps=None, force: bool = False) -> Path:
-    """Write the coefficient file atomically (refuses to overwrite unless ``force``)."""
+    """Write the coefficient file atomically (refuses to overwrite unless ``force``).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The TOML file to write.
+    fit : FitResult
+        The flux fit (coefficients, their errors and statistics).
+    steps : StepsResult, optional
+        The fit of voltage steps (coil resistance and the experiments), written as the
+        ``[steps]`` table when given.
+    force : bool
+        Overwrite an existing file.
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+
+    Raises
+    ------
+    OutputExistsError
+        When the file exists and ``force`` is False.
+    """
     return io.write_text(path, coefficient_text(fit, steps), force)

@@ -71,6 +71,13 @@ class FormComparison:
     fluxmap: FluxMap | None = field(default=None, repr=False)
 
     def verdict(self) -> str:
+        """One sentence: which forms describe the data (held-out flux error and, with torque
+        data, the torque at 1 A within their limits) and which has the smaller error.
+
+        Returns
+        -------
+        str
+        """
         good = [f for f in FORMS if self.scores[f].describes]
         best = min(FORMS, key=lambda f: self.scores[f].heldout_max_rel)
         if good:
@@ -132,7 +139,19 @@ def _torque_at(form: str, data: FluxData, tq, theta, degree: int, current: float
 def compare_forms(path: str | Path, degree: int = 2) -> FormComparison:
     """Fit both forms to a flux CSV on a full grid and score them (see the module
     docstring). Raises :class:`DataError` when the data are not a grid of at least
-    4 angles x 4 currents."""
+    4 angles x 4 currents.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The flux CSV (angle, current [A], flux [Wb]; optionally torque [N m]).
+    degree : int
+        Polynomial degree of alpha and beta of the Froehlich form (eq 16).
+
+    Returns
+    -------
+    FormComparison
+    """
     data = read_flux_csv(path)
     angles, gid = data.groups()
     cur = data.current_A

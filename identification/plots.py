@@ -25,7 +25,19 @@ from .table import TableResult
 
 
 def png_bytes(fig: Figure, dpi: int = 120) -> bytes:
-    """The figure as PNG bytes."""
+    """The figure as PNG bytes.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    dpi : int
+        Resolution [dots per inch].
+
+    Returns
+    -------
+    bytes
+    """
     FigureCanvasAgg(fig)
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
@@ -40,7 +52,19 @@ def _angle_colours(theta):
 
 def fit_figure(fit: FitResult, title: str | None = None) -> Figure:
     """Three panels: Fig 10 (data and fit per angle), residuals vs current, Fig 15 from
-    the fitted model (eq 19 at 1 A) over the data's angle range."""
+    the fitted model (eq 19 at 1 A) over the data's angle range.
+
+    Parameters
+    ----------
+    fit : FitResult
+        The flux fit and its data.
+    title : str, optional
+        Title of the figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     d = fit.data
     c = fit.coeffs
     fig = Figure(figsize=(15, 4.8), layout="constrained")
@@ -84,7 +108,19 @@ def fit_figure(fit: FitResult, title: str | None = None) -> Figure:
 def table_figure(res: TableResult, title: str | None = None) -> Figure:
     """Fig 15: the table's normalised torque at 1 A vs angle (points and the linear
     interpolation the controllers use), with tau / i^2 of the data at every current
-    (the i^2 law's spread) or eq 19 of the flux model."""
+    (the i^2 law's spread) or eq 19 of the flux model.
+
+    Parameters
+    ----------
+    res : TableResult
+        The torque table [N m/A^2] and the data or coefficients it was made from.
+    title : str, optional
+        Title of the figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     t = res.table
     th = np.asarray(t.theta_rad)
     fig = Figure(figsize=(7, 4.8), layout="constrained")

@@ -56,7 +56,25 @@ def flux_sweep(coeffs: fx.FluxCoeffs | None = None, angles_deg=SWEEP_ANGLES_DEG,
                currents_A=SWEEP_CURRENTS_A, noise: float = 0.01, seed: int = 0) -> pd.DataFrame:
     """FEA-like flux sweep: eq 16 on an angle x current grid, times (1 + noise e).
 
-    Returns a DataFrame with ``theta_deg``, ``current_A``, ``flux_Wb``.
+    e is standard normal; the domain check of eq 16 is off.
+
+    Parameters
+    ----------
+    coeffs : FluxCoeffs, optional
+        Flux coefficients of the left coil; the paper's (:func:`paper_coeffs`) by default.
+    angles_deg : array_like
+        Joint angles [deg] (degrees at this edge: the sample file's column is theta_deg).
+    currents_A : array_like
+        Coil currents [A].
+    noise : float
+        Relative standard deviation of the multiplicative noise (0.01 = 1 %).
+    seed : int
+        Seed of the noise generator (``numpy.random.default_rng``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``theta_deg``, ``current_A``, ``flux_Wb``, one row per grid point.
     """
     c = coeffs or paper_coeffs()
     th, cur = (a.ravel() for a in np.meshgrid(np.asarray(angles_deg, float),
@@ -72,7 +90,25 @@ def torque_sweep(coeffs: fx.FluxCoeffs | None = None, angles_deg=SWEEP_ANGLES_DE
                  ) -> pd.DataFrame:
     """FEA-like torque sweep: eq 19 on an angle x current grid, times (1 + noise e).
 
-    Returns a DataFrame with ``theta_rad``, ``current_A``, ``torque_Nm``.
+    e is standard normal; the domain check of eq 16 is off.
+
+    Parameters
+    ----------
+    coeffs : FluxCoeffs, optional
+        Flux coefficients of the left coil; the paper's (:func:`paper_coeffs`) by default.
+    angles_deg : array_like
+        Joint angles [deg] (converted to rad for the output).
+    currents_A : array_like
+        Coil currents [A].
+    noise : float
+        Relative standard deviation of the multiplicative noise (0.01 = 1 %).
+    seed : int
+        Seed of the noise generator (``numpy.random.default_rng``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``theta_rad``, ``current_A``, ``torque_Nm``, one row per grid point.
     """
     c = coeffs or paper_coeffs()
     th, cur = (a.ravel() for a in np.meshgrid(np.deg2rad(np.asarray(angles_deg, float)),
@@ -110,10 +146,37 @@ def voltage_steps(params: SpineParams | None = None, angles_deg=STEP_ANGLES_DEG,
     One experiment per angle: 0 V for ``pre_s``, ``step_V`` for ``on_s``, 0 V for
     ``off_s``, sampled every ``dt_s`` (the drive holds each sample's voltage until
     the next). The coil resistance and flux coefficients are ``params``' (default:
-    the shipped spine).
+    the shipped spine). The flux follows eq 17 (the flux row of ``Spine.ode``).
 
-    Returns a DataFrame with ``experiment``, ``t_s``, ``theta_deg``, ``voltage_V``,
-    ``current_A``.
+    Parameters
+    ----------
+    params : SpineParams, optional
+        Spine parameters (coil resistance, bus voltage, flux coefficients); the shipped
+        spine by default.
+    angles_deg : array_like
+        Held joint angles [deg], one experiment each.
+    step_V : float
+        Step voltage [V], 0 < step_V <= the bus voltage.
+    pre_s, on_s, off_s : float
+        Durations [s] before, of and after the step.
+    dt_s : float
+        Sample time [s].
+    voltage_noise_V : float
+        Standard deviation of the noise added to the logged voltage [V].
+    current_noise_A : float
+        Standard deviation of the noise added to the logged current [A].
+    seed : int
+        Seed of the noise generator.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``experiment``, ``t_s``, ``theta_deg``, ``voltage_V``, ``current_A``.
+
+    Raises
+    ------
+    SpinectlError
+        When ``step_V`` is not in (0, bus voltage].
     """
     p = params or load_params()
     model = Spine(p)
@@ -154,7 +217,31 @@ def _header(lines: list[str]) -> str:
 
 def write_csv(path: str | Path, df: pd.DataFrame, comment: list[str], force: bool = False,
               float_format: str = "%.8g") -> Path:
-    """Write ``df`` atomically with ``# ...`` comment lines first."""
+    """Write ``df`` atomically with ``# ...`` comment lines first.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The CSV file.
+    df : pandas.DataFrame
+        The table (written without its index).
+    comment : list of str
+        Header lines, each written as ``# line``.
+    force : bool
+        Overwrite an existing file.
+    float_format : str
+        printf-style format of the floats.
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+
+    Raises
+    ------
+    OutputExistsError
+        When the file exists and ``force`` is False.
+    """
     def write(tmp: Path):
         with open(tmp, "w") as fh:
             fh.write(_header(comment))
@@ -163,7 +250,20 @@ def write_csv(path: str | Path, df: pd.DataFrame, comment: list[str], force: boo
 
 
 def write_samples(out_dir: str | Path, force: bool = False) -> list[Path]:
-    """Write the three sample files into ``out_dir`` (all checked before any is written)."""
+    """Write the three sample files into ``out_dir`` (all checked before any is written).
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        The folder of the files.
+    force : bool
+        Overwrite existing files.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The flux sweep, torque sweep and voltage-step files.
+    """
     out = Path(out_dir)
     paths = [out / FLUX_FILE, out / TORQUE_FILE, out / STEPS_FILE]
     for q in paths:
@@ -197,6 +297,18 @@ def write_samples(out_dir: str | Path, force: bool = False) -> list[Path]:
 
 
 def main(argv=None) -> int:
+    """Command line ``python -m identification.synthetic``: write the sample data files.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (``--out-dir``, ``--force``); ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 2 after a one-line error on stderr.
+    """
     ap = argparse.ArgumentParser(
         prog="python -m identification.synthetic",
         description="Write the synthetic sample data (flux sweep, torque sweep, voltage "

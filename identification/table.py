@@ -70,6 +70,21 @@ def table_from_torque(data: TorqueData | str | Path, current_tol_A: float = 0.25
                       ) -> TableResult:
     """Normalised torque at 1 A per angle from torque data (eq 20).
 
+    Per angle, tau / i^2 is interpolated linearly between the currents bracketing 1 A,
+    else taken at the current nearest 1 A.
+
+    Parameters
+    ----------
+    data : TorqueData or str or pathlib.Path
+        Torque data of the left coil, or the CSV to read them from.
+    current_tol_A : float
+        Largest distance [A] from 1 A of the nearest current when 1 A is not bracketed.
+
+    Returns
+    -------
+    TableResult
+        The table [N m/A^2] and how each angle's value was made.
+
     Raises
     ------
     DataError
@@ -127,6 +142,28 @@ def table_from_coeffs(coeffs: fx.FluxCoeffs, theta_max_rad: float | None = None,
 
     ``theta_max_rad`` defaults to the largest |angle| of the coefficients' data range,
     else the default spine's joint limit.
+
+    Parameters
+    ----------
+    coeffs : FluxCoeffs
+        Flux coefficients of the left coil (eq 16).
+    theta_max_rad : float, optional
+        Half-width of the angle grid [rad].
+    points : int
+        Number of equally spaced angles (at least 2).
+    current_A : float
+        Current [A] at which tau / i^2 is evaluated (1 A by default).
+
+    Returns
+    -------
+    TableResult
+        The table [N m/A^2].
+
+    Raises
+    ------
+    DataError
+        A non-positive ``theta_max_rad`` or fewer than 2 points; the flux model's
+        domain check raises outside its domain.
     """
     if theta_max_rad is None:
         if coeffs.theta_range_rad:
