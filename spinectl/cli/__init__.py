@@ -51,15 +51,29 @@ def _command(argv) -> str | None:
     return None
 
 
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (and exit status 2)."""
+
+    def error(self, message):
+        """Print ``message`` as one line naming the command and exit with status 2.
+
+        Parameters
+        ----------
+        message : str
+            What argparse found wrong.
+        """
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def parser(argv=None) -> argparse.ArgumentParser:
     """The argument parser; only the module of the command in ``argv`` is imported
     (``argv=None``: all of them, e.g. for documentation)."""
-    ap = argparse.ArgumentParser(
+    ap = Parser(
         prog="spinectl", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Model-based control and identification of the bioinspired "
         "reluctance-actuated spine: fit flux models, design PI gains, simulate and compare "
         "controllers offline.")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     importlib.import_module("spinectl.cli.simulate").add_cli(sub)
     wanted = _command(argv) if argv is not None else None
     modules = ({m for m, _ in COMMANDS.values()} if argv is None
@@ -108,7 +122,10 @@ def main(argv=None) -> int:
     """
     argv = sys.argv[1:] if argv is None else list(argv)
     ap = parser(argv)
-    a = ap.parse_args(argv)
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as e:  # --help, --version, or a usage error (one line, status 2)
+        return int(e.code or 0) if not isinstance(e.code, str) else 2
     if not getattr(a, "func", None):
         ap.print_help()
         return 2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from ..errors import SpinectlError
@@ -93,15 +94,35 @@ def _closed_loop_scenario(a, n):
                         "table3, tip-torque or a CSV file of references)")
 
 
+def _check_values(a, par) -> None:
+    """The numbers on the command line, checked against the spine before any work."""
+    lim_deg = math.degrees(par.mechanics.joint_limit_rad)
+    if a.duration is not None and not (math.isfinite(a.duration) and 0 < a.duration <= 3600):
+        raise SpinectlError(f"--duration: expected a time in (0, 3600] s, got {a.duration:g}")
+    if not (math.isfinite(a.step_deg) and abs(a.step_deg) <= lim_deg):
+        raise SpinectlError(f"--step-deg: expected an angle within the joint range "
+                            f"+-{lim_deg:g} deg, got {a.step_deg:g}")
+    if not (math.isfinite(a.angle_deg) and abs(a.angle_deg) <= lim_deg):
+        raise SpinectlError(f"--angle-deg: expected an angle within the joint range "
+                            f"+-{lim_deg:g} deg, got {a.angle_deg:g}")
+    if a.load_kg is not None and not (math.isfinite(a.load_kg) and a.load_kg >= 0):
+        raise SpinectlError(f"--load-kg: expected a tip load >= 0 kg, got {a.load_kg:g}")
+    if not 1 <= a.joint <= par.n:
+        raise SpinectlError(f"--joint: expected a joint 1..{par.n}, got {a.joint}")
+    if a.duty is not None and not (math.isfinite(a.duty) and 0 <= a.duty <= 1):
+        raise SpinectlError(f"--duty: expected a duty cycle in [0, 1], got {a.duty:g}")
+
+
 def _cmd_simulate(a) -> int:
     from .. import io, scenarios, simulate
     from ..model import Spine
     from ..params import load_params
 
     par = load_params(a.params)
+    _check_values(a, par)
     model = Spine(par)
     if a.out is not None:
-        io.check_writable(a.out, a.force)
+        io.check_writable(a.out, a.force, inputs=(a.params, a.scenario))
     if a.controller != "open-loop":
         return _simulate_closed_loop(a, par, model)
     if a.duty is not None:

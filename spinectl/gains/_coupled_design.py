@@ -6,16 +6,14 @@ joint's own angle. So the design works on the whole spine:
 
 1. **Upright.** All joints at 0: each joint's position PI is designed on the plant it
    sees with every other joint's loops closed (:func:`spinectl.gains._coupled.outer_plant`),
-   joint after joint, until the gains settle (Gauss-Seidel sweeps). A held joint keeps
-   its upright gains while another joint moves, so they are then scaled, joint by joint
-   from the top, until the Fig 16 points at :data:`PROBES` pass as well.
+   joint after joint, until the gains settle (Gauss-Seidel sweeps).
 2. **One joint at an angle** (Fig 16): joint j at grid angle theta_k, the others upright
    with their upright gains: joint j designed on its coupled plant.
 3. **Certificate** (:func:`spinectl.gains._certificate.certify`) of every Fig 16 point and
    of every "all joints at theta_k" point (Table III). A failing point's position gains
    (the joint's at a Fig 16 point, every joint's at a Table III point) are scaled, by
    steps of ``backoff``, slower first (kp and, twice as fast in log, ki) and faster where
-   that does not help, climbing the certificates' total shortfall until they pass: the speed
+   that does not help, climbing the certificate's least slack until it passes: the speed
    gives way, not the stability. What bound each point is recorded; a point no scaling
    (within :data:`_KP_RANGE`, :data:`_KI_RANGE`) certifies keeps its most certified
    gains, or those of the angle next inwards where they do better, and is reported.
@@ -117,9 +115,9 @@ def _report(d: LoadDesign, lms, cp: CoupledPoint, joints, k: int, upright: int, 
 def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req, check):
     """Scale the position gains of ``joints`` at angle k until ``check()`` (the
     certificates involved, as a list) all pass: a pattern search in (ln kp scale, ln ki
-    scale) that climbs the certificates' total shortfall (the sum of their negative
-    slacks), from steps of ``backoff`` down to a fifth of that; the best scaling is kept
-    if none passes. Returns (certificates, binding note)."""
+    scale) that climbs the least slack of the certificates, from steps of ``backoff``
+    down to a fifth of that; the best scaling is kept if none passes. Returns
+    (certificates, binding note)."""
     base = {j: d.outer[j][k] for j in joints}
     certs = check()
     first = min(certs, key=lambda c: c.slack)
@@ -127,7 +125,7 @@ def _search(d: LoadDesign, lms, cps, joints, k: int, upright: int, targets, req,
         return certs, ""
 
     def score(cs):
-        return np.inf if all(c.passed for c in cs) else _shortfall(cs)
+        return np.inf if all(c.passed for c in cs) else min(c.slack for c in cs)
 
     x = np.zeros(2)
     best = (score(certs), certs)
@@ -187,47 +185,6 @@ def _repair(d: LoadDesign, fig16, table3, upright: int, quick, binding) -> None:
                 d.outer[j][k] = own[j]
 
 
-#: Where the upright gains are also checked (fractions of the largest grid angle): a held
-#: joint keeps its upright gains while the others move, so they must hold there too.
-PROBES = (0.65, 0.85)
-
-
-def _robust_upright(d: LoadDesign, lms, fig16, up: CoupledPoint, upright: int, targets,
-                    req: Requirements, quick) -> str:
-    """Scale the upright position gains, one joint at a time from the top, until the
-    upright point and the Fig 16 points at :data:`PROBES` (each moved joint designed
-    there on its coupled plant, the others at their upright gains) all pass or no scaling
-    does better. The grid is symmetric and so is the spine: one side is probed. Returns
-    the binding note ("" if nothing was scaled)."""
-    n, m = len(d.outer), len(d.outer[0])
-    probes = sorted({upright + int(round(f * (m - 1 - upright))) for f in PROBES} - {upright})
-
-    def check():
-        for j in range(n):
-            for k in probes:
-                d.outer[j][k] = d.outer[j][upright]
-                _redesign(d, lms, fig16[j][k], j, k, upright, targets)
-        return [quick(up, d.gains(upright, upright))] + [
-            quick(fig16[j][k], d.gains(k, upright, j)) for j in range(n) for k in probes]
-
-    if not probes or all(c.passed for c in check()):
-        return ""
-    notes = []
-    for j in reversed(range(n)):
-        certs, note = _search(d, lms, up, [j], upright, upright, targets, req, check)
-        if note:
-            notes.append(f"held-joint check, joint {j + 1}: {note}")
-        if all(c.passed for c in certs):
-            break
-    return "; ".join(notes)
-
-
-def _shortfall(certs) -> float:
-    """The certificates' total shortfall, the sum of their negative slacks (0 when all pass):
-    any failing certificate that improves counts, and none may get worse unnoticed."""
-    return float(sum(min(c.slack, 0.0) for c in certs))
-
-
 def _summary(c: PointCertificate) -> str:
     return c.failures[0].split(" joint")[0].split(" <")[0] if c.failures else ""
 
@@ -282,9 +239,7 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
             break
     (cert_up,), note = _search(d, lms, up, range(n), upright, upright, targets, req,
                                lambda: [quick(up, d.gains(upright, upright))])
-    robust = _robust_upright(d, lms, fig16, up, upright, targets, req, quick)
-    cert_up = quick(up, d.gains(upright, upright))
-    binding[:, upright] = "; ".join(x for x in (note, robust) if x)
+    binding[:, upright] = note
     if tick:
         tick(n)
 
@@ -304,18 +259,15 @@ def design_load(lms, inner: list, fig16: list, table3: list, upright: int, targe
             continue
         inward = k - 1 if k > upright else k + 1
         for j in range(n):
-            # joint j's gains at angle k also act in Table III at k: both are checked
-            (d.fig16[j][k], d.table3[k]), binding[j, k] = _search(
+            (d.fig16[j][k],), binding[j, k] = _search(
                 d, lms, fig16[j][k], [j], k, upright, targets, req,
-                lambda j=j, k=k: [quick(fig16[j][k], d.gains(k, upright, j)),
-                                  quick(table3[k], d.gains(k, upright))])
+                lambda j=j, k=k: [quick(fig16[j][k], d.gains(k, upright, j))])
             if not d.fig16[j][k].passed:  # the gains of the angle next inwards, if better
                 own = d.outer[j][k]
                 d.outer[j][k] = d.outer[j][inward]
                 c = quick(fig16[j][k], d.gains(k, upright, j))
-                c3 = quick(table3[k], d.gains(k, upright))
-                if _shortfall((c, c3)) > _shortfall((d.fig16[j][k], d.table3[k])):
-                    d.fig16[j][k], d.table3[k] = c, c3
+                if c.slack > d.fig16[j][k].slack:
+                    d.fig16[j][k] = c
                     binding[j, k] = "gains of the next angle inwards"
                 else:
                     d.outer[j][k] = own

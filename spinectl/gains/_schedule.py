@@ -367,6 +367,8 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     n = params.n
     keep = list(range(n)) if joints is None else [int(j) for j in joints]
     loads = list(targets.loads_kg) if loads is None else [float(v) for v in loads]
+    if not loads or not all(np.isfinite(v) and v >= 0 for v in loads):
+        raise ConfigError(f"loads_kg: expected tip loads >= 0 kg, got {loads}")
     grids = [_with_zero(targets.grid(params, load) if grid is None else grid)
              for load in loads]
     m = grids[0].size
