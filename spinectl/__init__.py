@@ -10,4 +10,4 @@ from .model import Spine
 from .params import SpineParams, load_params
 
 __all__ = ["FluxCoeffs", "Spine", "SpineParams", "SpinectlError", "load_params"]
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the one place of the version (pyproject.toml reads it)

@@ -1,545 +1,62 @@
-"""The paper's two cascaded PI position controllers (Section IV, Figs 13-14) and a registry.
+"""Controllers: the paper's two cascaded PI position controllers, the registry, a run.
 
-Both architectures share the outer loop: a discrete PI position controller per
-joint, sampled every ``outer_dt_s``, turns the position error into a desired
-joint torque tau*. The sign of tau* selects the coil (left coil, coil 1, for
-tau* >= 0; the other coil gets no drive and its inner integrator is frozen). The
-inner loop, sampled every ``inner_dt_s``, drives the selected coil's buck
-converter with a duty cycle saturated to [0, 1] (conditional-integration
-anti-windup):
+This module gathers what a user of the controllers needs: the cascaded PIs
+(:class:`CascadedPI`, :class:`PIGains`, defined in :mod:`spinectl.cascaded` and
+:mod:`spinectl.gains`), the controllers by name (:func:`make`, from
+:mod:`spinectl.registry`) and :func:`run`, which runs any of them with the
+``[control]`` table's sensor models.
 
-* ``arch="current"`` (Fig 13, architecture 1): the torque-to-current conversion
-  of eq 20, i* = sqrt(|tau*| / tau_lookup(theta)), and a PI *current* controller
-  on i* - i.
-* ``arch="torque"`` (Fig 14, architecture 2): the torque estimate of eq 20,
-  tau_hat = tau_lookup(theta) i^2, and a PI *torque* controller on |tau*| - tau_hat.
-
-``tau_lookup`` is the normalised torque at 1 A of :class:`spinectl.lookup.TorqueTable`
-(left coil; the right coil reads it mirrored). The desired torque is limited to
-what the selected coil gives at the current limit, tau_lookup(theta) i_max^2.
-
-The whole controller step, for every joint, is ONE CasADi Function
-``(xc, meas, cmd, pc) -> (xc_next, u, aux)`` evaluated every plant sample
-(:meth:`CascadedPI.build`); a sample counter in the controller state runs the
-two loops at their own rates. The gains, sample-time ratios and the current
-limit are numeric parameters ``pc`` (:meth:`CascadedPI.pvec`), so new gains do
-not recompile; the torque table and a gain schedule's angle grid are part of the
-Function's structure (:meth:`CascadedPI.cache_key`).
-
-Controller state ``xc`` (length 1 + 6N): sample counter, outer integrators [N m]
-(N), held tau* [N m] (N), inner integrators [duty] of the left then right coils
-(2N), held duty cycles (2N).
-
-What the model shows with the default gains of ``data/spine_p1.toml`` (tests in
-``tests/test_controllers.py``): architecture 1 tracks the 1 and 2 deg steps of joint
-5 on coil 1 and chatters from 3 deg on, snapping into the upper stop again and
-again. The cause is the magnetic negative stiffness d tau/d theta at fixed
-current (4.3 N m/rad at the 3 deg hold point, 9.6 at 4 deg, against a net spring
-stiffness of 1.93): eq 20 compensates it through the measured angle only within
-the current loop's bandwidth, which falls as the coil inductance grows with the
-angle. Architecture 2 holds the same steps: its loop gain d tau_hat/d i =
-2 tau_lookup(theta) i grows with the angle faster than the inductance.
+The loops, the coil selection and what the model shows with the default gains are
+described in :mod:`spinectl.cascaded`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import importlib
-from dataclasses import dataclass
-
-import casadi as ca
-import numpy as np
-
-from .errors import ConfigError, SpinectlError
-from .lookup import TorqueTable
+from .cascaded import (
+    ARCHS,
+    CascadedPI,
+    control_table,
+    default_gains,
+    default_sensors,
+    lookup_mode,
+)
+from .gains import PIGains
 from .params import SpineParams
-from .simulate import Controller, OpenLoop, PyController, Sensors
+from .registry import available, make, names, takes_load
+from .simulate import Controller, OpenLoop, PyController, RolledController, Sensors
+from .simulate import run as _simulate_run
 
-ARCHS = ("current", "torque")
+__all__ = ["ARCHS", "CascadedPI", "Controller", "OpenLoop", "PIGains", "PyController",
+           "RolledController", "Sensors", "available", "control_table", "default_gains",
+           "default_sensors", "lookup_mode", "make", "names", "run", "takes_load"]
 
-#: Gain names of the ``[control]`` table per inner-loop architecture (kp, ki).
-_INNER_KEYS = {"current": ("current_kp_per_A", "current_ki_per_As"),
-               "torque": ("torque_kp_per_Nm", "torque_ki_per_Nms")}
-_OUTER_KEYS = ("position_kp_Nm_per_rad", "position_ki_Nm_per_rads")
 
-
-# --------------------------------------------------------------------------- gains
-
-@dataclass(frozen=True, eq=False)
-class PIGains:
-    """Gains of one PI loop for N joints, fixed or scheduled over the measured angle.
-
-    Parameters
-    ----------
-    kp, ki : array_like
-        Shape (N,) for fixed gains, or (N, m) scheduled over ``theta_grid_rad``
-        (linear interpolation in the measured joint angle, clamped at the ends).
-        Units: outer position loop kp [N m/rad], ki [N m/(rad s)]; inner current
-        loop kp [1/A], ki [1/(A s)]; inner torque loop kp [1/(N m)], ki [1/(N m s)]
-        (the inner loops output a duty cycle).
-    theta_grid_rad : array_like, optional
-        Increasing joint-angle grid [rad] of a schedule (m >= 2 points).
-    """
-
-    kp: np.ndarray
-    ki: np.ndarray
-    theta_grid_rad: np.ndarray | None = None
-
-    def __post_init__(self):
-        kp = np.array(self.kp, dtype=float)
-        ki = np.array(self.ki, dtype=float)
-        if kp.shape != ki.shape or kp.ndim not in (1, 2) or kp.size == 0:
-            raise ConfigError(f"PI gains: kp and ki must have the same shape (N,) or (N, m), "
-                              f"got {kp.shape} and {ki.shape}")
-        if not (np.all(np.isfinite(kp)) and np.all(np.isfinite(ki))):
-            raise ConfigError("PI gains: kp and ki must be finite")
-        if np.any(kp < 0) or np.any(ki < 0):
-            raise ConfigError(f"PI gains: kp and ki must be >= 0, got kp min {kp.min():g}, "
-                              f"ki min {ki.min():g}")
-        grid = None
-        if kp.ndim == 2:
-            if self.theta_grid_rad is None:
-                raise ConfigError("PI gains: scheduled gains (N, m) need theta_grid_rad (m,)")
-            grid = np.array(self.theta_grid_rad, dtype=float).ravel()
-            if grid.size != kp.shape[1] or grid.size < 2 or np.any(np.diff(grid) <= 0):
-                raise ConfigError(f"PI gains: theta_grid_rad must increase strictly and have "
-                                  f"m = {kp.shape[1]} >= 2 points, got {grid.tolist()}")
-            grid.setflags(write=False)
-        elif self.theta_grid_rad is not None:
-            raise ConfigError("PI gains: theta_grid_rad given for fixed gains of shape (N,)")
-        kp.setflags(write=False)
-        ki.setflags(write=False)
-        object.__setattr__(self, "kp", kp)
-        object.__setattr__(self, "ki", ki)
-        object.__setattr__(self, "theta_grid_rad", grid)
-
-    @classmethod
-    def fixed(cls, kp, ki, n: int) -> PIGains:
-        """Fixed gains; scalars broadcast to ``n`` joints."""
-        try:
-            kp_n = np.broadcast_to(np.asarray(kp, float), (n,))
-            ki_n = np.broadcast_to(np.asarray(ki, float), (n,))
-        except ValueError:
-            raise ConfigError(f"PI gains: expected a number or {n} values, got kp={kp!r}, "
-                              f"ki={ki!r}") from None
-        return cls(kp_n, ki_n)
-
-    @property
-    def n(self) -> int:
-        return self.kp.shape[0]
-
-    @property
-    def scheduled(self) -> bool:
-        return self.kp.ndim == 2
-
-    def at(self, theta) -> tuple[np.ndarray, np.ndarray]:
-        """(kp, ki) per joint at joint angles ``theta`` [rad] (N,), numpy."""
-        if not self.scheduled:
-            return self.kp.copy(), self.ki.copy()
-        th = np.broadcast_to(np.asarray(theta, float), (self.n,))
-        g = self.theta_grid_rad
-        return (np.array([np.interp(th[j], g, self.kp[j]) for j in range(self.n)]),
-                np.array([np.interp(th[j], g, self.ki[j]) for j in range(self.n)]))
-
-    def structure(self) -> str:
-        """What the compiled controller depends on (not the gain values)."""
-        if not self.scheduled:
-            return "fixed"
-        h = hashlib.sha256(self.theta_grid_rad.tobytes()).hexdigest()[:12]
-        return f"sched{self.theta_grid_rad.size}-{h}"
-
-    def vector(self) -> np.ndarray:
-        """Numeric parameters: fixed [kp (N), ki (N)]; scheduled per joint the
-        interleaved values [kp(g_0), ki(g_0), kp(g_1), ki(g_1), ...] (N * 2m)."""
-        if not self.scheduled:
-            return np.concatenate([self.kp, self.ki])
-        return np.stack([self.kp, self.ki], axis=2).reshape(-1)
-
-    def __eq__(self, other):
-        if not isinstance(other, PIGains):
-            return NotImplemented
-        same_grid = (self.theta_grid_rad is None and other.theta_grid_rad is None) or (
-            self.theta_grid_rad is not None and other.theta_grid_rad is not None
-            and np.array_equal(self.theta_grid_rad, other.theta_grid_rad))
-        return same_grid and np.array_equal(self.kp, other.kp) and np.array_equal(self.ki,
-                                                                                  other.ki)
-
-    def __hash__(self):
-        g = b"" if self.theta_grid_rad is None else self.theta_grid_rad.tobytes()
-        return hash((self.kp.tobytes(), self.ki.tobytes(), g))
-
-    def __repr__(self):
-        def fmt(a):
-            return np.array2string(a, precision=4, separator=", ")
-        if not self.scheduled:
-            return f"PIGains(kp={fmt(self.kp)}, ki={fmt(self.ki)})"
-        g = self.theta_grid_rad
-        return (f"PIGains(scheduled over {g.size} angles in [{np.rad2deg(g[0]):.2f}, "
-                f"{np.rad2deg(g[-1]):.2f}] deg, kp {self.kp.min():.4g}..{self.kp.max():.4g}, "
-                f"ki {self.ki.min():.4g}..{self.ki.max():.4g})")
-
-
-def control_table(params: SpineParams) -> dict:
-    """The ``[control]`` table of the parameter file (ConfigError if missing)."""
-    tab = params.sections.get("control")
-    if not isinstance(tab, dict):
-        raise ConfigError(f"{params.source or 'parameters'}: missing table [control] "
-                          "(controller gains and sensor defaults)")
-    return tab
-
-
-def _number_or_list(params: SpineParams, key: str):
-    tab = control_table(params)
-    if key not in tab:
-        raise ConfigError(f"{params.source or 'parameters'}: missing field 'control.{key}'")
-    v = tab[key]
-    ok = (isinstance(v, int | float) and not isinstance(v, bool)) or (
-        isinstance(v, list) and len(v) == params.n
-        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v))
-    if not ok:
-        raise ConfigError(f"{params.source or 'parameters'}: field 'control.{key}': expected a "
-                          f"number or a list of {params.n} numbers, got {v!r}")
-    return v
-
-
-def default_gains(params: SpineParams, arch: str = "current") -> tuple[PIGains, PIGains]:
-    """(outer, inner) fixed gains of ``arch`` from the ``[control]`` table."""
-    if arch not in ARCHS:
-        raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
-    n = params.n
-    outer = PIGains.fixed(*(_number_or_list(params, k) for k in _OUTER_KEYS), n)
-    inner = PIGains.fixed(*(_number_or_list(params, k) for k in _INNER_KEYS[arch]), n)
-    return outer, inner
-
-
-def default_sensors(params: SpineParams) -> Sensors:
-    """Sensor models from the ``[control]`` table (ideal where the fields are absent)."""
-    tab = params.sections.get("control", {}) or {}
-    try:
-        return Sensors(encoder_rad=float(tab.get("encoder_resolution_rad", 0.0)),
-                       current_noise_A=float(tab.get("current_noise_A", 0.0)),
-                       seed=int(tab.get("sensor_seed", 0)))
-    except (TypeError, ValueError):
-        raise ConfigError(f"{params.source or 'parameters'}: [control] sensor fields "
-                          "(encoder_resolution_rad, current_noise_A, sensor_seed) must be "
-                          "numbers") from None
-
-
-# --------------------------------------------------------------------------- controller
-
-def _ratio(dt: float, plant_dt: float, what: str) -> int:
-    r = dt / plant_dt
-    if round(r) < 1 or abs(r - round(r)) > 1e-9:
-        raise ConfigError(f"timing.{what}: {dt} s is not a whole multiple of the plant sample "
-                          f"time {plant_dt} s")
-    return int(round(r))
-
-
-class CascadedPI(Controller):
-    """Cascaded PI position control of every joint (paper Figs 13 and 14).
-
-    Parameters
-    ----------
-    params : SpineParams
-        Supplies N, the sample times ([timing]), the current limit, the default
-        gains ([control]) and the default torque table (eq 19 at 1 A).
-    arch : {"current", "torque"}
-        Inner loop: PI current control after eq-20 torque-to-current conversion
-        (architecture 1, Fig 13) or PI torque control on the eq-20 torque estimate
-        (architecture 2, Fig 14).
-    outer, inner : PIGains, optional
-        Position-loop gains (tau* [N m] from the error [rad]) and inner-loop gains
-        (duty from the current [A] or torque [N m] error). Default: ``[control]``.
-    table : TorqueTable, optional
-        Normalised torque at 1 A; default ``TorqueTable.from_coeffs(params.flux,
-        joint_limit_rad)``.
-    name : str, optional
-        Label in results (default ``"pi-current"`` / ``"pi-torque"``).
-
-    Notes
-    -----
-    The multi-rate timing assumes the plant runs at ``params.timing.plant_dt_s``.
-    Logged signals (``aux``): ``tau_ref{j}_Nm`` (tau*), ``tau_hat{j}_Nm``
-    (eq-20 torque estimate of the selected coil), ``i_ref_left{j}_A`` and
-    ``i_ref_right{j}_A`` (the coil current references; for the torque
-    architecture the current that eq 20 says gives tau*).
-    """
-
-    command = "reference"
-
-    def __init__(self, params: SpineParams, arch: str = "current", outer: PIGains | None = None,
-                 inner: PIGains | None = None, table: TorqueTable | None = None,
-                 name: str | None = None):
-        if arch not in ARCHS:
-            raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
-        self.params = params
-        self.arch = arch
-        n = params.n
-        if outer is None or inner is None:
-            d_outer, d_inner = default_gains(params, arch)
-            outer = outer or d_outer
-            inner = inner or d_inner
-        for what, g in (("outer", outer), ("inner", inner)):
-            if not isinstance(g, PIGains):
-                raise ConfigError(f"{what} gains: expected PIGains, got {type(g).__name__}")
-            if g.n != n:
-                raise ConfigError(f"{what} gains: {g.n} joints, the spine has {n}")
-        self.outer = outer
-        self.inner = inner
-        self.table = table or TorqueTable.from_coeffs(params.flux,
-                                                      params.mechanics.joint_limit_rad)
-        self.name = name or f"pi-{arch}"
-        t = params.timing
-        self.r_outer = _ratio(t.outer_dt_s, t.plant_dt_s, "outer_dt_s")
-        self.r_inner = _ratio(t.inner_dt_s, t.plant_dt_s, "inner_dt_s")
-        if self.r_outer % self.r_inner:
-            raise ConfigError(f"timing.outer_dt_s: {t.outer_dt_s} s is not a whole multiple of "
-                              f"inner_dt_s = {t.inner_dt_s} s")
-        self.nxc = 1 + 6 * n
-        j = range(1, n + 1)
-        self.aux_names = tuple([f"tau_ref{k}_Nm" for k in j] + [f"tau_hat{k}_Nm" for k in j]
-                               + [f"i_ref_left{k}_A" for k in j]
-                               + [f"i_ref_right{k}_A" for k in j])
-        self._fn = None
-
-    # ----------------------------------------------------------------- parameters
-    def pvec(self) -> np.ndarray:
-        """``[outer gains, inner gains, outer_dt_s, inner_dt_s, r_outer, r_inner,
-        current_limit_A]`` (see :meth:`PIGains.vector` for the gain layout)."""
-        t = self.params.timing
-        return np.concatenate([self.outer.vector(), self.inner.vector(),
-                               [t.outer_dt_s, t.inner_dt_s, self.r_outer, self.r_inner,
-                                self.params.electrical.current_limit_A]])
-
-    def with_gains(self, outer: PIGains | None = None, inner: PIGains | None = None,
-                   name: str | None = None) -> CascadedPI:
-        """A copy with other gains (same compiled Function when the structure matches)."""
-        return CascadedPI(self.params, self.arch, outer or self.outer, inner or self.inner,
-                          self.table, name or self.name)
-
-    def cache_key(self) -> str:
-        h = hashlib.sha256(np.array(self.table.theta_rad + self.table.torque_Nm_per_A2
-                                    ).tobytes()).hexdigest()[:12]
-        return (f"CascadedPI-{self.arch}-n{self.params.n}-o{self.outer.structure()}"
-                f"-i{self.inner.structure()}-t{h}")
-
-    def xc0(self, model, x0: np.ndarray) -> np.ndarray:
-        return np.zeros(self.nxc)
-
-    # ----------------------------------------------------------------- the step
-    def build(self, model=None) -> ca.Function:
-        """The controller step ``(xc, meas, cmd, pc) -> (xc_next, u, aux)``.
-
-        ``meas = [theta (N), i_left (N), i_right (N)]`` [rad, A], ``cmd`` the joint
-        references [rad] (N), ``u = [duty_left (N), duty_right (N)]``.
-        """
-        if self._fn is not None:
-            return self._fn
-        n = self.params.n
-        if model is not None and model.n != n:
-            raise ConfigError(f"controller for {n} joints, model has {model.n}")
-        xc = ca.SX.sym("xc", self.nxc)
-        meas = ca.SX.sym("meas", 3 * n)
-        ref = ca.SX.sym("cmd", n)
-        npc = self.pvec().size
-        pc = ca.SX.sym("pc", npc)
-        no, ni = self.outer.vector().size, self.inner.vector().size
-        pv_out, pv_in = pc[:no], pc[no:no + ni]
-        dt_o, dt_i, r_o, r_i, i_max = (pc[no + ni + k] for k in range(5))
-
-        k = xc[0]
-        i_out = xc[1:1 + n]
-        tau_held = xc[1 + n:1 + 2 * n]
-        i_in = xc[1 + 2 * n:1 + 4 * n]
-        d_held = xc[1 + 4 * n:1 + 6 * n]
-        th = meas[:n]
-        i_l, i_r = meas[n:2 * n], meas[2 * n:]
-        outer_now = k == 0
-        inner_now = ca.fmod(k, r_i) == 0
-        lookup = self.table.casadi()
-
-        kp_o, ki_o = _gains_at(self.outer, pv_out, th, "sched_outer")
-        kp_i, ki_i = _gains_at(self.inner, pv_in, th, "sched_inner")
-
-        x_next = [None] * self.nxc
-        u_l, u_r, aux_tr, aux_th, aux_il, aux_ir = [], [], [], [], [], []
-        x_next[0] = ca.if_else(k + 1 >= r_o, 0, k + 1)
-        for j in range(n):
-            # outer loop: discrete PI position controller -> desired torque tau* [N m]
-            e = ref[j] - th[j]
-            v = kp_o[j] * e + i_out[j]
-            s = ca.if_else(outer_now, v, tau_held[j]) >= 0  # coil selection by sign(tau*)
-            sgn = 2 * s - 1
-            tl = lookup(sgn * th[j])  # normalised torque of the selected coil [N m/A^2]
-            tau_lim = tl * i_max**2  # what the selected coil gives at the current limit
-            v_sat = ca.fmin(ca.fmax(v, -tau_lim), tau_lim)
-            integrate = ca.logic_or(v == v_sat, e * v < 0)  # anti-windup
-            x_next[1 + j] = ca.if_else(outer_now, i_out[j] + integrate * ki_o[j] * dt_o * e,
-                                       i_out[j])
-            tau_ref = ca.if_else(outer_now, v_sat, tau_held[j])
-            x_next[1 + n + j] = tau_ref
-            mag = ca.fabs(tau_ref)
-            i_sel = ca.if_else(s, i_l[j], i_r[j])
-            i_ref = ca.fmin(ca.sqrt(mag / tl), i_max)  # eq 20: i* = sqrt(|tau*| / tau_lookup)
-            tau_hat = tl * i_sel**2  # eq 20: torque estimate of the selected coil
-            if self.arch == "current":
-                err = i_ref - i_sel
-            else:
-                err = mag - tau_hat
-            # inner loop: PI current / torque controller -> duty of the selected coil
-            i_int = ca.if_else(s, i_in[j], i_in[n + j])
-            dv = kp_i[j] * err + i_int
-            d = ca.fmin(ca.fmax(dv, 0), 1)
-            ok = ca.logic_or(dv == d, (dv > 1) * (err < 0) + (dv < 0) * (err > 0))
-            i_int_new = ca.if_else(inner_now, i_int + ok * ki_i[j] * dt_i * err, i_int)
-            d_l = ca.if_else(inner_now, s * d, d_held[j])
-            d_r = ca.if_else(inner_now, (1 - s) * d, d_held[n + j])
-            # the unselected coil's integrator is frozen until its coil is selected again
-            x_next[1 + 2 * n + j] = ca.if_else(s, i_int_new, i_in[j])
-            x_next[1 + 3 * n + j] = ca.if_else(s, i_in[n + j], i_int_new)
-            x_next[1 + 4 * n + j] = d_l
-            x_next[1 + 5 * n + j] = d_r
-            u_l.append(d_l)
-            u_r.append(d_r)
-            aux_tr.append(tau_ref)
-            aux_th.append(tau_hat)
-            aux_il.append(s * i_ref)
-            aux_ir.append((1 - s) * i_ref)
-        outs = ca.cse([ca.vertcat(*x_next), ca.vertcat(*u_l, *u_r),
-                       ca.vertcat(*aux_tr, *aux_th, *aux_il, *aux_ir)])
-        self._fn = ca.Function(f"cascaded_pi_{self.arch}", [xc, meas, ref, pc], outs,
-                               ["xc", "meas", "cmd", "pc"], ["xc_next", "u", "aux"])
-        return self._fn
-
-    def __repr__(self):
-        t = self.params.timing
-        return (f"CascadedPI({self.name}: arch={self.arch}, outer {self.outer} every "
-                f"{t.outer_dt_s:g} s, inner {self.inner} every {t.inner_dt_s:g} s, "
-                f"table {len(self.table.theta_rad)} points)")
-
-
-def lookup_mode(grid) -> str:
-    """CasADi interpolant index search: floored division on uniform grids, else a scan."""
-    d = np.diff(np.asarray(grid, dtype=float))
-    # CasADi checks the spacing to about 1e-12 (a grid read back from 10 digits fails it)
-    return "exact" if d.size and np.allclose(d, d[0], rtol=2e-13, atol=0) else "linear"
-
-
-def _gains_at(g: PIGains, pv, th, name: str):
-    """Symbolic (kp, ki) per joint: fixed entries of ``pv``, or the schedule interpolated
-    linearly in the measured angle (clamped to the grid's ends)."""
-    n = g.n
-    if not g.scheduled:
-        return [pv[j] for j in range(n)], [pv[n + j] for j in range(n)]
-    grid = [float(x) for x in g.theta_grid_rad]
-    m = len(grid)
-    interp = ca.interpolant(name, "linear", [grid], 2,  # values parametric: pc entries
-                            {"lookup_mode": [lookup_mode(grid)]})
-    kp, ki = [], []
-    for j in range(n):
-        thc = ca.fmin(ca.fmax(th[j], grid[0]), grid[-1])
-        val = interp(thc, pv[2 * m * j:2 * m * (j + 1)])
-        kp.append(val[0])
-        ki.append(val[1])
-    return kp, ki
-
-
-# --------------------------------------------------------------------------- registry
-
-def _nmpc(mode):
-    def build(params, **kw):
-        try:
-            mpc = importlib.import_module("spinectl.mpc")
-        except ModuleNotFoundError as e:
-            if e.name in ("spinectl.mpc",):
-                raise SpinectlError("controller 'nmpc': spinectl.mpc is not available in this "
-                                    "installation") from None
-            raise
-        return mpc.NMPC(params, mode=mode, **kw)
-    return build
-
-
-def _scheduled(arch):
-    def build(params, load_kg: float | None = None, **kw):
-        from . import gains
-
-        outer, inner = gains.default_schedule(params, arch, load_kg)
-        kw.setdefault("name", f"pi-{arch}-sched")
-        ctrl = CascadedPI(params, arch, outer=outer, inner=inner, **kw)
-        ctrl.schedule_info = gains.default_schedule_info(params, arch, load_kg)
-        return ctrl
-    return build
-
-
-#: Controllers whose gains depend on the tip load: a scenario's load is given to them as
-#: the keyword ``load_kg`` (:func:`takes_load`).
-_LOAD_SCHEDULED = ("pi-current-sched", "pi-torque-sched")
-
-
-def takes_load(name: str) -> bool:
-    """Whether the controller ``name`` is built for a tip load (keyword ``load_kg`` [kg]):
-    the scheduled PIs interpolate their gain schedule in the load."""
-    return name in _LOAD_SCHEDULED
-
-
-_REGISTRY = {
-    "open-loop": lambda params, **kw: OpenLoop(),
-    "pi-current": lambda params, **kw: CascadedPI(params, "current", **kw),
-    "pi-torque": lambda params, **kw: CascadedPI(params, "torque", **kw),
-    "pi-current-sched": _scheduled("current"),
-    "pi-torque-sched": _scheduled("torque"),
-    "nmpc": _nmpc("converged"),
-    "nmpc-rti": _nmpc("rti"),
-}
-_NEEDS = {"pi-current-sched": ("spinectl.gains", "default_schedule"),
-          "pi-torque-sched": ("spinectl.gains", "default_schedule"),
-          "nmpc": ("spinectl.mpc", "NMPC"), "nmpc-rti": ("spinectl.mpc", "NMPC")}
-
-
-def names() -> tuple[str, ...]:
-    """Every registered controller name (buildable or not)."""
-    return tuple(_REGISTRY)
-
-
-def available() -> list[str]:
-    """Controller names that can be built in this installation."""
-    out = []
-    for name in _REGISTRY:
-        need = _NEEDS.get(name)
-        if need is not None:
-            try:
-                mod = importlib.import_module(need[0])
-            except ImportError:
-                continue
-            if not hasattr(mod, need[1]):
-                continue
-        out.append(name)
-    return out
-
-
-def make(name: str, params: SpineParams, /, **kw) -> Controller | PyController:
-    """Build a controller by name: ``open-loop``, ``pi-current``, ``pi-torque``,
-    ``pi-current-sched``, ``pi-torque-sched``, ``nmpc``, ``nmpc-rti``.
-
-    Keyword arguments go to the controller's constructor (e.g. ``outer=``,
-    ``inner=``, ``table=`` for the PI controllers).
-    """
-    if name not in _REGISTRY:
-        raise SpinectlError(f"controller: unknown name {name!r} (expected one of "
-                            f"{', '.join(_REGISTRY)})")
-    return _REGISTRY[name](params, **kw)
-
-
-def run(model, scenario, controller, params: SpineParams | None = None,
+def run(model, scenario, controller: Controller, params: SpineParams | None = None,
         sensors: Sensors | None = None, native: bool = True, progress: bool = False):
-    """Run ``scenario`` with any controller: CasADi controllers rolled with the plant
-    (:func:`spinectl.simulate.run`), Python-side ones via :func:`spinectl.simulate.run_python`.
-    ``sensors`` default: the ``[control]`` table's sensor models."""
-    from . import simulate
+    """Run a scenario with any controller and the ``[control]`` table's sensors.
 
+    Parameters
+    ----------
+    model : Spine
+        The plant model.
+    scenario : Scenario
+        The run's references, disturbances, initial angles and tip load.
+    controller : Controller
+        Any controller (:func:`make`).
+    params : SpineParams, optional
+        The plant's numeric parameters (default the model's).
+    sensors : Sensors, optional
+        Default: the ``[control]`` table's sensor models (:func:`default_sensors`).
+    native : bool
+        Compile to C when a compiler is present.
+    progress : bool
+        Progress bar over the calls of a Python-side controller.
+
+    Returns
+    -------
+    SimResult
+        As :func:`spinectl.simulate.run`.
+    """
     par = params or model.params
     sens = sensors if sensors is not None else default_sensors(par)
-    if isinstance(controller, PyController):
-        return simulate.run_python(model, scenario, controller, par, sens, native,
-                                   progress=progress)
-    return simulate.run(model, scenario, controller, par, sens, native)
+    return _simulate_run(model, scenario, controller, par, sens, native, progress=progress)

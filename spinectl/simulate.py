@@ -5,7 +5,8 @@ dynamics, contacts — is one CasADi Function (:func:`loop_step`). A run rolls i
 over time with ``mapaccum`` in compiled chunks (:data:`CHUNK` samples per call),
 so there is no per-sample Python work. A controller that cannot be written in
 CasADi (NMPC) implements :class:`PyController` and steps the same plant chunk
-Function from Python at its own sample time (:func:`run_python`).
+Function from Python at its own sample time (:func:`run_python`). Both kinds satisfy
+the :class:`Controller` protocol, and :func:`run` takes either.
 
 Open-loop runs use :class:`OpenLoop`, a controller that passes the scenario's duty
 cycles through.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
@@ -30,7 +32,57 @@ from .scenarios import Scenario
 CHUNK = 1000
 
 
-class Controller:
+class Controller(Protocol):
+    """What every controller provides, whichever way it is stepped.
+
+    Two kinds implement it, and :func:`run` takes either:
+
+    * :class:`RolledController` (the cascaded PIs, fixed or gain-scheduled, and
+      :class:`OpenLoop`): one CasADi Function ``(xc, meas, cmd, pc) -> (xc_next, u,
+      aux)`` (:meth:`RolledController.build`) evaluated every plant sample and rolled
+      together with the plant in compiled chunks; its state ``xc`` lives in the run.
+    * :class:`PyController` (the NMPC): stepped from Python every :attr:`dt_s` seconds
+      (:meth:`PyController.step`), keeping its own state between calls.
+
+    Attributes
+    ----------
+    name : str
+        Label in results (:attr:`SimResult.controller`).
+    dt_s : float or None
+        Sample time [s]: how often the controller computes a new command (a rolled
+        controller's fastest loop; ``None``: every plant sample).
+    stats : dict
+        Summary of the calls since :meth:`reset` (empty where the controller keeps none).
+    """
+
+    name: str
+
+    @property
+    def dt_s(self) -> float | None:
+        """Sample time [s] (``None``: every plant sample)."""
+        ...  # pragma: no cover - interface
+
+    @property
+    def stats(self) -> dict:
+        """Summary of the calls since :meth:`reset`."""
+        ...  # pragma: no cover - interface
+
+    def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
+        """Start a run.
+
+        Parameters
+        ----------
+        model : Spine
+            The plant model of the run.
+        x0 : numpy.ndarray
+            Initial plant state.
+        p : numpy.ndarray
+            The plant's parameter vector (:meth:`Spine.pvec`, tip load included).
+        """
+        ...  # pragma: no cover - interface
+
+
+class RolledController:
     """A controller written in CasADi, rolled together with the plant.
 
     Subclasses set :attr:`name`, :attr:`nxc` (controller state size) and
@@ -39,35 +91,97 @@ class Controller:
     where ``meas = [theta (N), i_left (N), i_right (N)]`` after the sensor model,
     ``cmd`` is the scenario's command (references, or duties for open loop), and
     ``pc`` is :meth:`pvec` (numeric controller parameters, symbolic in the Function
-    so that gains change without recompiling).
+    so that gains change without recompiling). Satisfies :class:`Controller`.
     """
 
     name = "controller"
     nxc = 0
     aux_names: tuple[str, ...] = ()
     command = "reference"  # which scenario signal feeds ``cmd``: "reference" or "duty"
+    dt_s: float | None = None  # sample time [s]; None: every plant sample
 
     def build(self, model: Spine) -> ca.Function:  # pragma: no cover - interface
+        """The controller step ``(xc, meas, cmd, pc) -> (xc_next, u, aux)``.
+
+        Parameters
+        ----------
+        model : Spine
+
+        Returns
+        -------
+        casadi.Function
+        """
         raise NotImplementedError
 
     def pvec(self) -> np.ndarray:
+        """The numeric parameters ``pc`` of the step (none by default).
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return np.zeros(0)
 
     def xc0(self, model: Spine, x0: np.ndarray) -> np.ndarray:
+        """The initial controller state (zeros by default).
+
+        Parameters
+        ----------
+        model : Spine
+        x0 : numpy.ndarray
+            Initial plant state.
+
+        Returns
+        -------
+        numpy.ndarray
+            Length :attr:`nxc`.
+        """
         return np.zeros(self.nxc)
 
     def cache_key(self) -> str:
-        """Identifies the structure of :meth:`build` (not its numeric parameters)."""
+        """Identifies the structure of :meth:`build` (not its numeric parameters).
+
+        Returns
+        -------
+        str
+        """
         return type(self).__name__
 
+    def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
+        """Nothing to do: a rolled controller's state lives in the run (:meth:`xc0`).
 
-class OpenLoop(Controller):
+        Parameters
+        ----------
+        model : Spine
+        x0 : numpy.ndarray
+            Initial plant state.
+        p : numpy.ndarray
+            The plant's parameter vector.
+        """
+
+    @property
+    def stats(self) -> dict:
+        """Empty: a rolled controller's calls are not timed one by one."""
+        return {}
+
+
+class OpenLoop(RolledController):
     """Passes the scenario's duty cycles (2N channels) straight to the converters."""
 
     name = "open-loop"
     command = "duty"
 
     def build(self, model: Spine) -> ca.Function:
+        """The pass-through step: ``u = clip(cmd, 0, 1)``.
+
+        Parameters
+        ----------
+        model : Spine
+
+        Returns
+        -------
+        casadi.Function
+        """
         n = model.n
         xc, meas, cmd, pc = (ca.SX.sym(k, m) for k, m in
                              (("xc", 0), ("meas", 3 * n), ("cmd", 2 * n), ("pc", 0)))
@@ -82,6 +196,7 @@ class PyController:
     and the reference trajectory over the controller's preview (rows: samples of
     ``dt_s`` from now on, columns: joints) and returns the duty cycles (2N) to
     hold until the next call, plus a dict of statistics to log (numbers only).
+    Satisfies :class:`Controller`.
     """
 
     name = "python"
@@ -89,15 +204,57 @@ class PyController:
     preview = 1  # reference samples handed to step()
 
     def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
-        pass
+        """Start a run (nothing by default).
+
+        Parameters
+        ----------
+        model : Spine
+        x0 : numpy.ndarray
+            Initial plant state.
+        p : numpy.ndarray
+            The plant's parameter vector (tip load included).
+        """
 
     def step(self, t: float, meas: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, dict]:
+        """One controller sample.
+
+        Parameters
+        ----------
+        t : float
+            Time [s].
+        meas : numpy.ndarray
+            ``[theta (N) [rad], i_left (N) [A], i_right (N) [A]]`` after the sensors.
+        ref : numpy.ndarray
+            Reference preview [rad], shape (:attr:`preview`, N).
+
+        Returns
+        -------
+        u : numpy.ndarray
+            Duty cycles ``[left (N), right (N)]`` held until the next call.
+        info : dict
+            Numbers to log for this call (``SimResult.stats``).
+        """
         raise NotImplementedError
+
+    @property
+    def stats(self) -> dict:
+        """Summary of the calls since :meth:`reset` (none by default)."""
+        return {}
 
 
 @dataclass(frozen=True)
 class Sensors:
-    """Sensor models: encoder resolution [rad] (0: ideal) and current noise [A] (std)."""
+    """Sensor models.
+
+    Parameters
+    ----------
+    encoder_rad : float
+        Encoder resolution [rad] (0: ideal).
+    current_noise_A : float
+        Standard deviation of the current measurement noise [A].
+    seed : int
+        Seed of the noise.
+    """
 
     encoder_rad: float = 0.0
     current_noise_A: float = 0.0
@@ -106,7 +263,25 @@ class Sensors:
 
 @dataclass
 class SimResult:
-    """One run: time series (a DataFrame with units in the column names) and metadata."""
+    """One run: time series and metadata.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Time series, units in the column names.
+    scenario, controller : str
+        Names.
+    dt_s : float
+        Plant sample time [s].
+    wall_s : float
+        Wall time of the run [s].
+    meta : dict
+        Tip load, native flag and the scenario's labels.
+    stats : pandas.DataFrame, optional
+        One row per call of a Python-side controller.
+    events : list
+        The controller's recorded failures.
+    """
 
     data: pd.DataFrame
     scenario: str
@@ -125,7 +300,7 @@ class SimResult:
                 f"{self.dt_s:g} s, final angles [{th}] deg, wall {self.wall_s:.2f} s)")
 
 
-def _log_names(model: Spine, ctrl: Controller) -> list[str]:
+def _log_names(model: Spine, ctrl: RolledController) -> list[str]:
     n = model.n
     j = range(1, n + 1)
     return ([f"i_left{k}_A" for k in j] + [f"i_right{k}_A" for k in j] + [f"tau{k}_Nm" for k in j]
@@ -137,7 +312,7 @@ _STEPS: dict = {}
 _CHUNKS: dict = {}
 
 
-def _build_loop_step(model: Spine, ctrl: Controller) -> ca.Function:
+def _build_loop_step(model: Spine, ctrl: RolledController) -> ca.Function:
     n = model.n
     lay = model.layout
     c_fun = ctrl.build(model)
@@ -167,17 +342,46 @@ def _build_loop_step(model: Spine, ctrl: Controller) -> ca.Function:
                        ["z", "cmd", "w", "noise", "p", "pc", "sens", "dt"], ["z_next", "log"])
 
 
-def loop_step(model: Spine, ctrl: Controller) -> ca.Function:
-    """One plant sample with sensors and controller: ``(z, cmd, w, noise, p, pc, sens, dt)
-    -> (z_next, log)`` where ``z = [x, s, xc]`` and ``log`` follows the result columns."""
+def loop_step(model: Spine, ctrl: RolledController) -> ca.Function:
+    """One plant sample with sensors and controller.
+
+    Parameters
+    ----------
+    model : Spine
+    ctrl : RolledController
+
+    Returns
+    -------
+    casadi.Function
+        ``(z, cmd, w, noise, p, pc, sens, dt) -> (z_next, log)`` where
+        ``z = [x, s, xc]`` and ``log`` follows the result columns (cached per model and
+        controller structure).
+    """
     key = (model, ctrl.cache_key())
     if key not in _STEPS:
         _STEPS[key] = _build_loop_step(model, ctrl)
     return _STEPS[key]
 
 
-def chunk_function(model: Spine, ctrl: Controller, length: int = CHUNK, native: bool = True):
-    """``loop_step`` rolled over ``length`` samples (compiled when ``native``)."""
+def chunk_function(model: Spine, ctrl: RolledController, length: int = CHUNK,
+                   native: bool = True):
+    """:func:`loop_step` rolled over ``length`` samples.
+
+    Parameters
+    ----------
+    model : Spine
+    ctrl : RolledController
+    length : int
+        Plant samples per call.
+    native : bool
+        Compile to C (else the CasADi VM).
+
+    Returns
+    -------
+    callable
+        ``(z, cmd, w, noise, p, pc, sens, dt, out=None) -> (z_after_each_sample, log)``
+        on numpy arrays (cached).
+    """
     key = (model, ctrl.cache_key(), length, native)
     if key not in _CHUNKS:
         step = loop_step(model, ctrl)
@@ -257,7 +461,7 @@ def _check_finite(z, log, t, names):
                               "is not finite")
 
 
-def _frame(model: Spine, ctrl: Controller, t, z, log, cmd, sc: Scenario) -> pd.DataFrame:
+def _frame(model: Spine, ctrl: RolledController, t, z, log, cmd, sc: Scenario) -> pd.DataFrame:
     n = model.n
     lay = model.layout
     cols = {"t_s": t}
@@ -276,13 +480,20 @@ def _frame(model: Spine, ctrl: Controller, t, z, log, cmd, sc: Scenario) -> pd.D
 
 def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
         params: SpineParams | None = None, sensors: Sensors = Sensors(),
-        native: bool = True, dt_s: float | None = None) -> SimResult:
-    """Run a scenario with a CasADi controller (default: open loop) in compiled chunks.
+        native: bool = True, dt_s: float | None = None, progress: bool = False
+        ) -> SimResult:
+    """Run a scenario with any controller (default: open loop).
+
+    A :class:`RolledController` runs with the plant in compiled chunks
+    (:func:`run_rolled`), a :class:`PyController` steps the plant from Python
+    (:func:`run_python`).
 
     Parameters
     ----------
     model : Spine
+        The plant model.
     scenario : Scenario
+        References or duties, disturbance torques, initial angles, tip load.
     controller : Controller, optional
         Default :class:`OpenLoop` (the scenario's duty cycles).
     params : SpineParams, optional
@@ -292,13 +503,58 @@ def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
     native : bool
         Compile to C when a compiler is present (else the CasADi VM).
     dt_s : float, optional
-        Plant sample time (default ``params.timing.plant_dt_s``).
+        Plant sample time [s] (default ``params.timing.plant_dt_s``).
+    progress : bool
+        Show a progress bar over the calls of a Python-side controller.
+
+    Returns
+    -------
+    SimResult
+
+    Raises
+    ------
+    SimulationError
+        If ``controller`` is neither kind.
+    """
+    if controller is None:
+        controller = OpenLoop()
+    if isinstance(controller, PyController):
+        return run_python(model, scenario, controller, params, sensors, native, dt_s,
+                          progress=progress)
+    if not isinstance(controller, RolledController):
+        raise SimulationError(f"controller {getattr(controller, 'name', controller)!r}: a "
+                              f"{type(controller).__name__} is neither a RolledController nor "
+                              "a PyController")
+    return run_rolled(model, scenario, controller, params, sensors, native, dt_s)
+
+
+def run_rolled(model: Spine, scenario: Scenario, controller: RolledController,
+               params: SpineParams | None = None, sensors: Sensors = Sensors(),
+               native: bool = True, dt_s: float | None = None) -> SimResult:
+    """Run a scenario with a CasADi controller in compiled chunks.
+
+    Parameters
+    ----------
+    model : Spine
+        The plant model.
+    scenario : Scenario
+        References or duties, disturbance torques, initial angles, tip load.
+    controller : RolledController
+        The controller rolled with the plant.
+    params : SpineParams, optional
+        Numeric parameters (default the model's); same N and flux degree.
+    sensors : Sensors
+        Encoder resolution and current noise (seeded).
+    native : bool
+        Compile to C when a compiler is present (else the CasADi VM).
+    dt_s : float, optional
+        Plant sample time [s] (default ``params.timing.plant_dt_s``).
 
     Returns
     -------
     SimResult
     """
-    ctrl = controller or OpenLoop()
+    ctrl = controller
     par = params or model.params
     dt = dt_s or par.timing.plant_dt_s
     steps = int(round(scenario.duration_s / dt))
@@ -354,6 +610,30 @@ def run_python(model: Spine, scenario: Scenario, controller: PyController,
     Every ``controller.dt_s`` the controller gets the sensed measurement and the
     reference preview and returns duties, held over the next ``dt_s / dt``
     plant samples, which run as one compiled call.
+
+    Parameters
+    ----------
+    model : Spine
+        The plant model.
+    scenario : Scenario
+        References, disturbance torques, initial angles, tip load.
+    controller : PyController
+        Reset at the start of the run.
+    params : SpineParams, optional
+        Numeric parameters (default the model's).
+    sensors : Sensors
+        Encoder resolution and current noise (seeded).
+    native : bool
+        Compile the plant chunk to C when a compiler is present.
+    dt_s : float, optional
+        Plant sample time [s] (default ``params.timing.plant_dt_s``).
+    progress : bool
+        Show a progress bar over the controller calls.
+
+    Returns
+    -------
+    SimResult
+        With ``stats`` (one row per controller call) and the controller's ``events``.
     """
     par = params or model.params
     dt = dt_s or par.timing.plant_dt_s

@@ -4,6 +4,7 @@ behaviours of Fig 16 and Table III the model reproduces."""
 import functools
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.optimize import brentq
 
@@ -13,7 +14,7 @@ from spinectl import mechanics as me
 from spinectl import metrics
 from spinectl import scenarios as scn
 from spinectl import simulate as sim
-from spinectl.errors import ConfigError, SpinectlError
+from spinectl.errors import ConfigError, SimulationError, SpinectlError
 from spinectl.lookup import TorqueTable
 from spinectl.model import Spine
 from spinectl.params import load_params
@@ -383,26 +384,33 @@ def test_registry_builds_and_reports_what_it_can():
         ctl.make("pid", P)
 
 
-def test_unavailable_controllers_fail_with_a_clear_error(monkeypatch):
-    import importlib
+def test_simulate_run_takes_every_kind_of_controller_as_controllers_run_does():
+    """One entry point: simulate.run dispatches a rolled PI, a scheduled PI and the NMPC
+    (a Python-side controller) exactly as controllers.run does (same sensors)."""
+    sc = scn.fig16(N, 1.0, t_step_s=0.01, duration_s=0.04)
+    sens = ctl.default_sensors(P)
+    for name in ("pi-torque", "pi-current-sched", "nmpc"):
+        a = sim.run(MODEL, sc, ctl.make(name, P), sensors=sens)
+        b = ctl.run(MODEL, sc, ctl.make(name, P))
+        assert a.controller == b.controller == name
+        assert len(a.data) == len(b.data) == round(0.04 / P.timing.plant_dt_s)
+        assert np.isfinite(a.data["theta5_rad"]).all()
+        pd.testing.assert_frame_equal(a.data, b.data, check_exact=True)
+        assert (a.stats is None) == (name != "nmpc")
+    with pytest.raises(SimulationError, match="neither a RolledController nor a PyController"):
+        sim.run(MODEL, sc, object())
 
-    real = importlib.import_module
 
-    def fake(name, *a, **k):
-        if name == "spinectl.mpc":
-            raise ModuleNotFoundError(f"No module named '{name}'", name=name)
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(ctl.importlib, "import_module", fake)
-    for name in ("nmpc", "nmpc-rti"):
-        with pytest.raises(SpinectlError, match="not available"):
-            ctl.make(name, P)
-        assert name not in ctl.available()
+def test_every_registered_controller_satisfies_the_protocol():
+    for name in ctl.names():
+        c = ctl.make(name, P)
+        assert isinstance(c, sim.RolledController | sim.PyController)
+        assert isinstance(c.name, str) and isinstance(c.stats, dict)
+        assert c.dt_s is None or c.dt_s > 0
+        assert callable(c.reset)
 
 
-def test_scheduled_controllers_build_when_gains_module_is_present():
-    if "pi-current-sched" not in ctl.available():
-        pytest.skip("spinectl.gains.default_schedule not available")
+def test_scheduled_controllers_build():
     c = ctl.make("pi-current-sched", P)
     assert c.outer.scheduled and c.name == "pi-current-sched"
     res = sim.run(MODEL, scn.fig16(N, 1.0, duration_s=0.3), c)

@@ -24,13 +24,13 @@ COMMANDS = {
              "angles"),
     "linearize": ("spinectl.linearize", "linear state-space model of the spine at an operating "
                   "point"),
-    "gains": ("spinectl.gains", "design PI gain schedules of the cascaded controllers"),
+    "gains": ("spinectl.cli.gains", "design PI gain schedules of the cascaded controllers"),
     "design": ("spinectl.design", "Section II sizing: actuator vs geared motors (eq 1-11, "
                "Figs 5-7)"),
     "compare": ("spinectl.sweep", "compare controllers over a scenario sweep and write an HTML "
                 "report"),
     "export-c": ("spinectl.export", "export a cascaded PI controller to standalone C99"),
-    "fea": ("spinectl.fea.cli", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
+    "fea": ("spinectl.cli.fea", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
 }
 
 EPILOG = """\

@@ -27,16 +27,16 @@ poles, ``step_info``); those numbers are what the reports show. Sampling delays 
 modelled as first-order Pade approximations of ``delay_samples`` loop periods.
 
 A schedule repeats the design on a grid of joint angles (and tip loads) per joint and
-gives :class:`spinectl.controllers.PIGains` scheduled over the measured angle.
+gives :class:`PIGains` scheduled over the measured angle.
 """
 
 from __future__ import annotations
 
 from ._certificate import PointCertificate, Requirements, certify
-from ._cli import add_cli
 from ._coupled import CoupledPoint, coupled_points
 from ._design import PIDesign, design, design_inner, design_outer
 from ._loops import LoopModel, loop_model, loop_models, with_current
+from ._pigains import PIGains
 from ._schedule import (
     GainSchedule,
     default_gain_schedule,
@@ -48,7 +48,7 @@ from ._schedule import (
 from ._targets import ARCHS, GainTargets
 
 __all__ = ["ARCHS", "CoupledPoint", "GainSchedule", "GainTargets", "LoopModel", "PIDesign",
-           "PointCertificate", "Requirements", "add_cli", "certify", "coupled_points",
+           "PIGains", "PointCertificate", "Requirements", "certify", "coupled_points",
            "default_gain_schedule", "default_schedule",
            "default_schedule_info", "design", "design_inner", "design_outer", "loop_model",
            "loop_models", "read_schedule", "schedule", "with_current"]

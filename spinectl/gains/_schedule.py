@@ -16,7 +16,6 @@ import pandas as pd
 
 from .. import linearize as lz
 from ..codegen import cache_dir
-from ..controllers import PIGains
 from ..errors import ConfigError, DataError, DomainError
 from ..fingerprint import hash_files
 from ..io import numeric_column, read_csv, read_toml
@@ -27,6 +26,7 @@ from ._coupled import coupled_points
 from ._coupled_design import LoadDesign, design_load
 from ._design import design_inner, design_outer
 from ._loops import loop_models
+from ._pigains import PIGains
 from ._report import CERT_COLUMNS, certificate_figure, certificate_rows
 from ._targets import ARCHS, GainTargets
 
@@ -379,10 +379,30 @@ _SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_k
 
 
 def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
-    """Read a schedule written by ``spinectl gains``: its output folder (gains from
-    ``schedule.csv``, exact, and the architecture from ``schedule.toml``), a
-    ``schedule.toml`` (checked against ``arch``; gains to 10 digits) or a
-    ``schedule.csv``. Returns the schedule and the file the gains came from."""
+    """Read a schedule written by ``spinectl gains``.
+
+    Parameters
+    ----------
+    path : str or Path
+        Its output folder (gains from ``schedule.csv``, exact, and the architecture
+        from ``schedule.toml``), a ``schedule.toml`` (gains to 10 digits) or a
+        ``schedule.csv``.
+    arch : {"current", "torque"}
+        The architecture the schedule must be for (checked against the TOML's ``arch``).
+
+    Returns
+    -------
+    schedule : GainSchedule
+    source : Path
+        The file the gains came from.
+
+    Raises
+    ------
+    ConfigError
+        Missing file, or a schedule for the other architecture.
+    DataError
+        A malformed schedule file.
+    """
     path = Path(path)
     toml_path = None
     if path.is_dir():
@@ -392,11 +412,12 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
         elif toml_path is not None:
             path = toml_path
         else:
-            raise ConfigError(f"--gains: {path}: no schedule.toml or schedule.csv in the folder")
+            raise ConfigError(f"gain schedule {path}: no schedule.toml or schedule.csv in the "
+                              "folder")
     elif path.suffix == ".toml":
         toml_path = path
     if not path.exists():
-        raise ConfigError(f"--gains: {path}: no such file or folder")
+        raise ConfigError(f"gain schedule {path}: no such file or folder")
     file_arch = None
     if toml_path is not None:
         doc = read_toml(toml_path, "schedule file")
@@ -424,7 +445,8 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     for col in _SCHED_COLS:
         df[col] = numeric_column(df, col, path)
     if file_arch is not None and file_arch != arch:
-        raise ConfigError(f"--gains: {path} is a schedule for architecture {file_arch!r}, "
+        raise ConfigError(f"gain schedule {path}: a schedule for architecture {file_arch!r} "
+                          f"(field 'arch' of {toml_path.name}), "
                           f"not {arch!r} (the inner-loop gains differ in units)")
     df["joint"] = df["joint"].astype(int)
     return GainSchedule(file_arch or arch, np.sort(df["theta_rad"].unique()), df, None), path

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from spinectl.errors import SpinectlError
+from ..errors import SpinectlError
+from ..fea.geometry import load_geometry
+from ..fea.sweep import run_map
 
 EPILOG = """\
 examples:
@@ -23,7 +25,13 @@ Angles are spread evenly over +-theta_max of the geometry file (degrees only in
 
 
 def add_cli(sub) -> None:
-    """Register ``fea`` on spinectl's subparsers."""
+    """Register ``spinectl fea``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subcommands of the ``spinectl`` parser.
+    """
     p = sub.add_parser(
         "fea", help="flux-linkage and torque map of one actuator by 2D nonlinear FEA",
         description="Mesh the E-I actuator of a geometry file at each joint angle (Netgen), "
@@ -49,12 +57,22 @@ def add_cli(sub) -> None:
 
 
 def cmd_fea(a) -> int:
+    """Run ``spinectl fea``.
+
+    Parameters
+    ----------
+    a : argparse.Namespace
+        The parsed arguments.
+
+    Returns
+    -------
+    int
+        Exit status (0).
+    """
     try:
         import ngsolve  # noqa: F401
     except ImportError:
         raise SpinectlError("fea needs NGSolve: pip install 'spinectl[fea]'") from None
-    from .geometry import load_geometry
-    from .sweep import run_map
 
     g = load_geometry(a.geometry)
     if a.angles < 1 or a.currents < 1:

@@ -1,4 +1,4 @@
-"""``spinectl gains``."""
+"""``spinectl gains``: design PI gain schedules of the cascaded controllers."""
 
 from __future__ import annotations
 
@@ -8,9 +8,8 @@ from pathlib import Path
 
 from .. import io
 from ..errors import ConfigError
+from ..gains import GainTargets, schedule
 from ..params import load_params
-from ._schedule import schedule
-from ._targets import GainTargets
 
 
 def _cmd_gains(a) -> int:
@@ -59,7 +58,13 @@ def _cmd_gains(a) -> int:
 
 
 def add_cli(sub) -> None:
-    """Register ``spinectl gains``."""
+    """Register ``spinectl gains``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subcommands of the ``spinectl`` parser.
+    """
     p = sub.add_parser(
         "gains", help="design PI gain schedules of the cascaded controllers",
         formatter_class=argparse.RawDescriptionHelpFormatter,

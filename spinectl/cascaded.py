@@ -1,0 +1,431 @@
+"""The paper's two cascaded PI position controllers (Section IV, Figs 13-14).
+
+Both architectures share the outer loop: a discrete PI position controller per
+joint, sampled every ``outer_dt_s``, turns the position error into a desired
+joint torque tau*. The sign of tau* selects the coil (left coil, coil 1, for
+tau* >= 0; the other coil gets no drive and its inner integrator is frozen). The
+inner loop, sampled every ``inner_dt_s``, drives the selected coil's buck
+converter with a duty cycle saturated to [0, 1] (conditional-integration
+anti-windup):
+
+* ``arch="current"`` (Fig 13, architecture 1): the torque-to-current conversion
+  of eq 20, i* = sqrt(|tau*| / tau_lookup(theta)), and a PI *current* controller
+  on i* - i.
+* ``arch="torque"`` (Fig 14, architecture 2): the torque estimate of eq 20,
+  tau_hat = tau_lookup(theta) i^2, and a PI *torque* controller on |tau*| - tau_hat.
+
+``tau_lookup`` is the normalised torque at 1 A of :class:`spinectl.lookup.TorqueTable`
+(left coil; the right coil reads it mirrored). The desired torque is limited to
+what the selected coil gives at the current limit, tau_lookup(theta) i_max^2.
+
+The whole controller step, for every joint, is ONE CasADi Function
+``(xc, meas, cmd, pc) -> (xc_next, u, aux)`` evaluated every plant sample
+(:meth:`CascadedPI.build`); a sample counter in the controller state runs the
+two loops at their own rates. The gains, sample-time ratios and the current
+limit are numeric parameters ``pc`` (:meth:`CascadedPI.pvec`), so new gains do
+not recompile; the torque table and a gain schedule's angle grid are part of the
+Function's structure (:meth:`CascadedPI.cache_key`).
+
+Controller state ``xc`` (length 1 + 6N): sample counter, outer integrators [N m]
+(N), held tau* [N m] (N), inner integrators [duty] of the left then right coils
+(2N), held duty cycles (2N).
+
+What the model shows with the default gains of ``data/spine_p1.toml`` (tests in
+``tests/test_controllers.py``): architecture 1 tracks the 1 and 2 deg steps of joint
+5 on coil 1 and chatters from 3 deg on, snapping into the upper stop again and
+again. The cause is the magnetic negative stiffness d tau/d theta at fixed
+current (4.3 N m/rad at the 3 deg hold point, 9.6 at 4 deg, against a net spring
+stiffness of 1.93): eq 20 compensates it through the measured angle only within
+the current loop's bandwidth, which falls as the coil inductance grows with the
+angle. Architecture 2 holds the same steps: its loop gain d tau_hat/d i =
+2 tau_lookup(theta) i grows with the angle faster than the inductance.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import casadi as ca
+import numpy as np
+
+from .errors import ConfigError
+from .gains import PIGains
+from .lookup import TorqueTable
+from .params import SpineParams
+from .simulate import RolledController, Sensors
+
+ARCHS = ("current", "torque")
+
+#: Gain names of the ``[control]`` table per inner-loop architecture (kp, ki).
+_INNER_KEYS = {"current": ("current_kp_per_A", "current_ki_per_As"),
+               "torque": ("torque_kp_per_Nm", "torque_ki_per_Nms")}
+_OUTER_KEYS = ("position_kp_Nm_per_rad", "position_ki_Nm_per_rads")
+
+
+# --------------------------------------------------------------------------- [control] table
+
+def control_table(params: SpineParams) -> dict:
+    """The ``[control]`` table of the parameter file.
+
+    Parameters
+    ----------
+    params : SpineParams
+
+    Returns
+    -------
+    dict
+        The table (controller gains and sensor defaults).
+
+    Raises
+    ------
+    ConfigError
+        If the parameter file has no ``[control]`` table.
+    """
+    tab = params.sections.get("control")
+    if not isinstance(tab, dict):
+        raise ConfigError(f"{params.source or 'parameters'}: missing table [control] "
+                          "(controller gains and sensor defaults)")
+    return tab
+
+
+def _number_or_list(params: SpineParams, key: str):
+    tab = control_table(params)
+    if key not in tab:
+        raise ConfigError(f"{params.source or 'parameters'}: missing field 'control.{key}'")
+    v = tab[key]
+    ok = (isinstance(v, int | float) and not isinstance(v, bool)) or (
+        isinstance(v, list) and len(v) == params.n
+        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v))
+    if not ok:
+        raise ConfigError(f"{params.source or 'parameters'}: field 'control.{key}': expected a "
+                          f"number or a list of {params.n} numbers, got {v!r}")
+    return v
+
+
+def default_gains(params: SpineParams, arch: str = "current") -> tuple[PIGains, PIGains]:
+    """The fixed gains of an architecture from the ``[control]`` table.
+
+    Parameters
+    ----------
+    params : SpineParams
+    arch : {"current", "torque"}
+        Inner-loop architecture.
+
+    Returns
+    -------
+    outer, inner : PIGains
+        Position-loop gains and inner-loop gains.
+    """
+    if arch not in ARCHS:
+        raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
+    n = params.n
+    outer = PIGains.fixed(*(_number_or_list(params, k) for k in _OUTER_KEYS), n)
+    inner = PIGains.fixed(*(_number_or_list(params, k) for k in _INNER_KEYS[arch]), n)
+    return outer, inner
+
+
+def default_sensors(params: SpineParams) -> Sensors:
+    """Sensor models from the ``[control]`` table (ideal where the fields are absent).
+
+    Parameters
+    ----------
+    params : SpineParams
+        Its ``[control]`` table's ``encoder_resolution_rad`` [rad], ``current_noise_A``
+        [A] and ``sensor_seed``.
+
+    Returns
+    -------
+    Sensors
+    """
+    tab = params.sections.get("control", {}) or {}
+    try:
+        return Sensors(encoder_rad=float(tab.get("encoder_resolution_rad", 0.0)),
+                       current_noise_A=float(tab.get("current_noise_A", 0.0)),
+                       seed=int(tab.get("sensor_seed", 0)))
+    except (TypeError, ValueError):
+        raise ConfigError(f"{params.source or 'parameters'}: [control] sensor fields "
+                          "(encoder_resolution_rad, current_noise_A, sensor_seed) must be "
+                          "numbers") from None
+
+
+# --------------------------------------------------------------------------- controller
+
+def _ratio(dt: float, plant_dt: float, what: str) -> int:
+    r = dt / plant_dt
+    if round(r) < 1 or abs(r - round(r)) > 1e-9:
+        raise ConfigError(f"timing.{what}: {dt} s is not a whole multiple of the plant sample "
+                          f"time {plant_dt} s")
+    return int(round(r))
+
+
+class CascadedPI(RolledController):
+    """Cascaded PI position control of every joint (paper Figs 13 and 14).
+
+    Parameters
+    ----------
+    params : SpineParams
+        Supplies N, the sample times ([timing]), the current limit, the default
+        gains ([control]) and the default torque table (eq 19 at 1 A).
+    arch : {"current", "torque"}
+        Inner loop: PI current control after eq-20 torque-to-current conversion
+        (architecture 1, Fig 13) or PI torque control on the eq-20 torque estimate
+        (architecture 2, Fig 14).
+    outer, inner : PIGains, optional
+        Position-loop gains (tau* [N m] from the error [rad]) and inner-loop gains
+        (duty from the current [A] or torque [N m] error). Default: ``[control]``.
+    table : TorqueTable, optional
+        Normalised torque at 1 A; default ``TorqueTable.from_coeffs(params.flux,
+        joint_limit_rad)``.
+    name : str, optional
+        Label in results (default ``"pi-current"`` / ``"pi-torque"``).
+
+    Notes
+    -----
+    The multi-rate timing assumes the plant runs at ``params.timing.plant_dt_s``.
+    Logged signals (``aux``): ``tau_ref{j}_Nm`` (tau*), ``tau_hat{j}_Nm``
+    (eq-20 torque estimate of the selected coil), ``i_ref_left{j}_A`` and
+    ``i_ref_right{j}_A`` (the coil current references; for the torque
+    architecture the current that eq 20 says gives tau*).
+    """
+
+    command = "reference"
+
+    def __init__(self, params: SpineParams, arch: str = "current", outer: PIGains | None = None,
+                 inner: PIGains | None = None, table: TorqueTable | None = None,
+                 name: str | None = None):
+        if arch not in ARCHS:
+            raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
+        self.params = params
+        self.arch = arch
+        n = params.n
+        if outer is None or inner is None:
+            d_outer, d_inner = default_gains(params, arch)
+            outer = outer or d_outer
+            inner = inner or d_inner
+        for what, g in (("outer", outer), ("inner", inner)):
+            if not isinstance(g, PIGains):
+                raise ConfigError(f"{what} gains: expected PIGains, got {type(g).__name__}")
+            if g.n != n:
+                raise ConfigError(f"{what} gains: {g.n} joints, the spine has {n}")
+        self.outer = outer
+        self.inner = inner
+        self.table = table or TorqueTable.from_coeffs(params.flux,
+                                                      params.mechanics.joint_limit_rad)
+        self.name = name or f"pi-{arch}"
+        t = params.timing
+        self.r_outer = _ratio(t.outer_dt_s, t.plant_dt_s, "outer_dt_s")
+        self.r_inner = _ratio(t.inner_dt_s, t.plant_dt_s, "inner_dt_s")
+        if self.r_outer % self.r_inner:
+            raise ConfigError(f"timing.outer_dt_s: {t.outer_dt_s} s is not a whole multiple of "
+                              f"inner_dt_s = {t.inner_dt_s} s")
+        self.nxc = 1 + 6 * n
+        j = range(1, n + 1)
+        self.aux_names = tuple([f"tau_ref{k}_Nm" for k in j] + [f"tau_hat{k}_Nm" for k in j]
+                               + [f"i_ref_left{k}_A" for k in j]
+                               + [f"i_ref_right{k}_A" for k in j])
+        self._fn = None
+
+    # ----------------------------------------------------------------- parameters
+    def pvec(self) -> np.ndarray:
+        """The numeric parameters of the step Function.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``[outer gains, inner gains, outer_dt_s, inner_dt_s, r_outer, r_inner,
+            current_limit_A]`` (see :meth:`PIGains.vector` for the gain layout).
+        """
+        t = self.params.timing
+        return np.concatenate([self.outer.vector(), self.inner.vector(),
+                               [t.outer_dt_s, t.inner_dt_s, self.r_outer, self.r_inner,
+                                self.params.electrical.current_limit_A]])
+
+    def with_gains(self, outer: PIGains | None = None, inner: PIGains | None = None,
+                   name: str | None = None) -> CascadedPI:
+        """A copy with other gains (same compiled Function when the structure matches).
+
+        Parameters
+        ----------
+        outer, inner : PIGains, optional
+            New position-loop and inner-loop gains (default: this controller's).
+        name : str, optional
+            Label of the copy (default: this controller's).
+
+        Returns
+        -------
+        CascadedPI
+        """
+        return CascadedPI(self.params, self.arch, outer or self.outer, inner or self.inner,
+                          self.table, name or self.name)
+
+    @property
+    def dt_s(self) -> float:
+        """Sample time [s] of the fastest loop (the inner loop's ``timing.inner_dt_s``)."""
+        return self.params.timing.inner_dt_s
+
+    def cache_key(self) -> str:
+        """What the step Function's structure depends on.
+
+        Returns
+        -------
+        str
+            Architecture, N, the gains' structures (fixed or the schedule's grid) and a
+            hash of the torque table.
+        """
+        h = hashlib.sha256(np.array(self.table.theta_rad + self.table.torque_Nm_per_A2
+                                    ).tobytes()).hexdigest()[:12]
+        return (f"CascadedPI-{self.arch}-n{self.params.n}-o{self.outer.structure()}"
+                f"-i{self.inner.structure()}-t{h}")
+
+    def xc0(self, model, x0: np.ndarray) -> np.ndarray:
+        """The initial controller state: zero counters, integrators and held outputs.
+
+        Parameters
+        ----------
+        model : Spine
+        x0 : numpy.ndarray
+            Initial plant state (unused).
+
+        Returns
+        -------
+        numpy.ndarray
+            Zeros, length ``1 + 6N``.
+        """
+        return np.zeros(self.nxc)
+
+    # ----------------------------------------------------------------- the step
+    def build(self, model=None) -> ca.Function:
+        """The controller step ``(xc, meas, cmd, pc) -> (xc_next, u, aux)``.
+
+        Parameters
+        ----------
+        model : Spine, optional
+            Checked for the number of joints.
+
+        Returns
+        -------
+        casadi.Function
+            ``meas = [theta (N), i_left (N), i_right (N)]`` [rad, A], ``cmd`` the joint
+            references [rad] (N), ``u = [duty_left (N), duty_right (N)]``; built once
+            and kept.
+        """
+        if self._fn is not None:
+            return self._fn
+        n = self.params.n
+        if model is not None and model.n != n:
+            raise ConfigError(f"controller for {n} joints, model has {model.n}")
+        xc = ca.SX.sym("xc", self.nxc)
+        meas = ca.SX.sym("meas", 3 * n)
+        ref = ca.SX.sym("cmd", n)
+        npc = self.pvec().size
+        pc = ca.SX.sym("pc", npc)
+        no, ni = self.outer.vector().size, self.inner.vector().size
+        pv_out, pv_in = pc[:no], pc[no:no + ni]
+        dt_o, dt_i, r_o, r_i, i_max = (pc[no + ni + k] for k in range(5))
+
+        k = xc[0]
+        i_out = xc[1:1 + n]
+        tau_held = xc[1 + n:1 + 2 * n]
+        i_in = xc[1 + 2 * n:1 + 4 * n]
+        d_held = xc[1 + 4 * n:1 + 6 * n]
+        th = meas[:n]
+        i_l, i_r = meas[n:2 * n], meas[2 * n:]
+        outer_now = k == 0
+        inner_now = ca.fmod(k, r_i) == 0
+        lookup = self.table.casadi()
+
+        kp_o, ki_o = _gains_at(self.outer, pv_out, th, "sched_outer")
+        kp_i, ki_i = _gains_at(self.inner, pv_in, th, "sched_inner")
+
+        x_next = [None] * self.nxc
+        u_l, u_r, aux_tr, aux_th, aux_il, aux_ir = [], [], [], [], [], []
+        x_next[0] = ca.if_else(k + 1 >= r_o, 0, k + 1)
+        for j in range(n):
+            # outer loop: discrete PI position controller -> desired torque tau* [N m]
+            e = ref[j] - th[j]
+            v = kp_o[j] * e + i_out[j]
+            s = ca.if_else(outer_now, v, tau_held[j]) >= 0  # coil selection by sign(tau*)
+            sgn = 2 * s - 1
+            tl = lookup(sgn * th[j])  # normalised torque of the selected coil [N m/A^2]
+            tau_lim = tl * i_max**2  # what the selected coil gives at the current limit
+            v_sat = ca.fmin(ca.fmax(v, -tau_lim), tau_lim)
+            integrate = ca.logic_or(v == v_sat, e * v < 0)  # anti-windup
+            x_next[1 + j] = ca.if_else(outer_now, i_out[j] + integrate * ki_o[j] * dt_o * e,
+                                       i_out[j])
+            tau_ref = ca.if_else(outer_now, v_sat, tau_held[j])
+            x_next[1 + n + j] = tau_ref
+            mag = ca.fabs(tau_ref)
+            i_sel = ca.if_else(s, i_l[j], i_r[j])
+            i_ref = ca.fmin(ca.sqrt(mag / tl), i_max)  # eq 20: i* = sqrt(|tau*| / tau_lookup)
+            tau_hat = tl * i_sel**2  # eq 20: torque estimate of the selected coil
+            if self.arch == "current":
+                err = i_ref - i_sel
+            else:
+                err = mag - tau_hat
+            # inner loop: PI current / torque controller -> duty of the selected coil
+            i_int = ca.if_else(s, i_in[j], i_in[n + j])
+            dv = kp_i[j] * err + i_int
+            d = ca.fmin(ca.fmax(dv, 0), 1)
+            ok = ca.logic_or(dv == d, (dv > 1) * (err < 0) + (dv < 0) * (err > 0))
+            i_int_new = ca.if_else(inner_now, i_int + ok * ki_i[j] * dt_i * err, i_int)
+            d_l = ca.if_else(inner_now, s * d, d_held[j])
+            d_r = ca.if_else(inner_now, (1 - s) * d, d_held[n + j])
+            # the unselected coil's integrator is frozen until its coil is selected again
+            x_next[1 + 2 * n + j] = ca.if_else(s, i_int_new, i_in[j])
+            x_next[1 + 3 * n + j] = ca.if_else(s, i_in[n + j], i_int_new)
+            x_next[1 + 4 * n + j] = d_l
+            x_next[1 + 5 * n + j] = d_r
+            u_l.append(d_l)
+            u_r.append(d_r)
+            aux_tr.append(tau_ref)
+            aux_th.append(tau_hat)
+            aux_il.append(s * i_ref)
+            aux_ir.append((1 - s) * i_ref)
+        outs = ca.cse([ca.vertcat(*x_next), ca.vertcat(*u_l, *u_r),
+                       ca.vertcat(*aux_tr, *aux_th, *aux_il, *aux_ir)])
+        self._fn = ca.Function(f"cascaded_pi_{self.arch}", [xc, meas, ref, pc], outs,
+                               ["xc", "meas", "cmd", "pc"], ["xc_next", "u", "aux"])
+        return self._fn
+
+    def __repr__(self):
+        t = self.params.timing
+        return (f"CascadedPI({self.name}: arch={self.arch}, outer {self.outer} every "
+                f"{t.outer_dt_s:g} s, inner {self.inner} every {t.inner_dt_s:g} s, "
+                f"table {len(self.table.theta_rad)} points)")
+
+
+def lookup_mode(grid) -> str:
+    """CasADi interpolant index search: floored division on uniform grids, else a scan.
+
+    Parameters
+    ----------
+    grid : array_like
+        The interpolant's grid.
+
+    Returns
+    -------
+    str
+        ``"exact"`` for a uniform grid, else ``"linear"``.
+    """
+    d = np.diff(np.asarray(grid, dtype=float))
+    # CasADi checks the spacing to about 1e-12 (a grid read back from 10 digits fails it)
+    return "exact" if d.size and np.allclose(d, d[0], rtol=2e-13, atol=0) else "linear"
+
+
+def _gains_at(g: PIGains, pv, th, name: str):
+    """Symbolic (kp, ki) per joint: fixed entries of ``pv``, or the schedule interpolated
+    linearly in the measured angle (clamped to the grid's ends)."""
+    n = g.n
+    if not g.scheduled:
+        return [pv[j] for j in range(n)], [pv[n + j] for j in range(n)]
+    grid = [float(x) for x in g.theta_grid_rad]
+    m = len(grid)
+    interp = ca.interpolant(name, "linear", [grid], 2,  # values parametric: pc entries
+                            {"lookup_mode": [lookup_mode(grid)]})
+    kp, ki = [], []
+    for j in range(n):
+        thc = ca.fmin(ca.fmax(th[j], grid[0]), grid[-1])
+        val = interp(thc, pv[2 * m * j:2 * m * (j + 1)])
+        kp.append(val[0])
+        ki.append(val[1])
+    return kp, ki

@@ -1,0 +1,116 @@
+"""Controllers by name: the table :func:`make` reads.
+
+The registry sits above the modules that define controllers (:mod:`spinectl.cascaded`,
+:mod:`spinectl.gains` for the schedules, :mod:`spinectl.mpc`); none of them imports it.
+Every controller it builds satisfies :class:`spinectl.simulate.Controller`, so
+``simulate.run(model, scenario, make(name, params))`` runs any of them.
+"""
+
+from __future__ import annotations
+
+from .cascaded import CascadedPI
+from .errors import SpinectlError
+from .gains import default_schedule, default_schedule_info
+from .mpc import NMPC
+from .params import SpineParams
+from .simulate import Controller, OpenLoop
+
+
+def _nmpc(mode):
+    def build(params, **kw):
+        return NMPC(params, mode=mode, **kw)
+    return build
+
+
+def _scheduled(arch):
+    def build(params, load_kg: float | None = None, **kw):
+        outer, inner = default_schedule(params, arch, load_kg)
+        kw.setdefault("name", f"pi-{arch}-sched")
+        ctrl = CascadedPI(params, arch, outer=outer, inner=inner, **kw)
+        ctrl.schedule_info = default_schedule_info(params, arch, load_kg)
+        return ctrl
+    return build
+
+
+#: Controllers whose gains depend on the tip load: a scenario's load is given to them as
+#: the keyword ``load_kg`` (:func:`takes_load`).
+_LOAD_SCHEDULED = ("pi-current-sched", "pi-torque-sched")
+
+_REGISTRY = {
+    "open-loop": lambda params, **kw: OpenLoop(),
+    "pi-current": lambda params, **kw: CascadedPI(params, "current", **kw),
+    "pi-torque": lambda params, **kw: CascadedPI(params, "torque", **kw),
+    "pi-current-sched": _scheduled("current"),
+    "pi-torque-sched": _scheduled("torque"),
+    "nmpc": _nmpc("converged"),
+    "nmpc-rti": _nmpc("rti"),
+}
+
+
+def takes_load(name: str) -> bool:
+    """Whether a controller is built for a tip load.
+
+    Parameters
+    ----------
+    name : str
+        Registered controller name.
+
+    Returns
+    -------
+    bool
+        True for the scheduled PIs, which interpolate their gain schedule in the load
+        (keyword ``load_kg`` [kg] of :func:`make`).
+    """
+    return name in _LOAD_SCHEDULED
+
+
+def names() -> tuple[str, ...]:
+    """Every registered controller name.
+
+    Returns
+    -------
+    tuple of str
+    """
+    return tuple(_REGISTRY)
+
+
+def available() -> list[str]:
+    """Controller names that can be built in this installation (all of them).
+
+    Returns
+    -------
+    list of str
+    """
+    return list(_REGISTRY)
+
+
+def make(name: str, params: SpineParams, /, **kw) -> Controller:
+    """Build a controller by name.
+
+    Parameters
+    ----------
+    name : str
+        ``open-loop``, ``pi-current``, ``pi-torque``, ``pi-current-sched``,
+        ``pi-torque-sched``, ``nmpc`` or ``nmpc-rti``.
+    params : SpineParams
+        The controller's parameters (gains, timing, prediction model).
+    **kw
+        Go to the controller's constructor (e.g. ``outer=``, ``inner=``, ``table=``
+        for the PI controllers, ``load_kg=`` [kg] for the scheduled ones, any
+        :class:`spinectl.mpc.MPCSettings` field for the NMPC).
+
+    Returns
+    -------
+    Controller
+        A :class:`~spinectl.simulate.RolledController` or a
+        :class:`~spinectl.simulate.PyController`.
+
+    Raises
+    ------
+    SpinectlError
+        For an unknown name.
+    """
+    if name not in _REGISTRY:
+        raise SpinectlError(f"controller: unknown name {name!r} (expected one of "
+                            f"{', '.join(_REGISTRY)})")
+    return _REGISTRY[name](params, **kw)
