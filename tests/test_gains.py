@@ -237,3 +237,13 @@ def test_schedule_removes_the_chattering_of_architecture_1():
         assert not ms.chattering and ms.stop_contacts <= (step > 3.9), (step, ms)
         assert abs(ms.steady_state_error_rad) < 0.02 * DEG
         assert ms.settling_time_s < 2.8  # settles within the run (2 % band)
+
+
+def test_design_key_refuses_a_listed_source_that_is_missing(monkeypatch):
+    """A module moved or split must not silently drop out of the schedules' key."""
+    from spinectl.gains import _schedule as sc
+    t = gn.GainTargets.from_params(P)
+    assert len(sc.design_key(P, "current", t)) == 24
+    monkeypatch.setattr(sc, "_DESIGN_SOURCES", (*sc._DESIGN_SOURCES, "linearize.py"))
+    with pytest.raises(FileNotFoundError, match="linearize.py"):
+        sc.design_key(P, "current", t)

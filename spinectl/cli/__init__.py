@@ -20,9 +20,9 @@ COMMANDS = {
                   "blocked-rotor voltage steps"),
     "table": ("identification.cli", "torque lookup table at 1 A (eq 20) from torque data or a "
               "flux model"),
-    "trim": ("spinectl.linearize", "steady coil currents and duties that hold target joint "
+    "trim": ("spinectl.cli.linearize", "steady coil currents and duties that hold target joint "
              "angles"),
-    "linearize": ("spinectl.linearize", "linear state-space model of the spine at an operating "
+    "linearize": ("spinectl.cli.linearize", "linear state-space model of the spine at an operating "
                   "point"),
     "gains": ("spinectl.cli.gains", "design PI gain schedules of the cascaded controllers"),
     "design": ("spinectl.design", "Section II sizing: actuator vs geared motors (eq 1-11, "

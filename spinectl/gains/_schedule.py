@@ -454,8 +454,9 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
 
 #: Source files a default schedule is designed by (with the parameters and targets, its
 #: key): the gains package and the model, trim and linearisation it reads.
-_DESIGN_SOURCES = ("linearize.py", "model.py", "flux.py", "mechanics.py", "lookup.py",
-                   "params.py", "controllers.py")
+_DESIGN_SOURCES = ("linearize/__init__.py", "linearize/_files.py", "linearize/_joint.py",
+                   "linearize/_linear.py", "linearize/_model.py", "linearize/_trim.py",
+                   "model.py", "flux.py", "mechanics.py", "lookup.py", "params.py")
 
 
 def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
@@ -465,6 +466,10 @@ def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     root = Path(__file__).resolve().parent.parent
     files = sorted(Path(__file__).resolve().parent.glob("*.py"))
     files += [root / f for f in _DESIGN_SOURCES]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:  # a moved or split module must not silently drop out of the key
+        raise FileNotFoundError(f"gain design key: listed source file(s) missing: "
+                                f"{', '.join(missing)}")
     # the design reads the spine's numbers and the [gains] table, none of the other tables
     # nor where the files are (an installed package reads them from elsewhere)
     par = dataclasses.replace(params, source="", flux=dataclasses.replace(params.flux, source=""),
