@@ -74,11 +74,6 @@ class _Table:
         raise DataError(f"{self.where(k, column)}: {msg}")
 
 
-def sha256_of(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def _read(path: str | Path) -> _Table:
     path = Path(path)
     try:

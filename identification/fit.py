@@ -21,420 +21,38 @@ Steps of :func:`fit_flux`:
 
 A fit that does not converge, or whose Jacobian does not determine every
 coefficient, raises :class:`spinectl.errors.SolverError` with the diagnosis.
+
+Modules: :mod:`._objective` (the least-squares sums), :mod:`._lm` (the solver),
+:mod:`._confidence` (covariance and intervals), :mod:`._result` (:class:`FitResult`);
+this module holds the fit itself and re-exports their public names.
 """
 
 from __future__ import annotations
 
-import functools
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from spinectl import flux as fx
-from spinectl.codegen import compiled
 from spinectl.errors import DataError, SolverError
 
+from ._confidence import confidence
+from ._lm import LMResult, levenberg_marquardt
+from ._objective import CHUNK, Objective, assemble, point_moments, point_terms
+from ._result import FitResult, Worst
 from .data import FluxData, check_fit_size, read_flux_csv
 
-#: Points per compiled chunk of the least-squares sums (data are padded with weight 0).
-CHUNK = 256
+__all__ = ["CHUNK", "LOSSES", "WEIGHTINGS", "FitResult", "LMResult", "Objective", "Worst",
+           "assemble", "confidence", "fit_flux", "levenberg_marquardt", "per_angle_start",
+           "point_moments", "point_terms", "start_values"]
+
 LOSSES = ("linear", "huber", "cauchy")
 WEIGHTINGS = ("uniform", "relative")
 #: Tuning constants (in units of the robust residual scale) of the robust losses.
 _LOSS_K = {"huber": 1.345, "cauchy": 2.385}
 
-
-# --------------------------------------------------------------------------- objective
-
-def _symbols(degree: int):
-    th, i, lam_d, w = (ca.SX.sym(k) for k in ("theta", "i", "flux", "w"))
-    p = ca.SX.sym("p", 2 * (degree + 1))
-    return th, i, lam_d, w, p
-
-
-@functools.cache
-def point_terms(degree: int) -> ca.Function:
-    """Per-point least-squares terms of the flux fit, written plainly.
-
-    ``(theta, i, flux_data, w, p) -> (cost, grad, gn)`` with ``p = [alpha; beta]``:
-    cost = w r^2 / 2, grad = w r J^T and gn = w J^T J, where r = lambda(theta, i; p) -
-    flux_data and J = d lambda / d p, exactly (CasADi). :func:`point_moments` computes
-    the same sums with fewer operations; this form is their reference.
-    """
-    th, i, lam_d, w, p = _symbols(degree)
-    lam = fx.coil_symbolic(th, i, p[:degree + 1], p[degree + 1:], "left")[0]  # eq 16
-    r = lam - lam_d
-    jac = ca.jacobian(lam, p)
-    return ca.Function(f"flux_lsq{degree}", [th, i, lam_d, w, p],
-                       [0.5 * w * r**2, w * r * jac.T, w * ca.mtimes(jac.T, jac)],
-                       ["theta", "i", "flux", "w", "p"], ["cost", "grad", "gn"])
-
-
-@functools.cache
-def point_moments(degree: int) -> ca.Function:
-    """Per-point least-squares terms in moment form (what the fit sums).
-
-    The coefficients enter eq 16 only through alpha(theta) and beta(theta), so
-    J = [g_a v, g_b v] with g_a = d lambda / d alpha, g_b = d lambda / d beta (CasADi
-    derivatives of :func:`spinectl.flux.coil_symbolic`) and v the powers of theta.
-    Every entry of J^T W J is then a moment sum w g g' theta^k, k = 0..2 degree, and
-    of J^T W r one of w r g theta^k: 3 (2 d + 1) + 2 (d + 1) sums instead of
-    (2 d + 2)^2 + 2 d + 2. :func:`assemble` turns them into the gradient and matrix.
-
-    Outputs ``cost`` (w r^2 / 2), ``gm`` (2 (d+1): w r g_a theta^k, then w r g_b
-    theta^k, k = 0..d) and ``hm`` (3 (2d+1): w g_a^2, w g_a g_b, w g_b^2 times theta^k).
-    """
-    th, i, lam_d, w, p = _symbols(degree)
-    a_v, b_v = ca.SX.sym("alpha_value"), ca.SX.sym("beta_value")
-    lam0 = fx.coil_symbolic(th, i, a_v, b_v, "left")[0]  # eq 16 with alpha, beta values
-    local = ca.Function("local", [th, i, a_v, b_v],
-                        [lam0, ca.gradient(lam0, a_v), ca.gradient(lam0, b_v)])
-    lam, g_a, g_b = local(th, i, fx.polyval([p[k] for k in range(degree + 1)], th),
-                          fx.polyval([p[degree + 1 + k] for k in range(degree + 1)], th))
-    r = lam - lam_d
-    powers = [ca.SX(1)]
-    for _ in range(2 * degree):
-        powers.append(powers[-1] * th)
-    wr = w * r
-    gm = [wr * g_a * powers[k] for k in range(degree + 1)] + [
-        wr * g_b * powers[k] for k in range(degree + 1)]
-    hm = []
-    for prod in (w * g_a * g_a, w * g_a * g_b, w * g_b * g_b):
-        hm += [prod * powers[k] for k in range(2 * degree + 1)]
-    return ca.Function(f"flux_lsqm{degree}", [th, i, lam_d, w, p],
-                       [0.5 * wr * r, ca.vertcat(*gm), ca.vertcat(*hm)],
-                       ["theta", "i", "flux", "w", "p"], ["cost", "gm", "hm"])
-
-
-def assemble(gm, hm, degree: int):
-    """Gradient J^T W r and Gauss-Newton matrix J^T W J from the moment sums of
-    :func:`point_moments` (coefficients highest power first)."""
-    d = degree
-    gm = np.asarray(gm, dtype=float).ravel()
-    hm = np.asarray(hm, dtype=float).ravel().reshape(3, 2 * d + 1)
-    pw = d - np.arange(d + 1)  # power of theta of each coefficient
-    hank = pw[:, None] + pw[None, :]
-    m = d + 1
-    a = np.empty((2 * m, 2 * m))
-    a[:m, :m] = hm[0][hank]
-    a[:m, m:] = a[m:, :m] = hm[1][hank]  # symmetric: the Hankel block equals its transpose
-    a[m:, m:] = hm[2][hank]
-    g = np.concatenate([gm[:m][pw], gm[m:][pw]])
-    return g, a
-
-
-def _padded(columns, n_pad):
-    """Pad point columns to ``n_pad`` with copies of the first point (finite values)."""
-    return [np.ascontiguousarray(np.concatenate([c, np.full(n_pad - c.size, c[0])]))
-            for c in columns]
-
-
-class _Evaluator:
-    """A Function over padded point columns, called through CasADi's buffer interface
-    (numpy memory in, numpy memory out; no conversions per call)."""
-
-    def __init__(self, f: ca.Function, columns, n_par: int):
-        self._f = f
-        self._cols = columns  # kept alive: the buffer points into them
-        self._p = np.zeros(n_par)
-        self._out = [np.zeros(f.numel_out(k)) for k in range(f.n_out())]
-        self._buf, self._run = f.buffer()
-        for k, c in enumerate(columns):
-            self._buf.set_arg(k, memoryview(c))
-        self._buf.set_arg(len(columns), memoryview(self._p))
-        for k, o in enumerate(self._out):
-            self._buf.set_res(k, memoryview(o))
-
-    def set_column(self, k: int, values) -> None:
-        self._cols[k][: len(values)] = values
-
-    def __call__(self, p):
-        self._p[:] = p
-        self._run()
-        return self._out
-
-
-@functools.cache
-def _moments_chunk(degree: int, native: bool) -> ca.Function:
-    f = point_moments(degree).map(f"flux_lsqm{degree}_x{CHUNK}", "serial", CHUNK, [4], [0, 1, 2])
-    return compiled(f) if native else f
-
-
-@functools.cache
-def _flux_chunk(degree: int, native: bool) -> ca.Function:
-    th, i, _, _, p = _symbols(degree)
-    lam = fx.coil_symbolic(th, i, p[:degree + 1], p[degree + 1:], "left")[0]  # eq 16
-    f = ca.Function(f"flux_at{degree}", [th, i, p], [lam])
-    f = f.map(f"flux_at{degree}_x{CHUNK}", "serial", CHUNK, [2], [])
-    return compiled(f) if native else f
-
-
-@functools.cache
-def _moments_fn(degree: int, native: bool, chunks: int) -> ca.Function:
-    return _moments_chunk(degree, native).map("lsq", "serial", chunks, [4], [0, 1, 2])
-
-
-@functools.cache
-def _flux_fn(degree: int, native: bool, chunks: int) -> ca.Function:
-    return _flux_chunk(degree, native).map("flux", "serial", chunks, [2], [])
-
-
-class Objective:
-    """Weighted least-squares sums over a data set: ``obj(p) -> (cost, grad, gn)``.
-
-    Parameters
-    ----------
-    theta, current, flux, weight : ndarray
-        The points (left-coil frame).
-    degree : int
-    native : bool
-        Compiled C chunks (cached on disk) or the CasADi VM.
-    """
-
-    def __init__(self, theta, current, flux, weight, degree: int, native: bool = True):
-        self.degree = degree
-        self.n = n = len(theta)
-        self.evaluations = 0
-        m = -(-n // CHUNK)
-        self._n_pad = m * CHUNK
-        th, cur, lam, w = _padded([np.asarray(a, dtype=float)
-                                   for a in (theta, current, flux, weight)], self._n_pad)
-        w[n:] = 0.0  # padding does not count
-        npar = 2 * (degree + 1)
-        self._sums = _Evaluator(_moments_fn(degree, native, m), [th, cur, lam, w], npar)
-        self._flux = _Evaluator(_flux_fn(degree, native, m), [th.copy(), cur.copy()], npar)
-
-    def set_weights(self, weight) -> None:
-        self._sums.set_column(3, np.asarray(weight, dtype=float))
-
-    def __call__(self, p):
-        self.evaluations += 1
-        c, gm, hm = self._sums(p)
-        g, a = assemble(gm, hm, self.degree)
-        return float(c[0]), g, a
-
-    def flux(self, p) -> np.ndarray:
-        """Model flux linkage [Wb] at the points (eq 16)."""
-        return self._flux(p)[0][: self.n].copy()
-
-
-# --------------------------------------------------------------------------- solver
-
-@dataclass
-class LMResult:
-    """Outcome of :func:`levenberg_marquardt`."""
-
-    p: np.ndarray
-    cost: float
-    grad: np.ndarray
-    gn: np.ndarray
-    iterations: int
-    converged: bool
-    message: str
-
-
-def levenberg_marquardt(obj, p0, max_iter: int = 200, ftol: float = 1e-10, xtol: float = 1e-10,
-                        gtol: float = 1e-10, valid=None, mu0: float = 1e-6) -> LMResult:
-    """Minimise ``obj(p) -> (cost, grad, gn)`` by Levenberg-Marquardt.
-
-    Marquardt's diagonal scaling of the Gauss-Newton matrix and Nielsen's update
-    of the damping. ``valid(p)`` may reject a trial point (e.g. a pole of the
-    model inside the data). Converged when the undamped Gauss-Newton step promises
-    less than ``ftol`` relative decrease of the cost (checked before evaluating it),
-    when an accepted step lowers the cost by less than ``ftol`` (relative), when the
-    scaled step is below ``xtol``, or when the scaled gradient is below ``gtol``
-    (relative to sqrt(2 cost)).
-    """
-    p = np.asarray(p0, dtype=float).copy()
-    cost, g, a = obj(p)
-    if not (np.isfinite(cost) and np.all(np.isfinite(g)) and np.all(np.isfinite(a))):
-        raise SolverError("the model is not finite at the starting values (a pole "
-                          "beta(theta) + i = 0 inside the data?)")
-    mu, nu = mu0, 2.0
-    npar = p.size
-    for it in range(1, max_iter + 1):
-        d = np.sqrt(np.clip(np.diag(a), 0, None))
-        d[d == 0] = 1.0
-        a_s = a / np.outer(d, d)
-        g_s = g / d
-        if np.max(np.abs(g_s)) <= gtol * np.sqrt(max(2 * cost, 1e-300)) or cost == 0:
-            return LMResult(p, cost, g, a, it - 1, True, "gradient below tolerance")
-        try:  # the decrease the undamped Gauss-Newton model still promises
-            gn_gain = -0.5 * g_s @ np.linalg.solve(a_s, -g_s)
-        except np.linalg.LinAlgError:
-            gn_gain = np.inf
-        if 0 <= gn_gain <= ftol * cost:
-            return LMResult(p, cost, g, a, it - 1, True, "Gauss-Newton decrease below ftol")
-        try:
-            step = np.linalg.solve(a_s + mu * np.eye(npar), -g_s)
-        except np.linalg.LinAlgError:
-            step = np.full(npar, np.nan)
-        dp = step / d
-        p_new = p + dp
-        ok = np.all(np.isfinite(p_new)) and (valid is None or valid(p_new))
-        c_new = np.inf
-        if ok:
-            c_new, g_new, a_new = obj(p_new)
-        if np.isfinite(c_new) and c_new < cost:
-            predicted = -(g_s @ step + 0.5 * step @ a_s @ step)
-            rho = (cost - c_new) / predicted if predicted > 0 else 0.0
-            drop = cost - c_new
-            small_step = np.linalg.norm(step) <= xtol * (np.linalg.norm(d * p) + xtol)
-            p, cost, g, a = p_new, c_new, g_new, a_new
-            mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
-            nu = 2.0
-            if drop <= ftol * cost:
-                return LMResult(p, cost, g, a, it, True, "relative cost decrease below ftol")
-            if small_step:
-                return LMResult(p, cost, g, a, it, True, "step below xtol")
-        else:
-            mu *= nu
-            nu *= 2.0
-            if mu > 1e20:
-                return LMResult(p, cost, g, a, it, False,
-                                f"no step lowers the cost (damping {mu:.1e}); scaled gradient "
-                                f"{np.max(np.abs(g_s)):.3g}")
-    return LMResult(p, cost, g, a, max_iter, False,
-                    f"no convergence in {max_iter} iterations (cost {cost:.6g}, damping {mu:.2g})")
-
-
-# --------------------------------------------------------------------------- results
-
-@dataclass(frozen=True)
-class Worst:
-    """The largest absolute residual of a fit."""
-
-    residual_Wb: float
-    line: int
-    theta_rad: float
-    current_A: float
-
-
-@dataclass
-class FitResult:
-    """A fitted flux model (eq 16) with its uncertainty and statistics.
-
-    Attributes
-    ----------
-    coeffs : spinectl.flux.FluxCoeffs
-        alpha, beta (highest power first) with their standard errors, the data
-        ranges and the source; what :func:`spinectl.params.load_coeffs` reads back.
-    alpha_ci95, beta_ci95 : ndarray, shape (degree + 1, 2)
-        95 % confidence intervals (Student t on n - p degrees of freedom).
-    covariance : ndarray
-        Covariance of ``[alpha, beta]``: s^2 (J^T W J)^-1 at the optimum.
-    rmse_Wb, r2 : float
-        Root-mean-square residual [Wb] and coefficient of determination (unweighted).
-    worst : Worst
-    sigma : float
-        Residual standard deviation estimate s (in the weighted units).
-    positive : bool
-        alpha > 0 and beta > 0 on the data's angle range (the model's domain).
-    positive_both_coils : bool
-        The same on +-max |theta| (the range both coils see on a symmetric joint).
-    per_angle : pandas.DataFrame or None
-        The per-angle Fröhlich fits that started the joint fit (see
-        :func:`per_angle_start`); None when starting values were given.
-    residuals_Wb : ndarray
-        Model minus data per point.
-    """
-
-    coeffs: fx.FluxCoeffs
-    alpha_ci95: np.ndarray
-    beta_ci95: np.ndarray
-    covariance: np.ndarray
-    rmse_Wb: float
-    r2: float
-    worst: Worst
-    sigma: float
-    dof: int
-    n_points: int
-    n_angles: int
-    positive: bool
-    positive_both_coils: bool
-    loss: str
-    f_scale: float | None
-    weighting: str
-    iterations: int
-    evaluations: int
-    cost: float
-    message: str
-    condition: float
-    per_angle: pd.DataFrame | None
-    residuals_Wb: np.ndarray
-    data: FluxData = field(repr=False)
-    wall_s: float = 0.0
-
-    @property
-    def degree(self) -> int:
-        return self.coeffs.degree
-
-    @property
-    def theta_range_rad(self) -> tuple[float, float]:
-        return self.coeffs.theta_range_rad
-
-    @property
-    def current_range_A(self) -> tuple[float, float]:
-        return self.coeffs.current_range_A
-
-    def stats(self) -> dict:
-        """Fit statistics as plain values (what the coefficient file's [flux.stats] holds)."""
-        return {
-            "n_points": self.n_points, "n_angles": self.n_angles, "dof": self.dof,
-            "rmse_Wb": self.rmse_Wb, "r2": self.r2, "sigma": self.sigma,
-            "worst_residual_Wb": self.worst.residual_Wb, "worst_row": self.worst.line,
-            "worst_theta_rad": self.worst.theta_rad, "worst_current_A": self.worst.current_A,
-            "positive_on_data_range": self.positive,
-            "positive_both_coils": self.positive_both_coils,
-            "loss": self.loss, "f_scale": self.f_scale if self.f_scale is not None else 0.0,
-            "weighting": self.weighting, "iterations": self.iterations,
-            "cost": self.cost, "condition_number": self.condition, "solver": self.message,
-            "csv": self.data.source, "csv_sha256": self.data.sha256,
-        }
-
-    def __str__(self) -> str:
-        c = self.coeffs
-        d = self.degree
-        lines = [f"flux-linkage fit (eq 16), degree {d}, {self.n_points} points at "
-                 f"{self.n_angles} angles from {self.data.source}"]
-        lines.append(f"  {'coefficient':<18}{'value':>12}{'std err':>11}   95 % interval")
-        for name, vals, ses, cis in (("alpha", c.alpha, c.alpha_se, self.alpha_ci95),
-                                     ("beta", c.beta, c.beta_se, self.beta_ci95)):
-            unit = "Wb" if name == "alpha" else "A"
-            for k in range(d + 1):
-                power = d - k
-                per = {0: "", 1: "/rad"}.get(power, f"/rad^{power}")
-                lab = f"{name}{k + 1} [{unit}{per}]"
-                lines.append(f"  {lab:<18}{vals[k]:>12.6g}{ses[k]:>11.3g}   "
-                             f"[{cis[k, 0]:.6g}, {cis[k, 1]:.6g}]")
-        t0, t1 = c.theta_range_rad
-        i0, i1 = c.current_range_A
-        w = self.worst
-        lines += [
-            f"  RMSE {self.rmse_Wb:.4g} Wb, R^2 {self.r2:.6f}, worst residual "
-            f"{w.residual_Wb:+.4g} Wb (row {w.line}: theta {w.theta_rad:.4g} rad, "
-            f"i {w.current_A:.4g} A)",
-            f"  data range: theta {t0:.4g} .. {t1:.4g} rad ({np.rad2deg(t0):.3g} .. "
-            f"{np.rad2deg(t1):.3g} deg), current {i0:.4g} .. {i1:.4g} A",
-            f"  alpha > 0 and beta > 0 on the data range: {'yes' if self.positive else 'NO'}; "
-            f"on +-max|theta| (both coils): {'yes' if self.positive_both_coils else 'NO'}",
-            f"  loss {self.loss}" + (f" (scale {self.f_scale:.3g})" if self.f_scale else "")
-            + f", weighting {self.weighting}, {self.iterations} iterations ({self.message}), "
-            f"{self.wall_s * 1e3:.0f} ms",
-        ]
-        return "\n".join(lines)
-
-    def __repr__(self) -> str:
-        return (f"FitResult(degree={self.degree}, alpha={self.coeffs.alpha}, "
-                f"beta={self.coeffs.beta}, rmse_Wb={self.rmse_Wb:.3g}, r2={self.r2:.6f})")
-
-
-# --------------------------------------------------------------------------- the fit
 
 def _weights(data: FluxData, weighting: str, model_flux=None) -> np.ndarray:
     if weighting == "uniform":
@@ -645,23 +263,7 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
     used = w > 0
     n_used = int(np.count_nonzero(used & (cur > 0)))
     dof = n_used - npar
-    d = np.sqrt(np.clip(np.diag(res.gn), 0, None))
-    if np.any(d == 0):
-        k = int(np.argmax(d == 0))
-        raise SolverError(f"{data.source}: the data do not depend on coefficient {_name(k, degree)}"
-                          " (all currents 0?)")
-    a_s = res.gn / np.outer(d, d)
-    cond = float(np.linalg.cond(a_s))
-    if not np.isfinite(cond) or cond > 1e14:
-        raise SolverError(
-            f"{data.source}: the Jacobian at the optimum is rank-deficient (condition number "
-            f"{cond:.2g}): the data do not determine all {npar} coefficients; add angles or "
-            "currents, or lower the degree")
-    s2 = 2 * res.cost / dof
-    cov = s2 * np.linalg.inv(a_s) / np.outer(d, d)
-    se = np.sqrt(np.diag(cov))
-    tq = sps.t.ppf(0.975, dof)
-    ci = np.column_stack([p - tq * se, p + tq * se])
+    cov, se, ci, s2, cond = confidence(res.gn, res.cost, p, dof, degree, data.source)
 
     r = obj.flux(p) - lam
     k = int(np.argmax(np.abs(r)))
@@ -692,6 +294,3 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
     result.wall_s = time.perf_counter() - t_start
     return result
 
-
-def _name(k: int, degree: int) -> str:
-    return f"alpha{k + 1}" if k <= degree else f"beta{k - degree}"

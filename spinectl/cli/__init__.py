@@ -14,11 +14,11 @@ from ..errors import SpinectlError
 #: help shown by ``spinectl --help``. A module is imported only when one of its
 #: commands runs, so the CLI starts fast.
 COMMANDS = {
-    "fit": ("identification.cli", "fit the flux-linkage coefficients alpha(theta), beta(theta)"
+    "fit": ("spinectl.cli.fit", "fit the flux-linkage coefficients alpha(theta), beta(theta)"
             " to a CSV"),
-    "fit-steps": ("identification.cli", "coil resistance and flux coefficients from "
+    "fit-steps": ("spinectl.cli.fit", "coil resistance and flux coefficients from "
                   "blocked-rotor voltage steps"),
-    "table": ("identification.cli", "torque lookup table at 1 A (eq 20) from torque data or a "
+    "table": ("spinectl.cli.fit", "torque lookup table at 1 A (eq 20) from torque data or a "
               "flux model"),
     "trim": ("spinectl.cli.linearize", "steady coil currents and duties that hold target joint "
              "angles"),

@@ -1,4 +1,4 @@
-"""``spinectl fit``, ``spinectl fit-steps`` and ``spinectl table``.
+"""``spinectl fit``, ``spinectl fit-steps`` and ``spinectl table`` (:mod:`identification`).
 
 Each command checks that its outputs may be written (``--force`` to overwrite),
 does its work in memory, then writes every output atomically; a bad input is a
@@ -12,9 +12,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from spinectl import io
-from spinectl.errors import DataError
+from identification.coeffile import coefficient_text
+from identification.fit import fit_flux
+from identification.forms import compare_forms
+from identification.steps import fit_steps
+from identification.table import table_from_coeffs, table_from_torque
+
+from .. import io
+from ..errors import DataError
+from ..params import load_coeffs
 
 FIT_EPILOG = """\
 input CSV columns (units in the names; lines starting with # are comments):
@@ -91,7 +99,13 @@ def _fit_options(p):
 
 
 def add_cli(sub) -> None:
-    """Register ``fit``, ``fit-steps`` and ``table`` on spinectl's subparsers."""
+    """Register ``spinectl fit``, ``fit-steps`` and ``table``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subcommands of the ``spinectl`` parser.
+    """
     fmt = argparse.RawDescriptionHelpFormatter
     p = sub.add_parser(
         "fit", help="fit the flux-linkage coefficients alpha(theta), beta(theta) to a CSV",
@@ -207,8 +221,18 @@ def _domain_warning(fit) -> None:
 # --------------------------------------------------------------------------- commands
 
 def cmd_fit(a) -> int:
-    from .coeffile import coefficient_text
-    from .fit import fit_flux
+    """Run ``spinectl fit``.
+
+    Parameters
+    ----------
+    a : argparse.Namespace
+        The parsed arguments.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
 
     _check_outputs([a.out, a.plot], a.force)
     comparison = _compare(a.csv, a.degree, required=a.model == "fluxmap")
@@ -229,7 +253,7 @@ def cmd_fit(a) -> int:
         print(comparison)
     outputs = [(a.out, coefficient_text(fit))]
     if a.plot:
-        from .plots import fit_figure, png_bytes
+        from identification.plots import fit_figure, png_bytes  # matplotlib: with --plot only
         outputs.append((a.plot, png_bytes(fit_figure(fit))))
     _write_all(outputs, a.force)
     return 0
@@ -238,7 +262,6 @@ def cmd_fit(a) -> int:
 def _compare(csv, degree: int, required: bool):
     """Both forms' held-out scores (identification.forms), or None when the data are not
     a full grid (then only an error if the flux map was asked for)."""
-    from .forms import compare_forms
 
     try:
         return compare_forms(csv, degree=degree)
@@ -250,10 +273,19 @@ def _compare(csv, degree: int, required: bool):
 
 
 def cmd_fit_steps(a) -> int:
-    import pandas as pd
+    """Run ``spinectl fit-steps``.
 
-    from .coeffile import coefficient_text
-    from .steps import fit_steps
+    Parameters
+    ----------
+    a : argparse.Namespace
+        The parsed arguments.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
+
 
     _check_outputs([a.out, a.plot, a.points_out], a.force)
     if not 0 <= a.min_current_fraction < 1:
@@ -266,7 +298,7 @@ def cmd_fit_steps(a) -> int:
     _domain_warning(res.fit)
     outputs = [(a.out, coefficient_text(res.fit, res))]
     if a.plot:
-        from .plots import fit_figure, png_bytes
+        from identification.plots import fit_figure, png_bytes  # matplotlib: with --plot only
         title = (f"voltage steps {res.source}: R = {res.resistance_ohm:.4g} ohm "
                  f"({res.resistance_method}); flux fit degree {res.fit.degree}")
         outputs.append((a.plot, png_bytes(fit_figure(res.fit, title))))
@@ -280,9 +312,19 @@ def cmd_fit_steps(a) -> int:
 
 
 def cmd_table(a) -> int:
-    from spinectl.params import load_coeffs
+    """Run ``spinectl table``.
 
-    from .table import table_from_coeffs, table_from_torque
+    Parameters
+    ----------
+    a : argparse.Namespace
+        The parsed arguments.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
+
 
     if (a.csv is None) == (a.coeffs is None):
         raise DataError("table: give either a torque CSV or --from COEFFS.toml (exactly one)")
@@ -297,7 +339,7 @@ def cmd_table(a) -> int:
     print(res)
     outputs = [(a.out, res.table.to_csv)]
     if a.plot:
-        from .plots import png_bytes, table_figure
+        from identification.plots import png_bytes, table_figure  # matplotlib: --plot only
         outputs.append((a.plot, png_bytes(table_figure(res))))
     _write_all(outputs, a.force)
     return 0
