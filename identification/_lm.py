@@ -33,6 +33,31 @@ def levenberg_marquardt(obj, p0, max_iter: int = 200, ftol: float = 1e-10, xtol:
     when an accepted step lowers the cost by less than ``ftol`` (relative), when the
     scaled step is below ``xtol``, or when the scaled gradient is below ``gtol``
     (relative to sqrt(2 cost)).
+
+    Parameters
+    ----------
+    obj : callable
+        ``obj(p) -> (cost, grad, gn)`` (e.g. an :class:`identification.fit.Objective`).
+    p0 : array_like
+        Starting values.
+    max_iter : int
+        Iteration limit.
+    ftol, xtol, gtol : float
+        Relative tolerances on the cost decrease, the scaled step and the gradient.
+    valid : callable, optional
+        ``valid(p) -> bool``; a trial point it rejects counts as a failed step.
+    mu0 : float
+        Initial damping.
+
+    Returns
+    -------
+    LMResult
+        Not converged (``converged`` False, ``message`` says why) when the limit is hit.
+
+    Raises
+    ------
+    SolverError
+        If the model is not finite at the starting values.
     """
     p = np.asarray(p0, dtype=float).copy()
     cost, g, a = obj(p)

@@ -29,6 +29,15 @@ def point_terms(degree: int) -> ca.Function:
     cost = w r^2 / 2, grad = w r J^T and gn = w J^T J, where r = lambda(theta, i; p) -
     flux_data and J = d lambda / d p, exactly (CasADi). :func:`point_moments` computes
     the same sums with fewer operations; this form is their reference.
+
+    Parameters
+    ----------
+    degree : int
+        Polynomial degree of alpha(theta) and beta(theta).
+
+    Returns
+    -------
+    casadi.Function
     """
     th, i, lam_d, w, p = _symbols(degree)
     lam = fx.coil_symbolic(th, i, p[:degree + 1], p[degree + 1:], "left")[0]  # eq 16
@@ -50,8 +59,17 @@ def point_moments(degree: int) -> ca.Function:
     of J^T W r one of w r g theta^k: 3 (2 d + 1) + 2 (d + 1) sums instead of
     (2 d + 2)^2 + 2 d + 2. :func:`assemble` turns them into the gradient and matrix.
 
-    Outputs ``cost`` (w r^2 / 2), ``gm`` (2 (d+1): w r g_a theta^k, then w r g_b
-    theta^k, k = 0..d) and ``hm`` (3 (2d+1): w g_a^2, w g_a g_b, w g_b^2 times theta^k).
+    Parameters
+    ----------
+    degree : int
+        Polynomial degree d of alpha(theta) and beta(theta).
+
+    Returns
+    -------
+    casadi.Function
+        ``(theta, i, flux, w, p) -> (cost, gm, hm)``: ``cost`` (w r^2 / 2), ``gm``
+        (2 (d+1): w r g_a theta^k, then w r g_b theta^k, k = 0..d) and ``hm``
+        (3 (2d+1): w g_a^2, w g_a g_b, w g_b^2 times theta^k).
     """
     th, i, lam_d, w, p = _symbols(degree)
     a_v, b_v = ca.SX.sym("alpha_value"), ca.SX.sym("beta_value")
@@ -76,8 +94,22 @@ def point_moments(degree: int) -> ca.Function:
 
 
 def assemble(gm, hm, degree: int):
-    """Gradient J^T W r and Gauss-Newton matrix J^T W J from the moment sums of
-    :func:`point_moments` (coefficients highest power first)."""
+    """Gradient and Gauss-Newton matrix from the moment sums of :func:`point_moments`.
+
+    Parameters
+    ----------
+    gm, hm : array_like
+        The summed ``gm`` and ``hm`` outputs of :func:`point_moments`.
+    degree : int
+        Polynomial degree of alpha and beta.
+
+    Returns
+    -------
+    grad : numpy.ndarray
+        J^T W r, coefficients highest power first.
+    gn : numpy.ndarray
+        J^T W J, the same order.
+    """
     d = degree
     gm = np.asarray(gm, dtype=float).ravel()
     hm = np.asarray(hm, dtype=float).ravel().reshape(3, 2 * d + 1)
@@ -174,6 +206,13 @@ class Objective:
         self._flux = _Evaluator(_flux_fn(degree, native, m), [th.copy(), cur.copy()], npar)
 
     def set_weights(self, weight) -> None:
+        """Replace the points' weights (robust loss, relative weighting).
+
+        Parameters
+        ----------
+        weight : array_like
+            One weight per point.
+        """
         self._sums.set_column(3, np.asarray(weight, dtype=float))
 
     def __call__(self, p):
@@ -183,5 +222,16 @@ class Objective:
         return float(c[0]), g, a
 
     def flux(self, p) -> np.ndarray:
-        """Model flux linkage [Wb] at the points (eq 16)."""
+        """Model flux linkage at the points (eq 16).
+
+        Parameters
+        ----------
+        p : array_like
+            Coefficients ``[alpha..., beta...]``, highest power first.
+
+        Returns
+        -------
+        numpy.ndarray
+            Flux linkage [Wb] per point.
+        """
         return self._flux(p)[0][: self.n].copy()

@@ -79,18 +79,28 @@ class FitResult:
 
     @property
     def degree(self) -> int:
+        """Polynomial degree of alpha and beta."""
         return self.coeffs.degree
 
     @property
     def theta_range_rad(self) -> tuple[float, float]:
+        """Angle range of the data [rad]."""
         return self.coeffs.theta_range_rad
 
     @property
     def current_range_A(self) -> tuple[float, float]:
+        """Current range of the data [A]."""
         return self.coeffs.current_range_A
 
     def stats(self) -> dict:
-        """Fit statistics as plain values (what the coefficient file's [flux.stats] holds)."""
+        """Fit statistics as plain values.
+
+        Returns
+        -------
+        dict
+            What the coefficient file's ``[flux.stats]`` holds: point counts, RMSE [Wb],
+            R^2, the worst residual, solver figures and the data file with its SHA-256.
+        """
         return {
             "n_points": self.n_points, "n_angles": self.n_angles, "dof": self.dof,
             "rmse_Wb": self.rmse_Wb, "r2": self.r2, "sigma": self.sigma,

@@ -167,7 +167,20 @@ def _coil_sign(t: _Table) -> tuple[np.ndarray, np.ndarray]:
 
 
 def distinct_angles(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct angles of a sweep (within :data:`ANGLE_TOL_RAD`) and each row's group index."""
+    """Distinct angles of a sweep (within :data:`ANGLE_TOL_RAD`) and each row's group.
+
+    Parameters
+    ----------
+    theta : array_like
+        Angles [rad].
+
+    Returns
+    -------
+    angles : numpy.ndarray
+        The distinct angles [rad], increasing.
+    group : numpy.ndarray
+        Index into ``angles`` of every row.
+    """
     theta = np.asarray(theta, dtype=float)
     if theta.size == 0:
         return np.zeros(0), np.zeros(0, dtype=int)
@@ -226,7 +239,13 @@ class FluxData:
         return int(self.theta_rad.size)
 
     def groups(self) -> tuple[np.ndarray, np.ndarray]:
-        """Distinct angles and each point's group (:func:`distinct_angles`), cached."""
+        """Distinct angles and each point's group, cached.
+
+        Returns
+        -------
+        angles, group : numpy.ndarray
+            As :func:`distinct_angles`.
+        """
         key = hash(np.ascontiguousarray(self.theta_rad).tobytes())
         if self.meta.get("_groups_key") != key:
             self.meta["_groups"] = distinct_angles(self.theta_rad)
@@ -236,7 +255,32 @@ class FluxData:
     @classmethod
     def from_arrays(cls, theta_rad, current_A, flux_Wb, weight=None, coil="left",
                     source: str = "arrays", lines=None) -> FluxData:
-        """Points from arrays (angles in the frame of ``coil``), checked like a CSV."""
+        """Points from arrays, checked like a CSV.
+
+        Parameters
+        ----------
+        theta_rad : array_like
+            Joint angles [rad] in the frame of ``coil``.
+        current_A, flux_Wb : array_like
+            Coil currents [A] and flux linkages [Wb] (broadcast to the angles).
+        weight : array_like, optional
+            Point weights (default 1).
+        coil : {"left", "right"} or array_like
+            The measured coil per point.
+        source : str
+            Name used in errors.
+        lines : array_like, optional
+            Row numbers used in errors (default 2, 3, ...).
+
+        Returns
+        -------
+        FluxData
+
+        Raises
+        ------
+        DataError
+            A non-finite value or a negative current or weight.
+        """
         theta = np.atleast_1d(np.asarray(theta_rad, dtype=float)).ravel()
         n = theta.size
         cur = np.broadcast_to(np.asarray(current_A, dtype=float), (n,)).copy()
@@ -262,6 +306,15 @@ class FluxData:
 
 def read_flux_csv(path: str | Path) -> FluxData:
     """Read and check a flux-linkage CSV (see the module docstring for the columns).
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    FluxData
 
     Raises
     ------
@@ -289,7 +342,19 @@ def read_flux_csv(path: str | Path) -> FluxData:
 
 
 def check_fit_size(data: FluxData, degree: int) -> None:
-    """Enough points and distinct angles for a fit of ``degree``; else a one-line DataError."""
+    """Check that the data hold enough points and distinct angles for a fit.
+
+    Parameters
+    ----------
+    data : FluxData
+    degree : int
+        Polynomial degree of the fit.
+
+    Raises
+    ------
+    DataError
+        One line naming the file and column.
+    """
     npar = 2 * (degree + 1)
     tcol = data.theta_column
     if degree < 0:
@@ -325,12 +390,24 @@ class TorqueData:
 
     @property
     def n(self) -> int:
+        """Number of points."""
         return int(self.theta_rad.size)
 
 
 def read_torque_csv(path: str | Path) -> TorqueData:
     """Read and check a torque CSV: ``theta_rad``/``theta_deg``, ``current_A``,
-    ``torque_Nm``, optional ``coil``."""
+    ``torque_Nm``, optional ``coil``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    TorqueData
+        Angles and torques in the left coil's frame.
+    """
     t = _read(path)
     tcol, tfac = _column(t, "theta")
     icol, ifac = _column(t, "current")
@@ -361,6 +438,7 @@ class StepsData:
 
     @property
     def experiments(self) -> list:
+        """The experiment labels in file order."""
         return list(dict.fromkeys(self.frame["experiment"]))
 
 
@@ -372,6 +450,15 @@ def read_steps_csv(path: str | Path) -> StepsData:
     single coil. Currents slightly below 0 (down to 2 % of the peak) are accepted as
     sensor noise around 0 (dropping them would bias the integral of i); a more
     negative current is an error.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    StepsData
     """
     t = _read(path)
     if "experiment" not in t.df.columns:

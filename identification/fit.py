@@ -84,8 +84,20 @@ def per_angle_start(data: FluxData, refine: bool = False, native: bool = True) -
     (:func:`start_values`). With ``refine`` each angle is then refitted by nonlinear
     least squares (the same CasADi objective at degree 0).
 
-    Returns a DataFrame: theta_rad, alpha_Wb, beta_A, alpha_se, beta_se, points, ok
-    (False where an angle has fewer than 3 usable points or a, b are not positive).
+    Parameters
+    ----------
+    data : FluxData
+        The points.
+    refine : bool
+        Refit each angle by nonlinear least squares.
+    native : bool
+        Compiled C for the refit's sums (else the CasADi VM).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per angle: theta_rad, alpha_Wb, beta_A, alpha_se, beta_se, points, ok
+        (False where an angle has fewer than 3 usable points or a, b are not positive).
     """
     th, cur, lam, w = data.theta_rad, data.current_A, data.flux_Wb, data.weight
     angles, gid = data.groups()
@@ -134,8 +146,27 @@ def per_angle_start(data: FluxData, refine: bool = False, native: bool = True) -
 
 
 def start_values(per_angle: pd.DataFrame, degree: int, source: str = "") -> np.ndarray:
-    """Polynomials of ``degree`` through the per-angle alpha, beta (weighted by their
-    standard errors): the joint fit's starting values."""
+    """The joint fit's starting values: polynomials through the per-angle alpha, beta.
+
+    Parameters
+    ----------
+    per_angle : pandas.DataFrame
+        From :func:`per_angle_start` (the fits are weighted by their standard errors).
+    degree : int
+        Polynomial degree.
+    source : str
+        The data's name, for errors.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``[alpha..., beta...]``, highest power first.
+
+    Raises
+    ------
+    SolverError
+        Too few angles where the per-angle fit succeeded.
+    """
     good = per_angle[per_angle["ok"]]
     if len(good) < degree + 1:
         raise SolverError(

@@ -23,15 +23,15 @@ from .cascaded import (
 from .gains import PIGains
 from .params import SpineParams
 from .registry import available, make, names, takes_load
-from .simulate import Controller, OpenLoop, PyController, RolledController, Sensors
+from .simulate import ControllerProtocol, OpenLoop, PyController, RolledController, Sensors
 from .simulate import run as _simulate_run
 
-__all__ = ["ARCHS", "CascadedPI", "Controller", "OpenLoop", "PIGains", "PyController",
+__all__ = ["ARCHS", "CascadedPI", "ControllerProtocol", "OpenLoop", "PIGains", "PyController",
            "RolledController", "Sensors", "available", "control_table", "default_gains",
            "default_sensors", "lookup_mode", "make", "names", "run", "takes_load"]
 
 
-def run(model, scenario, controller: Controller, params: SpineParams | None = None,
+def run(model, scenario, controller: ControllerProtocol, params: SpineParams | None = None,
         sensors: Sensors | None = None, native: bool = True, progress: bool = False):
     """Run a scenario with any controller and the ``[control]`` table's sensors.
 
@@ -41,7 +41,7 @@ def run(model, scenario, controller: Controller, params: SpineParams | None = No
         The plant model.
     scenario : Scenario
         The run's references, disturbances, initial angles and tip load.
-    controller : Controller
+    controller : ControllerProtocol
         Any controller (:func:`make`).
     params : SpineParams, optional
         The plant's numeric parameters (default the model's).

@@ -2,7 +2,7 @@
 
 The registry sits above the modules that define controllers (:mod:`spinectl.cascaded`,
 :mod:`spinectl.gains` for the schedules, :mod:`spinectl.mpc`); none of them imports it.
-Every controller it builds satisfies :class:`spinectl.simulate.Controller`, so
+Every controller it builds satisfies :class:`spinectl.simulate.ControllerProtocol`, so
 ``simulate.run(model, scenario, make(name, params))`` runs any of them.
 """
 
@@ -13,7 +13,7 @@ from .errors import SpinectlError
 from .gains import default_schedule, default_schedule_info
 from .mpc import NMPC
 from .params import SpineParams
-from .simulate import Controller, OpenLoop
+from .simulate import ControllerProtocol, OpenLoop
 
 
 def _nmpc(mode):
@@ -84,7 +84,7 @@ def available() -> list[str]:
     return list(_REGISTRY)
 
 
-def make(name: str, params: SpineParams, /, **kw) -> Controller:
+def make(name: str, params: SpineParams, /, **kw) -> ControllerProtocol:
     """Build a controller by name.
 
     Parameters
@@ -101,7 +101,7 @@ def make(name: str, params: SpineParams, /, **kw) -> Controller:
 
     Returns
     -------
-    Controller
+    ControllerProtocol
         A :class:`~spinectl.simulate.RolledController` or a
         :class:`~spinectl.simulate.PyController`.
 

@@ -6,7 +6,7 @@ over time with ``mapaccum`` in compiled chunks (:data:`CHUNK` samples per call),
 so there is no per-sample Python work. A controller that cannot be written in
 CasADi (NMPC) implements :class:`PyController` and steps the same plant chunk
 Function from Python at its own sample time (:func:`run_python`). Both kinds satisfy
-the :class:`Controller` protocol, and :func:`run` takes either.
+the :class:`ControllerProtocol`, and :func:`run` takes either.
 
 Open-loop runs use :class:`OpenLoop`, a controller that passes the scenario's duty
 cycles through.
@@ -32,7 +32,7 @@ from .scenarios import Scenario
 CHUNK = 1000
 
 
-class Controller(Protocol):
+class ControllerProtocol(Protocol):
     """What every controller provides, whichever way it is stepped.
 
     Two kinds implement it, and :func:`run` takes either:
@@ -91,7 +91,7 @@ class RolledController:
     where ``meas = [theta (N), i_left (N), i_right (N)]`` after the sensor model,
     ``cmd`` is the scenario's command (references, or duties for open loop), and
     ``pc`` is :meth:`pvec` (numeric controller parameters, symbolic in the Function
-    so that gains change without recompiling). Satisfies :class:`Controller`.
+    so that gains change without recompiling). Satisfies :class:`ControllerProtocol`.
     """
 
     name = "controller"
@@ -165,6 +165,11 @@ class RolledController:
         return {}
 
 
+#: The CasADi base class under its former name: code that subclasses it, or asks whether a
+#: controller is rolled with the plant (``isinstance``), keeps working.
+Controller = RolledController
+
+
 class OpenLoop(RolledController):
     """Passes the scenario's duty cycles (2N channels) straight to the converters."""
 
@@ -196,7 +201,7 @@ class PyController:
     and the reference trajectory over the controller's preview (rows: samples of
     ``dt_s`` from now on, columns: joints) and returns the duty cycles (2N) to
     hold until the next call, plus a dict of statistics to log (numbers only).
-    Satisfies :class:`Controller`.
+    Satisfies :class:`ControllerProtocol`.
     """
 
     name = "python"
@@ -478,7 +483,7 @@ def _frame(model: Spine, ctrl: RolledController, t, z, log, cmd, sc: Scenario) -
     return pd.DataFrame(cols)
 
 
-def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
+def run(model: Spine, scenario: Scenario, controller: ControllerProtocol | None = None,
         params: SpineParams | None = None, sensors: Sensors = Sensors(),
         native: bool = True, dt_s: float | None = None, progress: bool = False
         ) -> SimResult:
@@ -494,7 +499,7 @@ def run(model: Spine, scenario: Scenario, controller: Controller | None = None,
         The plant model.
     scenario : Scenario
         References or duties, disturbance torques, initial angles, tip load.
-    controller : Controller, optional
+    controller : ControllerProtocol, optional
         Default :class:`OpenLoop` (the scenario's duty cycles).
     params : SpineParams, optional
         Numeric parameters (default the model's); same N and flux degree.

@@ -56,6 +56,7 @@ class JointPlant:
 
     @property
     def sign(self) -> float:
+        """+1 for the left coil (pulls theta positive), -1 for the right coil."""
         return 1.0 if self.coil == "left" else -1.0
 
     @property
@@ -85,11 +86,18 @@ class JointPlant:
 
     @property
     def damping(self) -> float:
+        """Viscous damping of the joint at the operating point [N m s/rad]."""
         return -self.f_omega
 
     def plant(self) -> control.StateSpace:
-        """Three-state joint: states (theta, omega, flux of the conducting coil), inputs
-        (duty, tau_ext), outputs (theta, i, tau_e)."""
+        """The three-state joint.
+
+        Returns
+        -------
+        control.StateSpace
+            States (theta [rad], omega [rad/s], flux of the conducting coil [Wb]),
+            inputs (duty, tau_ext [N m]), outputs (theta [rad], i [A], tau_e [N m]).
+        """
         m = self.inertia
         a = np.array([[0.0, 1.0, 0.0],
                       [self.f_theta / m, self.f_omega / m, self.f_flux / m],
@@ -105,14 +113,26 @@ class JointPlant:
                           name=f"joint{k}")
 
     def current_plant(self) -> control.StateSpace:
-        """Duty -> coil current at fixed angle: V_dc / (L s + R) in flux form."""
+        """Duty -> coil current at fixed angle: V_dc / (L s + R) in flux form.
+
+        Returns
+        -------
+        control.StateSpace
+            One state (the coil's flux [Wb]), input duty, output current [A].
+        """
         k = self.joint + 1
         return control.ss([[self.e_flux]], [[self.e_duty]], [[self.i_flux]], [[0.0]],
                           states=[f"flux_{self.coil}{k}_Wb"], inputs=[f"duty_{self.coil}{k}"],
                           outputs=[f"i_{self.coil}{k}_A"], name=f"current_plant{k}")
 
     def torque_plant(self) -> control.StateSpace:
-        """Torque -> position at fixed coil current: 1 / (M s^2 + D s + K_i)."""
+        """Torque -> position at fixed coil current: 1 / (M s^2 + D s + K_i).
+
+        Returns
+        -------
+        control.StateSpace
+            States (theta [rad], omega [rad/s]), input torque [N m], output theta [rad].
+        """
         m = self.inertia
         k = self.joint + 1
         return control.ss([[0.0, 1.0], [-self.stiffness_fixed_current / m, -self.damping / m]],
@@ -123,9 +143,28 @@ class JointPlant:
 
 def joint_plants(model, ops: list[OperatingPoint], joints, jac: dict | None = None,
                  params: SpineParams | None = None, coils=None) -> list[JointPlant]:
-    """:class:`JointPlant` of joint ``joints[k]`` at ``ops[k]`` for every k (one mapped
-    Jacobian call). ``coils[k]`` overrides the conducting coil (needed where no coil
-    conducts; default: the operating point's coil, or the one matching the angle's sign)."""
+    """Single-joint plants at many operating points (one mapped Jacobian call).
+
+    Parameters
+    ----------
+    model : Spine or SpineParams
+    ops : list of OperatingPoint
+        Operating points.
+    joints : sequence of int
+        The joint (0-based) of each plant, one per operating point.
+    jac : dict, optional
+        Jacobians at ``ops`` from :func:`jacobians` (computed when not given).
+    params : SpineParams, optional
+        Numeric parameters (default the model's).
+    coils : sequence of {"left", "right"}, optional
+        Overrides the conducting coil per plant (needed where no coil conducts;
+        default: the operating point's coil, or the one matching the angle's sign).
+
+    Returns
+    -------
+    list of JointPlant
+        ``joints[k]`` at ``ops[k]`` for every k.
+    """
     model = _as_model(model)
     jac = jac or jacobians(model, ops, params)
     n = model.n
@@ -154,6 +193,22 @@ def joint_plants(model, ops: list[OperatingPoint], joints, jac: dict | None = No
 
 def joint_plant(model, op: OperatingPoint, joint: int, coil: str | None = None,
                 params: SpineParams | None = None) -> JointPlant:
-    """Single-joint plant of ``joint`` (0-based) at ``op``; see :class:`JointPlant`."""
+    """Single-joint plant of one joint at an operating point (see :class:`JointPlant`).
+
+    Parameters
+    ----------
+    model : Spine or SpineParams
+    op : OperatingPoint
+    joint : int
+        The joint, 0-based.
+    coil : {"left", "right"}, optional
+        The conducting coil (default: the operating point's).
+    params : SpineParams, optional
+        Numeric parameters (default the model's).
+
+    Returns
+    -------
+    JointPlant
+    """
     return joint_plants(model, [op], [joint], params=params,
                         coils=None if coil is None else [coil])[0]

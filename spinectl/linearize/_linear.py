@@ -29,9 +29,20 @@ def _lin_state(op: OperatingPoint, model: Spine) -> np.ndarray:
 def jacobians(model, ops: list[OperatingPoint], params: SpineParams | None = None) -> dict:
     """Exact Jacobians at many operating points in one mapped call.
 
-    Returns a dict of arrays with a leading point axis: ``A`` (K, 4N, 4N), ``B``
-    (K, 4N, 2N) duty inputs, ``Bw`` (K, 4N, N) external-torque inputs, ``C`` (K, 4N, 4N)
-    and ``D`` (K, 4N, 2N) for the outputs [theta, i_left, i_right, tau_e].
+    Parameters
+    ----------
+    model : Spine or SpineParams
+    ops : list of OperatingPoint
+        K operating points (from :func:`trim` or :func:`trim_many`).
+    params : SpineParams, optional
+        Numeric parameters (default the model's).
+
+    Returns
+    -------
+    dict
+        Arrays with a leading point axis: ``A`` (K, 4N, 4N), ``B`` (K, 4N, 2N) duty
+        inputs, ``Bw`` (K, 4N, N) external-torque inputs, ``C`` (K, 4N, 4N) and ``D``
+        (K, 4N, 2N) for the outputs [theta, i_left, i_right, tau_e].
     """
     model = _as_model(model)
     par = params or model.params
@@ -53,7 +64,18 @@ def jacobians(model, ops: list[OperatingPoint], params: SpineParams | None = Non
 
 
 def output_names(n: int) -> list[str]:
-    """Names of the linear model's outputs."""
+    """Names of the linear model's outputs.
+
+    Parameters
+    ----------
+    n : int
+        Number of joints.
+
+    Returns
+    -------
+    list of str
+        ``theta{k}_rad``, ``i_left{k}_A``, ``i_right{k}_A``, ``tau{k}_Nm`` for every joint.
+    """
     j = range(1, n + 1)
     return ([f"theta{k}_rad" for k in j] + [f"i_left{k}_A" for k in j]
             + [f"i_right{k}_A" for k in j] + [f"tau{k}_Nm" for k in j])
@@ -70,6 +92,8 @@ def linearize(model, op: OperatingPoint, disturbance: bool = True,
         From :func:`trim`.
     disturbance : bool
         Add the external joint torques tau_ext [N m] as inputs after the duties.
+    params : SpineParams, optional
+        Numeric parameters (default the model's).
 
     Returns
     -------

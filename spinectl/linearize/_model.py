@@ -14,7 +14,16 @@ from ..params import SpineParams
 
 @functools.cache
 def model_for(params: SpineParams) -> Spine:
-    """The :class:`Spine` of ``params`` (built once per parameter set)."""
+    """The symbolic model of a parameter set, built once per parameter set.
+
+    Parameters
+    ----------
+    params : SpineParams
+
+    Returns
+    -------
+    Spine
+    """
     return Spine(params)
 
 

@@ -57,6 +57,7 @@ class OperatingPoint:
 
     @property
     def n(self) -> int:
+        """Number of joints."""
         return self.theta_rad.size
 
     @property
@@ -65,7 +66,14 @@ class OperatingPoint:
         return self.i_left_A + self.i_right_A
 
     def to_dict(self) -> dict:
-        """Plain-number dict (JSON-ready)."""
+        """The operating point as plain numbers.
+
+        Returns
+        -------
+        dict
+            JSON-ready: angles [rad], load [kg], torques [N m], coils, currents [A],
+            duties and the ODE residual.
+        """
         return {"theta_rad": self.theta_rad.tolist(), "load_kg": self.load_kg,
                 "tau_ext_Nm": self.tau_ext_Nm.tolist(), "torque_Nm": self.torque_Nm.tolist(),
                 "coil": list(self.coil), "i_left_A": self.i_left_A.tolist(),
@@ -88,18 +96,46 @@ class OperatingPoint:
 
 
 def steady_duty(params: SpineParams, current_A) -> np.ndarray:
-    """Duty cycle that holds a coil current at steady flux: eq 17 with d lambda/dt = 0,
-    d V_dc = R i (the averaged buck converter)."""
+    """Duty cycle that holds a coil current at steady flux.
+
+    Eq 17 with d lambda/dt = 0: d V_dc = R i (the averaged buck converter).
+
+    Parameters
+    ----------
+    params : SpineParams
+        Coil resistance [ohm] and bus voltage [V].
+    current_A : float or array_like
+        Coil current(s) [A].
+
+    Returns
+    -------
+    numpy.ndarray
+        Duty cycle(s), the shape of ``current_A``.
+    """
     e = params.electrical
     return e.coil_resistance_ohm * np.asarray(current_A, dtype=float) / e.bus_voltage_V
 
 
 def holding_torque(params: SpineParams, theta, load_kg=0.0, tau_ext=None) -> np.ndarray:
-    """Electromagnetic torque [N m] that holds the spine at rest at ``theta``:
-    g(theta) + K theta - tau_ext (eq 14 at rest, exact tip-load term).
+    """Electromagnetic torque that holds the spine at rest.
 
-    ``theta`` is one angle vector (N,) or K of them (K, N), with ``load_kg`` and
-    ``tau_ext`` broadcast to the rows; all rows in one mapped call of the mechanics.
+    g(theta) + K theta - tau_ext (eq 14 at rest, exact tip-load term); all rows in one
+    mapped call of the mechanics.
+
+    Parameters
+    ----------
+    params : SpineParams
+    theta : array_like
+        Joint angles [rad]: one vector (N,) or K of them (K, N).
+    load_kg : float or array_like
+        Tip load [kg], broadcast to the rows.
+    tau_ext : array_like, optional
+        External joint torques [N m], broadcast to the rows (default 0).
+
+    Returns
+    -------
+    numpy.ndarray
+        Torque per joint [N m], the shape of ``theta``.
     """
     theta = np.asarray(theta, dtype=float)
     rows = np.atleast_2d(theta)
