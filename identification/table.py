@@ -22,6 +22,7 @@ import pandas as pd
 from spinectl import flux as fx
 from spinectl.errors import DataError
 from spinectl.lookup import TorqueTable
+from spinectl.params import load_params
 
 from .data import TorqueData, distinct_angles, read_torque_csv
 
@@ -69,6 +70,18 @@ class TableResult:
 def table_from_torque(data: TorqueData | str | Path, current_tol_A: float = 0.25,
                       ) -> TableResult:
     """Normalised torque at 1 A per angle from torque data (eq 20).
+
+    Parameters
+    ----------
+    data : TorqueData or path
+        Torque points, or a CSV file (:func:`identification.data.read_torque_csv`).
+    current_tol_A : float
+        Without points on both sides of 1 A at an angle, the nearest current within
+        this distance [A] of 1 A is used.
+
+    Returns
+    -------
+    TableResult
 
     Raises
     ------
@@ -125,14 +138,31 @@ def table_from_coeffs(coeffs: fx.FluxCoeffs, theta_max_rad: float | None = None,
                       points: int = 37, current_A: float = REFERENCE_CURRENT_A) -> TableResult:
     """Table from the flux model (eq 19) over [-theta_max, theta_max].
 
-    ``theta_max_rad`` defaults to the largest |angle| of the coefficients' data range,
-    else the default spine's joint limit.
+    Parameters
+    ----------
+    coeffs : spinectl.flux.FluxCoeffs
+        The flux model.
+    theta_max_rad : float, optional
+        Half-range [rad]; default the largest |angle| of the coefficients' data range,
+        else the default spine's joint limit.
+    points : int
+        Number of angles.
+    current_A : float
+        Current [A] the torque is computed at before normalising by i^2.
+
+    Returns
+    -------
+    TableResult
+
+    Raises
+    ------
+    DataError
+        A non-positive range or fewer than 2 points.
     """
     if theta_max_rad is None:
         if coeffs.theta_range_rad:
             theta_max_rad = float(max(abs(v) for v in coeffs.theta_range_rad))
         else:
-            from spinectl.params import load_params
             theta_max_rad = load_params().mechanics.joint_limit_rad
     if not (np.isfinite(theta_max_rad) and theta_max_rad > 0):
         raise DataError(f"theta_max: expected a positive angle, got {theta_max_rad!r}")
