@@ -15,7 +15,6 @@ from __future__ import annotations
 from .cascaded import (
     ARCHS,
     CascadedPI,
-    control_table,
     default_gains,
     default_sensors,
     lookup_mode,
@@ -27,7 +26,7 @@ from .simulate import ControllerProtocol, OpenLoop, PyController, RolledControll
 from .simulate import run as _simulate_run
 
 __all__ = ["ARCHS", "CascadedPI", "ControllerProtocol", "OpenLoop", "PIGains", "PyController",
-           "RolledController", "Sensors", "available", "control_table", "default_gains",
+           "RolledController", "Sensors", "available", "default_gains",
            "default_sensors", "lookup_mode", "make", "names", "run", "takes_load"]
 
 
