@@ -70,7 +70,44 @@ GROWTH_RATIO = 1.5
 
 @dataclass(frozen=True)
 class JointMetrics:
-    """Metrics of one joint in one run (SI units; the field names carry them)."""
+    """Metrics of one joint in one run (SI units; the field names carry them).
+
+    See the module docstring for the definitions; how each combines over the joints
+    of a run is :data:`JOINT_AGGREGATION`.
+
+    Parameters
+    ----------
+    scenario, controller : str
+        Names of the run.
+    joint : int
+        1-based.
+    step_rad : float
+        Reference change over the run [rad].
+    rise_time_s, settling_time_s : float
+        [s]; NaN when undefined or (settling) when the joint did not settle.
+    overshoot_pct : float
+        [% of the step].
+    steady_state_error_rad : float
+        Mean ref - theta over the final part [rad].
+    peak_current_A, rms_current_A : float
+        Both coils of the joint [A].
+    copper_energy_J : float
+        Copper loss integrated over the run [J].
+    steady_power_W : float
+        Mean DC-bus input power over the final part [W].
+    duty_saturation_frac : float
+        Share of samples with a coil's duty at 1.
+    stop_contacts : int
+        Arrivals at an end stop.
+    oscillation_p2p_rad : float
+        Peak-to-peak angle over the final part [rad].
+    chattering : bool
+    did_not_settle : bool
+    held_error_max_rad : float
+        Max |ref - theta| over the final part [rad].
+    limit_cycle : bool
+    growing_envelope : bool
+    """
 
     scenario: str
     controller: str
@@ -114,7 +151,72 @@ class JointMetrics:
                 + "".join(f", {f.upper()}" for f in self.flags))
 
     def as_dict(self) -> dict:
+        """The fields as a dict.
+
+        Returns
+        -------
+        dict
+        """
         return asdict(self)
+
+
+#: How each metric combines over the joints of a run, for a scenario that moves every
+#: joint (one value per run): "any" for flags, "sum" for energies, powers and counts
+#: (the run's total), "first" for run-level values (the same on every joint),
+#: "max_abs" for signed errors (the value of the largest magnitude), "max" for times,
+#: peaks and fractions (the worst joint). One entry per metric of
+#: :class:`JointMetrics` and of :func:`table`.
+JOINT_AGGREGATION = {
+    "step_rad": "first",
+    "rise_time_s": "max",
+    "settling_time_s": "max",
+    "overshoot_pct": "max",
+    "steady_state_error_rad": "max_abs",
+    "peak_current_A": "max",
+    "rms_current_A": "max",
+    "copper_energy_J": "sum",
+    "steady_power_W": "sum",
+    "duty_saturation_frac": "max",
+    "stop_contacts": "sum",
+    "oscillation_p2p_rad": "max",
+    "chattering": "any",
+    "did_not_settle": "any",
+    "held_error_max_rad": "max_abs",
+    "limit_cycle": "any",
+    "growing_envelope": "any",
+    "run_steady_power_W": "first",
+}
+
+
+def aggregate_joints(name: str, values: pd.Series):
+    """One metric of a run combined over its joints, by :data:`JOINT_AGGREGATION`.
+
+    Parameters
+    ----------
+    name : str
+        The metric (a column of :func:`table`); one not in the table combines as
+        "any" when it holds booleans, else as "max".
+    values : pandas.Series
+        Its value on every joint of the run (NaN where undefined).
+
+    Returns
+    -------
+    bool or float
+        The flag of any joint, the sum, the first value, the signed value of the
+        largest magnitude or the largest value (NaN skipped; NaN when none is
+        defined).
+    """
+    how = JOINT_AGGREGATION.get(name, "any" if values.dtype == bool else "max")
+    if how == "any":
+        return bool(values.astype(bool).any())
+    if how == "first":
+        return values.iloc[0]
+    if how == "sum":
+        return float(values.sum())
+    if how == "max_abs":
+        v = values.to_numpy(dtype=float)
+        return float(v[np.nanargmax(np.abs(v))]) if np.isfinite(v).any() else np.nan
+    return float(values.max()) if len(values) else np.nan
 
 
 def _first_crossing(t, y, level, direction):
@@ -275,7 +377,19 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
 
 
 def steady_power(result, tail_fraction: float = TAIL_FRACTION) -> float:
-    """The run's steady DC-bus input power [W]: mean of ``power_W`` over the final part."""
+    """The run's steady DC-bus input power: mean of ``power_W`` over the final part.
+
+    Parameters
+    ----------
+    result : SimResult
+    tail_fraction : float
+        Share of the run at its end that counts as steady state.
+
+    Returns
+    -------
+    float
+        [W]
+    """
     d = result.data
     t = d["t_s"].to_numpy()
     tail = t >= t[0] + (1.0 - tail_fraction) * (t[-1] - t[0] + result.dt_s)
@@ -291,6 +405,8 @@ def table(results, params=None, **kw) -> pd.DataFrame:
         SimResults (metrics computed here with ``kw``) or lists of JointMetrics.
     params : SpineParams, optional
         Passed to :func:`compute`.
+    **kw
+        Options of :func:`compute` (``tail_fraction``, ...).
 
     Returns
     -------

@@ -15,6 +15,7 @@ import pytest
 
 from spinectl import report, sweep
 from spinectl.simulate import SimResult
+from spinectl.sweep._run import _too_slow
 
 DT = 1e-3
 DUR = 4.0
@@ -318,10 +319,32 @@ step_deg = 3
     spec = sweep.load_spec(p)
     tasks = sweep.expand(spec).tasks
     info = sweep.ControllerInfo("x", kind="python", dt_s=1e-3, step_s=1e-3)  # est = duration
-    slow = sweep._too_slow(spec, tasks, info)
+    slow = _too_slow(spec, tasks, info)
     by = {t.scenario.name: slow.get(t.key, "") for t in tasks}
     assert by["fig16-1deg-j5"] == by["fig16-2deg-j5"] == ""  # group a: 6 s, fits in 10 s
     assert by["table3-2deg"] == "not run (too slow: estimated 12 s)"  # over 10 s per run
     assert by["fig16-3deg-j5"].startswith("not run (too slow: estimated 5 s; this group")
     # rolled controllers are never left out
-    assert not sweep._too_slow(spec, tasks, sweep.ControllerInfo("x", kind="rolled"))
+    assert not _too_slow(spec, tasks, sweep.ControllerInfo("x", kind="rolled"))
+
+
+def test_a_sweep_result_hands_over_its_tables(tmp_path):
+    res = fake_sweep(tmp_path, fair_outcomes())
+    fr = res.to_frames()
+    n = res.params.n
+    assert len(fr.runs) == len(res.plan.tasks) and fr.runs["run_id"].is_unique
+    status = dict(zip(fr.runs["controller"] + "/" + fr.runs["scenario"], fr.runs["status"],
+                      strict=True))
+    assert status["nmpc-rti/fig16-2deg-j5"] == "not run"
+    assert status["pi-torque/fig16-1deg-j5"] == "ok"
+    per_run = fr.metrics.groupby("run_id").size()
+    ok = fr.runs.loc[fr.runs["status"] == "ok", "run_id"]
+    assert set(per_run.index) == set(ok) and (per_run == n).all()
+    assert list(fr.metrics.columns[:len(sweep.RUN_COLS)]) == list(sweep.RUN_COLS)
+    sc = fr.scenarios.set_index("scenario")
+    assert set(sc.index) == set(fr.runs["scenario"])
+    assert sc.loc["fig16-2deg-j5", "amplitude_deg"] == 2.0
+    assert sc.loc["fig16-1deg-j5", "duration_s"] == DUR
+    # the entry's rank metric ("" when it names none) is resolved by the report's rules
+    assert set(fr.runs["rank_by"]) == {""}
+    assert set(report.frames(res).runs["rank_by"]) == {report.DEFAULT_RANK[""]}

@@ -8,90 +8,48 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ..metrics import aggregate_joints
+from ..sweep import FAILED, NOT_RUN, RUN_COLS, SweepFrames, SweepResult
+
 #: Rank metric of a scenario entry without ``rank_by`` (lower is better), by kind:
 #: the steady input power for the Table III holds, the settling time otherwise.
 DEFAULT_RANK = {"table3": "run_steady_power_W", "": "settling_time_s"}
 #: A run whose steady-state error exceeds this [deg] on any joint is "off target" and
 #: cannot be the best.
 TOLERANCE_DEG = 0.1
-#: Run-level columns of metrics.csv (everything else is a metric).
-RUN_COLS = ("run_id", "controller", "scenario", "group", "kind", "perturbation", "pert_kind",
-            "pert_value", "seed", "joint", "active_joint", "sensitivity")
 #: Per-joint flags: any of them on any joint removes "best" (column -> words).
 FLAG_COLS = {"chattering": "chattering", "limit_cycle": "limit cycle",
              "growing_envelope": "growing envelope"}
 #: Sourced: Table III measured steady input power at 0, 1, 2, 3, 4 deg [W].
 PAPER_TABLE3_W = (3.905, 5.278, 6.400, 5.637, 4.189)
-#: Run states of runs.csv besides "ok".
-NOT_RUN, FAILED = "not run", "failed"
 
 
-def frames(res) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(runs, metrics) DataFrames of a sweep: one row per run, one row per run and joint.
+def frames(res: SweepResult) -> SweepFrames:
+    """The tables of a sweep (:meth:`~spinectl.sweep.SweepResult.to_frames`) with every
+    run's rank metric resolved.
 
-    A run's ``status`` is ``ok``, ``failed`` (it stopped with an error) or ``not run``
-    (left out before it started, e.g. estimated too slow)."""
-    runs, rows = [], []
-    cached = set(res.cached)
-    for t in res.plan.tasks:
-        r = res.results.get(t.key)
-        if r is None:
-            continue
-        joint = int(t.scenario.meta.get("joint", 0) or 0)
-        base = {"run_id": t.run_id, "controller": t.controller.name, "scenario": t.scenario.name,
-                "group": t.labels.get("group", ""), "kind": t.labels.get("kind", ""),
-                "perturbation": t.perturbation, "pert_kind": t.pert_kind,
-                "pert_value": np.nan if t.pert_value is None else t.pert_value,
-                "seed": t.seed, "active_joint": joint,
-                "sensitivity": bool(t.labels.get("sensitivity", False))}
-        status = ("ok" if not r.error else NOT_RUN if r.error_kind == "too-slow" else FAILED)
-        runs.append({**base, "key": t.key, "status": status,
-                     "error": r.error or "", "error_kind": r.error_kind,
-                     "source": "cache" if t.key in cached else "computed",
-                     "wall_s": r.wall_s, "sim_wall_s": r.sim_wall_s, "samples": r.samples,
-                     "dt_s": r.dt_s, "load_kg": t.scenario.load_kg,
-                     "duration_s": t.scenario.duration_s, "rank_by": rank_metric(t),
-                     "angle_deg": t.scenario.meta.get("amplitude_deg", np.nan),
-                     "encoder_rad": t.sensors[0], "current_noise_A": t.sensors[1],
-                     "timeseries": f"timeseries/{t.run_id}.csv" if r.timeseries is not None
-                     else "", "worker": r.worker})
-        for m in r.metrics:
-            rows.append({**m, **base})
-    runs_df = pd.DataFrame(runs)
-    met = pd.DataFrame(rows)
-    if len(met):
-        if "joint" not in met.columns:
-            met["joint"] = met.groupby("run_id").cumcount() + 1
-        lead = [c for c in RUN_COLS if c in met.columns]
-        met = met[lead + [c for c in met.columns if c not in lead]]
-    return runs_df, met
+    Parameters
+    ----------
+    res : SweepResult
 
-
-def rank_metric(task) -> str:
-    """The rank metric of a task (its entry's ``rank_by`` or :data:`DEFAULT_RANK`)."""
-    return task.labels.get("rank_by") or DEFAULT_RANK.get(task.labels.get("kind", ""),
-                                                          DEFAULT_RANK[""])
-
-
-def _aggregate(name: str, s: pd.Series):
-    """Joint-aggregate of one metric over the joints of a run (all-joint scenarios):
-    any for flags, the sum for per-joint energies, powers and counts, the run-level
-    values as they are, the largest magnitude for errors, the worst joint otherwise."""
-    if s.dtype == bool or name in FLAG_COLS or name == "did_not_settle":
-        return bool(s.astype(bool).any())
-    if name.startswith("run_") or name.startswith("step"):
-        return s.iloc[0]
-    if any(k in name for k in ("power", "energy", "contacts")):
-        return float(s.sum())
-    if "error" in name:
-        v = s.to_numpy(dtype=float)
-        return float(v[np.nanargmax(np.abs(v))]) if np.isfinite(v).any() else np.nan
-    return float(s.max()) if len(s) else np.nan
+    Returns
+    -------
+    SweepFrames
+        ``runs`` (one row per run; ``status`` is ``ok``, ``failed`` or ``not run``;
+        ``rank_by`` is the entry's or :data:`DEFAULT_RANK` of its kind), ``metrics``
+        (one row per run and joint) and ``scenarios`` (one row per scenario).
+    """
+    fr = res.to_frames()
+    if len(fr.runs):
+        fr.runs["rank_by"] = [r or DEFAULT_RANK.get(k, DEFAULT_RANK[""])
+                              for r, k in zip(fr.runs["rank_by"], fr.runs["kind"], strict=True)]
+    return fr
 
 
 def run_values(met: pd.DataFrame) -> pd.DataFrame:
-    """One row per run: the active joint's metrics (or their joint-aggregate when the
-    scenario moves every joint, active joint 0), plus what every joint says:
+    """One row per run: the active joint's metrics, or their joint-aggregate when the
+    scenario moves every joint (active joint 0; :func:`spinectl.metrics.aggregate_joints`),
+    plus what every joint says.
 
     * ``held_error_max_rad``: max |theta - ref| over the final part on the held joints
       (the joints other than the stepped one; every joint of an all-joint scenario),
@@ -99,6 +57,15 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
     * ``flags``: the flags raised on any joint, with the joints (e.g.
       ``"growing envelope (joint 2)"``); the flag columns are true when any joint
       raises them; ``off_target_rad``: the largest |steady-state error| of any joint.
+
+    Parameters
+    ----------
+    met : DataFrame
+        One row per run and joint (``metrics`` of :func:`frames`).
+
+    Returns
+    -------
+    DataFrame
     """
     if not len(met):
         return met
@@ -115,7 +82,7 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
         else:
             for c in metric_cols:
                 num = pd.api.types.is_numeric_dtype(g[c]) or g[c].dtype == bool
-                row[c] = _aggregate(c, g[c]) if num else g[c].iloc[0]
+                row[c] = aggregate_joints(c, g[c]) if num else g[c].iloc[0]
             row["shown_joint"] = "all"
             held = g
         if "held_error_max_rad" in g and len(held):
@@ -144,9 +111,28 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
 class Summary:
     """The summary: rank metric per controller (rows) and scenario (columns).
 
-    ``flags[(c, s)]`` is "" or one of: "not run" (with ``notes`` saying why), "failed",
-    the joint flags (chattering, limit cycle, growing envelope), "did not settle",
-    "off target"; ``values`` hold the rank metric (mean over seeds; NaN when undefined).
+    Parameters
+    ----------
+    controllers : list of str
+    scenarios : list of tuple
+        ``(scenario name, rank metric, group)``.
+    values : dict
+        ``(controller, scenario)`` -> the rank metric (mean over seeds; NaN when
+        undefined).
+    flags : dict
+        ``(controller, scenario)`` -> "" or one of: "not run" (with ``notes`` saying
+        why), "failed", "flagged" (a joint chatters, has a limit cycle or a growing
+        envelope), "did not settle", "off target".
+    best : dict
+        Scenario -> the best controllers (empty: none qualifies).
+    notes : dict
+        ``(controller, scenario)`` -> detail text.
+    held : dict
+        ``(controller, scenario)`` -> largest held-joint error [rad].
+    unsettled : set
+        ``(controller, scenario)`` pairs that did not settle.
+    frame : DataFrame
+        The summary as a table (``summary.csv``).
     """
 
     controllers: list
@@ -160,17 +146,52 @@ class Summary:
     frame: pd.DataFrame = field(default=None, repr=False)
 
     def groups(self) -> list[str]:
+        """The summary's groups, in spec order.
+
+        Returns
+        -------
+        list of str
+        """
         return list(dict.fromkeys(g for _, _, g in self.scenarios))
 
     def in_group(self, group: str) -> list:
+        """The scenarios of one group.
+
+        Parameters
+        ----------
+        group : str
+
+        Returns
+        -------
+        list of tuple
+            ``(scenario name, rank metric, group)``.
+        """
         return [s for s in self.scenarios if s[2] == group]
 
 
 def best_of(values: dict, flags: dict, controllers, scenario, rtol: float = 1e-9) -> list:
-    """The best controllers of one scenario: the lowest finite value among the runs
-    without a flag (not run, failed, any joint flagged, did not settle, off target);
-    several when they tie (within ``rtol``). A controller without a value for the
-    scenario (it did not run it) is never the best."""
+    """The best controllers of one scenario.
+
+    The lowest finite value among the runs without a flag (not run, failed, any
+    joint flagged, did not settle, off target); several when they tie. A controller
+    without a value for the scenario (it did not run it) is never the best.
+
+    Parameters
+    ----------
+    values : dict
+        ``(controller, scenario)`` -> value of the rank metric.
+    flags : dict
+        ``(controller, scenario)`` -> "" or the reason it cannot be best.
+    controllers : iterable of str
+    scenario : str
+    rtol : float
+        Relative tolerance of a tie.
+
+    Returns
+    -------
+    list of str
+        Empty when none qualifies.
+    """
     ok = [(c, values.get((c, scenario))) for c in controllers
           if (c, scenario) in values and not flags.get((c, scenario))
           and values.get((c, scenario)) is not None and np.isfinite(values[(c, scenario)])]
@@ -187,7 +208,21 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
     A cell is flagged (and cannot be "best") when the run did not run or failed, when
     any joint chatters, has a limit cycle or a growing envelope, when the rank metric
     is a settling time and the stepped joint did not settle, or when the steady-state
-    error of any joint exceeds ``tolerance_deg``."""
+    error of any joint exceeds ``tolerance_deg``.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per run (``runs`` of :func:`frames`).
+    per_run : DataFrame
+        One row per run (:func:`run_values`).
+    tolerance_deg : float
+        The largest steady-state error on target [deg].
+
+    Returns
+    -------
+    Summary
+    """
     nom = runs[runs["perturbation"] == "nominal"]
     controllers = list(dict.fromkeys(nom["controller"]))
     scen = list(dict.fromkeys(zip(nom["scenario"], nom["rank_by"], nom["group"], strict=True)))
@@ -241,8 +276,22 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
 
 
 def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
-    """Table III-style steady input power [W] per controller (rows) and angle (columns)
-    of the nominal ``table3`` runs, with the run's flags and length, or None."""
+    """Table III-style steady input power of the nominal ``table3`` runs.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        One row per run (``runs`` of :func:`frames`).
+    per_run : DataFrame
+        One row per run (:func:`run_values`).
+
+    Returns
+    -------
+    tuple or None
+        ``(table, power column, flags, lengths)``: the power [W] per controller (rows)
+        and angle [deg] (columns), the column it was read from, ``(controller, angle)``
+        -> flags and -> run length [s]; None without such runs.
+    """
     nom = runs[(runs["perturbation"] == "nominal") & (runs["kind"] == "table3")
                & (runs["status"] == "ok")]
     if not len(nom) or not len(per_run):
@@ -262,6 +311,17 @@ def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
 
 
 def power_col(cols) -> str | None:
+    """The steady input power column of a per-run table.
+
+    Parameters
+    ----------
+    cols : iterable of str
+        Its columns.
+
+    Returns
+    -------
+    str or None
+    """
     for c in ("run_steady_power_W", "steady_power_W", "steady_input_power_W", "power_W"):
         if c in cols:
             return c
