@@ -27,7 +27,6 @@ tau_R(theta, i) = -tau_L(-theta, i), so every fit is of the left coil (coil 1).
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,11 +54,6 @@ UNITS = {
 NEGATIVE_NOISE_FRACTION = 0.02
 #: Angles closer than this are the same angle of a sweep [rad].
 ANGLE_TOL_RAD = 1e-7
-
-
-def sha256_of(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _column(t: _Table, quantity: str, required: bool = True) -> tuple[str, float] | None:

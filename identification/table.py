@@ -22,6 +22,7 @@ import pandas as pd
 from spinectl import flux as fx
 from spinectl.errors import DataError
 from spinectl.lookup import TorqueTable
+from spinectl.params import load_params
 
 from .data import TorqueData, distinct_angles, read_torque_csv
 
@@ -169,7 +170,6 @@ def table_from_coeffs(coeffs: fx.FluxCoeffs, theta_max_rad: float | None = None,
         if coeffs.theta_range_rad:
             theta_max_rad = float(max(abs(v) for v in coeffs.theta_range_rad))
         else:
-            from spinectl.params import load_params
             theta_max_rad = load_params().mechanics.joint_limit_rad
     if not (np.isfinite(theta_max_rad) and theta_max_rad > 0):
         raise DataError(f"theta_max: expected a positive angle, got {theta_max_rad!r}")

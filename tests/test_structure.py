@@ -17,7 +17,7 @@ LAYERS = {
     1: ("params", "flux", "lookup", "mechanics", "fluxmap"),
     2: ("model", "codegen", "scenarios", "metrics"),
     3: ("simulate", "linearize"),
-    4: ("registry", "controllers", "gains", "mpc"),
+    4: ("registry", "controllers", "cascaded", "gains", "mpc"),
     5: ("sweep", "report", "export", "design", "fea", "plots", "identification"),
     6: ("cli",),
 }

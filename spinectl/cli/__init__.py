@@ -14,23 +14,23 @@ from ..errors import SpinectlError
 #: help shown by ``spinectl --help``. A module is imported only when one of its
 #: commands runs, so the CLI starts fast.
 COMMANDS = {
-    "fit": ("identification.cli", "fit the flux-linkage coefficients alpha(theta), beta(theta)"
+    "fit": ("spinectl.cli.fit", "fit the flux-linkage coefficients alpha(theta), beta(theta)"
             " to a CSV"),
-    "fit-steps": ("identification.cli", "coil resistance and flux coefficients from "
+    "fit-steps": ("spinectl.cli.fit", "coil resistance and flux coefficients from "
                   "blocked-rotor voltage steps"),
-    "table": ("identification.cli", "torque lookup table at 1 A (eq 20) from torque data or a "
+    "table": ("spinectl.cli.fit", "torque lookup table at 1 A (eq 20) from torque data or a "
               "flux model"),
-    "trim": ("spinectl.linearize", "steady coil currents and duties that hold target joint "
+    "trim": ("spinectl.cli.linearize", "steady coil currents and duties that hold target joint "
              "angles"),
-    "linearize": ("spinectl.linearize", "linear state-space model of the spine at an operating "
+    "linearize": ("spinectl.cli.linearize", "linear state-space model of the spine at an operating "
                   "point"),
-    "gains": ("spinectl.gains", "design PI gain schedules of the cascaded controllers"),
+    "gains": ("spinectl.cli.gains", "design PI gain schedules of the cascaded controllers"),
     "design": ("spinectl.cli.design", "Section II sizing: actuator vs geared motors (eq 1-11, "
                "Figs 5-7)"),
     "compare": ("spinectl.cli.compare", "compare controllers over a scenario sweep and write an "
                 "HTML report"),
     "export-c": ("spinectl.cli.export", "export a cascaded PI controller to standalone C99"),
-    "fea": ("spinectl.fea.cli", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
+    "fea": ("spinectl.cli.fea", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
 }
 
 EPILOG = """\

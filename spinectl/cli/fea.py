@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from spinectl.errors import SpinectlError
+from ..errors import SpinectlError
+from ..fea.geometry import load_geometry
+from ..fea.sweep import run_map
 
 EPILOG = """\
 examples:
@@ -80,8 +82,6 @@ def cmd_fea(a) -> int:
         import ngsolve  # noqa: F401
     except ImportError:
         raise SpinectlError("fea needs NGSolve: pip install 'spinectl[fea]'") from None
-    from .geometry import load_geometry
-    from .sweep import run_map
 
     g = load_geometry(a.geometry)
     if a.angles < 1 or a.currents < 1:
