@@ -246,7 +246,7 @@ def test_schedule_removes_the_chattering_of_architecture_1():
 
 def test_design_key_refuses_a_listed_source_that_is_missing(monkeypatch):
     """A module moved or split must not silently drop out of the schedules' key."""
-    from spinectl.gains import _schedule as sc
+    from spinectl.gains import _files as sc
     t = gn.GainTargets.from_params(P)
     assert len(sc.design_key(P, "current", t)) == 24
     monkeypatch.setattr(sc, "_DESIGN_SOURCES", (*sc._DESIGN_SOURCES, "linearize.py"))

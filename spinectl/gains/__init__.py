@@ -34,17 +34,12 @@ from __future__ import annotations
 
 from ._certificate import PointCertificate, Requirements, certify
 from ._coupled import CoupledPoint, coupled_points
+from ._default import default_gain_schedule, default_schedule, default_schedule_info
 from ._design import PIDesign, design, design_inner, design_outer
+from ._files import read_schedule
 from ._loops import LoopModel, loop_model, loop_models, with_current
 from ._pigains import PIGains
-from ._schedule import (
-    GainSchedule,
-    default_gain_schedule,
-    default_schedule,
-    default_schedule_info,
-    read_schedule,
-    schedule,
-)
+from ._schedule import GainSchedule, schedule
 from ._targets import ARCHS, GainTargets
 
 __all__ = ["ARCHS", "CoupledPoint", "GainSchedule", "GainTargets", "LoopModel", "PIDesign",

@@ -4,7 +4,8 @@ design code or the shipped spine): ``python -m spinectl.gains._ship``."""
 from __future__ import annotations
 
 from ..params import load_params
-from ._schedule import default_gain_schedule, design_key, shipped_folder, write_schedule_files
+from ._default import default_gain_schedule
+from ._files import design_key, shipped_folder, write_schedule_files
 from ._targets import ARCHS, GainTargets
 
 

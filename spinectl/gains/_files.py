@@ -1,0 +1,186 @@
+"""Gain-schedule files: reading a schedule (TOML or CSV), writing a schedule folder,
+the design key of a default schedule, its cache folder and the shipped copy."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..codegen import cache_dir
+from ..errors import ConfigError, DataError
+from ..fingerprint import hash_files
+from ..io import numeric_column, read_csv, read_toml
+from ..params import ControlSettings, MPCSettings, SpineParams, data_path
+from ._report import CERT_COLUMNS
+from ._schedule import _COLUMNS, GainSchedule
+from ._targets import GainTargets
+
+
+def _first_grid(tab: pd.DataFrame) -> np.ndarray:
+    """The angles [rad] of the least load's rows of a schedule table."""
+    return np.sort(tab.loc[tab["load_kg"] == tab["load_kg"].min(), "theta_rad"].unique())
+
+
+_SCHED_COLS = ("joint", "load_kg", "theta_rad", "outer_kp", "outer_ki", "inner_kp", "inner_ki")
+
+
+def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
+    """Read a schedule written by ``spinectl gains``.
+
+    Parameters
+    ----------
+    path : str or Path
+        Its output folder (gains from ``schedule.csv``, exact, and the architecture
+        from ``schedule.toml``), a ``schedule.toml`` (gains to 10 digits) or a
+        ``schedule.csv``.
+    arch : {"current", "torque"}
+        The architecture the schedule must be for (checked against the TOML's ``arch``).
+
+    Returns
+    -------
+    schedule : GainSchedule
+    source : Path
+        The file the gains came from.
+
+    Raises
+    ------
+    ConfigError
+        Missing file, or a schedule for the other architecture.
+    DataError
+        A malformed schedule file.
+    """
+    path = Path(path)
+    toml_path = None
+    if path.is_dir():
+        toml_path = path / "schedule.toml" if (path / "schedule.toml").exists() else None
+        if (path / "schedule.csv").exists():
+            path = path / "schedule.csv"
+        elif toml_path is not None:
+            path = toml_path
+        else:
+            raise ConfigError(f"gain schedule {path}: no schedule.toml or schedule.csv in the "
+                              "folder")
+    elif path.suffix == ".toml":
+        toml_path = path
+    if not path.exists():
+        raise ConfigError(f"gain schedule {path}: no such file or folder")
+    file_arch = None
+    if toml_path is not None:
+        doc = read_toml(toml_path, "schedule file")
+        file_arch = doc.get("arch")
+    if path.suffix == ".toml":
+        blocks = doc.get("schedule")
+        if not isinstance(doc.get("theta_grid_rad"), list) or not isinstance(blocks, list) \
+                or not blocks:
+            raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
+        rows = []
+        for b, blk in enumerate(blocks, 1):
+            grid = blk.get("theta_grid_rad", doc["theta_grid_rad"])  # a load's own grid
+            if not isinstance(grid, list):
+                raise DataError(f"{path}: [[schedule]] entry {b}, field 'theta_grid_rad': "
+                                "expected a list of angles [rad]")
+            for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+                if key not in blk:
+                    raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
+            for key in ("outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+                if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
+                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
+                                    f"{len(grid)} numbers (one per theta_grid_rad point)")
+            for k, th in enumerate(grid):
+                rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
+                             **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
+        df = pd.DataFrame(rows)
+    else:
+        df = read_csv(path)
+    for col in _SCHED_COLS:
+        df[col] = numeric_column(df, col, path)
+    if file_arch is not None and file_arch != arch:
+        raise ConfigError(f"gain schedule {path}: a schedule for architecture {file_arch!r} "
+                          f"(field 'arch' of {toml_path.name}), "
+                          f"not {arch!r} (the inner-loop gains differ in units)")
+    df["joint"] = df["joint"].astype(int)
+    return GainSchedule(file_arch or arch, _first_grid(df), df, None), path
+
+
+#: Source files a default schedule is designed by (with the parameters and targets, its
+#: key): the gains package and the model, trim and linearisation it reads.
+_DESIGN_SOURCES = ("linearize", "model.py", "flux.py", "mechanics.py", "lookup.py", "params",
+                   "config")
+
+
+def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
+    """Hash (24 hex digits) of what a default schedule depends on: the parameters (not
+    their file name, nor the tables other than ``[gains]``), the architecture, the
+    targets and the source of the design code."""
+    root = Path(__file__).resolve().parent.parent
+    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
+    for name in _DESIGN_SOURCES:
+        path = root / name
+        if not path.exists():  # a moved module must not drop out of the key silently
+            raise FileNotFoundError(f"design source {path} is missing")
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    # the design reads the spine's numbers and the [gains] table, none of the other tables
+    # nor where the files are (an installed package reads them from elsewhere)
+    par = dataclasses.replace(params, source="", flux=dataclasses.replace(params.flux, source=""),
+                              control=ControlSettings(), mpc=MPCSettings())
+    doc = repr((par, arch, targets, hash_files(files, root)))
+    return hashlib.sha256(doc.encode()).hexdigest()[:24]
+
+
+def _cache_folder(params: SpineParams, arch: str, targets: GainTargets) -> Path:
+    """Where the default schedule of (params, arch, targets) is kept between processes:
+    ``$SPINECTL_CACHE/schedules/ARCH-KEY`` (:func:`design_key`)."""
+    return cache_dir() / "schedules" / f"{arch}-{design_key(params, arch, targets)}"
+
+
+def shipped_folder(arch: str) -> Path:
+    """The default schedule shipped with the package for the default spine
+    (``data/schedules/ARCH``: schedule.csv, certificate.csv and key.txt, its
+    :func:`design_key`)."""
+    return data_path(f"schedules/{arch}")
+
+
+def write_schedule_files(sch: GainSchedule, folder: Path, key: str) -> None:
+    """schedule.csv, certificate.csv and key.txt of a schedule into ``folder`` (atomic:
+    written beside it and moved in place)."""
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=".tmp-"))
+    try:
+        sch.table.to_csv(tmp / "schedule.csv", index=False)
+        sch.certificate.to_csv(tmp / "certificate.csv", index=False)
+        (tmp / "key.txt").write_text(key + "\n")
+        shutil.rmtree(folder, ignore_errors=True)
+        os.replace(tmp, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load_cached(folder: Path, arch: str, targets: GainTargets,
+                 key: str | None = None) -> GainSchedule | None:
+    try:
+        tab = pd.read_csv(folder / "schedule.csv")
+        cert = pd.read_csv(folder / "certificate.csv")
+    except (OSError, ValueError, pd.errors.ParserError):
+        return None
+    for df, cols in ((tab, ("coil", "binding", "note")), (cert, ("situation", "binding",
+                                                                 "failures"))):
+        for c in cols:
+            if c in df:
+                df[c] = df[c].fillna("").astype(str)  # empty text cells read as NaN
+    if list(tab.columns) != _COLUMNS or list(cert.columns) != CERT_COLUMNS:
+        return None
+    if key is not None:
+        try:
+            if (folder / "key.txt").read_text().strip() != key:
+                return None
+        except OSError:
+            return None
+    return GainSchedule(arch, _first_grid(tab), tab, targets, 0.0, cert)
