@@ -124,7 +124,18 @@ def _mirrored(v: np.ndarray, sign: np.ndarray) -> np.ndarray:
 
 
 def distinct_angles(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct angles of a sweep (within :data:`ANGLE_TOL_RAD`) and each row's group index."""
+    """Distinct angles of a sweep (within :data:`ANGLE_TOL_RAD`) and each row's group index.
+
+    Parameters
+    ----------
+    theta : ndarray
+        Angles [rad].
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        The distinct angles [rad], increasing, and each row's index into them.
+    """
     theta = np.asarray(theta, dtype=float)
     if theta.size == 0:
         return np.zeros(0), np.zeros(0, dtype=int)
@@ -193,7 +204,25 @@ class FluxData:
     @classmethod
     def from_arrays(cls, theta_rad, current_A, flux_Wb, weight=None, coil="left",
                     source: str = "arrays", lines=None) -> FluxData:
-        """Points from arrays (angles in the frame of ``coil``), checked like a CSV."""
+        """Points from arrays (angles in the frame of ``coil``), checked like a CSV.
+
+        Parameters
+        ----------
+        theta_rad, current_A, flux_Wb : array_like
+            Joint angle [rad], coil current [A] and flux linkage [Wb] per point.
+        weight : array_like, optional
+            Weight of each point in the fit (default 1).
+        coil : {"left", "right"} or array_like
+            The coil each point belongs to.
+        source : str
+            Named in error messages.
+        lines : array_like, optional
+            Line number of each point in its file (for error messages).
+
+        Returns
+        -------
+        FluxData
+        """
         theta = np.atleast_1d(np.asarray(theta_rad, dtype=float)).ravel()
         n = theta.size
         cur = np.broadcast_to(np.asarray(current_A, dtype=float), (n,)).copy()
@@ -219,6 +248,15 @@ class FluxData:
 
 def read_flux_csv(path: str | Path) -> FluxData:
     """Read and check a flux-linkage CSV (see the module docstring for the columns).
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    FluxData
 
     Raises
     ------
@@ -248,7 +286,15 @@ def read_flux_csv(path: str | Path) -> FluxData:
 
 
 def check_fit_size(data: FluxData, degree: int) -> None:
-    """Enough points and distinct angles for a fit of ``degree``; else a one-line DataError."""
+    """Enough points and distinct angles for a fit of ``degree``; else a one-line DataError.
+
+    Parameters
+    ----------
+    data : FluxData
+        The points.
+    degree : int
+        Polynomial degree of the fit.
+    """
     npar = 2 * (degree + 1)
     tcol = data.theta_column
     if degree < 0:
@@ -289,7 +335,17 @@ class TorqueData:
 
 def read_torque_csv(path: str | Path) -> TorqueData:
     """Read and check a torque CSV: ``theta_rad``/``theta_deg``, ``current_A``,
-    ``torque_Nm``, optional ``coil``."""
+    ``torque_Nm``, optional ``coil``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    TorqueData
+    """
     t = _open(path)
     tcol, tfac = _column(t, "theta")
     icol, ifac = _column(t, "current")
@@ -338,6 +394,15 @@ def read_steps_csv(path: str | Path) -> StepsData:
     identical row (the same sample logged twice) as well as a row with other values at
     the same time. Neither is dropped silently: which copy is right, or whether a whole
     block was appended twice, is for the person who logged the data to say.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    StepsData
     """
     t = _open(path)
     if "experiment" not in t.raw:

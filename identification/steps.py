@@ -117,6 +117,7 @@ class StepsResult:
         return "\n".join(lines)
 
     def stats(self) -> dict:
+        """The resistance estimate [ohm] and its standard error for the coefficient file."""
         return {"coil_resistance_ohm": self.resistance_ohm,
                 "coil_resistance_se_ohm": (self.resistance_se_ohm
                                            if np.isfinite(self.resistance_se_ohm) else 0.0),
@@ -347,6 +348,21 @@ def fit_steps(steps: StepsData | str | Path, degree: int = 2, resistance: float 
               **fit_options) -> StepsResult:
     """Voltage steps -> R and flux points (:func:`flux_points`) -> flux fit
     (:func:`identification.fit.fit_flux`, keyword options passed on).
+
+    Parameters
+    ----------
+    steps : StepsData or path
+        The voltage steps, or the CSV file to read them from.
+    degree : int
+        Polynomial degree of alpha(theta) and beta(theta).
+    resistance : float, optional
+        Coil resistance [ohm]; default: estimated from the settled tails.
+    voltage_hold : {"zoh", "linear"}
+        How the logged voltage holds between samples.
+    min_fraction : float
+        Flux points are kept where the current exceeds this fraction of the peak.
+    **fit_options
+        Passed to :func:`identification.fit.fit_flux` (loss, f_scale, relative, ...).
 
     Returns
     -------

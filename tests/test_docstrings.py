@@ -1,5 +1,6 @@
 """Every public function, class and method has a numpydoc docstring that documents its
-parameters (in the manner of python-control's docstring tests)."""
+parameters (in the manner of python-control's docstring tests). Public: the names of
+public modules, and those of private modules (``_name``) that their package re-exports."""
 
 from __future__ import annotations
 
@@ -28,6 +29,17 @@ def public_modules():
                 yield info.name
 
 
+def exported(modname: str, name: str) -> bool:
+    """A name of a public module, or of a private one (``_name``) that its package
+    re-exports: the package's API. Helpers private modules keep to themselves are not."""
+    parts = modname.split(".")
+    if not any(p.startswith("_") for p in parts):
+        return True
+    k = next(i for i, p in enumerate(parts) if p.startswith("_"))
+    parent = importlib.import_module(".".join(parts[:k]))
+    return getattr(parent, name, None) is getattr(importlib.import_module(modname), name)
+
+
 def public_objects():
     """(qualified name, object) of every public function, class and method defined in the
     package (private modules included: their public names are re-exported)."""
@@ -43,6 +55,8 @@ def public_objects():
             if not (inspect.isfunction(obj) or inspect.isclass(obj)):
                 continue
             if getattr(obj, "__module__", "") != modname:
+                continue
+            if not exported(modname, name):
                 continue
             seen.add(id(obj))
             yield f"{modname}.{name}", obj

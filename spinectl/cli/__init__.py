@@ -67,7 +67,17 @@ class Parser(argparse.ArgumentParser):
 
 def parser(argv=None) -> argparse.ArgumentParser:
     """The argument parser; only the module of the command in ``argv`` is imported
-    (``argv=None``: all of them, e.g. for documentation)."""
+    (``argv=None``: all of them, e.g. for documentation).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (their command selects the module to import).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     ap = Parser(
         prog="spinectl", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Model-based control and identification of the bioinspired "

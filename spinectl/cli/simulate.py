@@ -35,7 +35,13 @@ nmpc, nmpc-rti (those whose modules are installed).
 
 
 def add_cli(sub) -> None:
-    """Add ``spinectl simulate`` to the subcommand parsers ``sub``."""
+    """Add ``spinectl simulate`` to the subcommand parsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``spinectl`` subcommand parsers.
+    """
     p = sub.add_parser(
         "simulate", help="run a scenario on the spine (open loop or closed loop)",
         description="Simulate the full electromechanical spine with contacts. Open loop: "

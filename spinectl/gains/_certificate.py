@@ -56,7 +56,17 @@ class Requirements:
 
     @classmethod
     def from_targets(cls, t: GainTargets) -> Requirements:
-        """The certificate requirements of a ``[gains]`` table."""
+        """The certificate requirements of a ``[gains]`` table.
+
+        Parameters
+        ----------
+        t : GainTargets
+            The design targets (their ``cert_*`` fields).
+
+        Returns
+        -------
+        Requirements
+        """
         return cls(t.cert_min_damping, t.cert_phase_margin_deg, t.cert_gain_margin_db,
                    t.cert_disk_margin)
 

@@ -114,6 +114,26 @@ def coupled_points(model, ops, arch: str, targets: GainTargets, table: TorqueTab
     A joint that needs no torque conducts on the coil of its angle's sign (left at 0); a
     conducting current below the design's floor is raised to it (``with_current``: the
     small-signal gains of tau ~ i^2 vanish at 0 A), as in the single-joint loop models.
+
+    Parameters
+    ----------
+    model : Spine or SpineParams
+        The spine (its linearisation model).
+    ops : sequence of OperatingPoint
+        Trimmed operating points (:func:`spinectl.linearize.trim_many`).
+    arch : {"current", "torque"}
+        Architecture of the cascades.
+    targets : GainTargets
+        Design targets (current floors, sampling delay).
+    table : TorqueTable, optional
+        The controllers' eq-20 table (default eq 19 at 1 A).
+    params : SpineParams, optional
+        Parameters, when ``model`` does not carry them.
+
+    Returns
+    -------
+    list of CoupledPoint
+        One per operating point.
     """
     model, par, table, floor = loop_setup(model, arch, targets, table, params)
     n = model.n

@@ -16,7 +16,19 @@ _GAINS: dict = {}
 def default_gain_schedule(params: SpineParams, arch: str = "current") -> GainSchedule:
     """The default schedule of an architecture: the one shipped in ``data/schedules`` when
     its key matches (the shipped spine with this code), else designed once per parameter
-    set and kept in memory and in the cache folder (a design takes minutes)."""
+    set and kept in memory and in the cache folder (a design takes minutes).
+
+    Parameters
+    ----------
+    params : SpineParams
+        The spine parameters (their ``[gains]`` targets).
+    arch : str
+        ``"current"`` or ``"torque"`` (``"pi-current-sched"`` etc. accepted).
+
+    Returns
+    -------
+    GainSchedule
+    """
     if arch.startswith("pi-"):
         arch = arch[3:].removesuffix("-sched")
     targets = GainTargets.from_params(params)
@@ -46,6 +58,20 @@ def default_schedule(params: SpineParams, arch: str = "current",
     ``[gains]`` targets and loads ``loads_kg``, once per parameter set and architecture
     (cached); the gains are interpolated linearly in the load (default:
     ``schedule_load_kg``).
+
+    Parameters
+    ----------
+    params : SpineParams
+        The spine parameters.
+    arch : str
+        ``"current"`` or ``"torque"`` (``"pi-current-sched"`` etc. accepted).
+    load_kg : float, optional
+        Tip load [kg] (default ``schedule_load_kg``).
+
+    Returns
+    -------
+    (PIGains, PIGains)
+        Outer and inner gains scheduled over the joint angle [rad].
     """
     targets = GainTargets.from_params(params)
     load = targets.schedule_load_kg if load_kg is None else float(load_kg)
@@ -59,7 +85,22 @@ def default_schedule_info(params: SpineParams, arch: str = "current",
                           load_kg: float | None = None) -> dict:
     """What the report says of a default schedule: the loads it was designed for and the
     load it is used at [kg], whether every point of its certificate passed, and a
-    one-line summary of the certificate."""
+    one-line summary of the certificate.
+
+    Parameters
+    ----------
+    params : SpineParams
+        The spine parameters.
+    arch : str
+        ``"current"`` or ``"torque"``.
+    load_kg : float, optional
+        Tip load the schedule is used at [kg] (default ``schedule_load_kg``).
+
+    Returns
+    -------
+    dict
+        ``loads_kg``, ``load_kg``, ``certified`` and ``certificate`` (text).
+    """
     sch = default_gain_schedule(params, arch)
     targets = GainTargets.from_params(params)
     c = sch.certificate

@@ -115,6 +115,17 @@ def design_inner(lm: LoopModel, targets: GainTargets) -> PIDesign:
     If the delay leaves less than the least phase margin, the bandwidth is lowered
     until it does and the design says so. The loop is then the same at every
     operating point, so its python-control check is computed once and reused.
+
+    Parameters
+    ----------
+    lm : LoopModel
+        The joint's loop model at the operating point.
+    targets : GainTargets
+        Inner bandwidth [rad/s] and phase-margin [deg] targets, sampling delay.
+
+    Returns
+    -------
+    PIDesign
     """
     a, b = lm.inner_plant
     if not (b > 0 and a > 0):
@@ -281,6 +292,23 @@ def design_outer(lm: LoopModel, inner: PIDesign, targets: GainTargets,
     ``plant`` replaces the loop model's own plant tau* -> theta (with the inner loop and
     the outer delay): :func:`spinectl.gains.outer_plant_coupled` gives it inside the
     whole spine with every other joint's loops closed.
+
+    Parameters
+    ----------
+    lm : LoopModel
+        The joint's loop model at the operating point.
+    inner : PIDesign
+        The inner loop's design (closed inside the plant).
+    targets : GainTargets
+        Phase-margin [deg], gain-margin [dB] and integral-lag [deg] targets.
+    crossover_radps : float, optional
+        Crossover target [rad/s] (default the joint's ``outer_crossover_radps``).
+    plant : tuple of ndarray, optional
+        (A, B, C, D) of tau* [N m] -> theta [rad] to design on instead of the loop model's.
+
+    Returns
+    -------
+    PIDesign
     """
     wc_t = float(crossover_radps or targets.outer_crossover_radps[lm.plant.joint])
     pm_t = targets.outer_phase_margin_deg
@@ -400,6 +428,12 @@ def design(model, op: lz.OperatingPoint, joint: int, arch: str = "current",
         Default: the ``[gains]`` table of the parameters.
     table : TorqueTable, optional
         The controllers' eq-20 table (default eq 19 at 1 A over the joint range).
+    params : SpineParams, optional
+        Parameters, when ``model`` does not carry them.
+
+    Returns
+    -------
+    (PIDesign, PIDesign)
     """
     model = lz._as_model(model)
     par = params or model.params

@@ -99,7 +99,18 @@ class LoopModel:
         return blocks, conn
 
     def outer_plant(self, inner: tuple[float, float]):
-        """tau* -> theta with the inner loop closed and the outer delay included (A,B,C,D)."""
+        """tau* -> theta with the inner loop closed and the outer delay included (A,B,C,D).
+
+        Parameters
+        ----------
+        inner : tuple of float
+            (kp, ki) of the inner loop.
+
+        Returns
+        -------
+        tuple of ndarray
+            (A, B, C, D) from tau* [N m] to theta [rad].
+        """
         blocks, conn = self._blocks(inner, None)
         blocks["dl_out"] = _pade(self.delay_samples * self.outer_dt_s)
         conn[("dl_out", 0)] = [(1.0, ("ext", 0))]
@@ -107,13 +118,37 @@ class LoopModel:
         return _connect(blocks, conn, ["tau_ref", "tau_ext"], [("joint", 0)])
 
     def closed_loop(self, inner, outer, outputs=("theta",)):
-        """theta* (and tau_ext) -> outputs with both loops closed, as (A, B, C, D)."""
+        """theta* (and tau_ext) -> outputs with both loops closed, as (A, B, C, D).
+
+        Parameters
+        ----------
+        inner, outer : tuple of float
+            (kp, ki) of the inner loop (duty per A or per N m) and of the position loop
+            [N m/rad, N m/(rad s)].
+        outputs : tuple of str
+            Signals out: ``"theta"`` [rad], ``"tau"`` [N m], ``"current"`` [A], ``"duty"``.
+
+        Returns
+        -------
+        tuple of ndarray
+            (A, B, C, D).
+        """
         blocks, conn = self._blocks(inner, outer)
         idx = {"theta": ("joint", 0), "m": ("joint", 1), "i": ("joint", 2)}
         return _connect(blocks, conn, ["theta_ref", "tau_ext"], [idx[o] for o in outputs])
 
     def statespace(self, inner, outer) -> control.StateSpace:
-        """The closed cascade as a named :class:`control.StateSpace`."""
+        """The closed cascade as a named :class:`control.StateSpace`.
+
+        Parameters
+        ----------
+        inner, outer : tuple of float
+            (kp, ki) of the inner and the position loop.
+
+        Returns
+        -------
+        control.StateSpace
+        """
         a, b, c, d = self.closed_loop(inner, outer, ("theta", "m", "i"))
         k = self.plant.joint + 1
         m = "i" if self.arch == "current" else "tau_hat"
@@ -131,7 +166,29 @@ class LoopModel:
 
 def loop_model(model, op: lz.OperatingPoint, joint: int, arch: str, targets: GainTargets,
                table: TorqueTable | None = None, params: SpineParams | None = None) -> LoopModel:
-    """:class:`LoopModel` of ``joint`` (0-based) at ``op`` for architecture ``arch``."""
+    """:class:`LoopModel` of ``joint`` (0-based) at ``op`` for architecture ``arch``.
+
+    Parameters
+    ----------
+    model : Spine or SpineParams
+        The spine.
+    op : OperatingPoint
+        Trimmed operating point.
+    joint : int
+        0-based joint.
+    arch : {"current", "torque"}
+        Architecture.
+    targets : GainTargets
+        Design targets (current floors, sampling delay).
+    table : TorqueTable, optional
+        The controllers' eq-20 table (default eq 19 at 1 A).
+    params : SpineParams, optional
+        Parameters, when ``model`` does not carry them.
+
+    Returns
+    -------
+    LoopModel
+    """
     return loop_models(model, [op], [joint], arch, targets, table, params)[0]
 
 
@@ -170,7 +227,29 @@ def conducting(model, op: lz.OperatingPoint, j: int, floor: float, params: Spine
 
 
 def loop_models(model, ops, joints, arch, targets: GainTargets, table=None, params=None):
-    """:class:`LoopModel` for every (operating point, joint) pair (one mapped Jacobian call)."""
+    """:class:`LoopModel` for every (operating point, joint) pair (one mapped Jacobian call).
+
+    Parameters
+    ----------
+    model : Spine or SpineParams
+        The spine.
+    ops : sequence of OperatingPoint
+        Trimmed operating points.
+    joints : sequence of int
+        0-based joint of each operating point.
+    arch : {"current", "torque"}
+        Architecture.
+    targets : GainTargets
+        Design targets.
+    table : TorqueTable, optional
+        The controllers' eq-20 table (default eq 19 at 1 A).
+    params : SpineParams, optional
+        Parameters, when ``model`` does not carry them.
+
+    Returns
+    -------
+    list of LoopModel
+    """
     model, par, table, floor = loop_setup(model, arch, targets, table, params)
     lin_ops, coils, cur = [], [], []
     for op, j in zip(ops, joints, strict=True):
@@ -219,7 +298,27 @@ def _coupled(jac: dict, k: int, j: int, coil: str, n: int):
 def with_current(model, op: lz.OperatingPoint, joint: int, coil: str, current: float,
                  params: SpineParams | None = None) -> lz.OperatingPoint:
     """``op`` with the current of one coil replaced (for small-signal gains near zero
-    current; the result is no longer an equilibrium)."""
+    current; the result is no longer an equilibrium).
+
+    Parameters
+    ----------
+    model : Spine or SpineParams
+        The spine.
+    op : OperatingPoint
+        Trimmed operating point.
+    joint : int
+        0-based joint.
+    coil : {"left", "right"}
+        The coil whose current is set.
+    current : float
+        Its current [A].
+    params : SpineParams, optional
+        Parameters, when ``model`` does not carry them.
+
+    Returns
+    -------
+    OperatingPoint
+    """
     model = lz._as_model(model)
     par = params or model.params
     n = model.n

@@ -112,7 +112,18 @@ class GainSchedule:
     def gains(self, load_kg: float | None = None) -> tuple[PIGains, PIGains]:
         """(outer, inner) :class:`PIGains` scheduled over ``theta_grid_rad`` at a tip load
         [kg] (default the first): linear interpolation between the two designed loads
-        around it; a load outside the designed range is refused."""
+        around it; a load outside the designed range is refused.
+
+        Parameters
+        ----------
+        load_kg : float, optional
+            Tip load [kg] (default the first designed load).
+
+        Returns
+        -------
+        (PIGains, PIGains)
+            Outer and inner gains over that load's grid of angles [rad].
+        """
         loads = self.loads_kg
         load = loads[0] if load_kg is None else float(load_kg)
         if not loads[0] - 1e-9 <= load <= loads[-1] + 1e-9:
@@ -140,6 +151,7 @@ class GainSchedule:
                 PIGains(arr("inner_kp"), arr("inner_ki"), g))
 
     def summary(self) -> str:
+        """A few lines per joint and load: gain ranges, margins, targets met, certified."""
         t = self.table
         lines = [f"gain schedule, architecture {self.arch}: {t['joint'].nunique()} joints x "
                  f"{self.theta_grid_rad.size} angles x {len(self.loads_kg)} loads "
@@ -177,6 +189,13 @@ class GainSchedule:
 
     # ---- files
     def to_csv(self, path) -> None:
+        """Write :attr:`table` as CSV.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file.
+        """
         self.table.to_csv(path, index=False)
 
     def to_toml(self) -> str:
@@ -207,7 +226,17 @@ class GainSchedule:
         return "\n".join(out)
 
     def figure(self, load_kg: float | None = None):
-        """Gains and margins vs angle per joint at one load (a matplotlib Figure)."""
+        """Gains and margins vs angle per joint at one load (a matplotlib Figure).
+
+        Parameters
+        ----------
+        load_kg : float, optional
+            Tip load [kg] (default the first designed load).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         from matplotlib.figure import Figure
 
         load = self.loads_kg[0] if load_kg is None else load_kg
@@ -239,11 +268,29 @@ class GainSchedule:
         return fig
 
     def plot(self, path, load_kg: float | None = None) -> None:
-        """:meth:`figure` written to ``path`` (PNG, 150 dpi)."""
+        """:meth:`figure` written to ``path`` (PNG, 150 dpi).
+
+        Parameters
+        ----------
+        path : str or Path
+            The PNG file.
+        load_kg : float, optional
+            Tip load [kg] (default the first designed load).
+        """
         self.figure(load_kg).savefig(path, dpi=150)
 
     def certificate_figure(self, load_kg: float | None = None):
-        """The certificate against angle at one load (a matplotlib Figure)."""
+        """The certificate against angle at one load (a matplotlib Figure).
+
+        Parameters
+        ----------
+        load_kg : float, optional
+            Tip load [kg] (default the first designed load).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         if self.certificate is None:
             raise DomainError("gain schedule: no certificate (read from a file without one)")
         load = self.loads_kg[0] if load_kg is None else load_kg

@@ -79,7 +79,17 @@ class NMPC(_Converged, _RTI, PyController):
 
     # ------------------------------------------------------------------ set-up
     def reset(self, model: Spine, x0: np.ndarray, p: np.ndarray) -> None:
-        """Build (or fetch the cached) problem for ``model`` and start from rest at ``x0``."""
+        """Build (or fetch the cached) problem for ``model`` and start from rest at ``x0``.
+
+        Parameters
+        ----------
+        model : Spine
+            The plant model of the run.
+        x0 : ndarray
+            Initial plant state.
+        p : ndarray
+            The plant's parameter vector (tip load, ...).
+        """
         s = self.settings
         if model.n != self.params.n or model.layout.degree != self.params.flux.degree:
             raise ConfigError(f"NMPC: the controller's parameters have {self.params.n} joints / "
@@ -156,7 +166,22 @@ class NMPC(_Converged, _RTI, PyController):
     # ------------------------------------------------------------------ one sample
     def step(self, t: float, meas: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, dict]:
         """Duty cycles (2N) for the next sample from the measurement ``[theta, i_L, i_R]``
-        and the reference preview (rows: now, 1, ..., N samples ahead; columns: joints)."""
+        and the reference preview (rows: now, 1, ..., N samples ahead; columns: joints).
+
+        Parameters
+        ----------
+        t : float
+            Time of the sample [s].
+        meas : ndarray (3N,)
+            Measured joint angles [rad], left and right coil currents [A].
+        ref : ndarray
+            Reference joint angles [rad] (rows: now, 1, ..., N samples ahead).
+
+        Returns
+        -------
+        (ndarray, dict)
+            Duty cycles (2N) and the sample's statistics.
+        """
         if self._ocp is None:
             raise RuntimeError("NMPC.step called before reset()")
         t0 = time.perf_counter()
@@ -284,6 +309,15 @@ class NMPC(_Converged, _RTI, PyController):
         RTI mode. Returns the planned inputs (N, 2N) and the last step's statistics;
         :meth:`plan` gives the states. Open-loop use (plots, tests); after
         :meth:`reset`.
+
+        Parameters
+        ----------
+        x_hat : ndarray
+            Estimated state (angles [rad], velocities [rad/s], coil fluxes [Wb]).
+        ref : ndarray (N+1, N)
+            Reference joint angles [rad], one row per node.
+        sqp_iterations : int
+            Gauss-Newton SQP steps in RTI mode (default 1).
         """
         x_hat = np.asarray(x_hat, dtype=float).ravel()
         ref = np.clip(np.atleast_2d(np.asarray(ref, dtype=float)), -self.theta_max,
