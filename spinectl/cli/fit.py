@@ -175,13 +175,14 @@ def add_cli(sub) -> None:
 
 # --------------------------------------------------------------------------- helpers
 
-def _check_outputs(paths, force: bool) -> list[Path]:
+def _check_outputs(paths, force: bool, inputs=()) -> list[Path]:
+    """The outputs checked before any work: distinct, writable, none of them an input."""
     paths = [Path(p) for p in paths if p is not None]
     resolved = [p.resolve() for p in paths]
     if len(set(resolved)) != len(resolved):
         raise DataError(f"outputs: the same file is given twice ({', '.join(map(str, paths))})")
     for p in paths:
-        io.check_writable(p, force)
+        io.check_writable(p, force, inputs=inputs)
     return paths
 
 
@@ -233,8 +234,7 @@ def cmd_fit(a) -> int:
     int
         Exit status.
     """
-
-    _check_outputs([a.out, a.plot], a.force)
+    _check_outputs([a.out, a.plot], a.force, inputs=[a.csv])
     comparison = _compare(a.csv, a.degree, required=a.model == "fluxmap")
     if a.model == "fluxmap":
         if a.plot:
@@ -285,9 +285,7 @@ def cmd_fit_steps(a) -> int:
     int
         Exit status.
     """
-
-
-    _check_outputs([a.out, a.plot, a.points_out], a.force)
+    _check_outputs([a.out, a.plot, a.points_out], a.force, inputs=[a.csv])
     if not 0 <= a.min_current_fraction < 1:
         raise DataError(f"--min-current-fraction: expected 0 <= F < 1, got "
                         f"{a.min_current_fraction}")
@@ -328,7 +326,7 @@ def cmd_table(a) -> int:
 
     if (a.csv is None) == (a.coeffs is None):
         raise DataError("table: give either a torque CSV or --from COEFFS.toml (exactly one)")
-    _check_outputs([a.out, a.plot], a.force)
+    _check_outputs([a.out, a.plot], a.force, inputs=[a.csv, a.coeffs, a.model])
     if a.csv is not None:
         res = table_from_torque(a.csv, current_tol_A=a.current_tol)
         if a.model is not None:
