@@ -110,7 +110,8 @@ def write_spec(tmp_path, text=SPEC, name="spec.toml"):
 def swept(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("compare")
     spec = sweep.load_spec(write_spec(tmp))
-    res = sweep.run_sweep(spec, workers=1, cache=tmp / "cache", progress=False)
+    res = sweep.run_sweep(spec, workers=1, cache=tmp / "cache", progress=False,
+                          allow_plugins=True)
     rep = report.write(res, tmp / "report")
     return res, rep.path
 
@@ -463,7 +464,8 @@ def test_a_controller_that_cannot_be_built_is_skipped_with_a_note(tmp_path):
                         'include = ["pi-current", "test_compare:broken"]')
     text = text.replace("vary.angle_deg = [0, 2]", "vary.angle_deg = [2]")
     res = sweep.run_sweep(sweep.load_spec(write_spec(tmp_path, text)), workers=1,
-                          cache=tmp_path / "c", progress=False)
+                          cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert res.controllers["test_compare:broken"].error
     assert {r.controller for r in res.results.values()} == {"pi-current"}
     rep = report.write(res, tmp_path / "r")
@@ -477,7 +479,8 @@ def test_solve_time_statistics_of_python_side_controllers(tmp_path):
                         'include = ["pi-current", "test_compare:py_p"]')
     text = text.replace("vary.angle_deg = [0, 2]", "vary.angle_deg = [2]")
     res = sweep.run_sweep(sweep.load_spec(write_spec(tmp_path, text)), workers=1,
-                          cache=tmp_path / "c", progress=False)
+                          cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert res.controllers["test_compare:py_p"].kind == "python"
     path = report.write(res, tmp_path / "r").path
     st = pd.read_csv(path / "solve_times.csv")
@@ -501,12 +504,14 @@ def test_run_time_limit_stops_python_side_runs_and_is_not_cached(tmp_path):
                         'include = ["pi-current", "test_compare:py_p"]')
     text = text.replace("max_points = 200", "max_points = 200\nrun_time_limit_s = 1e-9")
     spec = sweep.load_spec(write_spec(tmp_path, text))
-    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     py = [r for r in res.results.values() if r.controller == "test_compare:py_p"]
     pi = [r for r in res.results.values() if r.controller == "pi-current"]
     assert py and all(r.error_kind == "time-limit" and "run_time_limit_s" in r.error for r in py)
     assert pi and not any(r.error for r in pi)  # rolled runs are not limited
-    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert {r.key for r in py} <= set(again.computed)  # a stopped run is never cached
     assert {r.key for r in pi} <= set(again.cached)
     html = (report.write(again, tmp_path / "r").path / "index.html").read_text()
@@ -518,12 +523,14 @@ def test_python_side_runs_estimated_too_slow_are_not_run_nor_cached(tmp_path):
                         'include = ["pi-current", "test_compare:py_p"]')
     text = text.replace("max_points = 200", "max_points = 200\nmax_estimated_run_s = 1e-6")
     spec = sweep.load_spec(write_spec(tmp_path, text))
-    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     py = [r for r in res.results.values() if r.controller == "test_compare:py_p"]
     assert py and all(r.error_kind == "too-slow" and r.error.startswith(
         "not run (too slow: estimated") for r in py)
     assert not any(r.error for r in res.results.values() if r.controller == "pi-current")
-    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert not any(r.key in again.cached for r in py)  # never cached
     path = report.write(again, tmp_path / "r").path
     runs = pd.read_csv(path / "runs.csv")
@@ -571,3 +578,80 @@ def test_the_sweep_library_does_not_import_the_report_nor_the_cli():
             "('spinectl.report', 'spinectl.cli'))]; print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+# ------------------------------------------------------------------ exit status
+
+SMALL = f"""
+[sweep]
+name = "small"
+seeds = [0]
+max_points = 200
+
+[controllers]
+include = ["pi-current"]
+
+[[scenarios]]
+kind = "fig16"
+step_deg = 1
+duration_s = {DUR}
+t_step_s = {T_STEP}
+"""
+
+
+class Exploding(PyP):
+    """A Python-side controller whose run fails halfway (its build and timing pass)."""
+
+    name = "exploding"
+
+    def step(self, t, meas, ref):
+        if t > DUR / 2:
+            raise ValueError(f"the duty law blew up at t = {t:.3g} s")
+        return super().step(t, meas, ref)
+
+
+def exploding(params, **kw):
+    return Exploding(params, **kw)
+
+
+def _compare(tmp_path, spec_text, *extra):
+    spec = write_spec(tmp_path, spec_text)
+    return cli.main(["compare", "--spec", str(spec), "--out", str(tmp_path / "r"), "--cache",
+                     str(tmp_path / "c"), "--workers", "1", "--quiet", *extra])
+
+
+def test_compare_of_good_runs_exits_0(tmp_path, capsys):
+    assert _compare(tmp_path, SMALL) == 0
+    assert "failed" not in capsys.readouterr().err
+    assert (tmp_path / "r" / "index.html").exists()
+
+
+@pytest.mark.parametrize("gain", ["[1.0, 2.0]", '"fast"'])
+def test_compare_exits_1_when_no_controller_can_be_built(tmp_path, capsys, gain):
+    """A per-joint gain list of the wrong length, or a string, as the outer PI gains."""
+    text = SMALL + f"\n[controllers.options.pi-current]\nouter = {gain}\n"
+    assert _compare(tmp_path, text) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controller pi-current could not be built" in err[0], err
+    assert "outer gains: expected PIGains" in err[0]
+    assert not (tmp_path / "r").exists()  # stopped: no report
+    # --keep-going writes the report and still says so
+    assert _compare(tmp_path, text, "--keep-going") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "1 controller could not be built" in err[-1] and "outer gains" in err[-1], err
+    assert (tmp_path / "r" / "index.html").exists()
+
+
+def test_compare_exits_1_when_a_run_fails(tmp_path, capsys):
+    text = SMALL.replace('include = ["pi-current"]',
+                         'include = ["pi-current", "test_compare:exploding"]')
+    assert _compare(tmp_path, text, "--allow-plugins") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "failed: ValueError: the duty law blew up at t = " in err[0], err
+    assert not (tmp_path / "r").exists()
+    assert _compare(tmp_path, text, "--allow-plugins", "--keep-going") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "1 of 2 runs failed" in err[-1] and "the duty law blew up" in err[-1], err
+    runs = pd.read_csv(tmp_path / "r" / "runs.csv")
+    assert dict(zip(runs.controller, runs.status, strict=True)) == {
+        "pi-current": "ok", "test_compare:exploding": "failed"}

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import ConfigError
@@ -18,8 +22,15 @@ examples:
 A sweep spec (TOML) lists controllers, [[scenarios]] entries (kind fig16, table3,
 tip-torque or csv; lists under 'vary' expand to one run each), [[perturbations]] of
 coil resistance, springs, supply voltage and the flux coefficients (within their
-confidence intervals) and seeds; see data/compare_default.toml. Every run is
+confidence intervals) and seeds; see data/compare_default.toml. A controller may
+also be any Python class named module:Class in controllers.include: it is imported
+(its code runs) only with --allow-plugins. Every run is
 cached by a hash of its inputs: an interrupted compare picks up where it stopped.
+
+exit status: 0 every run ok; 1 a run failed or a controller could not be built (how
+many, and the first failure's message, on stderr); 2 bad input. By default compare
+stops at the first failure and writes no report; --keep-going runs everything, writes
+the report with the failures marked, and still exits 1.
 """
 
 
@@ -49,10 +60,54 @@ def add_cli(subparsers) -> None:
                    "$SPINECTL_CACHE/sweeps or ~/.cache/spinectl/sweeps)")
     p.add_argument("--recompute", action="store_true", help="ignore cached results")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--allow-plugins", action="store_true", help="allow controllers named "
+                   "module:Class in the spec's controllers.include (the module is imported: "
+                   "its code runs)")
+    p.add_argument("--keep-going", action="store_true", help="do not stop at the first "
+                   "failed run or controller that cannot be built: run everything and write "
+                   "the report (the exit status is still 1 when anything failed)")
     p.set_defaults(func=_cmd_compare)
 
 
+class Terminated(BaseException):
+    """SIGTERM reached ``spinectl compare`` (a BaseException, as KeyboardInterrupt: no
+    ``except Exception`` of a run mistakes it for a failed run)."""
+
+
+@contextmanager
+def _stop_on_signals():
+    """SIGINT raises KeyboardInterrupt and SIGTERM :class:`Terminated` in the main
+    thread, once: a second signal while the sweep cleans up (terminating its workers,
+    removing the half-written report folder) is ignored, so that the cleanup finishes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit = []
+
+    def handler(signum, frame):
+        if hit:
+            return
+        hit.append(signum)
+        raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def _cmd_compare(a) -> int:
+    try:
+        with _stop_on_signals():
+            return _compare(a)
+    except Terminated:
+        print("spinectl compare: terminated", file=sys.stderr)
+        return 143
+
+
+def _compare(a) -> int:
     # the library is imported here, not at the top: ``spinectl --help`` stays fast
     from .. import io, report, sweep
 
@@ -66,8 +121,15 @@ def _cmd_compare(a) -> int:
     except ConfigError as e:
         raise ConfigError(f"--{e}") from None  # "scheduler: ..." -> "--scheduler: ..."
     try:
-        res = sweep.run_sweep(spec, cache=a.cache, progress=not a.quiet,
-                              recompute=a.recompute, executor=ex)
+        try:
+            res = sweep.run_sweep(spec, cache=a.cache, progress=not a.quiet,
+                                  recompute=a.recompute, executor=ex, keep_going=a.keep_going,
+                                  allow_plugins=a.allow_plugins)
+        except sweep.SweepFailed as e:
+            print(f"spinectl compare: {e}; stopped, no report written (--keep-going runs "
+                  "the rest and writes it)", file=sys.stderr)
+            ex.close(wait=False)
+            return 1
         # the local workers, once started, also draw the report's figures
         plots = ex if isinstance(ex, sweep.ProcessExecutor) and res.computed else None
         rep = report.write(res, a.out, force=a.force, executor=plots)
@@ -79,4 +141,8 @@ def _cmd_compare(a) -> int:
     print(res)
     print(rep)
     print(f"wrote {a.out / 'index.html'} in {time.perf_counter() - t0:.1f} s")
+    failed = res.failure_summary()
+    if failed:
+        print(f"spinectl compare: {failed}", file=sys.stderr)
+        return 1
     return 0

@@ -40,7 +40,15 @@ from ..io import csv_bytes
 from ._cache import ResultCache
 from ._executors import DaskExecutor, ProcessExecutor, SerialExecutor, make_executor
 from ._plan import ControllerRequest, Plan, Task, expand, request_key, task_key
-from ._run import FAILED, NOT_RUN, RUN_COLS, SweepFrames, SweepResult, run_sweep
+from ._run import (
+    FAILED,
+    NOT_RUN,
+    RUN_COLS,
+    SweepFailed,
+    SweepFrames,
+    SweepResult,
+    run_sweep,
+)
 from ._spec import DEFAULT_SPEC, Perturbation, ScenarioEntry, SweepSpec, load_spec, parse_spec
 from ._worker import (
     ControllerInfo,
@@ -54,8 +62,9 @@ from ._worker import (
 
 __all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo",
            "ControllerRequest", "DaskExecutor", "Perturbation", "Plan", "ProcessExecutor",
-           "ResultCache", "ScenarioEntry", "SerialExecutor", "SweepFrames", "SweepResult",
-           "SweepSpec", "Task", "TaskResult", "TimeLimitExceeded", "code_fingerprint",
+           "ResultCache", "ScenarioEntry", "SerialExecutor", "SweepFailed", "SweepFrames",
+           "SweepResult", "SweepSpec", "Task", "TaskResult", "TimeLimitExceeded",
+           "code_fingerprint",
            "compute_metrics", "csv_bytes", "envelope", "expand", "fingerprint_files",
            "hash_files", "load_spec", "make_executor", "parse_spec", "prepare_controller",
            "request_key", "run_sweep", "run_task", "task_key"]

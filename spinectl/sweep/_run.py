@@ -16,15 +16,32 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ..errors import ConfigError, SpinectlError
 from ..params import SpineParams
 from ._cache import ResultCache
 from ._executors import DaskExecutor, SerialExecutor, make_executor
-from ._plan import Plan, Task, expand
+from ._plan import Plan, Task, _is_import_path, expand
 from ._spec import SweepSpec, load_spec
 from ._worker import ControllerInfo, TaskResult, _one_line, _run_item, prepare_controller
 
 #: Run states of :meth:`SweepResult.to_frames` besides "ok".
 NOT_RUN, FAILED = "not run", "failed"
+
+
+class SweepFailed(SpinectlError):
+    """A run failed or a controller could not be built, and the sweep was asked to stop
+    at the first failure (``keep_going=False``).
+
+    Parameters
+    ----------
+    message : str
+        One line: what failed and its error.
+    """
+
+
+def _failed(r: TaskResult) -> bool:
+    """Whether a run's outcome is a failure (a run left out as too slow is not one)."""
+    return bool(r.error) and r.error_kind != "too-slow"
 
 
 def _cost(task: Task, info: ControllerInfo) -> float:
@@ -154,6 +171,38 @@ class SweepResult:
         """
         return [t for t in self.plan.tasks if t.key in self.results]
 
+    def failures(self) -> list[str]:
+        """What went wrong, one line each: controllers that could not be built first,
+        then failed runs (in plan order); runs left out as too slow are not failures.
+
+        Returns
+        -------
+        list of str
+            ``controller NAME: ERROR`` and ``run RUN_ID: ERROR`` lines.
+        """
+        out = [f"controller {name}: {info.error}" for name, info in self.controllers.items()
+               if info.error]
+        out += [f"run {r.run_id}: {r.error}" for r in self.results.values() if _failed(r)]
+        return out
+
+    def failure_summary(self) -> str | None:
+        """One line saying how many runs failed and how many controllers could not be
+        built, with the first failure's message (None when nothing failed).
+
+        Returns
+        -------
+        str or None
+        """
+        bad_ctrl = sum(1 for i in self.controllers.values() if i.error)
+        bad_runs = sum(1 for r in self.results.values() if _failed(r))
+        if not bad_ctrl and not bad_runs:
+            return None
+        parts = [f"{bad_runs} of {len(self.results)} runs failed"]
+        if bad_ctrl:
+            parts.append(f"{bad_ctrl} controller{'s' if bad_ctrl > 1 else ''} could not be "
+                         "built")
+        return f"{', '.join(parts)}; first: {self.failures()[0]}"
+
     def to_frames(self) -> SweepFrames:
         """The sweep's tables, one row per run (in plan order).
 
@@ -224,7 +273,8 @@ def _bar(total, desc, progress, initial=0, position=0, unit="run"):
 
 def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None = None,
               scheduler=None, cache: ResultCache | str | Path | None = None,
-              progress: bool = True, recompute: bool = False, executor=None) -> SweepResult:
+              progress: bool = True, recompute: bool = False, executor=None,
+              keep_going: bool = True, allow_plugins: bool = False) -> SweepResult:
     """Run a sweep, reusing cached task results.
 
     Parameters
@@ -245,16 +295,36 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         An executor object (:class:`SerialExecutor`, :class:`ProcessExecutor`,
         :class:`DaskExecutor`) to use instead of ``workers`` / ``scheduler``; the
         caller closes it.
+    keep_going : bool
+        Run everything whatever fails (the failures are in the result, see
+        :meth:`SweepResult.failures`); False: stop at the first failed run or
+        controller that cannot be built (the work in progress is abandoned; every
+        finished run is in the cache).
+    allow_plugins : bool
+        Allow controllers named ``module:Class`` in ``controllers.include``: the module
+        is imported (its code runs here and in the workers).
 
     Returns
     -------
     SweepResult
+
+    Raises
+    ------
+    ConfigError
+        The spec names a ``module:Class`` controller and ``allow_plugins`` is False.
+    SweepFailed
+        ``keep_going`` is False and a run failed or a controller could not be built.
     """
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     t0 = time.perf_counter()
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    plan = expand(spec)
+    plan = expand(spec)  # every key checked first
+    plugins = [c for c in spec.controllers or () if _is_import_path(c)]
+    if plugins and not allow_plugins:
+        raise ConfigError(f"{spec.source}: key 'controllers.include': {plugins[0]!r} names "
+                          "a Python class (module:Class), whose module would be imported "
+                          "and run; pass --allow-plugins to allow it")
     cache = cache if isinstance(cache, ResultCache) else ResultCache(cache)
     results: dict[str, TaskResult] = {}
     cached = []
@@ -262,6 +332,9 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         for t in plan.tasks:
             r = cache.get(t.key)
             if r is not None:
+                if not keep_going and _failed(r):
+                    raise SweepFailed(f"run {t.run_id} failed (cached result; --recompute "
+                                      f"runs it again): {r.error}")
                 results[t.key] = r
                 cached.append(t.key)
     todo = [t for t in plan.tasks if t.key not in results]
@@ -344,6 +417,9 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 if exc is not None:
                     info = ControllerInfo(req.name, error=f"worker failed: {_one_line(exc)}")
                 infos[req.name] = info
+                if info.error and not keep_going:
+                    raise SweepFailed(f"controller {req.name} could not be built: "
+                                      f"{info.error}")
                 if not info.error:
                     cache.put_info(req, info)
                 built_bar.update(1)
@@ -364,6 +440,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                     cache.put(r)  # deterministic outcomes only
                 computed.append(task.key)
                 run_bar.update(1)
+                if not keep_going and _failed(r):
+                    raise SweepFailed(f"run {task.run_id} failed: {r.error}")
             fill()
         built_bar.close()
         run_bar.close()
