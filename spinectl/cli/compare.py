@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -104,7 +105,30 @@ def _cmd_compare(a) -> int:
             return _compare(a)
     except Terminated:
         print("spinectl compare: terminated", file=sys.stderr)
+        _leave_now(143)
         return 143
+    except KeyboardInterrupt:
+        print("spinectl: interrupted", file=sys.stderr)
+        _leave_now(130)
+        return 130
+
+
+def _leave_now(code: int) -> None:
+    """After a signal, once the workers are gone and the temporary folders removed: end
+    the ``spinectl`` program at once, skipping the interpreter's teardown (over a second
+    of freeing CasADi's and the compiled libraries' memory). Called from Python (not as
+    the program), it returns: the caller gets the exit status."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    program = (spec is not None and spec.name.startswith("spinectl.cli")) or \
+        Path(sys.argv[0] if sys.argv else "").name == "spinectl"
+    if program:
+        for f in (sys.stdout, sys.stderr):
+            try:
+                f.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
 
 
 def _compare(a) -> int:
