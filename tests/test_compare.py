@@ -2,6 +2,7 @@
 
 import base64
 import os
+import pickle
 import re
 import subprocess
 import sys
@@ -346,13 +347,13 @@ def test_killed_compare_process_resumes(tmp_path):
     deadline = time.time() + 120
     try:
         while time.time() < deadline and proc.poll() is None:
-            if len(list(cache.glob("??/*.pkl"))) >= 2:
+            if len(list(cache.glob("??/*.npz"))) >= 2:
                 break
             time.sleep(0.05)
     finally:
         proc.kill()
         proc.wait()
-    done = {p.stem for p in cache.glob("??/*.pkl")}
+    done = {p.stem for p in cache.glob("??/*.npz")}
     assert len(done) >= 2, proc.stderr.read().decode()[-2000:]
     spec = sweep.load_spec(spec_path)
     total = len(sweep.expand(spec).tasks)
@@ -655,3 +656,80 @@ def test_compare_exits_1_when_a_run_fails(tmp_path, capsys):
     runs = pd.read_csv(tmp_path / "r" / "runs.csv")
     assert dict(zip(runs.controller, runs.status, strict=True)) == {
         "pi-current": "ok", "test_compare:exploding": "failed"}
+
+
+# ------------------------------------------------------------------ cache format, plugins
+
+class _Trap:
+    """Unpickling this creates a file: proves whether a cache entry was unpickled."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (Path(self.path).touch, ())
+
+
+def _same(a, b):
+    """Equal values, NaN equal to NaN."""
+    return a == b or (isinstance(a, float) and isinstance(b, float) and np.isnan(a)
+                      and np.isnan(b))
+
+
+def test_cached_results_are_data_files_equal_to_a_fresh_run(tmp_path):
+    text = SMALL.replace('include = ["pi-current"]', 'include = ["pi-current", "pi-torque"]')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    fresh = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    hit = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert len(hit.cached) == len(fresh.computed) == 2 and not hit.computed
+    for k, r in fresh.results.items():
+        c = hit.results[k]
+        assert len(c.metrics) == len(r.metrics) == P.n
+        for m, n in zip(r.metrics, c.metrics, strict=True):
+            assert m.keys() == n.keys()
+            assert all(_same(m[f], n[f]) and type(m[f]) is type(n[f]) for f in m), m
+        pd.testing.assert_frame_equal(c.timeseries, r.timeseries, check_exact=True)
+        pd.testing.assert_frame_equal(c.envelope, r.envelope, check_exact=True)
+        assert c.timeseries_csv == r.timeseries_csv and c.events == r.events
+    files = [p for p in (tmp_path / "c").rglob("*") if p.is_file()]
+    assert {p.suffix for p in files} == {".npz", ".json"}
+    for p in files:  # plain data: readable without unpickling anything
+        if p.suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                assert "header" in z.files
+        else:
+            assert "prototype" not in p.read_text()
+
+
+def test_tampered_cache_entries_are_misses_never_unpickled(tmp_path):
+    text = SMALL.replace("step_deg = 1", "vary.step_deg = [1, 2, 3, 4]")
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    first = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    paths = sorted((tmp_path / "c").glob("??/*.npz"))
+    assert len(paths) == 4
+    trap = tmp_path / "unpickled"
+    valid = paths[0].read_bytes()
+    paths[0].write_bytes(pickle.dumps(_Trap(trap)))  # a pickle where a result belongs
+    paths[1].write_bytes(paths[1].read_bytes()[:200])  # truncated
+    paths[2].write_bytes(b"\x00garbage")
+    paths[3].write_bytes(valid)  # a valid entry, of another task
+    for p in (tmp_path / "c" / "controllers").glob("*.json"):
+        p.write_text("{not json")
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert not trap.exists()
+    assert not again.cached and len(again.computed) == 4
+    assert _metrics_by_key(again) == _metrics_by_key(first)
+
+
+def test_module_class_controllers_need_allow_plugins(tmp_path, capsys):
+    text = SMALL.replace('include = ["pi-current"]',
+                         'include = ["pi-current", "test_compare:sluggish"]')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    with pytest.raises(ConfigError, match=r"controllers\.include.*test_compare:sluggish.*"
+                                          r"--allow-plugins"):
+        sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert _compare(tmp_path, text) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controllers.include" in err[0] and "--allow-plugins" in err[0]
+    assert not (tmp_path / "r").exists()
+    assert _compare(tmp_path, text, "--allow-plugins") == 0

@@ -24,7 +24,10 @@ Execution
   compiles its rolled closed-loop chunk to C (:mod:`spinectl.codegen`, cached by
   source hash). The built controller travels pickled with its tasks, so the
   workers neither design it again nor compile the same code twice: they load the
-  shared libraries. Built controllers are cached with the results.
+  shared libraries. The cache holds data only (results as ``.npz``, build
+  outcomes as JSON; nothing is unpickled from it, a damaged entry is a miss): a later
+  sweep with runs left to do builds their controllers again (compiled code is reused).
+* A controller named ``module:Class`` is imported only with ``allow_plugins=True``.
 * Default executor: local worker processes (``spawn`` start method, all cores);
   ``workers=1`` runs in this process. With ``scheduler="tcp://HOST:PORT"`` (or a
   ``distributed.Client``) the tasks run on a Dask distributed cluster (the

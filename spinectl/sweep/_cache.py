@@ -1,19 +1,38 @@
-"""The sweep's disk cache: one pickle per task key (and per controller request),
-written atomically, so an interrupted sweep restarts with only the missing tasks."""
+"""The sweep's disk cache: one ``.npz`` file per task key (arrays and a JSON header, read
+with ``allow_pickle=False``) and one JSON file per controller request, written
+atomically, so an interrupted sweep restarts with only the missing tasks.
+
+Nothing in the cache is unpickled: a damaged, tampered or foreign entry is a miss
+(recomputed), never code run and never an exception."""
 
 from __future__ import annotations
 
-import pickle
+import dataclasses
+import io
+import json
+import math
 from pathlib import Path
+
+import numpy as np
+import pandas as pd
 
 from ..codegen import cache_dir
 from ..io import atomic_write
 from ._plan import ControllerRequest, request_key
 from ._worker import ControllerInfo, TaskResult
 
+#: Format of the entries (an entry of another format is a miss).
+FORMAT = 1
+
+#: TaskResult fields stored as tables, and as raw bytes.
+_FRAMES = ("timeseries", "envelope", "stats")
+_BYTES = ("timeseries_csv",)
+#: ControllerInfo fields stored (the pickled prototype never is: it is rebuilt).
+_INFO_FIELDS = tuple(f.name for f in dataclasses.fields(ControllerInfo) if f.name != "prototype")
+
 
 class ResultCache:
-    """Task results on disk, one pickle per key, written atomically.
+    """Task results on disk, one ``.npz`` per key, written atomically.
 
     Parameters
     ----------
@@ -26,10 +45,10 @@ class ResultCache:
         self.root.mkdir(parents=True, exist_ok=True)
 
     def _path(self, key: str) -> Path:
-        return self.root / key[:2] / f"{key}.pkl"
+        return self.root / key[:2] / f"{key}.npz"
 
     def _info_path(self, req: ControllerRequest) -> Path:
-        return self.root / "controllers" / f"{request_key(req)}.pkl"
+        return self.root / "controllers" / f"{request_key(req)}.json"
 
     def get(self, key: str) -> TaskResult | None:
         """The stored result of a task.
@@ -42,10 +61,14 @@ class ResultCache:
         Returns
         -------
         TaskResult or None
-            None when absent or unreadable (a damaged entry is recomputed).
+            None when absent, unreadable or not a valid entry of this key (it is then
+            recomputed).
         """
-        r = _load(self._path(key))
-        return r if isinstance(r, TaskResult) and r.key == key else None
+        try:
+            r = _decode_result(self._path(key).read_bytes())
+        except Exception:  # noqa: BLE001 - a missing or damaged entry is recomputed
+            return None
+        return r if r.key == key else None
 
     def put(self, r: TaskResult) -> None:
         """Store a task's result (replacing an older one).
@@ -54,11 +77,12 @@ class ResultCache:
         ----------
         r : TaskResult
         """
-        data = pickle.dumps(r, protocol=pickle.HIGHEST_PROTOCOL)
+        data = _encode_result(r)
         atomic_write(self._path(r.key), lambda p: p.write_bytes(data), force=True)
 
     def get_info(self, req: ControllerRequest) -> ControllerInfo | None:
-        """The stored build outcome of a controller request (for cached-only controllers).
+        """The stored build outcome of a controller request (without the built
+        controller itself: a controller to run is built again).
 
         Parameters
         ----------
@@ -68,19 +92,24 @@ class ResultCache:
         -------
         ControllerInfo or None
         """
-        info = _load(self._info_path(req))
-        return info if isinstance(info, ControllerInfo) else None
+        try:
+            doc = json.loads(self._info_path(req).read_text(encoding="utf-8"))
+            return _decode_info(doc)
+        except Exception:  # noqa: BLE001 - a missing or damaged entry is recomputed
+            return None
 
     def put_info(self, req: ControllerRequest, info: ControllerInfo) -> None:
-        """Store the build outcome of a controller request.
+        """Store the build outcome of a controller request (not the pickled controller).
 
         Parameters
         ----------
         req : ControllerRequest
         info : ControllerInfo
         """
-        data = pickle.dumps(info)
-        atomic_write(self._info_path(req), lambda p: p.write_bytes(data), force=True)
+        doc = {"format": FORMAT, **{k: getattr(info, k) for k in _INFO_FIELDS}}
+        text = json.dumps(doc, default=_plain)
+        atomic_write(self._info_path(req), lambda p: p.write_text(text, encoding="utf-8"),
+                     force=True)
 
     def __contains__(self, key: str) -> bool:
         return self._path(key).exists()
@@ -89,10 +118,95 @@ class ResultCache:
         return f"ResultCache({self.root})"
 
 
-def _load(path: Path):
-    """The unpickled content of ``path``, or None when it is missing or damaged."""
-    try:
-        with path.open("rb") as fh:
-            return pickle.load(fh)
-    except Exception:  # noqa: BLE001 - a missing or damaged entry is recomputed
-        return None
+def _plain(v):
+    """JSON form of the numpy scalars a result may carry."""
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"not storable in the cache: {type(v).__name__}")
+
+
+def _encode_result(r: TaskResult) -> bytes:
+    """A result as ``.npz`` bytes: a JSON header (scalars, metrics, events, the
+    tables' column names and dtypes) and one array per table column."""
+    arrays, tables = {}, {}
+    for name in _FRAMES:
+        df = getattr(r, name)
+        if df is None:
+            continue
+        cols = []
+        for i, c in enumerate(df.columns):
+            a = df[c].to_numpy()
+            kind = str(a.dtype)
+            if a.dtype == object:
+                a = a.astype(str)
+            arrays[f"{name}.{i}"] = a
+            cols.append([str(c), kind])
+        tables[name] = {"rows": len(df), "columns": cols}
+    for name in _BYTES:
+        arrays[name] = np.frombuffer(getattr(r, name), dtype=np.uint8)
+    skip = set(_FRAMES) | set(_BYTES)
+    head = {"format": FORMAT, "tables": tables,
+            **{f.name: getattr(r, f.name) for f in dataclasses.fields(TaskResult)
+               if f.name not in skip}}
+    arrays["header"] = np.frombuffer(json.dumps(head, default=_plain).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _decode_result(data: bytes) -> TaskResult:
+    """The result of :func:`_encode_result` bytes (raises on anything not valid)."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        head = json.loads(z["header"].tobytes().decode())
+        if head.pop("format", None) != FORMAT:
+            raise ValueError("another cache format")
+        tables = head.pop("tables")
+        kw = {}
+        for name, t in tables.items():
+            if name not in _FRAMES:
+                raise ValueError(f"unknown table {name!r}")
+            cols = {}
+            for i, (col, kind) in enumerate(t["columns"]):
+                a = z[f"{name}.{i}"]
+                if len(a) != t["rows"]:
+                    raise ValueError(f"{name}.{col}: {len(a)} rows, expected {t['rows']}")
+                cols[col] = a.astype(object) if kind == "object" else a.astype(kind)
+            kw[name] = pd.DataFrame(cols, columns=[c for c, _ in t["columns"]])
+        for name in _BYTES:
+            kw[name] = z[name].astype(np.uint8).tobytes()
+    r = TaskResult(**head, **kw)
+    _check_result(r)
+    return r
+
+
+def _check_result(r: TaskResult) -> None:
+    """Raise when a decoded result does not have the types a run produces."""
+    for k in ("key", "run_id", "controller", "scenario", "error_kind", "worker"):
+        if not isinstance(getattr(r, k), str):
+            raise ValueError(f"{k}: not a string")
+    if r.error is not None and not isinstance(r.error, str):
+        raise ValueError("error: not a string")
+    if not isinstance(r.metrics, list) or not all(isinstance(m, dict) for m in r.metrics):
+        raise ValueError("metrics: not a list of tables")
+    for m in r.metrics:
+        for v in m.values():
+            if not (v is None or isinstance(v, (str, bool, int, float))):
+                raise ValueError("metrics: not plain values")
+    for k in ("wall_s", "sim_wall_s", "dt_s", "started"):
+        if not isinstance(getattr(r, k), (int, float)) or not math.isfinite(getattr(r, k)):
+            raise ValueError(f"{k}: not a finite number")
+    if not isinstance(r.samples, int) or not isinstance(r.events, list) or \
+            not isinstance(r.warnings, list):
+        raise ValueError("samples, events or warnings: wrong type")
+
+
+def _decode_info(doc: dict) -> ControllerInfo:
+    if not isinstance(doc, dict) or doc.pop("format", None) != FORMAT or \
+            set(doc) != set(_INFO_FIELDS):
+        raise ValueError("not a controller entry of this format")
+    info = ControllerInfo(**doc)
+    if not isinstance(info.name, str) or not isinstance(info.kind, str) or \
+            not all(isinstance(getattr(info, k), (int, float))
+                    for k in ("wall_s", "started", "dt_s", "step_s")):
+        raise ValueError("wrong types")
+    return info
