@@ -1,6 +1,7 @@
 """Controller comparison: sweep specs, cached and resumable execution, local vs Dask, report."""
 
 import base64
+import io
 import os
 import pickle
 import re
@@ -733,3 +734,48 @@ def test_module_class_controllers_need_allow_plugins(tmp_path, capsys):
     assert len(err) == 1 and "controllers.include" in err[0] and "--allow-plugins" in err[0]
     assert not (tmp_path / "r").exists()
     assert _compare(tmp_path, text, "--allow-plugins") == 0
+
+
+# ------------------------------------------------------------------ estimate before starting
+
+class _Terminal(io.StringIO):
+    """Typed answers, as from a terminal."""
+
+    def isatty(self):
+        return True
+
+
+def test_estimate_follows_the_runs_to_compute(tmp_path):
+    spec = sweep.load_spec(write_spec(tmp_path, SMALL))
+    one = sweep.estimate(spec, workers=1, cache=tmp_path / "c")
+    assert (one.runs, one.cached, one.untimed) == (1, 0, 1) and one.seconds > 0
+    assert sweep.estimate(spec, workers=2, cache=tmp_path / "c").seconds == \
+        pytest.approx(one.seconds / 2)
+    longer = sweep.load_spec(write_spec(tmp_path, SMALL.replace(f"duration_s = {DUR}",
+                                                                "duration_s = 8.0"), "l.toml"))
+    assert sweep.estimate(longer, cache=tmp_path / "c").seconds > one.seconds
+    sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    done = sweep.estimate(spec, cache=tmp_path / "c")
+    assert (done.runs, done.cached, done.seconds) == (0, 1, 0.0)
+
+
+def test_compare_prints_its_estimate_and_asks_before_a_long_sweep(tmp_path, capsys,
+                                                                  monkeypatch):
+    from spinectl.cli import compare as cmd
+    monkeypatch.setattr(cmd, "CONFIRM_S", -1.0)  # every sweep is "long"
+    monkeypatch.setattr(sys, "stdin", _Terminal("n\n"))
+    assert _compare(tmp_path, SMALL) == 1
+    out = capsys.readouterr()
+    assert "estimated run time:" in out.out and "start it? [y/N]" in out.out
+    assert "not started" in out.err and not (tmp_path / "r").exists()
+    monkeypatch.setattr(sys, "stdin", _Terminal("y\n"))
+    assert _compare(tmp_path, SMALL) == 0
+    assert "start it?" in capsys.readouterr().out and (tmp_path / "r" / "index.html").exists()
+    monkeypatch.setattr(sys, "stdin", _Terminal(""))
+    assert _compare(tmp_path, SMALL, "--force", "--yes") == 0
+    out = capsys.readouterr().out
+    assert "estimated run time:" in out and "start it?" not in out
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))  # not a terminal: just the estimate
+    assert _compare(tmp_path, SMALL, "--force") == 0
+    out = capsys.readouterr().out
+    assert "(1 cached)" in out and "start it?" not in out

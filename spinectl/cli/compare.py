@@ -13,6 +13,9 @@ from pathlib import Path
 
 from ..errors import ConfigError
 
+#: An interactive compare estimated longer than this [s] asks before it starts.
+CONFIRM_S = 30 * 60
+
 COMPARE_EPILOG = """\
 examples:
   spinectl compare --out report/         the shipped default sweep; open report/index.html
@@ -25,8 +28,11 @@ tip-torque or csv; lists under 'vary' expand to one run each), [[perturbations]]
 coil resistance, springs, supply voltage and the flux coefficients (within their
 confidence intervals) and seeds; see data/compare_default.toml. A controller may
 also be any Python class named module:Class in controllers.include: it is imported
-(its code runs) only with --allow-plugins. Every run is
-cached by a hash of its inputs: an interrupted compare picks up where it stopped.
+(its code runs) only with --allow-plugins. Every run is cached by a hash of its
+inputs: an interrupted compare picks up where it stopped (Ctrl-C or SIGTERM stop it
+at once: exit 130 / 143, nothing half-written left). Before it starts, compare prints
+its estimated run time; run from a terminal, a sweep estimated over 30 min asks for
+confirmation first (--yes: do not ask).
 
 exit status: 0 every run ok; 1 a run failed or a controller could not be built (how
 many, and the first failure's message, on stderr); 2 bad input. By default compare
@@ -61,6 +67,8 @@ def add_cli(subparsers) -> None:
                    "$SPINECTL_CACHE/sweeps or ~/.cache/spinectl/sweeps)")
     p.add_argument("--recompute", action="store_true", help="ignore cached results")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--yes", action="store_true", help="do not ask for confirmation of a "
+                   "sweep estimated over 30 min (asked only when run from a terminal)")
     p.add_argument("--allow-plugins", action="store_true", help="allow controllers named "
                    "module:Class in the spec's controllers.include (the module is imported: "
                    "its code runs)")
@@ -113,6 +121,20 @@ def _cmd_compare(a) -> int:
         return 130
 
 
+def _confirmed(est, yes: bool) -> bool:
+    """Print the sweep's estimate; from a terminal, ask before a sweep estimated over
+    :data:`CONFIRM_S` (unless ``yes``). Returns whether to start."""
+    print(est, flush=True)
+    if yes or est.seconds <= CONFIRM_S or not sys.stdin.isatty():
+        return True
+    try:
+        ans = input(f"this sweep is estimated over {CONFIRM_S / 60:.0f} min; start it? "
+                    "[y/N] ")
+    except EOFError:
+        return False
+    return ans.strip().lower() in ("y", "yes")
+
+
 def _leave_now(code: int) -> None:
     """After a signal, once the workers are gone and the temporary folders removed: end
     the ``spinectl`` program at once, skipping the interpreter's teardown (over a second
@@ -145,6 +167,11 @@ def _compare(a) -> int:
     except ConfigError as e:
         raise ConfigError(f"--{e}") from None  # "scheduler: ..." -> "--scheduler: ..."
     try:
+        if not _confirmed(sweep.estimate(spec, workers=ex.workers, cache=a.cache,
+                                         recompute=a.recompute), a.yes):
+            print("spinectl compare: not started", file=sys.stderr)
+            ex.close()
+            return 1
         try:
             res = sweep.run_sweep(spec, cache=a.cache, progress=not a.quiet,
                                   recompute=a.recompute, executor=ex, keep_going=a.keep_going,

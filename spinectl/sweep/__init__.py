@@ -47,9 +47,11 @@ from ._run import (
     FAILED,
     NOT_RUN,
     RUN_COLS,
+    Estimate,
     SweepFailed,
     SweepFrames,
     SweepResult,
+    estimate,
     run_sweep,
 )
 from ._spec import DEFAULT_SPEC, Perturbation, ScenarioEntry, SweepSpec, load_spec, parse_spec
@@ -63,11 +65,10 @@ from ._worker import (
     run_task,
 )
 
-__all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo",
-           "ControllerRequest", "DaskExecutor", "Perturbation", "Plan", "ProcessExecutor",
-           "ResultCache", "ScenarioEntry", "SerialExecutor", "SweepFailed", "SweepFrames",
-           "SweepResult", "SweepSpec", "Task", "TaskResult", "TimeLimitExceeded",
-           "code_fingerprint",
-           "compute_metrics", "csv_bytes", "envelope", "expand", "fingerprint_files",
+__all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo", "ControllerRequest",
+           "DaskExecutor", "Estimate", "Perturbation", "Plan", "ProcessExecutor", "ResultCache",
+           "ScenarioEntry", "SerialExecutor", "SweepFailed", "SweepFrames", "SweepResult",
+           "SweepSpec", "Task", "TaskResult", "TimeLimitExceeded", "code_fingerprint",
+           "compute_metrics", "csv_bytes", "envelope", "estimate", "expand", "fingerprint_files",
            "hash_files", "load_spec", "make_executor", "parse_spec", "prepare_controller",
            "request_key", "run_sweep", "run_task", "task_key"]

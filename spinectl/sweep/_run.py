@@ -266,6 +266,82 @@ class SweepResult:
                 f"{len(self.controllers)} controllers, {self.wall_s:.1f} s on {self.executor})")
 
 
+class Estimate(NamedTuple):
+    """The estimated length of a sweep before it starts (see :func:`estimate`).
+
+    Parameters
+    ----------
+    seconds : float
+        Estimated wall time of the runs to compute [s].
+    runs : int
+        Runs to compute.
+    cached : int
+        Runs whose result is in the cache already.
+    untimed : int
+        Runs of controllers not built before (no measured time per call): estimated as
+        rolled controllers, so a Python-side one (NMPC) can take much longer.
+    workers : int
+        The workers the runs are spread over.
+    """
+
+    seconds: float
+    runs: int
+    cached: int
+    untimed: int
+    workers: int
+
+    def __str__(self):
+        m = self.seconds / 60
+        when = f"{m:.0f} min" if m >= 1 else f"{self.seconds:.0f} s"
+        s = (f"estimated run time: {when} for {self.runs} run{'s' if self.runs != 1 else ''} "
+             f"on {self.workers} "
+             f"worker{'s' if self.workers > 1 else ''} ({self.cached} cached)")
+        if self.untimed:
+            s += (f"; {self.untimed} runs of controllers not built before are counted as "
+                  "rolled ones (Python-side ones take longer)")
+        return s
+
+
+def estimate(spec: SweepSpec | str | Path | None = None, *, workers: int = 1,
+             cache: ResultCache | str | Path | None = None,
+             recompute: bool = False) -> Estimate:
+    """Estimate a sweep's run time before running it, with the cost estimator the
+    scheduler uses (a Python-side controller's measured CPU time per call, from the
+    cache, x its samples; a rolled run about 0.1 s per simulated second).
+
+    Parameters
+    ----------
+    spec : SweepSpec, path or None
+        The spec (``None``: the shipped default).
+    workers : int
+        Workers the runs will be spread over.
+    cache : ResultCache or path, optional
+        The result cache the sweep will use.
+    recompute : bool
+        Count cached runs too.
+
+    Returns
+    -------
+    Estimate
+    """
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(spec)
+    plan = expand(spec)
+    cache = cache if isinstance(cache, ResultCache) else ResultCache(cache)
+    todo = [t for t in plan.tasks if recompute or t.key not in cache]
+    infos = {r.name: cache.get_info(r) for r in plan.requests
+             if any(t.controller.name == r.name for t in todo)}
+    total, untimed = 0.0, 0
+    for t in todo:
+        info = infos.get(t.controller.name)
+        if info is None or info.error:
+            untimed += 1
+            info = ControllerInfo(t.controller.name, kind="rolled")
+        total += _cost(t, info)
+    return Estimate(total / max(workers, 1), len(todo), len(plan.tasks) - len(todo),
+                    untimed, max(workers, 1))
+
+
 def _bar(total, desc, progress, initial=0, position=0, unit="run"):
     return tqdm(total=total, initial=initial, desc=desc, unit=unit, disable=not progress,
                 dynamic_ncols=True, leave=True, file=sys.stderr, position=position)
