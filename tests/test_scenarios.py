@@ -5,7 +5,7 @@ import pytest
 
 from spinectl import scenarios as scn
 from spinectl import simulate as sim
-from spinectl.errors import DataError
+from spinectl.errors import ConfigError, DataError
 from spinectl.model import Spine
 from spinectl.params import load_params
 
@@ -81,3 +81,77 @@ def test_one_registry_builds_every_named_kind_with_the_generic_options(tmp_path)
     assert scn.closed_loop("table3", 5, angle_deg=1.0) == scn.table3(5, angle_deg=1.0)
     with pytest.raises(DataError, match="unknown closed-loop scenario"):
         scn.closed_loop("fig99", 5)
+
+
+# ------------------------------------------------------------------ values of a sweep spec
+
+SPEC = """
+[sweep]
+name = "values"
+seeds = [0]
+
+[controllers]
+include = ["pi-current"]
+
+[[scenarios]]
+kind = "{kind}"
+{opts}
+"""
+
+
+def _expand(tmp_path, kind, opts):
+    from spinectl import sweep
+
+    p = tmp_path / "spec.toml"
+    p.write_text(SPEC.format(kind=kind, opts=opts))
+    return sweep.expand(sweep.load_spec(p)), p
+
+
+@pytest.mark.parametrize("kind, opts, field, words", [
+    ("table3", "load_kg = -5\nduration_s = 1", "scenarios[0].load_kg", ">= 0 kg"),
+    ("fig16", "load_kg = -1\nduration_s = 1", "scenarios[0].load_kg", ">= 0 kg"),
+    ("fig16", "vary.load_kg = [0.1, nan]\nduration_s = 1", "scenarios[0].vary.load_kg",
+     "finite"),
+    ("fig16", "step_deg = 1000\nduration_s = 1", "scenarios[0].step_deg", "joint range"),
+    ("fig16", "vary.step_deg = [1, -5]\nduration_s = 1", "scenarios[0].vary.step_deg",
+     "joint range"),
+    ("table3", "angle_deg = 5\nduration_s = 1", "scenarios[0].angle_deg", "joint range"),
+    ("fig16", "step_deg = nan\nduration_s = 1", "scenarios[0].step_deg", "finite"),
+    ("fig16", 'step_deg = "2"\nduration_s = 1', "scenarios[0].step_deg", "finite number"),
+    ("fig16", "t_step_s = 1.0\nduration_s = 0.8", "scenarios[0].t_step_s", "outside the run"),
+    ("fig16", "t_step_s = -0.1\nduration_s = 0.8", "scenarios[0].t_step_s", "outside the run"),
+    ("table3", "t_start_s = 2\nduration_s = 1", "scenarios[0].t_start_s", "outside the run"),
+    ("tip-torque", "t_on_s = 1\nt_off_s = 2\nduration_s = 0.5", "scenarios[0].t_on_s",
+     "outside the run"),
+    ("fig16", "duration_s = -1", "scenarios[0].duration_s", "positive"),
+    ("fig16", "duration_s = 0", "scenarios[0].duration_s", "positive"),
+    ("fig16", "duration_s = nan", "scenarios[0].duration_s", "finite"),
+    ("fig16", "duration_s = inf", "scenarios[0].duration_s", "finite"),
+    ("fig16", "duration_s = 1e7", "scenarios[0].duration_s", "GB"),
+    ("table3", "vary.duration_s = [1, 1e5]", "scenarios[0].vary.duration_s", "GB"),
+])
+def test_impossible_scenario_values_are_refused_naming_the_field(tmp_path, kind, opts, field,
+                                                                 words):
+    with pytest.raises(ConfigError) as e:
+        _expand(tmp_path, kind, opts)
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and f"'{field}'" in msg and words in msg, msg
+    assert str(tmp_path / "spec.toml") in msg
+    assert "np.float64" not in msg
+
+
+def test_scenario_values_at_their_bounds_are_accepted(tmp_path):
+    lim = np.rad2deg(P.mechanics.joint_limit_rad)
+    plan, _ = _expand(tmp_path, "fig16", f"vary.step_deg = [{-lim * 0.999}, {lim * 0.999}]\n"
+                                         "t_step_s = 0\nduration_s = 0.5\nload_kg = 0")
+    assert len(plan.tasks) == 2
+
+
+def test_memory_bound_counts_the_columns_a_run_logs():
+    """The duration bound's memory estimate uses the width of a real run's time series."""
+    from spinectl import controllers
+    from spinectl.sweep import _plan
+
+    r = controllers.run(Spine(P), scn.fig16(P.n, duration_s=0.01, t_step_s=0.0),
+                        controllers.make("pi-current", P))
+    assert _plan._series_columns(P.n) == r.data.shape[1]
