@@ -1,7 +1,9 @@
 """Controller comparison: sweep specs, cached and resumable execution, local vs Dask, report."""
 
 import base64
+import io
 import os
+import pickle
 import re
 import subprocess
 import sys
@@ -110,7 +112,8 @@ def write_spec(tmp_path, text=SPEC, name="spec.toml"):
 def swept(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("compare")
     spec = sweep.load_spec(write_spec(tmp))
-    res = sweep.run_sweep(spec, workers=1, cache=tmp / "cache", progress=False)
+    res = sweep.run_sweep(spec, workers=1, cache=tmp / "cache", progress=False,
+                          allow_plugins=True)
     rep = report.write(res, tmp / "report")
     return res, rep.path
 
@@ -345,13 +348,13 @@ def test_killed_compare_process_resumes(tmp_path):
     deadline = time.time() + 120
     try:
         while time.time() < deadline and proc.poll() is None:
-            if len(list(cache.glob("??/*.pkl"))) >= 2:
+            if len(list(cache.glob("??/*.npz"))) >= 2:
                 break
             time.sleep(0.05)
     finally:
         proc.kill()
         proc.wait()
-    done = {p.stem for p in cache.glob("??/*.pkl")}
+    done = {p.stem for p in cache.glob("??/*.npz")}
     assert len(done) >= 2, proc.stderr.read().decode()[-2000:]
     spec = sweep.load_spec(spec_path)
     total = len(sweep.expand(spec).tasks)
@@ -463,7 +466,8 @@ def test_a_controller_that_cannot_be_built_is_skipped_with_a_note(tmp_path):
                         'include = ["pi-current", "test_compare:broken"]')
     text = text.replace("vary.angle_deg = [0, 2]", "vary.angle_deg = [2]")
     res = sweep.run_sweep(sweep.load_spec(write_spec(tmp_path, text)), workers=1,
-                          cache=tmp_path / "c", progress=False)
+                          cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert res.controllers["test_compare:broken"].error
     assert {r.controller for r in res.results.values()} == {"pi-current"}
     rep = report.write(res, tmp_path / "r")
@@ -477,7 +481,8 @@ def test_solve_time_statistics_of_python_side_controllers(tmp_path):
                         'include = ["pi-current", "test_compare:py_p"]')
     text = text.replace("vary.angle_deg = [0, 2]", "vary.angle_deg = [2]")
     res = sweep.run_sweep(sweep.load_spec(write_spec(tmp_path, text)), workers=1,
-                          cache=tmp_path / "c", progress=False)
+                          cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert res.controllers["test_compare:py_p"].kind == "python"
     path = report.write(res, tmp_path / "r").path
     st = pd.read_csv(path / "solve_times.csv")
@@ -501,12 +506,14 @@ def test_run_time_limit_stops_python_side_runs_and_is_not_cached(tmp_path):
                         'include = ["pi-current", "test_compare:py_p"]')
     text = text.replace("max_points = 200", "max_points = 200\nrun_time_limit_s = 1e-9")
     spec = sweep.load_spec(write_spec(tmp_path, text))
-    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     py = [r for r in res.results.values() if r.controller == "test_compare:py_p"]
     pi = [r for r in res.results.values() if r.controller == "pi-current"]
     assert py and all(r.error_kind == "time-limit" and "run_time_limit_s" in r.error for r in py)
     assert pi and not any(r.error for r in pi)  # rolled runs are not limited
-    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert {r.key for r in py} <= set(again.computed)  # a stopped run is never cached
     assert {r.key for r in pi} <= set(again.cached)
     html = (report.write(again, tmp_path / "r").path / "index.html").read_text()
@@ -518,12 +525,14 @@ def test_python_side_runs_estimated_too_slow_are_not_run_nor_cached(tmp_path):
                         'include = ["pi-current", "test_compare:py_p"]')
     text = text.replace("max_points = 200", "max_points = 200\nmax_estimated_run_s = 1e-6")
     spec = sweep.load_spec(write_spec(tmp_path, text))
-    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     py = [r for r in res.results.values() if r.controller == "test_compare:py_p"]
     assert py and all(r.error_kind == "too-slow" and r.error.startswith(
         "not run (too slow: estimated") for r in py)
     assert not any(r.error for r in res.results.values() if r.controller == "pi-current")
-    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
+                          allow_plugins=True)
     assert not any(r.key in again.cached for r in py)  # never cached
     path = report.write(again, tmp_path / "r").path
     runs = pd.read_csv(path / "runs.csv")
@@ -571,3 +580,202 @@ def test_the_sweep_library_does_not_import_the_report_nor_the_cli():
             "('spinectl.report', 'spinectl.cli'))]; print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+# ------------------------------------------------------------------ exit status
+
+SMALL = f"""
+[sweep]
+name = "small"
+seeds = [0]
+max_points = 200
+
+[controllers]
+include = ["pi-current"]
+
+[[scenarios]]
+kind = "fig16"
+step_deg = 1
+duration_s = {DUR}
+t_step_s = {T_STEP}
+"""
+
+
+class Exploding(PyP):
+    """A Python-side controller whose run fails halfway (its build and timing pass)."""
+
+    name = "exploding"
+
+    def step(self, t, meas, ref):
+        if t > DUR / 2:
+            raise ValueError(f"the duty law blew up at t = {t:.3g} s")
+        return super().step(t, meas, ref)
+
+
+def exploding(params, **kw):
+    return Exploding(params, **kw)
+
+
+def _compare(tmp_path, spec_text, *extra):
+    spec = write_spec(tmp_path, spec_text)
+    return cli.main(["compare", "--spec", str(spec), "--out", str(tmp_path / "r"), "--cache",
+                     str(tmp_path / "c"), "--workers", "1", "--quiet", *extra])
+
+
+def test_compare_of_good_runs_exits_0(tmp_path, capsys):
+    assert _compare(tmp_path, SMALL) == 0
+    assert "failed" not in capsys.readouterr().err
+    assert (tmp_path / "r" / "index.html").exists()
+
+
+@pytest.mark.parametrize("gain", ["[1.0, 2.0]", '"fast"'])
+def test_compare_exits_1_when_no_controller_can_be_built(tmp_path, capsys, gain):
+    """A per-joint gain list of the wrong length, or a string, as the outer PI gains."""
+    text = SMALL + f"\n[controllers.options.pi-current]\nouter = {gain}\n"
+    assert _compare(tmp_path, text) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controller pi-current could not be built" in err[0], err
+    assert "outer gains: expected PIGains" in err[0]
+    assert not (tmp_path / "r").exists()  # stopped: no report
+    # --keep-going writes the report and still says so
+    assert _compare(tmp_path, text, "--keep-going") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "1 controller could not be built" in err[-1] and "outer gains" in err[-1], err
+    assert (tmp_path / "r" / "index.html").exists()
+
+
+def test_compare_exits_1_when_a_run_fails(tmp_path, capsys):
+    text = SMALL.replace('include = ["pi-current"]',
+                         'include = ["pi-current", "test_compare:exploding"]')
+    assert _compare(tmp_path, text, "--allow-plugins") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "failed: ValueError: the duty law blew up at t = " in err[0], err
+    assert not (tmp_path / "r").exists()
+    assert _compare(tmp_path, text, "--allow-plugins", "--keep-going") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "1 of 2 runs failed" in err[-1] and "the duty law blew up" in err[-1], err
+    runs = pd.read_csv(tmp_path / "r" / "runs.csv")
+    assert dict(zip(runs.controller, runs.status, strict=True)) == {
+        "pi-current": "ok", "test_compare:exploding": "failed"}
+
+
+# ------------------------------------------------------------------ cache format, plugins
+
+class _Trap:
+    """Unpickling this creates a file: proves whether a cache entry was unpickled."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (Path(self.path).touch, ())
+
+
+def _same(a, b):
+    """Equal values, NaN equal to NaN."""
+    return a == b or (isinstance(a, float) and isinstance(b, float) and np.isnan(a)
+                      and np.isnan(b))
+
+
+def test_cached_results_are_data_files_equal_to_a_fresh_run(tmp_path):
+    text = SMALL.replace('include = ["pi-current"]', 'include = ["pi-current", "pi-torque"]')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    fresh = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    hit = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert len(hit.cached) == len(fresh.computed) == 2 and not hit.computed
+    for k, r in fresh.results.items():
+        c = hit.results[k]
+        assert len(c.metrics) == len(r.metrics) == P.n
+        for m, n in zip(r.metrics, c.metrics, strict=True):
+            assert m.keys() == n.keys()
+            assert all(_same(m[f], n[f]) and type(m[f]) is type(n[f]) for f in m), m
+        pd.testing.assert_frame_equal(c.timeseries, r.timeseries, check_exact=True)
+        pd.testing.assert_frame_equal(c.envelope, r.envelope, check_exact=True)
+        assert c.timeseries_csv == r.timeseries_csv and c.events == r.events
+    files = [p for p in (tmp_path / "c").rglob("*") if p.is_file()]
+    assert {p.suffix for p in files} == {".npz", ".json"}
+    for p in files:  # plain data: readable without unpickling anything
+        if p.suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                assert "header" in z.files
+        else:
+            assert "prototype" not in p.read_text()
+
+
+def test_tampered_cache_entries_are_misses_never_unpickled(tmp_path):
+    text = SMALL.replace("step_deg = 1", "vary.step_deg = [1, 2, 3, 4]")
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    first = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    paths = sorted((tmp_path / "c").glob("??/*.npz"))
+    assert len(paths) == 4
+    trap = tmp_path / "unpickled"
+    valid = paths[0].read_bytes()
+    paths[0].write_bytes(pickle.dumps(_Trap(trap)))  # a pickle where a result belongs
+    paths[1].write_bytes(paths[1].read_bytes()[:200])  # truncated
+    paths[2].write_bytes(b"\x00garbage")
+    paths[3].write_bytes(valid)  # a valid entry, of another task
+    for p in (tmp_path / "c" / "controllers").glob("*.json"):
+        p.write_text("{not json")
+    again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert not trap.exists()
+    assert not again.cached and len(again.computed) == 4
+    assert _metrics_by_key(again) == _metrics_by_key(first)
+
+
+def test_module_class_controllers_need_allow_plugins(tmp_path, capsys):
+    text = SMALL.replace('include = ["pi-current"]',
+                         'include = ["pi-current", "test_compare:sluggish"]')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    with pytest.raises(ConfigError, match=r"controllers\.include.*test_compare:sluggish.*"
+                                          r"--allow-plugins"):
+        sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert _compare(tmp_path, text) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controllers.include" in err[0] and "--allow-plugins" in err[0]
+    assert not (tmp_path / "r").exists()
+    assert _compare(tmp_path, text, "--allow-plugins") == 0
+
+
+# ------------------------------------------------------------------ estimate before starting
+
+class _Terminal(io.StringIO):
+    """Typed answers, as from a terminal."""
+
+    def isatty(self):
+        return True
+
+
+def test_estimate_follows_the_runs_to_compute(tmp_path):
+    spec = sweep.load_spec(write_spec(tmp_path, SMALL))
+    one = sweep.estimate(spec, workers=1, cache=tmp_path / "c")
+    assert (one.runs, one.cached, one.untimed) == (1, 0, 1) and one.seconds > 0
+    assert sweep.estimate(spec, workers=2, cache=tmp_path / "c").seconds == \
+        pytest.approx(one.seconds / 2)
+    longer = sweep.load_spec(write_spec(tmp_path, SMALL.replace(f"duration_s = {DUR}",
+                                                                "duration_s = 8.0"), "l.toml"))
+    assert sweep.estimate(longer, cache=tmp_path / "c").seconds > one.seconds
+    sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    done = sweep.estimate(spec, cache=tmp_path / "c")
+    assert (done.runs, done.cached, done.seconds) == (0, 1, 0.0)
+
+
+def test_compare_prints_its_estimate_and_asks_before_a_long_sweep(tmp_path, capsys,
+                                                                  monkeypatch):
+    from spinectl.cli import compare as cmd
+    monkeypatch.setattr(cmd, "CONFIRM_S", -1.0)  # every sweep is "long"
+    monkeypatch.setattr(sys, "stdin", _Terminal("n\n"))
+    assert _compare(tmp_path, SMALL) == 1
+    out = capsys.readouterr()
+    assert "estimated run time:" in out.out and "start it? [y/N]" in out.out
+    assert "not started" in out.err and not (tmp_path / "r").exists()
+    monkeypatch.setattr(sys, "stdin", _Terminal("y\n"))
+    assert _compare(tmp_path, SMALL) == 0
+    assert "start it?" in capsys.readouterr().out and (tmp_path / "r" / "index.html").exists()
+    monkeypatch.setattr(sys, "stdin", _Terminal(""))
+    assert _compare(tmp_path, SMALL, "--force", "--yes") == 0
+    out = capsys.readouterr().out
+    assert "estimated run time:" in out and "start it?" not in out
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))  # not a terminal: just the estimate
+    assert _compare(tmp_path, SMALL, "--force") == 0
+    out = capsys.readouterr().out
+    assert "(1 cached)" in out and "start it?" not in out

@@ -24,7 +24,10 @@ Execution
   compiles its rolled closed-loop chunk to C (:mod:`spinectl.codegen`, cached by
   source hash). The built controller travels pickled with its tasks, so the
   workers neither design it again nor compile the same code twice: they load the
-  shared libraries. Built controllers are cached with the results.
+  shared libraries. The cache holds data only (results as ``.npz``, build
+  outcomes as JSON; nothing is unpickled from it, a damaged entry is a miss): a later
+  sweep with runs left to do builds their controllers again (compiled code is reused).
+* A controller named ``module:Class`` is imported only with ``allow_plugins=True``.
 * Default executor: local worker processes (``spawn`` start method, all cores);
   ``workers=1`` runs in this process. With ``scheduler="tcp://HOST:PORT"`` (or a
   ``distributed.Client``) the tasks run on a Dask distributed cluster (the
@@ -40,7 +43,17 @@ from ..io import csv_bytes
 from ._cache import ResultCache
 from ._executors import DaskExecutor, ProcessExecutor, SerialExecutor, make_executor
 from ._plan import ControllerRequest, Plan, Task, expand, request_key, task_key
-from ._run import FAILED, NOT_RUN, RUN_COLS, SweepFrames, SweepResult, run_sweep
+from ._run import (
+    FAILED,
+    NOT_RUN,
+    RUN_COLS,
+    Estimate,
+    SweepFailed,
+    SweepFrames,
+    SweepResult,
+    estimate,
+    run_sweep,
+)
 from ._spec import DEFAULT_SPEC, Perturbation, ScenarioEntry, SweepSpec, load_spec, parse_spec
 from ._worker import (
     ControllerInfo,
@@ -52,10 +65,10 @@ from ._worker import (
     run_task,
 )
 
-__all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo",
-           "ControllerRequest", "DaskExecutor", "Perturbation", "Plan", "ProcessExecutor",
-           "ResultCache", "ScenarioEntry", "SerialExecutor", "SweepFrames", "SweepResult",
+__all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo", "ControllerRequest",
+           "DaskExecutor", "Estimate", "Perturbation", "Plan", "ProcessExecutor", "ResultCache",
+           "ScenarioEntry", "SerialExecutor", "SweepFailed", "SweepFrames", "SweepResult",
            "SweepSpec", "Task", "TaskResult", "TimeLimitExceeded", "code_fingerprint",
-           "compute_metrics", "csv_bytes", "envelope", "expand", "fingerprint_files",
+           "compute_metrics", "csv_bytes", "envelope", "estimate", "expand", "fingerprint_files",
            "hash_files", "load_spec", "make_executor", "parse_spec", "prepare_controller",
            "request_key", "run_sweep", "run_task", "task_key"]

@@ -16,15 +16,32 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ..errors import ConfigError, SpinectlError
 from ..params import SpineParams
 from ._cache import ResultCache
 from ._executors import DaskExecutor, SerialExecutor, make_executor
-from ._plan import Plan, Task, expand
+from ._plan import Plan, Task, _is_import_path, expand
 from ._spec import SweepSpec, load_spec
 from ._worker import ControllerInfo, TaskResult, _one_line, _run_item, prepare_controller
 
 #: Run states of :meth:`SweepResult.to_frames` besides "ok".
 NOT_RUN, FAILED = "not run", "failed"
+
+
+class SweepFailed(SpinectlError):
+    """A run failed or a controller could not be built, and the sweep was asked to stop
+    at the first failure (``keep_going=False``).
+
+    Parameters
+    ----------
+    message : str
+        One line: what failed and its error.
+    """
+
+
+def _failed(r: TaskResult) -> bool:
+    """Whether a run's outcome is a failure (a run left out as too slow is not one)."""
+    return bool(r.error) and r.error_kind != "too-slow"
 
 
 def _cost(task: Task, info: ControllerInfo) -> float:
@@ -154,6 +171,38 @@ class SweepResult:
         """
         return [t for t in self.plan.tasks if t.key in self.results]
 
+    def failures(self) -> list[str]:
+        """What went wrong, one line each: controllers that could not be built first,
+        then failed runs (in plan order); runs left out as too slow are not failures.
+
+        Returns
+        -------
+        list of str
+            ``controller NAME: ERROR`` and ``run RUN_ID: ERROR`` lines.
+        """
+        out = [f"controller {name}: {info.error}" for name, info in self.controllers.items()
+               if info.error]
+        out += [f"run {r.run_id}: {r.error}" for r in self.results.values() if _failed(r)]
+        return out
+
+    def failure_summary(self) -> str | None:
+        """One line saying how many runs failed and how many controllers could not be
+        built, with the first failure's message (None when nothing failed).
+
+        Returns
+        -------
+        str or None
+        """
+        bad_ctrl = sum(1 for i in self.controllers.values() if i.error)
+        bad_runs = sum(1 for r in self.results.values() if _failed(r))
+        if not bad_ctrl and not bad_runs:
+            return None
+        parts = [f"{bad_runs} of {len(self.results)} runs failed"]
+        if bad_ctrl:
+            parts.append(f"{bad_ctrl} controller{'s' if bad_ctrl > 1 else ''} could not be "
+                         "built")
+        return f"{', '.join(parts)}; first: {self.failures()[0]}"
+
     def to_frames(self) -> SweepFrames:
         """The sweep's tables, one row per run (in plan order).
 
@@ -217,6 +266,82 @@ class SweepResult:
                 f"{len(self.controllers)} controllers, {self.wall_s:.1f} s on {self.executor})")
 
 
+class Estimate(NamedTuple):
+    """The estimated length of a sweep before it starts (see :func:`estimate`).
+
+    Parameters
+    ----------
+    seconds : float
+        Estimated wall time of the runs to compute [s].
+    runs : int
+        Runs to compute.
+    cached : int
+        Runs whose result is in the cache already.
+    untimed : int
+        Runs of controllers not built before (no measured time per call): estimated as
+        rolled controllers, so a Python-side one (NMPC) can take much longer.
+    workers : int
+        The workers the runs are spread over.
+    """
+
+    seconds: float
+    runs: int
+    cached: int
+    untimed: int
+    workers: int
+
+    def __str__(self):
+        m = self.seconds / 60
+        when = f"{m:.0f} min" if m >= 1 else f"{self.seconds:.0f} s"
+        s = (f"estimated run time: {when} for {self.runs} run{'s' if self.runs != 1 else ''} "
+             f"on {self.workers} "
+             f"worker{'s' if self.workers > 1 else ''} ({self.cached} cached)")
+        if self.untimed:
+            s += (f"; {self.untimed} runs of controllers not built before are counted as "
+                  "rolled ones (Python-side ones take longer)")
+        return s
+
+
+def estimate(spec: SweepSpec | str | Path | None = None, *, workers: int = 1,
+             cache: ResultCache | str | Path | None = None,
+             recompute: bool = False) -> Estimate:
+    """Estimate a sweep's run time before running it, with the cost estimator the
+    scheduler uses (a Python-side controller's measured CPU time per call, from the
+    cache, x its samples; a rolled run about 0.1 s per simulated second).
+
+    Parameters
+    ----------
+    spec : SweepSpec, path or None
+        The spec (``None``: the shipped default).
+    workers : int
+        Workers the runs will be spread over.
+    cache : ResultCache or path, optional
+        The result cache the sweep will use.
+    recompute : bool
+        Count cached runs too.
+
+    Returns
+    -------
+    Estimate
+    """
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(spec)
+    plan = expand(spec)
+    cache = cache if isinstance(cache, ResultCache) else ResultCache(cache)
+    todo = [t for t in plan.tasks if recompute or t.key not in cache]
+    infos = {r.name: cache.get_info(r) for r in plan.requests
+             if any(t.controller.name == r.name for t in todo)}
+    total, untimed = 0.0, 0
+    for t in todo:
+        info = infos.get(t.controller.name)
+        if info is None or info.error:
+            untimed += 1
+            info = ControllerInfo(t.controller.name, kind="rolled")
+        total += _cost(t, info)
+    return Estimate(total / max(workers, 1), len(todo), len(plan.tasks) - len(todo),
+                    untimed, max(workers, 1))
+
+
 def _bar(total, desc, progress, initial=0, position=0, unit="run"):
     return tqdm(total=total, initial=initial, desc=desc, unit=unit, disable=not progress,
                 dynamic_ncols=True, leave=True, file=sys.stderr, position=position)
@@ -224,7 +349,8 @@ def _bar(total, desc, progress, initial=0, position=0, unit="run"):
 
 def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None = None,
               scheduler=None, cache: ResultCache | str | Path | None = None,
-              progress: bool = True, recompute: bool = False, executor=None) -> SweepResult:
+              progress: bool = True, recompute: bool = False, executor=None,
+              keep_going: bool = True, allow_plugins: bool = False) -> SweepResult:
     """Run a sweep, reusing cached task results.
 
     Parameters
@@ -245,16 +371,36 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         An executor object (:class:`SerialExecutor`, :class:`ProcessExecutor`,
         :class:`DaskExecutor`) to use instead of ``workers`` / ``scheduler``; the
         caller closes it.
+    keep_going : bool
+        Run everything whatever fails (the failures are in the result, see
+        :meth:`SweepResult.failures`); False: stop at the first failed run or
+        controller that cannot be built (the work in progress is abandoned; every
+        finished run is in the cache).
+    allow_plugins : bool
+        Allow controllers named ``module:Class`` in ``controllers.include``: the module
+        is imported (its code runs here and in the workers).
 
     Returns
     -------
     SweepResult
+
+    Raises
+    ------
+    ConfigError
+        The spec names a ``module:Class`` controller and ``allow_plugins`` is False.
+    SweepFailed
+        ``keep_going`` is False and a run failed or a controller could not be built.
     """
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     t0 = time.perf_counter()
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    plan = expand(spec)
+    plan = expand(spec)  # every key checked first
+    plugins = [c for c in spec.controllers or () if _is_import_path(c)]
+    if plugins and not allow_plugins:
+        raise ConfigError(f"{spec.source}: key 'controllers.include': {plugins[0]!r} names "
+                          "a Python class (module:Class), whose module would be imported "
+                          "and run; pass --allow-plugins to allow it")
     cache = cache if isinstance(cache, ResultCache) else ResultCache(cache)
     results: dict[str, TaskResult] = {}
     cached = []
@@ -262,6 +408,9 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
         for t in plan.tasks:
             r = cache.get(t.key)
             if r is not None:
+                if not keep_going and _failed(r):
+                    raise SweepFailed(f"run {t.run_id} failed (cached result; --recompute "
+                                      f"runs it again): {r.error}")
                 results[t.key] = r
                 cached.append(t.key)
     todo = [t for t in plan.tasks if t.key not in results]
@@ -344,6 +493,9 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                 if exc is not None:
                     info = ControllerInfo(req.name, error=f"worker failed: {_one_line(exc)}")
                 infos[req.name] = info
+                if info.error and not keep_going:
+                    raise SweepFailed(f"controller {req.name} could not be built: "
+                                      f"{info.error}")
                 if not info.error:
                     cache.put_info(req, info)
                 built_bar.update(1)
@@ -364,6 +516,8 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                     cache.put(r)  # deterministic outcomes only
                 computed.append(task.key)
                 run_bar.update(1)
+                if not keep_going and _failed(r):
+                    raise SweepFailed(f"run {task.run_id} failed: {r.error}")
             fill()
         built_bar.close()
         run_bar.close()
