@@ -153,7 +153,7 @@ LINES = [
 
 #: A spec that would run quickly if it were not refused (one PI, a 50 ms run).
 ONE = '[controllers]\ninclude = ["pi-torque"]\n[[scenarios]]\nkind = "fig16"\n'
-SHORT = ONE + "duration_s = 0.05\n"
+SHORT = ONE + "duration_s = 0.05\nt_step_s = 0.01\n"
 
 #: (spec text, expected text) run through ``spinectl compare --spec``.
 SPECS = [
