@@ -198,7 +198,7 @@ def _held_ok(r, joints, dt, what):
 def test_the_shipped_default_schedules_are_current_and_certified_unloaded(arch):
     """data/schedules holds the design of the shipped spine by this code (else regenerate
     it: python -m spinectl.gains._ship); unloaded, every point passes its certificate."""
-    from spinectl.gains import _schedule as sc
+    from spinectl.gains import _files as sc
 
     folder = sc.shipped_folder(arch)
     assert (folder / "key.txt").read_text().strip() == sc.design_key(P, arch, T)
