@@ -202,7 +202,7 @@ def test_the_shipped_default_schedules_are_current_and_certified_unloaded(arch):
 
     folder = sc.shipped_folder(arch)
     assert (folder / "key.txt").read_text().strip() == sc.design_key(P, arch, T)
-    s = sc.default_gain_schedule(P, arch)
+    s = gn.default_gain_schedule(P, arch)
     assert set(s.loads_kg) >= {0.0, 0.458}
     assert s.table.outer_kp.dtype == float and s.certificate.damping_hz.dtype == float
     assert "certificate on the coupled spine" in s.summary()
