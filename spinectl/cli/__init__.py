@@ -134,8 +134,10 @@ def main(argv=None) -> int:
     ap = parser(argv)
     try:
         a = ap.parse_args(argv)
-    except SystemExit as e:  # --help, --version, or a usage error (one line, status 2)
-        return int(e.code or 0) if not isinstance(e.code, str) else 2
+    except SystemExit as e:  # a usage error (one line, status 2); --help exits as usual
+        if e.code in (0, None):
+            raise
+        return int(e.code) if isinstance(e.code, int) else 2
     if not getattr(a, "func", None):
         ap.print_help()
         return 2
