@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
+from contextlib import contextmanager
 
 from ..errors import SpinectlError
 
@@ -83,6 +85,9 @@ def parser(argv=None) -> argparse.ArgumentParser:
         description="Model-based control and identification of the bioinspired "
         "reluctance-actuated spine: fit flux models, design PI gains, simulate and compare "
         "controllers offline.")
+    ap.add_argument("--verbose", action="store_true",
+                    help="show the messages CasADi and the solvers print from C++ (hidden by "
+                    "default); may also follow the command")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     importlib.import_module("spinectl.cli.simulate").add_cli(sub)
     wanted = _command(argv) if argv is not None else None
@@ -116,6 +121,44 @@ def os_error_line(e: OSError) -> str:
     return f"{where}: {reason.lower()}" if where else reason
 
 
+@contextmanager
+def native_stderr(verbose: bool):
+    """Keep the messages C and C++ libraries write to the process's stderr (CasADi's
+    warnings, solver banners) out of the terminal unless ``verbose``; Python's own
+    stderr (errors, progress bars, warnings) still reaches it.
+
+    Parameters
+    ----------
+    verbose : bool
+        Let the libraries' messages through.
+    """
+    try:
+        fd = sys.__stderr__.fileno() if not verbose else -1
+    except (AttributeError, OSError, ValueError):  # no real stderr (embedded, captured)
+        fd = -1
+    if fd < 0:
+        yield
+        return
+    sys.__stderr__.flush()
+    saved = os.dup(fd)
+    swap = sys.stderr is sys.__stderr__
+    if swap:  # Python's writes keep the terminal
+        sys.stderr = os.fdopen(os.dup(saved), "w", buffering=1)
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, fd)
+    os.close(null)
+    try:
+        yield
+    finally:
+        if swap:
+            sys.stderr.flush()
+        os.dup2(saved, fd)
+        os.close(saved)
+        if swap:
+            sys.stderr.close()
+            sys.stderr = sys.__stderr__
+
+
 def main(argv=None) -> int:
     """Run ``spinectl`` with the arguments ``argv`` (default: the command line).
 
@@ -131,6 +174,8 @@ def main(argv=None) -> int:
         stderr naming the file or field), 130 interrupted.
     """
     argv = sys.argv[1:] if argv is None else list(argv)
+    verbose = "--verbose" in argv  # before or after the command
+    argv = [x for x in argv if x != "--verbose"]
     ap = parser(argv)
     try:
         a = ap.parse_args(argv)
@@ -142,7 +187,7 @@ def main(argv=None) -> int:
         ap.print_help()
         return 2
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), native_stderr(verbose):
             warnings.simplefilter("default")
             return int(a.func(a) or 0)
     except SpinectlError as e:
