@@ -149,6 +149,12 @@ LINES = [
     (["compare", "--spec", "{tmp}", "--out", "{out}"], "{tmp}"),
     (["compare", "--spec", "{tmp}/none.toml", "--out", "{out}"], "none.toml"),
     (["compare", "--spec", "{tmp}/none.toml", "--workers", "0", "--out", "{out}"], "workers"),
+    (["compare", "--spec", "{spec_ok}", "--out", "{file}/report"], "{file}"),
+    (["gains", "--points", "5", "--out", "{file}/g"], "{file}"),
+    (["design", "--out", "{file}/d"], "{file}"),
+    (["export-c", "--arch", "pi-torque", "--no-build", "--out", "{file}/e"], "{file}"),
+    (["trim", "--at-deg", "1", "--out", "{file}/t.csv"], "{file}"),
+    (["fit", "{flux}", "--out", "{file}/c.toml"], "{file}"),
 ]
 
 #: A spec that would run quickly if it were not refused (one PI, a 50 ms run).
@@ -207,6 +213,9 @@ def test_bad_input_is_one_line_exit_2_nothing_written(k, tmp_path, capsys, monke
     flux = tmp_path / "good_flux.csv"
     shutil.copy(data_path("sample_flux_fea.csv"), flux)
     subs["flux"] = str(flux)
+    ok = tmp_path / "ok.toml"
+    ok.write_text(SHORT)
+    subs["spec_ok"] = str(ok)
     for key, (name, text) in files.items():
         (tmp_path / name).write_text(text, encoding="utf-8")
         subs[key] = str(tmp_path / name)
