@@ -9,6 +9,7 @@ not exist afterwards.
 
 from __future__ import annotations
 
+import importlib.util
 import shutil
 from pathlib import Path
 
@@ -179,6 +180,16 @@ SPECS = [
 ]
 
 
+GEOMETRY = data_path("geometry_p1.toml").read_text()
+
+#: (geometry text, expected text) run through ``spinectl fea`` (needs the fea extra).
+GEOMETRIES = [
+    ("x = 1\n", "missing table [geometry]"),
+    (GEOMETRY.replace("\nlimb_m = 0.01 ", "\nlimb_m = -0.01 ", 1), "limb_m"),
+    (GEOMETRY.replace("\ndepth_m = 0.01 ", "\ndepth_mm = 0.01 ", 1), "depth_mm"),
+]
+
+
 def cases():
     for text, want in PARAMS:
         yield SIM[:1] + ["--params", "{p}"] + SIM[1:], want, {"p": ("spine.toml", text)}
@@ -193,6 +204,10 @@ def cases():
             "spec": ("spec.toml", text)}
     for argv, want in LINES:
         yield argv, want, {}
+    if importlib.util.find_spec("ngsolve") is not None:
+        for text, want in GEOMETRIES:
+            yield ["fea", "{csv}", "--angles", "3", "--out", "{out}"], want, {
+                "csv": ("geometry.toml", text)}
 
 
 CASES = list(cases())
