@@ -150,8 +150,8 @@ def test_scenario_values_at_their_bounds_are_accepted(tmp_path):
 def test_memory_bound_counts_the_columns_a_run_logs():
     """The duration bound's memory estimate uses the width of a real run's time series."""
     from spinectl import controllers
-    from spinectl.sweep import _plan
+    from spinectl.scenario_limits import series_columns
 
     r = controllers.run(Spine(P), scn.fig16(P.n, duration_s=0.01, t_step_s=0.0),
                         controllers.make("pi-current", P))
-    assert _plan._series_columns(P.n) == r.data.shape[1]
+    assert series_columns(P.n) == r.data.shape[1]

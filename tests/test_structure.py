@@ -15,7 +15,7 @@ PACKAGES = ("spinectl", "identification")
 LAYERS = {
     0: ("errors", "io", "fingerprint", "config", "data", "templates"),
     1: ("params", "flux", "lookup", "mechanics", "fluxmap"),
-    2: ("model", "codegen", "scenarios", "metrics"),
+    2: ("model", "codegen", "scenarios", "scenario_limits", "metrics"),
     3: ("simulate", "linearize"),
     4: ("registry", "controllers", "cascaded", "gains", "mpc"),
     5: ("sweep", "report", "export", "design", "fea", "plots", "identification"),

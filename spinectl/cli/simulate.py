@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from ..errors import SpinectlError
+from ..scenario_limits import check_scenario
 
 SIMULATE_EPILOG = """\
 examples:
@@ -101,22 +102,24 @@ def _closed_loop_scenario(a, n):
 
 
 def _check_values(a, par) -> None:
-    """The numbers on the command line, checked against the spine before any work."""
-    lim_deg = math.degrees(par.mechanics.joint_limit_rad)
-    if a.duration is not None and not (math.isfinite(a.duration) and 0 < a.duration <= 3600):
-        raise SpinectlError(f"--duration: expected a time in (0, 3600] s, got {a.duration:g}")
-    if not (math.isfinite(a.step_deg) and abs(a.step_deg) <= lim_deg):
-        raise SpinectlError(f"--step-deg: expected an angle within the joint range "
-                            f"+-{lim_deg:g} deg, got {a.step_deg:g}")
-    if not (math.isfinite(a.angle_deg) and abs(a.angle_deg) <= lim_deg):
-        raise SpinectlError(f"--angle-deg: expected an angle within the joint range "
-                            f"+-{lim_deg:g} deg, got {a.angle_deg:g}")
-    if a.load_kg is not None and not (math.isfinite(a.load_kg) and a.load_kg >= 0):
-        raise SpinectlError(f"--load-kg: expected a tip load >= 0 kg, got {a.load_kg:g}")
+    """The command line's own numbers (joint index, duty), checked before any work; the
+    scenario's are checked once it is built (:func:`_check_built`)."""
     if not 1 <= a.joint <= par.n:
         raise SpinectlError(f"--joint: expected a joint 1..{par.n}, got {a.joint}")
     if a.duty is not None and not (math.isfinite(a.duty) and 0 <= a.duty <= 1):
         raise SpinectlError(f"--duty: expected a duty cycle in [0, 1], got {a.duty:g}")
+
+
+#: The flag that sets each scenario option (:func:`spinectl.scenario_limits.check_scenario`).
+_FLAGS = {"duration_s": "--duration", "load_kg": "--load-kg"}
+
+
+def _check_built(sc, par, a) -> None:
+    """The built scenario against the spine (duration, load, references), naming the
+    flag that set what is wrong."""
+    amp = {"fig16": "--step-deg", "table3": "--angle-deg", "tip-torque": "--angle-deg"}.get(
+        a.scenario or "fig16", "--scenario")
+    check_scenario(sc, par, lambda opt: _FLAGS.get(opt, opt), amp)
 
 
 def _cmd_simulate(a) -> int:
@@ -143,6 +146,7 @@ def _cmd_simulate(a) -> int:
     else:
         raise SpinectlError(f"--scenario: unknown open-loop scenario {a.scenario!r} "
                             "(expected fig9 or a CSV file)")
+    _check_built(sc, par, a)
     res = simulate.run(model, sc, native=not a.vm)
     print(res)
     if a.out is not None:
@@ -159,8 +163,9 @@ def _simulate_closed_loop(a, par, model) -> int:
     if a.scenario == "fig9":
         raise SpinectlError("--scenario fig9: an open-loop scenario (constant joint torques); "
                             "use fig16, table3, tip-torque or a CSV of references")
-    ctrl = controllers.make(a.controller, par)
     sc = _closed_loop_scenario(a, par.n)
+    _check_built(sc, par, a)
+    ctrl = controllers.make(a.controller, par)
     res = controllers.run(model, sc, ctrl, par, native=not a.vm, progress=True)
     ms = metrics.compute(res, par)
     print(res)

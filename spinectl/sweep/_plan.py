@@ -20,6 +20,7 @@ from .. import scenarios as scn
 from ..errors import ConfigError, SpinectlError
 from ..fingerprint import code_fingerprint
 from ..params import SpineParams, load_coeffs, load_params
+from ..scenario_limits import check_scenario
 from ..scenarios import Scenario
 from ._spec import Perturbation, ScenarioEntry, SweepSpec
 
@@ -27,20 +28,12 @@ _SCALE_FIELD = {"coil_resistance": "coil_resistance_ohm", "springs": "springs_Nm
                 "supply_voltage": "bus_voltage_V"}
 
 
-#: Bound of one run's logged time series in memory [bytes] (samples x columns x 8 bytes).
-MAX_SERIES_BYTES = 2e9
 #: Per kind: the option that sets when its step (ramp, disturbance) starts [s], and the
 #: one that sets its angle (what makes the references).
 _STEP_TIME = {"fig16": "t_step_s", "table3": "t_start_s", "tip-torque": "t_on_s"}
 _AMPLITUDE = {"fig16": "step_deg", "table3": "angle_deg", "tip-torque": "angle_deg",
               "csv": "file"}
 _TEXT_OPTIONS = ("file", "name")
-
-
-def _series_columns(n: int) -> int:
-    """Columns of a closed-loop run's time series (time, states, inputs, fluxes, torques
-    and controller signals): 16 N + 3 (83 for N = 5)."""
-    return 16 * n + 3
 
 
 def _field(entry: ScenarioEntry, opt: str) -> str:
@@ -60,46 +53,22 @@ def _check_options(entry: ScenarioEntry, where: str) -> None:
 
 def _check_scenario(sc: Scenario, entry: ScenarioEntry, kw: dict, params: SpineParams,
                     where: str) -> None:
-    """Refuse a built scenario the plant cannot meaningfully run: a duration that is not
-    positive and finite or whose time series would pass :data:`MAX_SERIES_BYTES`, a
-    negative tip load, a step outside the run, references outside the joint range or
-    not finite."""
+    """Refuse a built scenario the plant cannot meaningfully run
+    (:func:`spinectl.scenario_limits.check_scenario`), or whose step starts outside the
+    run."""
 
-    def err(opt, msg):
-        return ConfigError(f"{where}: field '{_field(entry, opt)}': {msg}")
+    def field(opt):
+        return f"{where}: field '{_field(entry, opt)}'"
 
-    d, dt = float(sc.duration_s), params.timing.plant_dt_s
-    if not (math.isfinite(d) and d > 0):
-        raise err("duration_s", f"expected a positive, finite duration [s], got {d:g}")
-    cols = _series_columns(params.n)
-    size = (d / dt + 1) * cols * 8
-    if size > MAX_SERIES_BYTES:
-        most = (MAX_SERIES_BYTES / (cols * 8) - 1) * dt
-        raise err("duration_s", f"{d:g} s would log {d / dt + 1:.3g} samples x {cols} columns "
-                  f"({size / 1e9:.3g} GB), over the {MAX_SERIES_BYTES / 1e9:g} GB bound of a "
-                  f"run's time series: at most {most:.4g} s at the plant's {dt:g} s sample time")
-    if not (math.isfinite(sc.load_kg) and sc.load_kg >= 0):
-        raise err("load_kg", f"a tip load must be a mass >= 0 kg, got {sc.load_kg:g}")
+    check_scenario(sc, params, field, _AMPLITUDE.get(entry.kind, "file"))
     opt = _STEP_TIME.get(entry.kind)
     if opt is not None:
+        d = float(sc.duration_s)
         default = inspect.signature(scn.CLOSED_LOOP[entry.kind]).parameters[opt].default
         t = float(kw.get(opt, default))
         if not 0 <= t < d:
-            raise err(opt, f"the step at {t:g} s is outside the run (0 <= t < duration_s = "
-                      f"{d:g} s)")
-    amp = _AMPLITUDE.get(entry.kind, "file")
-    for what, sig in (("references", sc.reference), ("torques", sc.torque),
-                      ("duty cycles", sc.duty)):
-        if sig is not None and not (np.isfinite(np.asarray(sig.values, dtype=float)).all()
-                                    and np.isfinite(np.asarray(sig.times, dtype=float)).all()):
-            raise err(amp, f"the scenario's {what} are not all finite numbers")
-    lim = params.mechanics.joint_limit_rad
-    if sc.reference is not None:
-        peak = float(np.max(np.abs(np.asarray(sc.reference.values, dtype=float))))
-        if peak > lim * (1 + 1e-12):
-            raise err(amp, f"a reference of {np.rad2deg(peak):.4g} deg is outside the joint "
-                      f"range +-{np.rad2deg(lim):.4g} deg (mechanics.joint_limit_rad = "
-                      f"{lim:g} rad)")
+            raise ConfigError(f"{field(opt)}: the step at {t:g} s is outside the run "
+                              f"(0 <= t < duration_s = {d:g} s)")
 
 
 def _build_scenarios(entry: ScenarioEntry, params: SpineParams, where: str
