@@ -35,11 +35,9 @@ import pandas as pd
 
 from spinectl import flux as fx
 from spinectl.errors import DataError
-
-from ._csv import Table as _Table
-from ._csv import cell_problem as _cell_problem
-from ._csv import load as _load
-from ._csv import open_csv as _open
+from spinectl.io import Table as _Table
+from spinectl.io import cell_problem as _cell_problem
+from spinectl.io import open_table as _open
 
 #: Accepted units per quantity: unit suffix -> factor to SI.
 UNITS = {
@@ -268,7 +266,7 @@ def read_flux_csv(path: str | Path) -> FluxData:
     icol, ifac = _column(t, "current")
     fcol, ffac = _column(t, "flux")
     has_w = "weight" in t.raw
-    _load(t, [tcol, icol, fcol] + ["weight"] * has_w, ["coil"])
+    t.load([tcol, icol, fcol] + ["weight"] * has_w, ["coil"])
     theta = _numbers(t, tcol, tfac)
     cur = _numbers(t, icol, ifac)
     lam = _numbers(t, fcol, ffac)
@@ -350,7 +348,7 @@ def read_torque_csv(path: str | Path) -> TorqueData:
     tcol, tfac = _column(t, "theta")
     icol, ifac = _column(t, "current")
     qcol, qfac = _column(t, "torque")
-    _load(t, [tcol, icol, qcol], ["coil"])
+    t.load([tcol, icol, qcol], ["coil"])
     theta = _numbers(t, tcol, tfac)
     cur = _numbers(t, icol, ifac)
     tau = _numbers(t, qcol, qfac)
@@ -411,7 +409,7 @@ def read_steps_csv(path: str | Path) -> StepsData:
     scol, sfac = _column(t, "t")
     vcol, vfac = _column(t, "voltage")
     icol, ifac = _column(t, "current")
-    _load(t, [tcol, scol, vcol, icol], ["experiment", "coil"])
+    t.load([tcol, scol, vcol, icol], ["experiment", "coil"])
     exp = np.asarray(t.text["experiment"], dtype=object)
     if np.any(exp == ""):
         t.fail("empty experiment label", int(np.argmax(exp == "")), "experiment")

@@ -28,6 +28,7 @@ import pandas as pd
 from spinectl import flux as fx
 from spinectl.errors import DataError
 from spinectl.fluxmap import FluxMap
+from spinectl.io import open_table
 
 from .data import FluxData, read_flux_csv
 from .fit import fit_flux
@@ -160,7 +161,10 @@ def compare_forms(path: str | Path, degree: int = 2) -> FormComparison:
         raise DataError(f"{data.source}: comparing the forms needs a grid of at least 5 angles "
                         f"and 4 currents > 0, got {angles.size} x {levels.size}")
     FluxMap.from_data(data)  # refuses a data set that is not a full grid
-    df = pd.read_csv(path, comment="#")
+    t = open_table(path)
+    cols = [c for c in ("theta_rad", "current_A", "flux_Wb", "torque_Nm", "flux_other_Wb")
+            if c in t.columns]
+    df = t.load(cols, finite=True).frame()
     tq = None
     if "torque_Nm" in df.columns and len(df) == data.n and np.all(data.coil == "left"):
         tq = df["torque_Nm"].to_numpy(float)  # row k of the file is point k of the data

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from spinectl.errors import DataError
+from spinectl.errors import DataError, option
 
 from .data import FluxData, StepsData, read_steps_csv
 from .fit import FitResult, fit_flux
@@ -315,7 +315,8 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
                 f"{src}: rows {e['tail_rows'][0]}-{e['tail_rows'][1]}, column 'current_A': "
                 f"experiment {e['experiment']!r} has not settled: {e['note']}; it does not "
                 f"return to i = 0 either{more}, so the coil resistance cannot be estimated; "
-                "log until the current settles, or pass the resistance (--resistance OHM)")
+                "log until the current settles, or pass the resistance "
+                f"({option('resistance', 'OHM')})")
         r_se = float(np.std(vals, ddof=1) / np.sqrt(vals.size)) if vals.size > 1 else np.nan
         if not r > 0:
             raise DataError(f"{src}: column 'voltage_V': the estimated coil resistance is "

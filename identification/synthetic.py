@@ -33,7 +33,7 @@ import pandas as pd
 
 from spinectl import flux as fx
 from spinectl import io
-from spinectl.errors import SpinectlError
+from spinectl.errors import SpinectlError, as_flags
 from spinectl.model import Spine
 from spinectl.params import SpineParams, load_params
 
@@ -322,7 +322,7 @@ def main(argv=None) -> int:
         for q in write_samples(a.out_dir, a.force):
             print(f"wrote {q}")
     except SpinectlError as e:
-        print(f"identification.synthetic: error: {e}", file=sys.stderr)
+        print(f"identification.synthetic: error: {as_flags(str(e))}", file=sys.stderr)
         return 2
     return 0
 

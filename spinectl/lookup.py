@@ -17,7 +17,7 @@ import pandas as pd
 
 from . import flux as fx
 from .errors import DataError
-from .io import numeric_column, read_csv
+from .io import open_table
 
 
 @dataclass(frozen=True)
@@ -96,15 +96,15 @@ class TorqueTable:
             When a column is missing or not numeric, or the table is not valid.
         """
         path = Path(path)
-        df = read_csv(path)
-        if "theta_rad" in df.columns:
-            th = numeric_column(df, "theta_rad", path)
-        elif "theta_deg" in df.columns:
-            th = np.deg2rad(numeric_column(df, "theta_deg", path))
-        else:
-            raise DataError(f"{path}: missing column 'theta_rad' (or 'theta_deg')")
-        tv = numeric_column(df, "torque_Nm_per_A2", path)
-        return cls(tuple(th), tuple(tv), source=str(path))
+        t = open_table(path)
+        tcol = next((c for c in ("theta_rad", "theta_deg") if c in t.columns), None)
+        if tcol is None:
+            t.fail("missing column 'theta_rad' (or 'theta_deg')")
+        if "torque_Nm_per_A2" not in t.columns:
+            t.fail("missing column 'torque_Nm_per_A2'")
+        t.load([tcol, "torque_Nm_per_A2"], finite=True)
+        th = t.numbers[tcol] if tcol == "theta_rad" else np.deg2rad(t.numbers[tcol])
+        return cls(tuple(th), tuple(t.numbers["torque_Nm_per_A2"]), source=str(path))
 
     def to_csv(self, path: str | Path) -> None:
         """Write the table as a CSV with columns ``theta_rad`` and ``torque_Nm_per_A2``.

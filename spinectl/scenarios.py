@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError
-from .io import numeric_column, read_csv
+from .io import open_table
 
 #: The constant joint torques of the paper's Fig 9 test [N m] (sourced).
 FIG9_TORQUES_NM = (0.5751, 0.4224, 0.2748, 0.1434, 0.0445)
@@ -234,11 +234,10 @@ def from_csv(path: str | Path, n: int, name: str | None = None) -> Scenario:
         Naming the file, the row and the column that is wrong.
     """
     path = Path(path)
-    df = read_csv(path)
-    if "t_s" not in df.columns:
-        raise DataError(f"{path}: missing column 't_s' (time in seconds)")
-    for col in df.columns:
-        df[col] = numeric_column(df, col, path)
+    tab = open_table(path)
+    if "t_s" not in tab.columns:
+        tab.fail("missing column 't_s' (time in seconds)")
+    df = tab.load(tab.columns, finite=True).frame()
     t = df["t_s"].to_numpy()
     if t[0] != 0 or np.any(np.diff(t) <= 0):
         raise DataError(f"{path}: column 't_s': expected increasing times starting at 0")

@@ -727,7 +727,7 @@ def test_module_class_controllers_need_allow_plugins(tmp_path, capsys):
                          'include = ["pi-current", "test_compare:sluggish"]')
     spec = sweep.load_spec(write_spec(tmp_path, text))
     with pytest.raises(ConfigError, match=r"controllers\.include.*test_compare:sluggish.*"
-                                          r"--allow-plugins"):
+                                          r"`allow_plugins=True`"):
         sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
     assert _compare(tmp_path, text) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -303,7 +303,7 @@ def _edit_csv(src, dst, row, col, value):
 
 @pytest.mark.parametrize("col,value,msg", [
     ("outer_diameter_m", "-0.05", "outer_diameter_m: must be > 0"),
-    ("stack_length_m", "abc", "column stack_length_m: not a number"),
+    ("stack_length_m", "abc", "column 'stack_length_m': expected a number, got 'abc'"),
     ("efficiency", "1.5", "efficiency: must lie in (0, 1]"),
     ("inner_diameter_m", "0.2", "inner_diameter_m"),
 ])
@@ -315,7 +315,7 @@ def test_bad_motor_csv_names_file_line_and_column(tmp_path, col, value, msg):
     with pytest.raises(DataError) as e:
         d.load_motors(f)
     s = str(e.value)
-    assert f"{f} line {line} (" in s and msg in s and "\n" not in s
+    assert f"{f}: row {line} (" in s and msg in s and "\n" not in s
 
 
 @pytest.mark.parametrize("col,value,msg", [
@@ -331,7 +331,7 @@ def test_bad_design_csv_names_file_line_and_column(tmp_path, col, value, msg):
     with pytest.raises(DataError) as e:
         d.load_designs(f)
     s = str(e.value)
-    assert f"line {line} (P4)" in s and msg in s and "\n" not in s
+    assert f"row {line} (P4)" in s and msg in s and "\n" not in s
 
 
 def test_design_csv_with_limb_at_a_third_of_L(tmp_path):
@@ -339,7 +339,7 @@ def test_design_csv_with_limb_at_a_third_of_L(tmp_path):
     df["limb_m"] = df.length_m / 3
     f = tmp_path / "designs.csv"
     df.to_csv(f, index=False)
-    with pytest.raises(DataError, match=r"line 2 \(P1\): limb_m: .* must be < length_m/3"):
+    with pytest.raises(DataError, match=r"row 2 \(P1\): limb_m: .* must be < length_m/3"):
         d.load_designs(f)
 
 

@@ -108,7 +108,7 @@ def test_a_step_still_rising_is_refused_naming_the_experiment(tmp_path, clean_st
     msg = str(e.value)
     assert "\n" not in msg
     assert str(f) in msg and "experiment 'step01'" in msg and "not settled" in msg
-    assert "rises" in msg and "--resistance" in msg
+    assert "rises" in msg and "`resistance=OHM`" in msg
     # with the resistance given, the same data are usable
     assert flux_points(f, resistance=R_TRUE).resistance_method == "given"
 
@@ -216,7 +216,7 @@ def steps_frame(df, name="sim") -> StepsData:
 
 
 # --------------------------------------------------------------------------- reading
-# The readers stream a CSV in chunks (identification._csv); these check that the rows,
+# The readers stream a CSV in chunks (spinectl.io._csv); these check that the rows,
 # values and messages are those of the file, also across chunk boundaries.
 
 def flux_text(n, seed=0):
@@ -229,7 +229,7 @@ def flux_text(n, seed=0):
 
 
 def test_values_and_lines_across_chunks_with_comments_bom_and_crlf(tmp_path, monkeypatch):
-    monkeypatch.setattr("identification._csv.CHUNK_ROWS", 37)
+    monkeypatch.setattr("spinectl.io._csv.CHUNK_ROWS", 37)
     rows = flux_text(500)
     lines = ["# synthetic", "", "theta_rad,current_A,flux_Wb"]
     line_of = []
@@ -271,7 +271,7 @@ def test_a_row_with_more_fields_than_the_header_is_refused(tmp_path, edit, words
 
 
 def test_a_byte_that_is_not_utf8_is_named_by_its_offset(tmp_path, monkeypatch):
-    monkeypatch.setattr("identification._csv._BLOCK", 64)  # the byte in a later block
+    monkeypatch.setattr("spinectl.io._csv._BLOCK", 64)  # the byte in a later block
     head = "theta_rad,current_A,flux_Wb\n" + "\n".join(flux_text(20)) + "\n# caf"
     f = tmp_path / "latin.csv"
     f.write_bytes(head.encode() + b"\xe9\n")

@@ -110,3 +110,42 @@ def test_no_import_circle():
 def test_no_module_over_600_lines(name, path):
     n = len(path.read_text().splitlines())
     assert n <= 600, f"{path.relative_to(ROOT)} has {n} lines"
+
+
+#: Modules allowed to parse CSV text with pandas directly, and why.
+CSV_PARSERS = {
+    "spinectl.io._csv": "the one CSV reader",
+    "spinectl.gains._files": "reads back its own cache of a designed schedule (a bad file "
+                             "is a cache miss, not an input error)",
+}
+
+
+def test_one_csv_reader():
+    """Every CSV input is read by :mod:`spinectl.io` (one set of row and column messages);
+    no other module calls pandas' CSV parser."""
+    def parses_csv(path):
+        return any(isinstance(n, ast.Call) and getattr(n.func, "attr", None) == "read_csv"
+                   for n in ast.walk(ast.parse(path.read_text())))
+
+    found = sorted(name for name, path in modules()
+                   if name not in CSV_PARSERS and parses_csv(path))
+    assert not found, f"modules that parse CSV themselves: {found}"
+
+
+def test_library_errors_name_no_flags():
+    """Library errors name fields, files and parameters (``force=True``), never the
+    command line's flags (``--force``): the CLI shows its flags (``errors.as_flags``)."""
+    import re
+
+    flag = re.compile(r"(?<![\w-])--[a-z][a-z-]+")
+    found = []
+    for name, path in modules():
+        if name.startswith("spinectl.cli") or name == "identification.synthetic":
+            continue  # the command lines themselves
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                for c in ast.walk(node.exc):
+                    if isinstance(c, ast.Constant) and isinstance(c.value, str) \
+                            and flag.search(c.value):
+                        found.append(f"{name}:{node.lineno}: {flag.search(c.value)[0]}")
+    assert not found, found

@@ -10,7 +10,7 @@ import sys
 import warnings
 from contextlib import contextmanager
 
-from ..errors import SpinectlError
+from ..errors import SpinectlError, as_flags
 
 #: Subcommands added by other modules through ``add_cli(subparsers)``, with the one-line
 #: help shown by ``spinectl --help``. A module is imported only when one of its
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
             warnings.simplefilter("default")
             return int(a.func(a) or 0)
     except SpinectlError as e:
-        print(f"spinectl {a.command}: error: {e}", file=sys.stderr)
+        print(f"spinectl {a.command}: error: {as_flags(str(e))}", file=sys.stderr)
         return 2
     except OSError as e:  # an output folder that is read-only, full, a file, ...
         print(f"spinectl {a.command}: error: {os_error_line(e)}", file=sys.stderr)

@@ -11,7 +11,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, as_flags
 
 #: An interactive compare estimated longer than this [s] asks before it starts.
 CONFIRM_S = 30 * 60
@@ -177,8 +177,8 @@ def _compare(a) -> int:
                                   recompute=a.recompute, executor=ex, keep_going=a.keep_going,
                                   allow_plugins=a.allow_plugins)
         except sweep.SweepFailed as e:
-            print(f"spinectl compare: {e}; stopped, no report written (--keep-going runs "
-                  "the rest and writes it)", file=sys.stderr)
+            print(f"spinectl compare: {as_flags(str(e))}; stopped, no report written "
+                  "(--keep-going runs the rest and writes it)", file=sys.stderr)
             ex.close(wait=False)
             return 1
         # the local workers, once started, also draw the report's figures

@@ -1,6 +1,6 @@
 """Reading the analysis inputs: the settings TOML (``data/design.toml``), the motor table
 (``data/motors.csv``) and the actuator designs (Table I, ``data/table1.csv``), with
-one-line errors naming the file, line, row and column."""
+one-line errors naming the file, row (its line in the file), design and column."""
 
 from __future__ import annotations
 
@@ -9,11 +9,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import pandas as pd
-
 from ..config import check_keys, parse, setting
 from ..errors import ConfigError, DataError
-from ..io import read_toml
+from ..io import cell_problem, read_table, read_toml
 from ..params import data_path
 from ._machines import Actuator, Motor
 
@@ -129,33 +127,19 @@ def load_settings(path: str | Path | None = None) -> DesignSettings:
 
 
 def _read_csv(path: Path, required: Sequence[str], key: str):
-    """Read a CSV as strings; return (frame, line number of each data row)."""
-    if not path.is_file():
-        raise DataError(f"{path}: no such file")
-    try:
-        text = path.read_text()
-        df = pd.read_csv(path, comment="#", skipinitialspace=True, dtype=str,
-                         keep_default_na=False)
-    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-        raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
-    df.columns = [c.strip() for c in df.columns]
-    for c in required:
-        if c not in df.columns:
-            raise DataError(f"{path}: missing column {c!r}")
-    lines = [i + 1 for i, ln in enumerate(text.splitlines())
-             if ln.strip() and not ln.lstrip().startswith("#")][1:]
-    if len(df) == 0:
-        raise DataError(f"{path}: no data rows")
-    if len(lines) != len(df):  # quoted newlines: fall back to data-row numbers
-        lines = list(range(2, len(df) + 2))
-    names = df[key].str.strip()
+    """Read a CSV as text (:func:`spinectl.io.read_table`); return (frame, file line of
+    each data row), refusing an empty or duplicate ``key``."""
+    t = read_table(path, text=required, rest=True)
+    df = t.frame()
+    lines = [int(v) for v in t.lines]
+    names = df[key]
     for i, n in enumerate(names):
         if not n:
-            raise DataError(f"{path} line {lines[i]}: empty {key!r}")
+            t.fail(f"empty {key!r}", i, key)
     dup = names[names.duplicated()]
     if len(dup):
         i = int(dup.index[0])
-        raise DataError(f"{path} line {lines[i]}: duplicate {key} {dup.iloc[0]!r}")
+        t.fail(f"duplicate {key} {dup.iloc[0]!r}", i, key)
     return df, lines
 
 
@@ -163,14 +147,10 @@ def _cell(path, line, name, col, raw, optional=False):
     s = str(raw).strip()
     if s == "" and optional:
         return None
-    try:
-        v = float(s)
-    except ValueError:
-        raise DataError(f"{path} line {line} ({name}), column {col}: not a number: "
-                        f"{s!r}") from None
-    if not math.isfinite(v):
-        raise DataError(f"{path} line {line} ({name}), column {col}: must be finite, got {s!r}")
-    return v
+    bad = cell_problem(s)
+    if bad:
+        raise DataError(f"{path}: row {line} ({name}), column '{col}': {bad}")
+    return float(s)
 
 
 MOTOR_COLUMNS = ("outer_diameter_m", "inner_diameter_m", "stack_length_m", "B_g1_T",
@@ -213,7 +193,7 @@ def load_motors(path: str | Path | None = None) -> tuple[Motor, ...]:
         try:
             out.append(Motor(name, **vals, typical=tuple(typ), note=row.get("note", "").strip()))
         except ConfigError as e:
-            raise DataError(f"{path} line {ln} ({name}): {e}") from None
+            raise DataError(f"{path}: row {ln} ({name}): {e}") from None
     return tuple(out)
 
 
@@ -256,12 +236,12 @@ def load_designs(path: str | Path | None = None, fill_factor: float | None = Non
                         optional=has_limb) if has_stress else None)
         limb = _cell(path, ln, name, "limb_m", row["limb_m"], optional=True) if has_limb else None
         if stress is None and limb is None:
-            raise DataError(f"{path} line {ln} ({name}): give normal_stress_at_0_Pa or limb_m")
+            raise DataError(f"{path}: row {ln} ({name}): give normal_stress_at_0_Pa or limb_m")
         try:
             out.append(Actuator.from_table(
                 name, vals["length_m"], vals["height_m"], vals["depth_m"],
                 vals["flexibility_rad"], vals["torque_at_0_Nm"], stress, fill_factor,
                 vals["mass_kg"], vals["inertia_kgm2"], limb))
         except ConfigError as e:
-            raise DataError(f"{path} line {ln} ({name}): {e}") from None
+            raise DataError(f"{path}: row {ln} ({name}): {e}") from None
     return tuple(out)

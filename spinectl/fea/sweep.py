@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from spinectl import io
-from spinectl.errors import DataError
+from spinectl.errors import DataError, option
 
 from .geometry import Geometry, check_angles
 
@@ -88,9 +88,9 @@ def _done_angles(partial: Path, head: str) -> set[float]:
     text = partial.read_text()
     if not text.startswith(head):
         raise DataError(f"{partial}: a partial map of another geometry, angle set or version; "
-                        "pass --force to start afresh")
-    df = pd.read_csv(partial, comment="#")
-    return set(df["theta_rad"].to_numpy(dtype=float)) if len(df) else set()
+                        f"pass {option('force')} to start afresh")
+    t = io.open_table(partial, allow_empty=True)
+    return set(t.load(["theta_rad"]).numbers["theta_rad"]) if t.n else set()
 
 
 def run_map(g: Geometry, thetas, currents, out: str | Path, force: bool = False,
@@ -153,7 +153,8 @@ def run_map(g: Geometry, thetas, currents, out: str | Path, force: bool = False,
                 os.fsync(fh.fileno())
             bar.update(1)
     bar.close()
-    df = pd.read_csv(partial, comment="#").sort_values(["theta_rad", "current_A"])
+    df = io.read_table(partial, COLUMNS, finite=False).frame()
+    df = df.sort_values(["theta_rad", "current_A"])
     text = head + df.to_csv(index=False, float_format="%.15g")
     io.write_text(out, text, force)
     partial.unlink()

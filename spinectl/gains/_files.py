@@ -16,7 +16,7 @@ import pandas as pd
 from ..codegen import cache_dir
 from ..errors import ConfigError, DataError
 from ..fingerprint import hash_files
-from ..io import numeric_column, read_csv, read_toml
+from ..io import read_table, read_toml
 from ..params import ControlSettings, MPCSettings, SpineParams, data_path
 from ._report import CERT_COLUMNS
 from ._schedule import _COLUMNS, GainSchedule
@@ -93,14 +93,18 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
                 if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
                     raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
                                     f"{len(grid)} numbers (one per theta_grid_rad point)")
+            for key in _SCHED_COLS[1:2] + _SCHED_COLS[3:]:
+                bad = [v for v in np.atleast_1d(blk[key]) if isinstance(v, bool)
+                       or not isinstance(v, int | float) or not np.isfinite(v)]
+                if bad:
+                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
+                                    f"finite numbers, got {bad[0]!r}")
             for k, th in enumerate(grid):
                 rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
                              **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
         df = pd.DataFrame(rows)
     else:
-        df = read_csv(path)
-    for col in _SCHED_COLS:
-        df[col] = numeric_column(df, col, path)
+        df = read_table(path, _SCHED_COLS, rest=True).frame(infer=True)
     if file_arch is not None and file_arch != arch:
         raise ConfigError(f"gain schedule {path}: a schedule for architecture {file_arch!r} "
                           f"(field 'arch' of {toml_path.name}), "

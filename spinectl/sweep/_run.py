@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ..errors import ConfigError, SpinectlError
+from ..errors import ConfigError, SpinectlError, option
 from ..params import SpineParams
 from ._cache import ResultCache
 from ._executors import DaskExecutor, SerialExecutor, make_executor
@@ -400,7 +400,7 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
     if plugins and not allow_plugins:
         raise ConfigError(f"{spec.source}: key 'controllers.include': {plugins[0]!r} names "
                           "a Python class (module:Class), whose module would be imported "
-                          "and run; pass --allow-plugins to allow it")
+                          f"and run; pass {option('allow_plugins')} to allow it")
     cache = cache if isinstance(cache, ResultCache) else ResultCache(cache)
     results: dict[str, TaskResult] = {}
     cached = []
@@ -409,8 +409,9 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
             r = cache.get(t.key)
             if r is not None:
                 if not keep_going and _failed(r):
-                    raise SweepFailed(f"run {t.run_id} failed (cached result; --recompute "
-                                      f"runs it again): {r.error}")
+                    again = option("recompute")
+                    raise SweepFailed(f"run {t.run_id} failed (cached result; {again} runs "
+                                      f"it again): {r.error}")
                 results[t.key] = r
                 cached.append(t.key)
     todo = [t for t in plan.tasks if t.key not in results]

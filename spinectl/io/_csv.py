@@ -1,4 +1,5 @@
-"""Streamed CSV reading for :mod:`identification.data`: bounded memory, one-line errors.
+"""The one CSV reader (every CSV spinectl and identification read): bounded memory,
+one-line errors that name the file, the row (its line in the file) and the column.
 
 A file is read in two passes. The first (:func:`scan`) streams its bytes in blocks:
 SHA-256, the UTF-8 check (a byte that is not UTF-8 is named by its offset) and the line
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from spinectl.errors import DataError
+from ..errors import DataError
 
 #: Rows per chunk of the streamed CSV parse (bounds the parser's working memory).
 CHUNK_ROWS = 1 << 16
@@ -38,9 +39,26 @@ _MISSING = ("nan", "na", "n/a", "null", "none")
 
 @dataclass
 class Table:
-    """A CSV's header, the file line number of every data row and, once
-    :func:`load`-ed, the wanted columns: numbers as float arrays, text as stripped
-    categoricals. ``raw`` maps each stripped column name to its name in the file."""
+    """A CSV file: its header, the file line of every data row and, once loaded, the
+    wanted columns.
+
+    Parameters
+    ----------
+    path : str
+        The file (named in every message).
+    columns : list of str
+        Header names, stripped.
+    raw : dict
+        Each stripped name to its name as written in the file.
+    lines : ndarray of int
+        The line in the file (1-based) of each data row.
+    sha256 : str
+        The file's SHA-256 (hex).
+    numbers : dict
+        Loaded numeric columns: name to float array.
+    text : dict
+        Loaded text columns: name to a categorical of stripped strings.
+    """
 
     path: str
     columns: list
@@ -55,6 +73,19 @@ class Table:
         return int(self.lines.size)
 
     def where(self, k: int | None = None, column: str | None = None) -> str:
+        """Where in the file: ``path: row L, column 'c'``.
+
+        Parameters
+        ----------
+        k : int, optional
+            Data row (0-based); the message gives its line ``L`` in the file.
+        column : str, optional
+            Column name.
+
+        Returns
+        -------
+        str
+        """
         s = self.path
         if k is not None:
             s += f": row {int(self.lines[k])}"
@@ -63,11 +94,86 @@ class Table:
         return s
 
     def fail(self, msg: str, k: int | None = None, column: str | None = None):
+        """Raise a one-line :class:`DataError`: :meth:`where`, then ``msg``.
+
+        Parameters
+        ----------
+        msg : str
+            What is wrong and what was expected.
+        k : int, optional
+            Data row (0-based).
+        column : str, optional
+            Column name.
+
+        Raises
+        ------
+        DataError
+        """
         raise DataError(f"{self.where(k, column)}: {msg}")
 
+    def load(self, numeric=(), text=(), finite: bool = False) -> Table:
+        """Parse columns of the file (streamed, in chunks).
+
+        Parameters
+        ----------
+        numeric : sequence of str
+            Columns read as float64 into ``numbers``.
+        text : sequence of str
+            Columns read as stripped strings into ``text``.
+        finite : bool
+            Refuse NaN and infinite numbers too.
+
+        Returns
+        -------
+        Table
+            Itself.
+
+        Raises
+        ------
+        DataError
+            Naming the row and column of the first cell that is no (finite) number.
+        """
+        load(self, list(numeric), list(text), finite)
+        return self
+
+    def frame(self, infer: bool = False):
+        """The loaded columns as a DataFrame (file order; text as plain strings).
+
+        Parameters
+        ----------
+        infer : bool
+            Turn a text column whose every cell is ``True`` or ``False`` into booleans,
+            and one whose non-empty cells are all numbers into floats (empty cells NaN),
+            as pandas would read them.
+
+        Returns
+        -------
+        DataFrame
+        """
+        cols = {}
+        for c in self.columns:
+            if c in self.numbers:
+                cols[c] = self.numbers[c]
+            elif c in self.text:
+                cols[c] = _infer(np.asarray(self.text[c], dtype=str)) if infer else \
+                    np.asarray(self.text[c], dtype=str)
+        return pd.DataFrame(cols)
+
     def cell(self, k: int, column: str) -> str:
-        """Row ``k`` of ``column`` as written in the file (stripped); re-reads the file
-        up to that row, for error messages only."""
+        """A cell as written in the file (stripped), for messages: re-reads the file up
+        to that row unless the column is loaded as text.
+
+        Parameters
+        ----------
+        k : int
+            Data row (0-based).
+        column : str
+            Column name.
+
+        Returns
+        -------
+        str
+        """
         if column in self.text:
             return str(self.text[column][k])
         start = 0
@@ -76,6 +182,16 @@ class Table:
                 return str(chunk.iloc[k - start, 0]).strip()
             start += len(chunk)
         return ""
+
+
+def _infer(cells: np.ndarray) -> np.ndarray:
+    if cells.size and np.isin(cells, ("True", "False")).all():
+        return cells == "True"
+    num = pd.to_numeric(pd.Series(cells), errors="coerce").to_numpy(dtype=float)
+    filled = cells != ""
+    if filled.any() and not (filled & np.isnan(num)).any():
+        return num
+    return cells
 
 
 def scan(path: Path) -> tuple[str, np.ndarray]:
@@ -137,7 +253,7 @@ def unreadable(path, e: Exception) -> DataError:
     return DataError(f"{path}: not a readable CSV ({str(e).strip().splitlines()[0]})")
 
 
-def open_csv(path: str | Path) -> Table:
+def open_csv(path: str | Path, allow_empty: bool = False) -> Table:
     """Scan a CSV (:func:`scan`) and read its header; no data is parsed yet."""
     path = Path(path)
     sha, content = scan(path)
@@ -150,7 +266,7 @@ def open_csv(path: str | Path) -> Table:
     raw = {}
     for c in header:
         raw.setdefault(str(c).strip(), c)
-    if content.size == 1:
+    if content.size == 1 and not allow_empty:
         raise DataError(f"{path}: no data rows after the header")
     return Table(str(path), list(raw), raw, content[1:], sha)
 
@@ -183,7 +299,18 @@ def chunks(t: Table, columns: list, dtype):
 
 
 def cell_problem(cell: str) -> str | None:
-    """What is wrong with a cell that should hold a finite number (None: nothing)."""
+    """What is wrong with a cell that should hold a finite number.
+
+    Parameters
+    ----------
+    cell : str
+        The cell as written (stripped).
+
+    Returns
+    -------
+    str or None
+        The message (``expected a number, got 'abc'``), or None when it is fine.
+    """
     v = pd.to_numeric(pd.Series([cell]), errors="coerce").iloc[0]
     if np.isfinite(v):
         return None
@@ -214,10 +341,11 @@ def first_bad_cell(t: Table, numeric: list) -> None:
     raise DataError(f"{t.path}: not a readable CSV (a numeric column could not be parsed)")
 
 
-def load(t: Table, numeric: list, text: list = ()) -> None:
+def load(t: Table, numeric: list, text: list = (), finite: bool = False) -> None:
     """Parse the columns ``numeric`` (as float64) and ``text`` (as categoricals) in
     chunks into preallocated arrays: peak memory is the result plus one chunk. A cell
-    that is not a number is found by :func:`first_bad_cell`."""
+    that is not a number (or, with ``finite``, not a finite number) is found by
+    :func:`first_bad_cell`."""
     numeric = list(dict.fromkeys(numeric))
     text = [c for c in dict.fromkeys(text) if c in t.raw and c not in numeric]
     cap = t.n
@@ -251,4 +379,6 @@ def load(t: Table, numeric: list, text: list = ()) -> None:
     if pos != t.n:  # rows do not map onto lines (quoted line breaks): data-row numbers
         t.lines = np.arange(pos) + 2
     t.numbers = {c: a[:pos] for c, a in nums.items()}
+    if finite and not all(np.isfinite(a).all() for a in t.numbers.values()):
+        first_bad_cell(t, numeric)
     t.text = {c: pd.Categorical.from_codes(a[:pos], list(cats[c])) for c, a in codes.items()}

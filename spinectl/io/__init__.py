@@ -12,7 +12,12 @@ from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
-from .errors import ConfigError, DataError, OutputExistsError, SpinectlError
+from ..errors import ConfigError, OutputExistsError, SpinectlError, option
+from ._csv import Table, cell_problem
+from ._csv import open_csv as _open_csv
+
+__all__ = ["Table", "atomic_write", "cell_problem", "check_writable", "csv_bytes", "data_path",
+           "open_table", "output_dir", "read_table", "read_toml", "write_text"]
 
 
 def data_path(name: str) -> Path:
@@ -31,7 +36,7 @@ def data_path(name: str) -> Path:
     try:
         base = resources.files("spinectl.data")
     except ModuleNotFoundError:
-        base = Path(__file__).resolve().parent.parent / "data"
+        base = Path(__file__).resolve().parents[2] / "data"
     return Path(str(base.joinpath(name)))
 
 
@@ -75,7 +80,8 @@ def check_writable(path: str | Path, force: bool = False, inputs=(),
         if folder is False and path.is_dir():
             raise SpinectlError(f"{path}: a folder is there, expected a file name")
         if not force:
-            raise OutputExistsError(f"{path}: exists already; pass --force to overwrite it")
+            raise OutputExistsError(f"{path}: exists already; pass {option('force')} to "
+                                    "overwrite it")
     parent = path.parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
@@ -196,71 +202,68 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
 
 
-def read_csv(path: str | Path, **kw):
-    """Read a CSV with pandas (``#`` lines are comments).
+def open_table(path: str | Path, allow_empty: bool = False) -> Table:
+    """Open a CSV: check it is UTF-8 text, number its rows and read its header.
+
+    Blank lines and ``#`` comment lines are skipped, a byte-order mark is dropped, CRLF
+    ends lines as LF does. No data is parsed until :meth:`Table.load`.
 
     Parameters
     ----------
     path : str or Path
-    **kw
-        Options of :func:`pandas.read_csv`.
+        The CSV file.
+    allow_empty : bool
+        Accept a header with no data row.
 
     Returns
     -------
-    DataFrame
+    Table
+        Its header (``columns``, stripped), the file line of every data row (``lines``)
+        and its SHA-256.
 
     Raises
     ------
     DataError
-        One line naming the file when it is missing or unreadable.
+        One line naming the file when it is missing, not UTF-8, empty or has no data row.
     """
-    import pandas as pd
-
-    path = Path(path)
-    kw.setdefault("comment", "#")
-    try:
-        return pd.read_csv(path, **kw)
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
+    return _open_csv(path, allow_empty)
 
 
-def numeric_column(df, col: str, path: str | Path, first_row: int = 2):
-    """Column ``col`` of a table read from a file, as floats.
+def read_table(path: str | Path, numeric=(), text=(), finite: bool = True,
+               rest: bool = False) -> Table:
+    """Read the columns ``numeric`` (as floats) and ``text`` (as strings) of a CSV.
 
     Parameters
     ----------
-    df : DataFrame
-    col : str
-        The column.
     path : str or Path
-        The file it was read from (in the message).
-    first_row : int
-        The line of the file that holds the first data row.
+        The CSV file.
+    numeric, text : sequence of str
+        Column names (stripped, as in the header); each must be present.
+    finite : bool
+        Refuse NaN and infinite numbers too (the default), not only cells that are no
+        number.
+    rest : bool
+        Read every other column of the file as text too.
 
     Returns
     -------
-    ndarray
+    Table
+        ``numbers[column]`` float arrays, ``text[column]`` categoricals, ``frame()``.
 
     Raises
     ------
     DataError
-        The column is missing, or a cell is not a number (naming the file, the row and
-        the column).
+        One line naming the file, and the row (its line in the file) and the column of
+        the first bad cell, or the missing column.
     """
-    import numpy as np
-    import pandas as pd
-
-    if col not in df.columns:
-        raise DataError(f"{path}: missing column '{col}'")
-    num = pd.to_numeric(df[col], errors="coerce")
-    bad = num.isna().to_numpy()
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise DataError(f"{path}: row {k + first_row}, column '{col}': expected a number, "
-                        f"got {df[col].iloc[k]!r}")
-    return num.to_numpy(dtype=float)
+    t = _open_csv(path)
+    missing = [c for c in (*numeric, *text) if c not in t.raw]
+    if missing:
+        t.fail(f"missing column '{missing[0]}' (columns are {t.columns})")
+    if rest:
+        text = [*text, *(c for c in t.columns if c not in numeric and c not in text)]
+    t.load(numeric, text, finite)
+    return t
 
 
 def csv_bytes(df) -> bytes:
