@@ -11,6 +11,7 @@ import pytest
 from spinectl import cli
 from spinectl import gains as gn
 from spinectl import linearize as lz
+from spinectl.errors import DataError
 from spinectl.gains import _design as gd
 from spinectl.gains import _ss as gss
 from spinectl.params import load_params
@@ -157,6 +158,32 @@ def test_targets_validation(tmp_path):
     bad.write_text(text.replace("[mpc]", "[mcp]"))
     with pytest.raises(ConfigError, match="unknown.*did you mean 'mpc'"):
         load_params(bad)
+
+
+@pytest.mark.parametrize("fmt", ["csv", "toml"])
+def test_a_schedule_file_with_a_bad_gain_is_refused_naming_where(small_schedule, tmp_path, fmt):
+    """A gain that is no finite number: one line naming the file and the row (CSV) or the
+    entry and field (TOML)."""
+    s = small_schedule
+    f = tmp_path / f"schedule.{fmt}"
+    if fmt == "csv":
+        s.to_csv(f)
+        lines = f.read_text().splitlines()
+        cols = lines[0].split(",")
+        cells = lines[3].split(",")
+        cells[cols.index("outer_ki")] = "nan"
+        lines[3] = ",".join(cells)
+        f.write_text("\n".join(lines) + "\n")
+        want = f"{f}: row 4, column 'outer_ki': expected a number, got 'nan' (missing value)"
+    else:
+        text = s.to_toml()
+        k = text.index("outer_ki = [") + len("outer_ki = [")
+        end = text.index(",", k)
+        f.write_text(text[:k] + '"fast"' + text[end:])
+        want = "entry 1, field 'outer_ki': expected finite numbers, got 'fast'"
+    with pytest.raises(DataError) as e:
+        gn.read_schedule(f, "current")
+    assert want in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
 def test_cli_gains(tmp_path, capsys):

@@ -94,7 +94,8 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
                     raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
                                     f"{len(grid)} numbers (one per theta_grid_rad point)")
             for key in _SCHED_COLS[1:2] + _SCHED_COLS[3:]:
-                bad = [v for v in np.atleast_1d(blk[key]) if isinstance(v, bool)
+                vals = blk[key] if isinstance(blk[key], list) else [blk[key]]
+                bad = [v for v in vals if isinstance(v, bool)
                        or not isinstance(v, int | float) or not np.isfinite(v)]
                 if bad:
                     raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
