@@ -116,6 +116,8 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
 
 #: Source files a default schedule is designed by (with the parameters and targets, its
 #: key): the gains package and the model, trim and linearisation it reads.
+#: Modules of the gains package that do not design: file reading, writing and keys.
+_NOT_DESIGN = ("_files.py", "_ship.py")
 _DESIGN_SOURCES = ("linearize", "model.py", "flux.py", "mechanics.py", "lookup.py", "params",
                    "config")
 
@@ -125,7 +127,9 @@ def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     their file name, nor the tables other than ``[gains]``), the architecture, the
     targets and the source of the design code."""
     root = Path(__file__).resolve().parent.parent
-    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
+    # the gains package, less the modules that only read, write and key the files
+    files = sorted(f for f in Path(__file__).resolve().parent.glob("*.py")
+                   if f.name not in _NOT_DESIGN)
     for name in _DESIGN_SOURCES:
         path = root / name
         if not path.exists():  # a moved module must not drop out of the key silently
