@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +21,20 @@ from .io import open_table
 
 #: The constant joint torques of the paper's Fig 9 test [N m] (sourced).
 FIG9_TORQUES_NM = (0.5751, 0.4224, 0.2748, 0.1434, 0.0445)
+
+
+def _fields(obj) -> dict:
+    """A dataclass's fields, one level (what :func:`dataclasses.asdict` gives, without its
+    deep copy of every sample)."""
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+
+def _json_default(obj):
+    """JSON form of what a scenario holds besides plain values: a nested dataclass as its
+    fields (as :func:`dataclasses.asdict` writes it), anything else as its ``str``."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return _fields(obj)
+    return str(obj)
 
 
 @dataclass(frozen=True)
@@ -138,8 +152,8 @@ class Scenario:
         str
             16 hex digits.
         """
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=str).encode()
-                              ).hexdigest()[:16]
+        text = json.dumps(_fields(self), sort_keys=True, default=_json_default)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def fig9(n: int = 5, duration_s: float = 3.0) -> Scenario:

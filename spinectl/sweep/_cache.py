@@ -22,7 +22,7 @@ from ._plan import ControllerRequest, request_key
 from ._worker import ControllerInfo, TaskResult
 
 #: Format of the entries (an entry of another format is a miss).
-FORMAT = 1
+FORMAT = 2
 
 #: TaskResult fields stored as tables, and as raw bytes.
 _FRAMES = ("timeseries", "envelope", "stats")
@@ -127,20 +127,22 @@ def _plain(v):
 
 def _encode_result(r: TaskResult) -> bytes:
     """A result as ``.npz`` bytes: a JSON header (scalars, metrics, events, the
-    tables' column names and dtypes) and one array per table column."""
+    tables' column names and dtypes) and, per table, one 2-D array per column dtype (a
+    few arrays a table, not one a column: reading them back is what a warm sweep costs)."""
     arrays, tables = {}, {}
     for name in _FRAMES:
         df = getattr(r, name)
         if df is None:
             continue
-        cols = []
-        for i, c in enumerate(df.columns):
+        cols, blocks = [], {}
+        for c in df.columns:
             a = df[c].to_numpy()
             kind = str(a.dtype)
-            if a.dtype == object:
-                a = a.astype(str)
-            arrays[f"{name}.{i}"] = a
-            cols.append([str(c), kind])
+            store = "str" if a.dtype == object else kind
+            blocks.setdefault(store, []).append(a.astype(str) if a.dtype == object else a)
+            cols.append([str(c), kind, store, len(blocks[store]) - 1])
+        for store, parts in blocks.items():
+            arrays[f"{name}.{store}"] = np.stack(parts, axis=1)
         tables[name] = {"rows": len(df), "columns": cols}
     for name in _BYTES:
         arrays[name] = np.frombuffer(getattr(r, name), dtype=np.uint8)
@@ -165,13 +167,16 @@ def _decode_result(data: bytes) -> TaskResult:
         for name, t in tables.items():
             if name not in _FRAMES:
                 raise ValueError(f"unknown table {name!r}")
-            cols = {}
-            for i, (col, kind) in enumerate(t["columns"]):
-                a = z[f"{name}.{i}"]
-                if len(a) != t["rows"]:
-                    raise ValueError(f"{name}.{col}: {len(a)} rows, expected {t['rows']}")
+            cols, blocks = {}, {}
+            for col, kind, store, k in t["columns"]:
+                if store not in blocks:
+                    blocks[store] = z[f"{name}.{store}"]
+                    if blocks[store].ndim != 2 or len(blocks[store]) != t["rows"]:
+                        raise ValueError(f"{name}.{store}: shape {blocks[store].shape}, "
+                                         f"expected {t['rows']} rows")
+                a = blocks[store][:, k]
                 cols[col] = a.astype(object) if kind == "object" else a.astype(kind)
-            kw[name] = pd.DataFrame(cols, columns=[c for c, _ in t["columns"]])
+            kw[name] = pd.DataFrame(cols, columns=[c[0] for c in t["columns"]])
         for name in _BYTES:
             kw[name] = z[name].astype(np.uint8).tobytes()
     r = TaskResult(**head, **kw)
