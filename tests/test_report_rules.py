@@ -348,3 +348,22 @@ def test_a_sweep_result_hands_over_its_tables(tmp_path):
     # the entry's rank metric ("" when it names none) is resolved by the report's rules
     assert set(fr.runs["rank_by"]) == {""}
     assert set(report.frames(res).runs["rank_by"]) == {report.DEFAULT_RANK[""]}
+
+
+def test_a_figure_key_depends_on_the_values_not_on_how_a_table_sits_in_memory():
+    """A table read back from the sweep's cache and the same table just computed lay out
+    their blocks apart; their figures are the same figure (drawn once), and a changed
+    value is another figure."""
+    import numpy as np
+    import pandas as pd
+
+    from spinectl.report._figures import _job_key
+
+    t = np.linspace(0, 1, 50)
+    a = pd.DataFrame({"t_s": t, "theta1_rad": np.sin(t), "flag": ["x"] * 50})
+    b = pd.concat([a[["t_s"]], a[["theta1_rad"]].copy(), a[["flag"]]], axis=1)
+    assert a._mgr.nblocks != b._mgr.nblocks  # laid out apart
+    assert _job_key(("trace", (a, 0.5, "j1"))) == _job_key(("trace", (b, 0.5, "j1")))
+    c = b.copy()
+    c.loc[10, "theta1_rad"] += 1e-12
+    assert _job_key(("trace", (c, 0.5, "j1"))) != _job_key(("trace", (a, 0.5, "j1")))

@@ -401,10 +401,32 @@ def render_figure(job) -> bytes:
     return PLOTS[fn](*args)
 
 
+def _canonical(obj):
+    """What a figure's argument holds, independent of how it sits in memory: a table as
+    its columns, dtypes and values (a table read back from the sweep's cache and the
+    same table just computed pickle differently, their blocks laid out apart)."""
+    if isinstance(obj, pd.DataFrame):
+        return ("frame", tuple(map(str, obj.columns)), tuple(map(str, obj.dtypes)),
+                tuple(_canonical(obj[c].to_numpy()) for c in obj.columns),
+                _canonical(obj.index.to_numpy()))
+    if isinstance(obj, pd.Series):
+        return ("series", str(obj.name), _canonical(obj.to_numpy()),
+                _canonical(obj.index.to_numpy()))
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            return ("objects", obj.shape, tuple(map(repr, obj.ravel().tolist())))
+        return ("array", str(obj.dtype), obj.shape, np.ascontiguousarray(obj).tobytes())
+    if isinstance(obj, dict):
+        return ("dict", tuple((repr(k), _canonical(v)) for k, v in obj.items()))
+    if isinstance(obj, list | tuple):
+        return (type(obj).__name__, tuple(_canonical(v) for v in obj))
+    return obj
+
+
 def _job_key(job) -> str:
-    """Hash of a figure job (function, arguments) and of this module's source."""
+    """Hash of a figure job (function, arguments by value) and of this module's source."""
     h = hashlib.sha256(Path(__file__).read_bytes())
-    h.update(pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL))
+    h.update(pickle.dumps(_canonical(job), protocol=pickle.HIGHEST_PROTOCOL))
     return h.hexdigest()[:32]
 
 
