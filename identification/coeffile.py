@@ -7,6 +7,7 @@ Layout::
     beta = [...]                # A
     alpha_se, beta_se           # standard errors
     alpha_ci95, beta_ci95       # 95 % intervals, [low, high] per coefficient
+    covariance, dof             # covariance of [alpha, beta] and its degrees of freedom
     theta_range_rad, current_range_A, current_valid_A, degree, source
     [flux.stats]                # fit statistics: rmse_Wb, r2, worst residual, csv_sha256, ...
     [steps]                     # fit-steps only: coil resistance and per-experiment values
@@ -109,6 +110,8 @@ def coefficient_document(fit: FitResult, steps=None) -> dict:
         "alpha_se": list(c.alpha_se), "beta_se": list(c.beta_se),
         "alpha_ci95": [list(r) for r in fit.alpha_ci95],
         "beta_ci95": [list(r) for r in fit.beta_ci95],
+        "covariance": [list(map(float, row)) for row in np.asarray(fit.covariance)],
+        "dof": int(fit.dof),
         "theta_range_rad": list(c.theta_range_rad), "current_range_A": list(c.current_range_A),
         "current_valid_A": c.current_valid_A, "degree": c.degree, "source": c.source,
         "stats": {k: v for k, v in c.stats.items() if v is not None},

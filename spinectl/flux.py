@@ -46,6 +46,12 @@ class FluxCoeffs:
         Range of the data the coefficients were fitted on.
     source : str
         Where the coefficients come from (a paper, a fit of a CSV file, ...).
+    covariance : tuple of tuple of float, optional
+        Covariance of ``[alpha..., beta...]`` (:attr:`vector`), where a fit provides it
+        (the robust certificate of a gain schedule samples its confidence set).
+    dof : int, optional
+        Degrees of freedom of the fit that gave ``covariance`` (data points less
+        coefficients).
     """
 
     alpha: tuple[float, ...]
@@ -57,6 +63,9 @@ class FluxCoeffs:
     current_range_A: tuple[float, float] | None = None
     source: str = ""
     stats: dict = field(default_factory=dict, compare=False, repr=False)
+    covariance: tuple[tuple[float, ...], ...] | None = field(default=None, compare=False,
+                                                             repr=False)
+    dof: int | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "alpha", tuple(float(a) for a in self.alpha))

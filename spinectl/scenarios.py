@@ -23,17 +23,11 @@ from .io import open_table
 FIG9_TORQUES_NM = (0.5751, 0.4224, 0.2748, 0.1434, 0.0445)
 
 
-def _fields(obj) -> dict:
-    """A dataclass's fields, one level (what :func:`dataclasses.asdict` gives, without its
-    deep copy of every sample)."""
-    return {f.name: getattr(obj, f.name) for f in fields(obj)}
-
-
 def _json_default(obj):
-    """JSON form of what a scenario holds besides plain values: a nested dataclass as its
-    fields (as :func:`dataclasses.asdict` writes it), anything else as its ``str``."""
+    """JSON form of a scenario's parts: a dataclass as its fields, one level at a time (what
+    :func:`dataclasses.asdict` writes, without its deep copy of every sample), else ``str``."""
     if is_dataclass(obj) and not isinstance(obj, type):
-        return _fields(obj)
+        return {f.name: getattr(obj, f.name) for f in fields(obj)}
     return str(obj)
 
 
@@ -152,7 +146,7 @@ class Scenario:
         str
             16 hex digits.
         """
-        text = json.dumps(_fields(self), sort_keys=True, default=_json_default)
+        text = json.dumps(_json_default(self), sort_keys=True, default=_json_default)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

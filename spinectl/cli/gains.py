@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .. import io
 from ..errors import ConfigError
-from ..gains import GainTargets, schedule
+from ..gains import GainTargets, confidence_points, robust_certificate, schedule
 from ..params import load_params
 
 
@@ -30,8 +30,21 @@ def _cmd_gains(a) -> int:
     targets = targets.with_(**changes) if changes else targets
     if targets.grid_points < 3:
         raise ConfigError("--points: expected an integer >= 3")
+    plants = []
+    if a.robust:
+        if a.no_certify:
+            raise ConfigError("--robust: certifies the coupled design; drop --no-certify")
+        plants = confidence_points(par.flux)  # refuses coefficients without a covariance
     io.check_writable(a.out, a.force)
     sch = schedule(par, arch, targets, progress=not a.quiet, coupled=not a.no_certify)
+    robust = None
+    if a.robust:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(plants) + 1, desc="certificate over the fit's 95 % set",
+                   unit="plant", disable=a.quiet)
+        robust = robust_certificate(par, sch, progress=bar.update)
+        bar.close()
     with io.output_dir(a.out, a.force) as tmp:
         sch.to_csv(tmp / "schedule.csv")
         (tmp / "schedule.toml").write_text(sch.to_toml())
@@ -42,9 +55,12 @@ def _cmd_gains(a) -> int:
                                                      dpi=150)
         if sch.certificate is not None:
             sch.certificate.to_csv(tmp / "certificate.csv", index=False)
+        if robust is not None:
+            robust.to_csv(tmp / "certificate_robust.csv", index=False)
     print(sch.summary())
     print(f"wrote {a.out}/schedule.csv, schedule.toml, "
           + ("certificate.csv, " if sch.certificate is not None else "") + "and the plots")
+    code = 0
     bad = sch.failing()
     if len(bad):
         pts = "; ".join(f"{r.situation} joint {r.joint} at {r.theta_deg:.3f} deg, "
@@ -53,8 +69,23 @@ def _cmd_gains(a) -> int:
         print(f"spinectl gains: {len(bad)} of {len(sch.certificate)} schedule points fail the "
               f"coupled-spine certificate: {pts}{more} (see {a.out}/certificate.csv)",
               file=sys.stderr)
-        return 2
-    return 0
+        code = 2
+    if robust is not None:
+        bad = robust[~robust["passed_worst"]]
+        print(f"robust to the fit: {len(robust) - len(bad)}/{len(robust)} points pass at every "
+              f"one of the {len(plants)} axis points of the coefficients' 95 % confidence set "
+              f"(least disk margin {robust.disk_margin_worst.min():.3f}, nominal "
+              f"{robust.disk_margin.min():.3f}); {a.out}/certificate_robust.csv")
+        if len(bad):
+            pts = "; ".join(f"{r.situation} joint {r.joint} at {r.theta_deg:.3f} deg, "
+                            f"{r.load_kg:g} kg ({r.failures_worst})"
+                            for _, r in bad.head(5).iterrows())
+            more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+            print(f"spinectl gains: {len(bad)} of {len(robust)} schedule points fail the "
+                  f"certificate somewhere in the fit's 95 % confidence set: {pts}{more}",
+                  file=sys.stderr)
+            code = 2
+    return code
 
 
 def add_cli(sub) -> None:
@@ -82,7 +113,8 @@ def add_cli(sub) -> None:
         epilog="examples:\n"
         "  spinectl gains --arch pi-current --out sched/\n"
         "  spinectl gains --arch pi-torque --crossover 8 --phase-margin 55 --out sched2/\n"
-        "  spinectl gains --points 21 --loads-kg 0 0.229 0.458 --out s3/ --force\n")
+        "  spinectl gains --points 21 --loads-kg 0 0.229 0.458 --out s3/ --force\n"
+        "  spinectl gains --params my_spine.toml --robust --out s4/   # [flux] file = fit's\n")
     p.add_argument("--arch", choices=("pi-current", "pi-torque"), default="pi-current",
                    help="architecture 1 (current loop) or 2 (torque loop)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -99,6 +131,10 @@ def add_cli(sub) -> None:
     p.add_argument("--no-certify", action="store_true",
                    help="the fast per-joint design only, without the coupled-spine design "
                    "and certificate")
+    p.add_argument("--robust", action="store_true",
+                   help="also certify every point on the 2p axis points of the flux fit's 95 %% "
+                   "confidence set (needs coefficients from spinectl fit, which hold their "
+                   "covariance); writes certificate_robust.csv (nominal and worst case)")
     p.add_argument("--force", action="store_true", help="replace an existing --out folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_gains)

@@ -39,11 +39,13 @@ from ._design import PIDesign, design, design_inner, design_outer
 from ._files import read_schedule
 from ._loops import LoopModel, loop_model, loop_models, with_current
 from ._pigains import PIGains
+from ._robust import certify_schedule, confidence_points, robust_certificate
 from ._schedule import GainSchedule, schedule
 from ._targets import ARCHS, GainTargets
 
 __all__ = ["ARCHS", "CoupledPoint", "GainSchedule", "GainTargets", "LoopModel", "PIDesign",
-           "PIGains", "PointCertificate", "Requirements", "certify", "coupled_points",
+           "PIGains", "PointCertificate", "Requirements", "certify", "certify_schedule",
+           "confidence_points", "coupled_points",
            "default_gain_schedule", "default_schedule",
            "default_schedule_info", "design", "design_inner", "design_outer", "loop_model",
-           "loop_models", "read_schedule", "schedule", "with_current"]
+           "loop_models", "read_schedule", "robust_certificate", "schedule", "with_current"]

@@ -108,7 +108,7 @@ _TOP = ("name", *_RECORDS, "flux", "control", "gains", "mpc")
 _MAX_STALL_RATIO = 100.0
 _FLUX_KEYS = ("file", "alpha", "beta", "alpha_se", "beta_se", "alpha_ci95", "beta_ci95",
               "degree", "theta_range_rad",
-              "current_range_A", "current_valid_A", "source", "stats", "covariance")
+              "current_range_A", "current_valid_A", "source", "stats", "covariance", "dof")
 
 
 def _numbers(where: str, key: str, value) -> tuple[float, ...]:
@@ -121,6 +121,23 @@ def _numbers(where: str, key: str, value) -> tuple[float, ...]:
     if not all(np.isfinite(v) for v in value):
         raise ConfigError(f"{where}: field '{key}': expected finite numbers, got {show(value)}")
     return tuple(float(v) for v in value)
+
+
+def _covariance(where: str, value, p: int) -> tuple[tuple[float, ...], ...]:
+    """``flux.covariance``: a symmetric positive semi-definite p x p matrix of finite
+    numbers (the covariance of ``[alpha, beta]``)."""
+    if not isinstance(value, list) or len(value) != p or \
+            not all(isinstance(r, list) and len(r) == p for r in value):
+        raise ConfigError(f"{where}: field 'flux.covariance': expected {p} rows of {p} numbers "
+                          "(the covariance of [alpha, beta])")
+    c = np.array([_numbers(where, "flux.covariance", r) for r in value])
+    scale = max(float(np.max(np.abs(c))), 1e-300)
+    if not np.allclose(c, c.T, rtol=1e-6, atol=1e-12 * scale):
+        raise ConfigError(f"{where}: field 'flux.covariance': expected a symmetric matrix")
+    if np.min(np.linalg.eigvalsh((c + c.T) / 2)) < -1e-9 * scale:
+        raise ConfigError(f"{where}: field 'flux.covariance': expected a positive "
+                          "semi-definite matrix (a negative eigenvalue)")
+    return tuple(tuple(float(v) for v in r) for r in c)
 
 
 def load_coeffs(path: str | Path) -> FluxCoeffs:
@@ -172,6 +189,13 @@ def _flux_from_table(tab: dict, where: str, base: Path) -> FluxCoeffs:
             raise ConfigError(f"{where}: field 'flux.current_valid_A': expected a positive "
                               f"number, got {show(v)}")
         kw["current_valid_A"] = float(v)
+    if "covariance" in tab:
+        kw["covariance"] = _covariance(where, tab["covariance"], 2 * len(alpha))
+        dof = tab.get("dof")
+        if dof is not None and (isinstance(dof, bool) or not isinstance(dof, int) or dof < 1):
+            raise ConfigError(f"{where}: field 'flux.dof': expected an integer >= 1, got "
+                              f"{show(dof)}")
+        kw["dof"] = dof
     kw["source"] = str(tab.get("source", where))
     kw["stats"] = dict(tab.get("stats", {}))
     return FluxCoeffs(alpha=alpha, beta=beta, **kw)
