@@ -140,7 +140,7 @@ def _torque_at(form: str, data: FluxData, tq, theta, degree: int, current: float
 def compare_forms(path: str | Path, degree: int = 2) -> FormComparison:
     """Fit both forms to a flux CSV on a full grid and score them (see the module
     docstring). Raises :class:`DataError` when the data are not a grid of at least
-    4 angles x 4 currents.
+    5 angles x 4 currents > 0 (the held-out folds leave out each inner angle).
 
     Parameters
     ----------
