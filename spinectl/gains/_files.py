@@ -114,10 +114,11 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     return GainSchedule(file_arch or arch, _first_grid(df), df, None), path
 
 
-#: Source files a default schedule is designed by (with the parameters and targets, its
-#: key): the gains package and the model, trim and linearisation it reads.
 #: Modules of the gains package that do not design: file reading, writing and keys.
 _NOT_DESIGN = ("_files.py", "_ship.py")
+#: Source files a default schedule is designed by (with the parameters and targets, its
+#: key): the gains package (less :data:`_NOT_DESIGN`) and the model, trim and
+#: linearisation it reads.
 _DESIGN_SOURCES = ("linearize", "model.py", "flux.py", "mechanics.py", "lookup.py", "params",
                    "config")
 
