@@ -160,7 +160,8 @@ def _disk_margin(cp: CoupledPoint, outer, inner, s_oo, exact: bool = True):
     Not ``exact``: the least of the lower bounds 1 / sigma_max(D (S - I/2) D^-1)."""
     n = cp.n
     m = s_oo - 0.5 * np.eye(n)[None]
-    bound = 1.0 / np.linalg.norm(m, ord=2, axis=(1, 2))  # <= disk margin
+    # sigma_max(M) per frequency, from the eigenvalues of M^H M (<= disk margin)
+    bound = 1.0 / np.sqrt(np.linalg.eigvalsh(np.conj(np.swapaxes(m, 1, 2)) @ m)[:, -1])
     near = np.nonzero(bound < 2.0 * bound.min())[0]  # the Perron-scaled bound there
     bound[near] = 1.0 / _scaled_bound(m[near])
     order = np.argsort(bound)
@@ -213,11 +214,11 @@ def certify(cp: CoupledPoint, outer, inner, req: Requirements,
     cv = (e @ c).astype(complex) @ v
     vb = np.linalg.solve(v, (b @ e).astype(complex))
     h = 1.0 / (1j * W_CERT[:, None] - poles[None, :])
-    s_kk = np.einsum("km,mk,wm->kw", cv, vb, h) + np.diag(e)[:, None]
+    s_kk = (cv * vb.T) @ h.T + np.diag(e)[:, None]  # sum_m cv[k,m] vb[m,k] h[w,m]
     with np.errstate(divide="ignore", invalid="ignore"):
         pm, gm = _grid_margins(1.0 / s_kk - 1.0, absolute=True)  # loop k, others closed
     # the position loops' block of S is (I + L_o)^-1, L_o their loop with the inner closed
-    s_oo = np.einsum("im,wm,mj->wij", cv[:n], h, vb[:, :n]) + e[None, :n, :n]
+    s_oo = (cv[:n][None] * h[:, None, :]) @ vb[:, :n] + e[None, :n, :n]
     dm, w_dm = _disk_margin(cp, outer, inner, s_oo, exact_disk)
     fail = []
     if max_re >= 0:
