@@ -114,7 +114,7 @@ def add_cli(sub) -> None:
         "  spinectl gains --arch pi-current --out sched/\n"
         "  spinectl gains --arch pi-torque --crossover 8 --phase-margin 55 --out sched2/\n"
         "  spinectl gains --points 21 --loads-kg 0 0.229 0.458 --out s3/ --force\n"
-        "  spinectl gains --params my_spine.toml --robust --out s4/   # [flux] file = fit's\n")
+        "  spinectl gains --params my_spine.toml --robust --out s4/ # [flux] file = coeffs.toml\n")
     p.add_argument("--arch", choices=("pi-current", "pi-torque"), default="pi-current",
                    help="architecture 1 (current loop) or 2 (torque loop)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
