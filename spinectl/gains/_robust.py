@@ -124,7 +124,7 @@ def certify_schedule(params: SpineParams, sched: GainSchedule, load_kg: float,
     outer, inner = sched.gains(load_kg)
     grid = sched.grid_of(load_kg)
     sits = list(_situations(params.n, grid))
-    ops = [lz.trim(model, th, load_kg) for *_, th in sits]
+    ops = lz.trim_many(model, np.array([th for *_, th in sits]), load_kg, params=plant)
     cps = coupled_points(model, ops, sched.arch, targets, table, plant)
     rows = []
     for (sit, joint, th, theta), cp in zip(sits, cps, strict=True):
