@@ -114,8 +114,9 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     return GainSchedule(file_arch or arch, _first_grid(df), df, None), path
 
 
-#: Modules of the gains package that do not design: file reading, writing and keys.
-_NOT_DESIGN = ("_files.py", "_ship.py")
+#: Modules of the gains package that do not design: file reading, writing and keys, and the
+#: certificate of given gains over the fit's confidence set.
+_NOT_DESIGN = ("_files.py", "_ship.py", "_robust.py")
 #: Source files a default schedule is designed by (with the parameters and targets, its
 #: key): the gains package (less :data:`_NOT_DESIGN`) and the model, trim and
 #: linearisation it reads.
