@@ -25,10 +25,17 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ._coupled import CoupledPoint, blocks, broken_loops
 from ._ss import _connect, _grid_margins
 from ._targets import GainTargets
+
+#: Decorator: the wrapped design or certificate runs with one BLAS thread. Its matrices
+#: are small (tens of states, hundreds of frequencies), where BLAS threads cost more
+#: than they give: a (10 x 40) by (40 x 480) complex product takes 0.6 ms on one thread
+#: and 30 ms on two threads of a 2-core machine with another process busy.
+serial_blas = threadpool_limits.wrap(limits=1, user_api="blas")
 
 #: Frequency grid of the certificate [rad/s]: the sway modes (~1 Hz) to past the
 #: inner loops' phase crossings (the Pade poles of the inner delay sit at 4e4 rad/s).

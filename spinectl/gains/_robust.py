@@ -25,7 +25,7 @@ from ..errors import ConfigError
 from ..flux import FluxCoeffs
 from ..lookup import TorqueTable
 from ..params import GainTargets, SpineParams
-from ._certificate import Requirements, certify
+from ._certificate import Requirements, certify, serial_blas
 from ._coupled import coupled_points
 from ._report import _row
 from ._schedule import GainSchedule
@@ -91,6 +91,7 @@ def _situations(n: int, grid: np.ndarray):
         yield "table3", 0, th, np.full(n, th)
 
 
+@serial_blas
 def certify_schedule(params: SpineParams, sched: GainSchedule, load_kg: float,
                      flux: FluxCoeffs | None = None,
                      table: TorqueTable | None = None) -> pd.DataFrame:
@@ -133,6 +134,7 @@ def certify_schedule(params: SpineParams, sched: GainSchedule, load_kg: float,
     return pd.DataFrame(rows)
 
 
+@serial_blas
 def robust_certificate(params: SpineParams, sched: GainSchedule, loads=None,
                        level: float = 0.95, progress=None) -> pd.DataFrame:
     """Every certificate figure, nominal and worst over the fit's confidence set.

@@ -15,7 +15,7 @@ from .. import linearize as lz
 from ..errors import ConfigError, DomainError
 from ..lookup import TorqueTable
 from ..params import SpineParams
-from ._certificate import Requirements
+from ._certificate import Requirements, serial_blas
 from ._coupled import coupled_points
 from ._coupled_design import LoadDesign, design_load
 from ._design import design_inner, design_outer
@@ -299,6 +299,7 @@ class GainSchedule:
                                   f"tip load {load:g} kg")
 
 
+@serial_blas
 def _one_load(args, tick=None) -> tuple[list, list]:
     """Schedule rows and certificate rows of one tip load (see :func:`schedule`)."""
     params, arch, targets, grid, upright, load, keep, table, coupled = args
