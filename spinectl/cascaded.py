@@ -131,8 +131,8 @@ class CascadedPI(RolledController):
         Position-loop gains (tau* [N m] from the error [rad]) and inner-loop gains
         (duty from the current [A] or torque [N m] error). Default: ``[control]``.
     table : TorqueTable, optional
-        Normalised torque at 1 A; default ``TorqueTable.from_coeffs(params.flux,
-        joint_limit_rad)``.
+        Normalised torque at 1 A; default ``TorqueTable.for_params(params)`` (the
+        spine's coil model at 1 A over its joint range).
     name : str, optional
         Label in results (default ``"pi-current"`` / ``"pi-torque"``).
 
@@ -166,8 +166,7 @@ class CascadedPI(RolledController):
                 raise ConfigError(f"{what} gains: {g.n} joints, the spine has {n}")
         self.outer = outer
         self.inner = inner
-        self.table = table or TorqueTable.from_coeffs(params.flux,
-                                                      params.mechanics.joint_limit_rad)
+        self.table = table or TorqueTable.for_params(params)
         self.name = name or f"pi-{arch}"
         t = params.timing
         self.r_outer = _ratio(t.outer_dt_s, t.plant_dt_s, "outer_dt_s")

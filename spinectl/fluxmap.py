@@ -36,8 +36,11 @@ from . import io
 from .errors import ConfigError, DataError
 from .flux import mirror
 
-#: Newton iterations of the current inverse i(lambda, theta) (unrolled, from a secant start).
-INVERSE_ITERATIONS = 8
+#: Newton steps of the current inverse i(lambda, theta) after its tabulated start.
+INVERSE_ITERATIONS = 2
+#: Angles of the tabulated inverse per angle of the map, and its flux fractions.
+INVERSE_ANGLES = 4
+INVERSE_FRACTIONS = 41
 
 
 @dataclass(frozen=True)
@@ -192,18 +195,27 @@ class FluxMap:
         return _coil_function(self.theta_rad, self.current_A, self.coenergy_J)
 
     def current_function(self) -> ca.Function:
-        """CasADi Function ``(flux, theta) -> i``: the inverse of the flux map by Newton's
-        method (:data:`INVERSE_ITERATIONS` unrolled steps from the secant through (0, 0)
-        and the map's end; the map is monotone in i, so the steps converge)."""
+        """CasADi Function ``(flux, theta) -> i``: the inverse of the flux map.
+
+        A tabulated inverse gives the start: i(theta, lambda / lambda_end(theta)) as a
+        cubic B-spline on a grid of angles (:data:`INVERSE_ANGLES` times the map's) and of
+        flux fractions of the flux at the map's largest current, inverted from the map
+        itself; then :data:`INVERSE_ITERATIONS` Newton steps on the map (kept at i >= 0,
+        the last one not: at the root its derivative is 1 / (dflux/di)) make it the
+        map's inverse to rounding. Far cheaper in a model's expressions than Newton's
+        method from a secant start (what the NMPC's sensitivities are built from).
+        """
         coil = self.coil_function()
+        inv, lam_end = _inverse(self.theta_rad, self.current_A, self.coenergy_J)
         lam = ca.SX.sym("flux")
         th = ca.SX.sym("theta")
-        i_end = self.current_A[-1]
-        lam_end = coil(th, i_end)[0]
-        i = lam / lam_end * i_end
-        for _ in range(INVERSE_ITERATIONS):
+        lam0 = coil(th, 0.0)[0]  # 0 up to rounding (the map is odd in i)
+        i = inv(ca.vertcat(th, lam / lam_end(th)))
+        for k in range(INVERSE_ITERATIONS):
             f, g = coil(th, i)[:2]
-            i = ca.fmax(i - (f - lam) / g, 0.0)
+            i = i - (f - lam0 - lam) / g
+            if k < INVERSE_ITERATIONS - 1:
+                i = ca.fmax(i, 0.0)
         return ca.Function("coil_current", [lam, th], [i], ["flux", "theta"], ["i"])
 
     def coil_symbolic(self, theta, i, coil: str = "left"):
@@ -363,8 +375,41 @@ class FluxMap:
 
 @functools.lru_cache(maxsize=16)
 def _interpolant(theta, current, coenergy) -> ca.Function:
-    values = np.asarray(coenergy, float).ravel(order="F")  # first index (theta) fastest
-    return ca.interpolant("coenergy_map", "bspline", [list(theta), list(current)], values)
+    # the co-energy is even in the current (the flux odd): the spline is fitted to the
+    # grid mirrored to negative currents, so that lambda = dW'/di is 0 at i = 0 exactly
+    w = np.asarray(coenergy, float)
+    cur = np.asarray(current, float)
+    cur = np.r_[-cur[:0:-1], cur]
+    w = np.hstack([w[:, :0:-1], w])
+    values = w.ravel(order="F")  # first index (theta) fastest
+    return ca.interpolant("coenergy_map", "bspline", [list(theta), list(cur)], values)
+
+
+@functools.lru_cache(maxsize=16)
+def _inverse(theta, current, coenergy):
+    """(i(theta, lambda / lambda_end(theta)), lambda_end(theta)) as B-splines: the start of
+    :meth:`FluxMap.current_function`."""
+    coil = _coil_function(theta, current, coenergy)
+    th = np.linspace(theta[0], theta[-1], INVERSE_ANGLES * (len(theta) - 1) + 1)
+    fine = np.linspace(0.0, current[-1], 200)
+    f = coil.map(th.size * fine.size)
+    tt, ii = np.meshgrid(th, fine, indexing="ij")
+    lam = np.asarray(f(tt.ravel()[None, :], ii.ravel()[None, :])[0]).reshape(tt.shape)
+    lam = lam - lam[:, :1]
+    end = lam[:, -1]
+    nu = np.linspace(0.0, 1.0, INVERSE_FRACTIONS)
+    cur = np.array([np.interp(nu * end[k], lam[k], fine) for k in range(th.size)])
+    inv = ca.interpolant("current_map", "bspline", [list(th), list(nu)], cur.ravel(order="F"))
+    lam_end = ca.interpolant("flux_end", "bspline", [list(th)], list(end))
+    x = ca.SX.sym("x", 2)
+    # held at the grid's edges (a hair inside, as the map)
+    eps = 1e-9 * (th[-1] - th[0])
+    xin = ca.vertcat(ca.fmin(ca.fmax(x[0], th[0] + eps), th[-1] - eps),
+                     ca.fmin(ca.fmax(x[1], 0.0), 1.0))
+    t1 = ca.SX.sym("t")
+    t_in = ca.fmin(ca.fmax(t1, th[0] + eps), th[-1] - eps)
+    return (ca.Function("current_map_in", [x], [inv(xin)]),
+            ca.Function("flux_end_in", [t1], [lam_end(t_in)]))
 
 
 @functools.lru_cache(maxsize=16)
@@ -384,6 +429,6 @@ def _coil_function(theta, current, coenergy) -> ca.Function:
     eps_t = 1e-9 * (theta[-1] - theta[0])
     eps_i = 1e-9 * current[-1]
     th_in = ca.fmin(ca.fmax(th, theta[0] + eps_t), theta[-1] - eps_t)
-    i_in = ca.fmin(ca.fmax(i, 0.0), current[-1] - eps_i)
+    i_in = ca.fmin(ca.fmax(i, -current[-1] + eps_i), current[-1] - eps_i)
     return ca.Function("coil_map", [th, i], inner(th_in, i_in),
                        ["theta", "i"], ["flux", "dflux_di", "dflux_dtheta", "coenergy", "torque"])

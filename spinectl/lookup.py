@@ -19,6 +19,10 @@ from . import flux as fx
 from .errors import DataError
 from .io import open_table
 
+#: Least normalised torque of a table made from a flux map, as a fraction of its largest:
+#: where the coil gives less (or pulls the other way), eq 20 asks for the current limit.
+TABLE_FLOOR = 0.005
+
 
 @dataclass(frozen=True)
 class TorqueTable:
@@ -75,6 +79,41 @@ class TorqueTable:
         th = np.linspace(-theta_max_rad, theta_max_rad, points)
         tau = fx.torque(th, current_A, coeffs) / current_A**2
         return cls(tuple(th), tuple(tau), source=f"eq 19 at {current_A:g} A")
+
+    @classmethod
+    def for_params(cls, params, points: int = 37, current_A: float = 1.0) -> TorqueTable:
+        """The controllers' default eq-20 table of a spine: its coil model's torque (the
+        flux map's when it has one, else eq 19 of its coefficients) at ``current_A`` over
+        its joint range; a flux map's torque held at least :data:`TABLE_FLOOR` of its
+        largest (the source says where).
+
+        Parameters
+        ----------
+        params : SpineParams
+            The spine (its coil model and ``mechanics.joint_limit_rad``).
+        points : int
+            Number of equally spaced angles.
+        current_A : float
+            Current [A] at which the torque is evaluated and normalised by ``current_A**2``.
+
+        Returns
+        -------
+        TorqueTable
+        """
+        lim = params.mechanics.joint_limit_rad
+        if params.flux_map is None:
+            return cls.from_coeffs(params.flux, lim, points, current_A)
+        th = np.linspace(-lim, lim, points)
+        tau = params.coil_torque(th, current_A) / current_A**2
+        floor = TABLE_FLOOR * float(np.max(tau))
+        note = ""
+        if np.any(tau < floor):  # e.g. an FEA map whose coil pulls back at the far side
+            lo = np.rad2deg(th[tau < floor])
+            note = (f"; held at {floor:.3g} N m/A^2 from {lo.min():.3g} to {lo.max():.3g} deg, "
+                    "where the coil's torque is below it")
+            tau = np.maximum(tau, floor)
+        return cls(tuple(th), tuple(tau), source=f"flux map at {current_A:g} A "
+                   f"({params.flux_map.source}){note}")
 
     @classmethod
     def from_csv(cls, path: str | Path) -> TorqueTable:

@@ -119,6 +119,23 @@ def spd_solve(a, b):
     return ca.vertcat(*x)
 
 
+def _coil_model(params: SpineParams, ac, bc, degree: int):
+    """The left coil's model as ``(coil(theta, i) -> (flux, dflux/di, dflux/dtheta,
+    co-energy, torque), current(flux, theta) -> i, cap(theta) -> flux guard)``: eq 16 with
+    the coefficients ``ac``, ``bc`` of the parameter vector, or the spine's flux map
+    (:mod:`spinectl.fluxmap`, built into the Functions; its guard is the flux at the map's
+    largest current)."""
+    fmap = params.flux_map
+    if fmap is None:
+        coil_f, cur_f = fx.coil_function(degree), fx.current_function(degree)
+        alpha = [ac[k] for k in range(degree + 1)]
+        return (lambda th, i: coil_f(th, i, ac, bc), lambda lam, th: cur_f(lam, th, ac, bc),
+                lambda th: FLUX_CAP * fx.polyval(alpha, th))
+    coil_f, cur_f = fmap.coil_function(), fmap.current_function()
+    i_top = float(fmap.current_A[-1])
+    return coil_f, cur_f, lambda th: coil_f(th, i_top)[0]
+
+
 class Spine:
     """Symbolic model of an N-joint spine.
 
@@ -161,15 +178,14 @@ class Spine:
         ac = p[k0 + 2 * n + 3:k0 + 2 * n + 4 + d]
         bc = p[k0 + 2 * n + 4 + d:]
 
-        cur = fx.current_function(d)
-        coil = fx.coil_function(d)
+        coil, cur, cap_of = _coil_model(params, ac, bc, d)
         # coil currents from the flux state (inverse of eq 16), right coil mirrored
-        i_l = ca.vertcat(*[cur(lam_l[j], th[j], ac, bc) for j in range(n)])
-        i_r = ca.vertcat(*[cur(lam_r[j], -th[j], ac, bc) for j in range(n)])
+        i_l = ca.vertcat(*[cur(lam_l[j], th[j]) for j in range(n)])
+        i_r = ca.vertcat(*[cur(lam_r[j], -th[j]) for j in range(n)])
         i_l = ca.fmax(i_l, 0)  # freewheeling diode: i >= 0
         i_r = ca.fmax(i_r, 0)
-        tau_l = ca.vertcat(*[coil(th[j], i_l[j], ac, bc)[4] for j in range(n)])
-        tau_r = ca.vertcat(*[-coil(-th[j], i_r[j], ac, bc)[4] for j in range(n)])
+        tau_l = ca.vertcat(*[coil(th[j], i_l[j])[4] for j in range(n)])
+        tau_r = ca.vertcat(*[-coil(-th[j], i_r[j])[4] for j in range(n)])
         tau_e = tau_l + tau_r  # eq 19, tau_R(theta, i) = -tau_L(-theta, i)
         mass, cor, grav, _, _ = mechanics_function(n)(th, om, mech)
         # eq 14 (reconstructed): M th_dd = tau_e + tau_ext - c - g - K th - D om
@@ -212,14 +228,13 @@ class Spine:
         # the coils' flux guard, and the coils' flux at given currents (eq 16, right mirrored)
         th_s = ca.SX.sym("theta", n)
         i_ls, i_rs = ca.SX.sym("i_left", n), ca.SX.sym("i_right", n)
-        cap = [ca.vertcat(*[FLUX_CAP * fx.polyval([ac[k] for k in range(d + 1)], sg * th_s[j])
-                            for j in range(n)]) for sg in (1, -1)]
+        cap = [ca.vertcat(*[cap_of(sg * th_s[j]) for j in range(n)]) for sg in (1, -1)]
         self.flux_cap = ca.Function("flux_cap", [th_s, p], cap, ["theta", "p"],
                                     ["cap_left", "cap_right"])
         self.flux_of_current = ca.Function(
             "flux_of_current", [th_s, i_ls, i_rs, p],
-            [ca.vertcat(*[coil(th_s[j], i_ls[j], ac, bc)[0] for j in range(n)]),
-             ca.vertcat(*[coil(-th_s[j], i_rs[j], ac, bc)[0] for j in range(n)])],
+            [ca.vertcat(*[coil(th_s[j], i_ls[j])[0] for j in range(n)]),
+             ca.vertcat(*[coil(-th_s[j], i_rs[j])[0] for j in range(n)])],
             ["theta", "i_left", "i_right", "p"], ["flux_left", "flux_right"])
         cap_l, cap_r = self.flux_cap(th_new, p)
         lam_l_new = ca.fmin(ca.fmax(lam_l + dt * dlam_l, 0), cap_l)
@@ -249,11 +264,14 @@ class Spine:
         Raises
         ------
         ValueError
-            When ``params`` has another number of joints or flux degree than the model.
+            When ``params`` has another number of joints, flux degree or flux map than the
+            model.
         """
         p = params or self.params
         if p.n != self.n or p.flux.degree != self.layout.degree:
             raise ValueError("parameters do not match the model's joints / flux degree")
+        if p.flux_map != self.params.flux_map:
+            raise ValueError("parameters do not match the model's flux map (built into it)")
         mech = mech_vector(p, load_kg)
         mdiag = np.diag(np.asarray(mechanics_function(self.n)(np.zeros(self.n), np.zeros(self.n),
                                                               mech_vector(p, 0.0))[0]))

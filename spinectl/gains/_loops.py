@@ -206,7 +206,7 @@ def loop_setup(model, arch: str, targets: GainTargets, table=None, params=None):
         raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
     model = lz._as_model(model)
     par = params or model.params
-    table = table or TorqueTable.from_coeffs(par.flux, par.mechanics.joint_limit_rad)
+    table = table or TorqueTable.for_params(par)
     floor = targets.min_current_A if arch == "current" else targets.torque_loop_min_current_A
     return model, par, table, floor
 

@@ -119,7 +119,7 @@ def certify_schedule(params: SpineParams, sched: GainSchedule, load_kg: float,
     """
     targets = sched.targets or GainTargets.from_params(params)
     req = Requirements.from_targets(targets)
-    table = table or TorqueTable.from_coeffs(params.flux, params.mechanics.joint_limit_rad)
+    table = table or TorqueTable.for_params(params)
     plant = params if flux is None else params.with_(flux=flux)
     model = lz.model_for(plant)
     outer, inner = sched.gains(load_kg)
@@ -160,6 +160,9 @@ def robust_certificate(params: SpineParams, sched: GainSchedule, loads=None,
         ``failures_worst``.
     """
     loads = list(sched.loads_kg if loads is None else loads)
+    if params.flux_map is not None:
+        raise ConfigError(f"{params.source or 'parameters'}: field 'flux.map': the confidence "
+                          "set is of eq 16's coefficients, and this spine's coils are a flux map")
     plants = confidence_points(params.flux, level)
     nominal = pd.concat([certify_schedule(params, sched, load) for load in loads],
                         ignore_index=True)

@@ -7,7 +7,6 @@ import functools
 
 import casadi as ca
 
-from .. import flux as fx
 from ..model import Spine
 from ..params import SpineParams
 
@@ -31,14 +30,6 @@ def _as_model(obj) -> Spine:
     return obj if isinstance(obj, Spine) else model_for(obj)
 
 
-def _coeff_slices(model: Spine):
-    names = model.layout.p_names()
-    d = model.layout.degree
-    a0 = names.index("alpha1")
-    b0 = names.index("beta1")
-    return slice(a0, a0 + d + 1), slice(b0, b0 + d + 1)
-
-
 _FUNS: dict = {}
 
 
@@ -48,15 +39,11 @@ def _funs(model: Spine) -> dict:
     if key in _FUNS and _FUNS[key][0] is model:
         return _FUNS[key][1]
     n, lay = model.n, model.layout
-    sa, sb = _coeff_slices(model)
     th = ca.SX.sym("theta", n)
     i_l = ca.SX.sym("i_left", n)
     i_r = ca.SX.sym("i_right", n)
     p = ca.SX.sym("p", lay.np)
-    lam_l = ca.vertcat(*[fx.coil_symbolic(th[j], i_l[j], p[sa], p[sb], "left")[0]
-                         for j in range(n)])
-    lam_r = ca.vertcat(*[fx.coil_symbolic(th[j], i_r[j], p[sa], p[sb], "right")[0]
-                         for j in range(n)])
+    lam_l, lam_r = model.flux_of_current(th, i_l, i_r, p)  # the model's own coils
     x = ca.vertcat(th, ca.SX.zeros(n), lam_l, lam_r)
     state = ca.Function("state_from_currents", [th, i_l, i_r, p], [x])
 

@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import flux as fx
 from ..errors import DomainError, SolverError
 from ..mechanics import mech_vector, mechanics_function
 from ..params import SpineParams
@@ -204,11 +203,10 @@ def trim_many(model, theta, load_kg=0.0, tau_ext=None, params: SpineParams | Non
     tau = holding_torque(par, theta, loads, w)
     sgn = np.sign(tau)
     sgn[np.abs(tau) < 1e-14] = 0.0
-    coeffs = par.flux
     i_max = par.electrical.current_limit_A
     th_coil = np.where(sgn < 0, -theta, theta)  # left-coil angle of the conducting coil
     # feasibility at the current limit (the torque of one coil grows with its current)
-    tau_max = fx.torque(th_coil, i_max, coeffs, check="off")
+    tau_max = par.coil_torque(th_coil, i_max)
     over = np.argwhere((sgn != 0) & (np.abs(tau) > tau_max))
     if over.size:
         k, j = over[0]
@@ -218,7 +216,7 @@ def trim_many(model, theta, load_kg=0.0, tau_ext=None, params: SpineParams | Non
             f"{loads[k]:g} kg needs {abs(tau[k, j]):.4g} N m, more than the {side} coil gives at "
             f"the current limit {i_max:g} A ({tau_max[k, j]:.4g} N m)")
     # eq 20-style start: i = sqrt(|tau| / tau(theta, 1 A))
-    tau1 = fx.torque(th_coil, 1.0, coeffs, check="off")
+    tau1 = par.coil_torque(th_coil, 1.0)
     i0 = np.where(sgn != 0, np.sqrt(np.abs(tau) / tau1), 0.0)
     pv = np.vstack([model.pvec(par, loads[k]) for k in range(kk)])
     fns = _funs(model)

@@ -107,12 +107,19 @@ class NMPC(_Converged, _RTI, PyController):
         lim = float(self.p[ocp.i_lim])
         self.theta_max = lim
         self._check_stability(model, x0)
-        c = self.params.flux
-        # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's domain
-        dom = c.domain_half_width(4 * lim)
-        self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
+        c, fmap = self.params.flux, self.params.flux_map
         grid = np.linspace(-lim, lim, 201)
-        cap = s.flux_cap_fraction * min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())
+        # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's
+        # domain; the flux bound: a fraction of the saturation flux alpha (eq 16), or of
+        # the flux map's flux at its largest current
+        if fmap is None:
+            dom = c.domain_half_width(4 * lim)
+            sat = min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())
+        else:
+            dom = min(-fmap.theta_range_rad[0], fmap.theta_range_rad[1])
+            sat = float(fmap.flux_linkage(np.r_[grid, -grid], fmap.current_A[-1]).min())
+        self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
+        cap = s.flux_cap_fraction * sat
         lbw = np.full(ocp.nw, -np.inf)
         ubw = np.full(ocp.nw, np.inf)
         lbw[ocp.iu], ubw[ocp.iu] = 0.0, 1.0

@@ -380,9 +380,10 @@ _OCPS: dict = {}
 
 
 def _ocp(model: Spine, s: MPCSettings) -> _OCP:
-    # the model's Functions depend on its structure only (parameters are symbolic inputs)
-    key = (type(model), model.n, model.layout.degree, s.horizon, s.substeps, s.integrator,
-           s.threads, compile_enabled())
+    # the model's Functions depend on its structure only (parameters are symbolic inputs),
+    # and on its flux map (built into them)
+    key = (type(model), model.n, model.layout.degree, model.params.flux_map, s.horizon,
+           s.substeps, s.integrator, s.threads, compile_enabled())
     if key not in _OCPS:
         _OCPS[key] = _OCP(model, s.horizon, s.substeps, s.integrator, s.threads)
     return _OCPS[key]

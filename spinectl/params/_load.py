@@ -13,9 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import flux as fx
 from ..config import check_keys, parse, show
 from ..errors import ConfigError
 from ..flux import FluxCoeffs
+from ..fluxmap import FluxMap
 from ..io import data_path, read_toml
 from ._gains import GainTargets
 from ._mpc import MPCSettings
@@ -42,6 +44,11 @@ class SpineParams:
         ``[gains]``: design targets of the gain schedules (None if absent).
     mpc : MPCSettings
         ``[mpc]``: NMPC settings (all defaults if absent).
+    flux_map : FluxMap or None
+        ``flux.map``: a flux-map model of the coils (:mod:`spinectl.fluxmap`). When set,
+        the plant model, the trim, the linearisation, the eq-20 table, the gain design
+        and the NMPC use it instead of eq 16; ``flux`` (the Froehlich coefficients) stays
+        the closed-form description the file also gives.
     source : str
         The file the parameters were read from ("" if built in code).
     """
@@ -56,12 +63,34 @@ class SpineParams:
     control: ControlSettings = ControlSettings()
     gains: GainTargets | None = None
     mpc: MPCSettings = MPCSettings()
+    flux_map: FluxMap | None = None
     source: str = ""
 
     @property
     def n(self) -> int:
         """Number of joints."""
         return self.mechanics.joints
+
+    def coil_torque(self, theta, current):
+        """Torque of the left coil [N m] (eq 19) from the spine's coil model: the flux map
+        when there is one, else eq 16's coefficients.
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angle [rad].
+        current : float or array_like
+            Coil current [A], broadcast against ``theta``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Torque [N m], of the broadcast shape.
+        """
+        if self.flux_map is not None:
+            th, i = np.broadcast_arrays(np.asarray(theta, float), np.asarray(current, float))
+            return self.flux_map.torque(th, i)
+        return fx.torque(theta, current, self.flux, check="off")
 
     def with_(self, **changes) -> SpineParams:
         """Copy with fields of the sub-records replaced, validated.
@@ -70,7 +99,7 @@ class SpineParams:
         ----------
         **changes
             Fields of the physical records by name (``coil_resistance_ohm=3.0``,
-            ``springs_Nm_per_rad=(...)``), or whole records: ``flux``, ``control``,
+            ``springs_Nm_per_rad=(...)``), or whole records: ``flux``, ``flux_map``, ``control``,
             ``gains``, ``mpc`` (e.g. ``joints=2`` with ``control=ControlSettings()``, since
             the per-joint gains of the file no longer fit), ``name``.
 
@@ -88,7 +117,7 @@ class SpineParams:
                     new = dataclasses.replace(new, **{sub: rec})
                     break
             else:
-                if k in ("flux", "control", "gains", "mpc", "name"):
+                if k in ("flux", "flux_map", "control", "gains", "mpc", "name"):
                     new = dataclasses.replace(new, **{k: v})
                 else:
                     raise ConfigError(f"unknown parameter {k!r}")
@@ -108,7 +137,21 @@ _TOP = ("name", *_RECORDS, "flux", "control", "gains", "mpc")
 _MAX_STALL_RATIO = 100.0
 _FLUX_KEYS = ("file", "alpha", "beta", "alpha_se", "beta_se", "alpha_ci95", "beta_ci95",
               "degree", "theta_range_rad",
-              "current_range_A", "current_valid_A", "source", "stats", "covariance", "dof")
+              "current_range_A", "current_valid_A", "source", "stats", "covariance", "dof",
+              "map")
+
+
+def _flux_map(tab: dict, where: str, base: Path) -> FluxMap | None:
+    """``flux.map``: the flux-map file (relative to the parameter file), or None."""
+    if "map" not in tab:
+        return None
+    if not isinstance(tab["map"], str) or not tab["map"]:
+        raise ConfigError(f"{where}: field 'flux.map': expected the path of a flux-map file "
+                          f"(as the flux-map fit writes it), got {show(tab['map'])}")
+    path = base / tab["map"]
+    if not path.is_file():
+        raise ConfigError(f"{where}: field 'flux.map': no such file {path}")
+    return FluxMap.from_toml(path)
 
 
 def _numbers(where: str, key: str, value) -> tuple[float, ...]:
@@ -243,7 +286,8 @@ def load_params(path: str | Path | None = None) -> SpineParams:
     if not isinstance(name, str):
         raise ConfigError(f"{where}: field 'name': expected a string, got {show(name)}")
     p = SpineParams(name=name, flux=flux, control=control, gains=gains, mpc=mpc,
-                    source=where, **recs)
+                    flux_map=_flux_map(doc["flux"], where, path.parent), source=where,
+                    **recs)
     validate(p, where)
     return p
 
@@ -317,6 +361,11 @@ def validate(p: SpineParams, where: str | None = None) -> None:
         bad("mechanics.joint_limit_rad",
             "a joint range on which the flux model holds (alpha > 0 and beta > 0 for both "
             f"coils; beta(theta) = {np.polyval(p.flux.beta, lim):.3g} A at +limit)", lim)
+    if p.flux_map is not None:
+        lo, hi = p.flux_map.theta_range_rad
+        if lo > -lim * (1 - 1e-9) or hi < lim * (1 - 1e-9):
+            bad("mechanics.joint_limit_rad", f"a joint range inside the flux map's angles "
+                f"[{lo:.6g}, {hi:.6g}] rad ({p.flux_map.source})", lim)
 
 
 def damping(p: SpineParams, mass_diag) -> np.ndarray:

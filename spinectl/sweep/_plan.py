@@ -255,6 +255,9 @@ def _perturbed(params: SpineParams, pert: Perturbation, value: float, where: str
             new = (tuple(float(c) * value for c in cur) if isinstance(cur, tuple)
                    else float(cur) * value)
             return params.with_(**{fld: new})
+        if params.flux_map is not None:
+            raise ConfigError("it shifts eq 16's coefficients, but the spine's coils are the "
+                              f"flux map {params.flux_map.source!r} (field 'flux.map')")
         c = params.flux
         a_se, b_se = c.alpha_se, c.beta_se
         if pert.se_file:

@@ -149,8 +149,9 @@ _CONTROLLERS: dict = {}
 
 def _model(params: SpineParams) -> Spine:
     """One Spine per process and structure (N joints, flux degree): its numeric values
-    enter through pvec, and simulate caches the compiled chunks per model object."""
-    k = (params.n, params.flux.degree)
+    enter through pvec, and simulate caches the compiled chunks per model object; a flux
+    map is built into the model."""
+    k = (params.n, params.flux.degree, params.flux_map)
     if k not in _MODELS:
         _MODELS[k] = Spine(params)
     return _MODELS[k]

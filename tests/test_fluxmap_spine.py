@@ -1,0 +1,139 @@
+"""A flux map in place of eq 16 through the toolchain: the spine file's ``flux.map``, the
+plant model, trim and linearisation, the eq-20 table, the controllers and the gain design."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from spinectl import controllers as ct
+from spinectl import flux as fx
+from spinectl import gains as gn
+from spinectl import linearize as lz
+from spinectl import scenarios as scn
+from spinectl.errors import ConfigError
+from spinectl.fluxmap import FluxMap
+from spinectl.io import data_path
+from spinectl.lookup import TorqueTable
+from spinectl.params import load_params
+
+P = load_params()
+N = P.n
+LIM = P.mechanics.joint_limit_rad
+DEG = np.pi / 180
+
+
+@pytest.fixture(scope="module")
+def eq16_map():
+    """The shipped spine's eq 16 tabulated on a grid (flux and torque), as a flux map."""
+    th = np.linspace(-LIM, LIM, 37)
+    cur = np.r_[0.05, 0.1, 0.15, np.linspace(0.25, 5.0, 20)]  # the trims need low currents
+    t, i = np.meshgrid(th, cur, indexing="ij")
+    return FluxMap.from_grid(th, cur, fx.flux_linkage(t, i, P.flux),
+                             fx.torque(t, i, P.flux, check="off"), source="eq 16 on a grid")
+
+
+@pytest.fixture(scope="module")
+def fea_map():
+    d = pd.read_csv(data_path("p1_fea_flux.csv"), comment="#")
+    grid = {v: d.pivot(index="theta_rad", columns="current_A", values=v).to_numpy()
+            for v in ("flux_Wb", "torque_Nm")}
+    return FluxMap.from_grid(np.unique(d.theta_rad), np.unique(d.current_A), grid["flux_Wb"],
+                             grid["torque_Nm"], source="P1 FEA map")
+
+
+def test_a_map_of_eq16_makes_the_eq16_spine(eq16_map):
+    """The same coils tabulated: the ODE, the trim and the linearisation agree with eq 16's
+    to the tabulation's accuracy."""
+    pm = P.with_(flux_map=eq16_map)
+    m0, m1 = lz.model_for(P), lz.model_for(pm)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        th = rng.uniform(-0.8 * LIM, 0.8 * LIM, N)
+        cur = rng.uniform(0.3, 3.0, 2 * N)
+        lam = np.concatenate([np.asarray(v).ravel() for v in
+                              m0.flux_of_current(th, cur[:N], cur[N:], m0.pvec())])
+        x = np.concatenate([th, rng.normal(0, 0.1, N), lam])
+        u = rng.uniform(0, 1, 2 * N)
+        f0 = np.asarray(m0.ode(x, u, np.zeros(N), m0.pvec())).ravel()
+        f1 = np.asarray(m1.ode(x, u, np.zeros(N), m1.pvec())).ravel()
+        assert np.max(np.abs(f1 - f0)) <= 2e-3 * np.max(np.abs(f0))
+    th = np.full(N, 2.0 * DEG)
+    a, b = lz.trim(m0, th, 0.458), lz.trim(m1, th, 0.458, params=pm)
+    np.testing.assert_allclose(b.current_A, a.current_A, rtol=2e-3)
+    ea = np.sort_complex(np.linalg.eigvals(lz.jacobians(m0, [a])["A"][0]))
+    eb = np.sort_complex(np.linalg.eigvals(lz.jacobians(m1, [b], pm)["A"][0]))
+    slow = np.abs(ea) < 200  # the mechanical and slow electrical modes
+    # the slowest (0.4 1/s, the loaded chain's unstable open-loop mode) is a difference of
+    # the springs' and the coils' stiffness, where the tabulation's error shows most
+    np.testing.assert_allclose(eb[slow], ea[slow], rtol=2e-2, atol=0.03)
+
+
+def test_the_current_inverse_is_the_maps_inverse(fea_map):
+    """On the FEA map: i(lambda(theta, i), theta) = i, i(0) = 0, di/dlambda = 1 / L_inc."""
+    inv = fea_map.current_function()
+    rng = np.random.default_rng(4)
+    th, cur = rng.uniform(-LIM, LIM, 500), rng.uniform(0.0, 5.0, 500)
+    lam = fea_map.flux_linkage(th, cur)
+    back = np.asarray(inv.map(th.size)(lam[None, :], th[None, :])).ravel()
+    assert np.max(np.abs(back - cur)) < 1e-8
+    assert abs(float(inv(0.0, 0.01))) < 1e-12
+    lam1 = fea_map.flux_linkage(0.01, 1.0)
+    h = 1e-7
+    slope = (float(inv(lam1 + h, 0.01)) - float(inv(lam1 - h, 0.01))) / (2 * h)
+    assert slope == pytest.approx(1.0 / fea_map.evaluate(0.01, 1.0)[1], rel=1e-5)
+
+
+def test_a_spine_file_takes_a_flux_map(tmp_path, eq16_map):
+    (tmp_path / "map.toml").write_text(eq16_map.to_toml())
+    text = data_path("spine_p1.toml").read_text()
+    spine = tmp_path / "spine.toml"
+    spine.write_text(text.replace("[flux]\n", '[flux]\nmap = "map.toml"\n', 1))
+    p = load_params(spine)
+    assert p.flux_map == eq16_map
+    tab = TorqueTable.for_params(p)
+    assert "flux map" in tab.source
+    np.testing.assert_allclose(tab.torque_Nm_per_A2,
+                               TorqueTable.for_params(P).torque_Nm_per_A2, rtol=2e-2)
+    spine.write_text(text.replace("[flux]\n", '[flux]\nmap = "nowhere.toml"\n', 1))
+    with pytest.raises(ConfigError, match="field 'flux.map': no such file"):
+        load_params(spine)
+    narrow = FluxMap(eq16_map.theta_rad[2:-2], eq16_map.current_A,
+                     eq16_map.coenergy_J[2:-2], source="narrow")
+    (tmp_path / "map.toml").write_text(narrow.to_toml())
+    spine.write_text(text.replace("[flux]\n", '[flux]\nmap = "map.toml"\n', 1))
+    with pytest.raises(ConfigError, match="joint_limit_rad.*inside the flux map"):
+        load_params(spine)
+
+
+def test_the_controllers_and_the_gain_design_run_on_the_fea_map(fea_map):
+    """The P1 FEA map (whose left coil pulls back at -4.5 deg): the eq-20 table is held at
+    its floor there, the fixed-gain cascade tracks a Fig 16 step with every joint held,
+    and the coupled gain design certifies its inner angles."""
+    pm = P.with_(flux_map=fea_map)
+    tab = TorqueTable.for_params(pm)
+    assert "held at" in tab.source and min(tab.torque_Nm_per_A2) > 0
+    model = lz.model_for(pm)
+    r = ct.run(model, scn.fig16(N, step_deg=2.0, duration_s=2.0), ct.make("pi-torque", pm))
+    final = np.rad2deg([r.data[f"theta{j}_rad"].to_numpy()[-1] for j in range(1, N + 1)])
+    assert final[-1] == pytest.approx(2.0, abs=0.3)
+    assert np.all(np.abs(final[:-1]) < 0.05)
+    s = gn.schedule(pm, "current", grid=np.deg2rad([-2.0, 0.0, 2.0]), loads=[0.0])
+    assert s.certified, s.failing()
+
+
+@pytest.mark.slow
+def test_the_nmpc_runs_on_the_fea_map(fea_map):
+    """The RTI NMPC built on the flux-map plant (its sensitivities through the map's
+    splines) closes the loop: duties inside [0, 1], joint 5 moving towards the step."""
+    from spinectl.mpc import NMPC
+    from spinectl.simulate import run_python
+
+    pm = P.with_(flux_map=fea_map)
+    c = NMPC(pm, "rti")
+    r = run_python(lz.model_for(pm), scn.fig16(N, step_deg=1.0, t_step_s=0.0,
+                                               duration_s=0.03), c)
+    duty = r.data[[f"duty_left{j}" for j in range(1, N + 1)]].to_numpy()
+    assert np.all((duty >= -1e-9) & (duty <= 1 + 1e-9))
+    assert r.data["theta5_rad"].to_numpy()[-1] > 0.05 * DEG
