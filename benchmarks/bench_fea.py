@@ -9,7 +9,10 @@ the 2-core sweep in <= 60 s.
 Then the coil model inside a simulation step: the flux-map model's CasADi Function
 (spinectl.fluxmap, built from the shipped data/p1_fea_flux.csv) against the Froehlich
 coil Function (spinectl.flux.coil_function) on the same 1000 (theta, i) points, each
-mapped and called alike (target: the flux map no more than 2x slower).
+mapped and called alike; and a whole closed-loop simulation (the fixed-gain torque
+cascade on a 2 s Fig 16 step, compiled, after a first run that builds it) of the spine
+with the FEA map as its coils against the shipped eq-16 spine (target: the flux map no
+more than 2x slower).
 
     .venv/bin/python benchmarks/bench_fea.py [--angles 9] [--currents 10] [--skip-serial]
 """
@@ -37,6 +40,7 @@ def main(argv=None):
     ap.add_argument("--coil-only", action="store_true", help="only the coil Function timing")
     a = ap.parse_args(argv)
     bench_coil()
+    bench_simulation()
     if a.coil_only:
         return
     g = load_geometry()
@@ -99,6 +103,45 @@ def bench_coil(repeats: int = 200) -> None:
         r = best["fluxmap" + tag] / best["froehlich" + tag]
         print(f"flux map / Froehlich{tag or ' (CasADi VM)'}: {r:.2f}x (target <= 2x: "
               f"{'met' if r <= 2 else 'NOT met'})")
+
+
+def bench_simulation(repeats: int = 5) -> None:
+    """A 2 s Fig 16 step (pi-torque) on the FEA-map spine against the eq-16 spine."""
+    import pandas as pd
+
+    from spinectl import controllers as ct
+    from spinectl import linearize as lz
+    from spinectl import scenarios as scn
+    from spinectl.fluxmap import FluxMap
+    from spinectl.params import load_params
+
+    root = Path(__file__).resolve().parents[1]
+    d = pd.read_csv(root / "data" / "p1_fea_flux.csv", comment="#")
+    grid = {v: d.pivot(index="theta_rad", columns="current_A", values=v).to_numpy()
+            for v in ("flux_Wb", "torque_Nm")}
+    fmap = FluxMap.from_grid(np.unique(d.theta_rad), np.unique(d.current_A),
+                             grid["flux_Wb"], grid["torque_Nm"], source="P1 FEA map")
+    p = load_params()
+    spines = {"froehlich": p, "fluxmap": p.with_(flux_map=fmap)}
+    sc = scn.fig16(p.n, step_deg=2.0, duration_s=2.0)
+    runs = {}
+    for k, par in spines.items():
+        model, ctrl = lz.model_for(par), ct.make("pi-torque", par)
+        t0 = time.perf_counter()
+        ct.run(model, sc, ctrl)  # builds and compiles
+        print(f"simulation, {k}: first run (build, compile) {time.perf_counter() - t0:.1f} s")
+        runs[k] = (model, ctrl)
+    best = {k: np.inf for k in runs}
+    for _ in range(repeats):
+        for k, (model, ctrl) in runs.items():
+            t0 = time.perf_counter()
+            ct.run(model, sc, ctrl)
+            best[k] = min(best[k], time.perf_counter() - t0)
+    for k, v in best.items():
+        print(f"simulation, {k}: 2 s Fig 16 step {v * 1e3:.0f} ms (best of {repeats})")
+    r = best["fluxmap"] / best["froehlich"]
+    print(f"simulation flux map / Froehlich: {r:.2f}x (target <= 2x: "
+          f"{'met' if r <= 2 else 'NOT met'})")
 
 
 if __name__ == "__main__":
