@@ -95,7 +95,8 @@ class FluxMap:
 
         With ``torque_Nm`` on the same grid (FEA gives it: tau = dW'/dtheta, eq 19), W' is
         also interpolated in theta by cubic Hermite pieces through the values *and* their
-        theta-derivatives, on a grid ``subdivide`` times finer in theta, so that the map's
+        theta-derivatives (in 1 / W', which follows the gap about linearly, as a magnetic
+        circuit's reluctance does), on a grid ``subdivide`` times finer in theta, so that the map's
         torque follows the data's between and at the angles (the torque grows steeply
         toward the stop, which W' values alone resolve poorly).
 
@@ -136,9 +137,11 @@ class FluxMap:
             fine = np.concatenate([np.linspace(th[k], th[k + 1], subdivide + 1)[:-1]
                                    for k in range(th.size - 1)] + [th[-1:]])
             cols = [np.zeros(fine.size)]  # W' = 0 at i = 0
-            for j in range(1, cur.size):  # W' > 0 grows about exponentially toward a stop:
-                hs = CubicHermiteSpline(th, np.log(w[:, j]), tq[:, j] / w[:, j])  # in log W'
-                cols.append(np.exp(hs(fine)))
+            for j in range(1, cur.size):  # in 1 / W', about the magnetic circuit's
+                # reluctance, which grows about linearly with the gap (W' itself grows
+                # steeply toward a stop): d(1/W')/dtheta = -tau / W'^2
+                hs = CubicHermiteSpline(th, 1.0 / w[:, j], -tq[:, j] / w[:, j] ** 2)
+                cols.append(1.0 / hs(fine))
             w = np.column_stack(cols)
             th = fine
         return cls(tuple(th), tuple(cur), tuple(map(tuple, w)), source=source)
