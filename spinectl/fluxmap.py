@@ -41,6 +41,8 @@ INVERSE_ITERATIONS = 2
 #: Angles of the tabulated inverse per angle of the map, and its flux fractions.
 INVERSE_ANGLES = 4
 INVERSE_FRACTIONS = 41
+#: At most this many angles in the tabulated inverse (it is only Newton's start).
+INVERSE_MAX_ANGLES = 129
 
 
 @dataclass(frozen=True)
@@ -89,7 +91,7 @@ class FluxMap:
 
     @classmethod
     def from_grid(cls, theta_rad, current_A, flux_Wb, torque_Nm=None, source: str = "",
-                  subdivide: int = 8) -> FluxMap:
+                  subdivide: int = 32) -> FluxMap:
         """From flux linkage on a grid: ``flux_Wb[k, j]`` at ``theta_rad[k]``,
         ``current_A[j]`` (> 0; the point (0, 0) is added). W' per angle by eq 18.
 
@@ -393,7 +395,8 @@ def _inverse(theta, current, coenergy):
     """(i(theta, lambda / lambda_end(theta)), lambda_end(theta)) as B-splines: the start of
     :meth:`FluxMap.current_function`."""
     coil = _coil_function(theta, current, coenergy)
-    th = np.linspace(theta[0], theta[-1], INVERSE_ANGLES * (len(theta) - 1) + 1)
+    th = np.linspace(theta[0], theta[-1], min(INVERSE_ANGLES * (len(theta) - 1) + 1,
+                                              INVERSE_MAX_ANGLES))
     fine = np.linspace(0.0, current[-1], 200)
     f = coil.map(th.size * fine.size)
     tt, ii = np.meshgrid(th, fine, indexing="ij")
