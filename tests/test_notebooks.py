@@ -45,9 +45,9 @@ def kernel_env(tmp_path_factory):
     return env
 
 
-def test_there_are_three_notebooks():
+def test_there_are_four_notebooks():
     names = [p.name for p in NOTEBOOKS]
-    assert len(names) == 3, names
+    assert len(names) == 4, names
 
 
 def plotting_cells_without_image(nb) -> list[int]:

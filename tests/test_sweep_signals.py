@@ -163,6 +163,9 @@ def test_sigterm_while_the_report_is_written_removes_its_temporary_folder(tmp_pa
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    if proc.returncode == 0:  # it finished between seeing the folder and the signal
+        assert (tmp_path / "out" / "index.html").exists() and _hidden(tmp_path) == []
+        pytest.skip("the report was written before the signal arrived")
     assert proc.returncode == 143
     assert not (tmp_path / "out").exists()
     assert _hidden(tmp_path) == []
