@@ -190,3 +190,22 @@ def test_workers_leave_when_their_parent_is_killed(tmp_path):
             if _alive(w):
                 os.kill(w, signal.SIGKILL)
     assert not left, f"workers {left} outlived their parent by 5 s"
+
+
+def test_worker_set_up_runs_before_any_heavy_import():
+    """A spawned worker runs its initializer (which watches the parent) after importing
+    only what the initializer's module needs: if that pulled in CasADi or SciPy, a worker
+    whose parent is killed while it imports would outlive it by the whole import."""
+    import pickle
+
+    from spinectl.sweep._executors import ProcessExecutor
+    ex = ProcessExecutor(workers=1)
+    try:
+        blob = pickle.dumps(ex.pool._initializer)
+    finally:
+        ex.pool.shutdown()
+    code = ("import pickle, sys; pickle.loads(sys.stdin.buffer.read()); "
+            "print(sorted({'casadi', 'scipy', 'numpy', 'pandas'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], input=blob, capture_output=True,
+                         check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.stdout.decode().strip() == "[]", out.stdout.decode()

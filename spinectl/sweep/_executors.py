@@ -3,13 +3,11 @@ Dask distributed cluster (the ``dask`` extra), behind one small interface."""
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import multiprocessing as mp
 import os
 import pickle
 import signal
-import sys
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -17,6 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from pathlib import Path
 
+from .._watch import worker_init
 from ..errors import ConfigError
 from ._plan import ControllerRequest, Task, request_key
 
@@ -108,54 +107,6 @@ class SerialExecutor(_Executor):
                 yield fn, item, r, None
 
 
-#: Seconds between two looks of a worker at its parent process.
-PARENT_POLL_S = 0.2
-
-
-def _worker_init(parent_pid: int | None = None, death_signal: bool = False):
-    """Initializer of every local worker process.
-
-    Parameters
-    ----------
-    parent_pid : int, optional
-        The sweep's process: the worker leaves as soon as it is gone (SIGKILL included).
-    death_signal : bool
-        Also ask Linux to kill the worker when its parent thread ends
-        (``PR_SET_PDEATHSIG``; only set when the pool is started from the main thread).
-    """
-    # keep every worker single-threaded: the parallelism is across processes
-    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(k, "1")
-    # Ctrl-C reaches the whole process group: a worker leaves at once and quietly (the
-    # parent reports the interruption; finished results are in its cache already)
-    signal.signal(signal.SIGINT, lambda *_: os._exit(130))
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    if parent_pid is not None:
-        _watch_parent(parent_pid, death_signal)
-
-
-def _watch_parent(parent_pid: int, death_signal: bool) -> None:
-    """Make this process leave when ``parent_pid`` is gone: the kernel's parent-death
-    signal on Linux (works even while C code holds the interpreter) and, on every OS,
-    a daemon thread that polls ``os.getppid()`` every :data:`PARENT_POLL_S` seconds."""
-    if death_signal and sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):  # no prctl here: the thread below does it
-            pass
-    if os.getppid() != parent_pid:  # the parent died before the watch was set
-        os._exit(1)
-
-    def watch():
-        while True:
-            if os.getppid() != parent_pid:
-                os._exit(1)
-            time.sleep(PARENT_POLL_S)
-
-    threading.Thread(target=watch, name="spinectl-parent-watch", daemon=True).start()
-
-
 def _children(pid: int) -> list[int]:
     """Process ids of the descendants of ``pid`` (Linux ``/proc``; elsewhere none)."""
     out, todo = [], [pid]
@@ -219,7 +170,7 @@ class ProcessExecutor(_Executor):
             main = threading.current_thread() is threading.main_thread()
             return ProcessPoolExecutor(max_workers=self.workers,
                                        mp_context=mp.get_context("spawn"),
-                                       initializer=_worker_init,
+                                       initializer=worker_init,
                                        initargs=(os.getpid(), main))
 
     def submit(self, fn, item, priority: float = 0.0):
