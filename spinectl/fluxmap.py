@@ -43,6 +43,17 @@ INVERSE_ANGLES = 4
 INVERSE_FRACTIONS = 41
 #: At most this many angles in the tabulated inverse (it is only Newton's start).
 INVERSE_MAX_ANGLES = 129
+#: The plant's coil table (:meth:`FluxMap.state_function`): angles per cell of the map (at
+#: most :data:`STATE_MAX_ANGLES`), flux fractions, and the exponent of their spacing,
+#: s -> 1 - (1 - s)^p, denser towards the flux at the largest current, where saturation
+#: bends i(lambda) most.
+STATE_CELL_ANGLES = 16
+STATE_MAX_ANGLES = 161
+STATE_FRACTIONS = 121
+STATE_SPACING = 1.5
+#: Degree of the Chebyshev polynomial in the angle that normalises the table's flux (a
+#: polynomial costs far less than a spline in a model's expressions).
+STATE_END_DEGREE = 8
 
 
 @dataclass(frozen=True)
@@ -222,6 +233,31 @@ class FluxMap:
             if k < INVERSE_ITERATIONS - 1:
                 i = ca.fmax(i, 0.0)
         return ca.Function("coil_current", [lam, th], [i], ["flux", "theta"], ["i"])
+
+    def state_function(self) -> ca.Function:
+        """CasADi Function ``(flux, theta) -> (i, torque)`` of the left coil: what a plant
+        model needs of a coil at its flux state, in one table.
+
+        Current and torque are tabulated on a fine grid of angles and of fractions of
+        the flux at the map's largest current (:data:`STATE_CELL_ANGLES`,
+        :data:`STATE_FRACTIONS`, :data:`STATE_SPACING`; the flux is normalised by
+        :meth:`flux_end_function`) from :meth:`current_function` and
+        :meth:`coil_function`, and interpolated by one cubic B-spline with two outputs,
+        i / flux and torque / flux^2 (smooth down to no flux). The current is 0 at no
+        flux and at negative flux (freewheeling diode); past the largest current the
+        table extends at its last ratios. On the P1 FEA map it is within 2e-4 A of the
+        map's inverse below 4.9 A and within 1.5e-4 of the largest torque of the map's
+        torque, at a sixth of the cost of the inverse's Newton steps and the torque after
+        them: a plant step on the map costs about 1.2x one on eq 16.
+        """
+        return _state_table(self.theta_rad, self.current_A, self.coenergy_J)[0]
+
+    def flux_end_function(self) -> ca.Function:
+        """CasADi Function ``theta -> flux`` [Wb]: the flux that normalises
+        :meth:`state_function`'s table, a polynomial in the angle just below the left
+        coil's flux at the map's largest current (within about 1e-3 of it): the flux
+        guard of a plant model."""
+        return _state_table(self.theta_rad, self.current_A, self.coenergy_J)[1]
 
     def coil_symbolic(self, theta, i, coil: str = "left"):
         """Symbolic flux, dflux/di, dflux/dtheta, co-energy and torque of one coil, as
@@ -416,6 +452,67 @@ def _inverse(theta, current, coenergy):
     t_in = ca.fmin(ca.fmax(t1, th[0] + eps), th[-1] - eps)
     return (ca.Function("current_map_in", [x], [inv(xin)]),
             ca.Function("flux_end_in", [t1], [lam_end(t_in)]))
+
+
+@functools.lru_cache(maxsize=16)
+def _state_table(theta, current, coenergy):
+    """(i, torque)(flux, theta) and flux_end(theta) as B-splines: see
+    :meth:`FluxMap.state_function`.
+
+    Tabulated as i = lambda q(theta, nu) and tau = lambda^2 r(theta, nu), with
+    nu = lambda / lambda_end(theta): q and r are smooth down to no flux, where they are
+    1 / L and L' / (2 L^2) of the coil's inductance L(theta) = dlambda/di at i = 0
+    (W' = L i^2 / 2 there), so current and torque are exactly 0 at no flux and keep their
+    relative accuracy at small currents. Past the largest current the table extends at
+    its last q and r."""
+    fmap = FluxMap(theta, current, coenergy)
+    coil, inverse = fmap.coil_function(), fmap.current_function()
+    th = np.linspace(theta[0], theta[-1], min(STATE_CELL_ANGLES * (len(theta) - 1) + 1,
+                                              STATE_MAX_ANGLES))
+    nu = 1.0 - (1.0 - np.linspace(0.0, 1.0, STATE_FRACTIONS)) ** STATE_SPACING
+    tt, nn = np.meshgrid(th, nu[1:], indexing="ij")
+    end_f = _flux_end(theta, current, coenergy)
+    end = np.asarray(end_f.map(th.size)(th[None, :]))
+    lam = (nn * end.reshape(-1, 1)).ravel()[None, :]
+    cur = np.asarray(inverse.map(lam.size)(lam, tt.ravel()[None, :]))
+    tau = np.asarray(coil.map(lam.size)(tt.ravel()[None, :], cur)[4])
+    q, r = (cur / lam).reshape(tt.shape), (tau / lam**2).reshape(tt.shape)
+    t = ca.SX.sym("t")
+    ind = coil(t, 0.0)[1]  # L(theta) at no current
+    lim = ca.Function("lim", [t], [1 / ind, 0.5 * ca.jacobian(ind, t) / ind**2]).map(th.size)
+    q0, r0 = (np.asarray(v).reshape(-1, 1) for v in lim(th[None, :]))
+    q, r = np.hstack([q0, q]), np.hstack([r0, r])
+    # first index (theta) fastest, the two outputs interleaved at each grid point
+    values = np.column_stack([q.ravel(order="F"), r.ravel(order="F")]).ravel()
+    table = ca.interpolant("coil_state_map", "bspline", [list(th), list(nu)], values)
+    lam_s, th_s = ca.SX.sym("flux"), ca.SX.sym("theta")
+    eps = 1e-9 * (th[-1] - th[0])  # a hair inside the grid, as the map
+    th_in = ca.fmin(ca.fmax(th_s, th[0] + eps), th[-1] - eps)
+    lam_on = ca.fmax(lam_s, 0.0)  # no negative current (freewheeling diode)
+    qr = table(ca.vertcat(th_in, ca.fmin(lam_on / end_f(th_s), 1.0)))
+    return (ca.Function("coil_state", [lam_s, th_s], [lam_on * qr[0], lam_on**2 * qr[1]],
+                        ["flux", "theta"], ["i", "torque"]), end_f)
+
+
+@functools.lru_cache(maxsize=16)
+def _flux_end(theta, current, coenergy) -> ca.Function:
+    """theta -> the flux that normalises :func:`_state_table`: a Chebyshev polynomial of
+    degree :data:`STATE_END_DEGREE` fitted to the flux at the largest current and moved
+    down to lie below it (within about 1e-3 of it on the P1 FEA map), held at the map's
+    angle range."""
+    coil = FluxMap(theta, current, coenergy).coil_function()
+    th = np.linspace(theta[0], theta[-1], 1001)
+    end = np.asarray(coil.map(th.size)(th[None, :], np.full((1, th.size), current[-1]))[0])
+    end = end.ravel()
+    mid, half = 0.5 * (theta[0] + theta[-1]), 0.5 * (theta[-1] - theta[0])
+    cheb = np.polynomial.Chebyshev.fit((th - mid) / half, end, STATE_END_DEGREE, domain=[-1, 1])
+    gap = float(np.max(cheb((th - mid) / half) - end))
+    coef = (cheb - max(gap, 0.0) - 1e-6 * float(end.max())).convert(
+        kind=np.polynomial.Polynomial).coef
+    t = ca.SX.sym("theta")
+    x = (ca.fmin(ca.fmax(t, theta[0]), theta[-1]) - mid) / half
+    return ca.Function("coil_flux_end", [t], [ca.polyval(ca.DM(coef[::-1]), x)], ["theta"],
+                       ["flux"])
 
 
 @functools.lru_cache(maxsize=16)

@@ -121,19 +121,23 @@ def spd_solve(a, b):
 
 def _coil_model(params: SpineParams, ac, bc, degree: int):
     """The left coil's model as ``(coil(theta, i) -> (flux, dflux/di, dflux/dtheta,
-    co-energy, torque), current(flux, theta) -> i, cap(theta) -> flux guard)``: eq 16 with
-    the coefficients ``ac``, ``bc`` of the parameter vector, or the spine's flux map
-    (:mod:`spinectl.fluxmap`, built into the Functions; its guard is the flux at the map's
-    largest current)."""
+    co-energy, torque), state(flux, theta) -> (i >= 0, torque), cap(theta) -> flux
+    guard)``: eq 16 with the coefficients ``ac``, ``bc`` of the parameter vector, or the
+    spine's flux map (:mod:`spinectl.fluxmap`, built into the Functions: its coil table
+    at the flux state, and its flux at the map's largest current as the guard)."""
     fmap = params.flux_map
     if fmap is None:
         coil_f, cur_f = fx.coil_function(degree), fx.current_function(degree)
         alpha = [ac[k] for k in range(degree + 1)]
-        return (lambda th, i: coil_f(th, i, ac, bc), lambda lam, th: cur_f(lam, th, ac, bc),
+
+        def state(lam, th):
+            i = ca.fmax(cur_f(lam, th, ac, bc), 0)  # freewheeling diode: i >= 0
+            return i, coil_f(th, i, ac, bc)[4]
+
+        return (lambda th, i: coil_f(th, i, ac, bc), state,
                 lambda th: FLUX_CAP * fx.polyval(alpha, th))
-    coil_f, cur_f = fmap.coil_function(), fmap.current_function()
-    i_top = float(fmap.current_A[-1])
-    return coil_f, cur_f, lambda th: coil_f(th, i_top)[0]
+    table = fmap.state_function()  # i >= 0 already
+    return fmap.coil_function(), lambda lam, th: table(lam, th), fmap.flux_end_function()
 
 
 class Spine:
@@ -178,14 +182,15 @@ class Spine:
         ac = p[k0 + 2 * n + 3:k0 + 2 * n + 4 + d]
         bc = p[k0 + 2 * n + 4 + d:]
 
-        coil, cur, cap_of = _coil_model(params, ac, bc, d)
-        # coil currents from the flux state (inverse of eq 16), right coil mirrored
-        i_l = ca.vertcat(*[cur(lam_l[j], th[j]) for j in range(n)])
-        i_r = ca.vertcat(*[cur(lam_r[j], -th[j]) for j in range(n)])
-        i_l = ca.fmax(i_l, 0)  # freewheeling diode: i >= 0
-        i_r = ca.fmax(i_r, 0)
-        tau_l = ca.vertcat(*[coil(th[j], i_l[j])[4] for j in range(n)])
-        tau_r = ca.vertcat(*[-coil(-th[j], i_r[j])[4] for j in range(n)])
+        coil, state, cap_of = _coil_model(params, ac, bc, d)
+        # coil currents (inverse of eq 16; i >= 0, freewheeling diode) and torques from the
+        # flux state, the right coil mirrored
+        left = [state(lam_l[j], th[j]) for j in range(n)]
+        right = [state(lam_r[j], -th[j]) for j in range(n)]
+        i_l = ca.vertcat(*[c[0] for c in left])
+        i_r = ca.vertcat(*[c[0] for c in right])
+        tau_l = ca.vertcat(*[c[1] for c in left])
+        tau_r = -ca.vertcat(*[c[1] for c in right])
         tau_e = tau_l + tau_r  # eq 19, tau_R(theta, i) = -tau_L(-theta, i)
         mass, cor, grav, _, _ = mechanics_function(n)(th, om, mech)
         # eq 14 (reconstructed): M th_dd = tau_e + tau_ext - c - g - K th - D om

@@ -85,6 +85,29 @@ def test_the_current_inverse_is_the_maps_inverse(fea_map):
     assert slope == pytest.approx(1.0 / fea_map.evaluate(0.01, 1.0)[1], rel=1e-5)
 
 
+def test_the_plants_coil_table_is_the_map_at_the_flux_state(fea_map):
+    """The plant model's one-table coil (flux, theta) -> (i, tau) against the map's own
+    inverse and co-energy torque on the FEA map: within 5e-4 A below 4.9 A and 3e-4 of the
+    largest torque; 0 at no and negative flux; current gain 1 / L at no flux."""
+    st = fea_map.state_function()
+    rng = np.random.default_rng(5)
+    th, cur = rng.uniform(-LIM, LIM, 2000), rng.uniform(0.0, 4.9, 2000)
+    lam = fea_map.flux_linkage(th, cur)
+    i, tau = (np.asarray(v).ravel() for v in st.map(th.size)(lam[None, :], th[None, :]))
+    tau_map = fea_map.torque(th, cur)
+    assert np.max(np.abs(i - cur)) < 5e-4
+    assert np.max(np.abs(tau - tau_map)) < 3e-4 * np.max(np.abs(tau_map))
+    for flux in (0.0, -1e-3):
+        assert [float(v) for v in st(flux, 0.02)] == [0.0, 0.0]
+    h = 1e-7
+    slope = float(st(h, 0.02)[0]) / h
+    assert slope == pytest.approx(1.0 / fea_map.evaluate(0.02, 1e-6)[1], rel=1e-4)
+    # the model's flux guard is at most the flux at the map's largest current
+    guard = np.asarray(fea_map.flux_end_function().map(th.size)(th[None, :])).ravel()
+    top = fea_map.flux_linkage(th, fea_map.current_A[-1])
+    assert np.all(guard <= top) and np.all(guard > 0.995 * top)
+
+
 def test_a_spine_file_takes_a_flux_map(tmp_path, eq16_map):
     (tmp_path / "map.toml").write_text(eq16_map.to_toml())
     text = data_path("spine_p1.toml").read_text()

@@ -228,7 +228,11 @@ def trim_many(model, theta, load_kg=0.0, tau_ext=None, params: SpineParams | Non
     i_r = np.where(sgn < 0, i_sol, 0.0)
     # check the balance on the model's own torque output
     xs = np.asarray(fns["state"].map(kk)(theta.T, i_l.T, i_r.T, pv.T)).T
-    te = np.asarray(model.outputs.map(kk)(xs.T, np.zeros((model.layout.nu, kk)), pv.T)[2]).T
+    il_m, ir_m, te = (np.asarray(o).T for o in model.outputs.map(kk)(
+        xs.T, np.zeros((model.layout.nu, kk)), pv.T)[:3])
+    # the currents of the model at that state (a flux map's plant tabulates i(flux, theta):
+    # within 2e-4 A of the map's inverse), so that the duties hold the fluxes exactly
+    i_l, i_r = np.where(sgn > 0, il_m, 0.0), np.where(sgn < 0, ir_m, 0.0)
     err = np.abs(te - tau)
     tol = TRIM_TOL * np.maximum(1.0, np.abs(tau))
     if not np.all(np.isfinite(i_sol)) or np.any(err > tol) or np.any(i_sol < 0):
