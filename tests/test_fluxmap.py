@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from identification.data import read_flux_csv
 from identification.forms import compare_forms
 from spinectl import flux as fx
 from spinectl.errors import DataError
@@ -82,7 +83,9 @@ def test_not_a_grid_is_refused(tmp_path):
 
 def test_forms_on_eq16_data_and_on_the_fea_map(tmp_path):
     """On data made by eq 16 both forms describe it; on the shipped FEA map the Froehlich
-    form is far off near the stop while the flux map's torque follows the FEA torque."""
+    form is far off near the stop while the flux map describes it: held-out flux error
+    <= 2 % everywhere, torque at 1 A within 3 % (of the peak: the FEA torque crosses zero
+    near -3.9 deg), and within 3 % of the FEA torque wherever that exceeds 5 % of it."""
     df = pd.DataFrame({"theta_rad": TT.ravel(), "current_A": CC.ravel(),
                        "flux_Wb": LAM.ravel(), "torque_Nm": TAU.ravel()})
     p = tmp_path / "eq16.csv"
@@ -97,6 +100,16 @@ def test_forms_on_eq16_data_and_on_the_fea_map(tmp_path):
     s_f, s_m = fea.scores["froehlich"], fea.scores["fluxmap"]
     assert s_f.heldout_max_rel > 0.2 and s_f.torque_max_rel_of_peak > 0.2
     assert s_m.heldout_rms_rel < 0.01 and s_m.torque_max_rel_of_peak < 0.03
+    assert s_m.heldout_max_rel <= 0.02
+    assert "fluxmap describes the data" in fea.verdict()
+    csv = Path(__file__).parents[1] / "data" / "p1_fea_flux.csv"
+    df = pd.read_csv(csv, comment="#")
+    at1 = df[np.isclose(df.current_A, 1.0)]
+    tq = at1.torque_Nm.to_numpy()
+    big = np.abs(tq) > 0.05 * np.abs(tq).max()
+    model = FluxMap.from_data(read_flux_csv(csv), df.torque_Nm.to_numpy()).torque(
+        at1.theta_rad.to_numpy(), 1.0)
+    assert np.max(np.abs(model[big] / tq[big] - 1)) < 0.03
     assert fea.coupling["ratio"].max() > 0.3  # the shared centre limb couples the coils
     assert "neglects this mutual coupling" in str(fea)
     assert math.isfinite(s_m.heldout_max_rel)
