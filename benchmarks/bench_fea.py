@@ -6,10 +6,12 @@ prints the wall time of each, their ratio, and the solve time of the rows' diagn
 (solve_s per point). Baseline: the single-process run in the same process tree. Target:
 the 2-core sweep in <= 60 s.
 
-Then the coil model inside a simulation step: the flux-map model's CasADi Function
-(spinectl.fluxmap, built from the shipped data/p1_fea_flux.csv) against the Froehlich
-coil Function (spinectl.flux.coil_function) on the same 1000 (theta, i) points, each
-mapped and called alike; and a whole closed-loop simulation (the fixed-gain torque
+Then the coil model: the flux-map model's coil Function (spinectl.fluxmap, built from
+the shipped data/p1_fea_flux.csv) against the Froehlich one (spinectl.flux.coil_function)
+on the same 1000 (theta, i) points, each mapped and called alike; what the plant step
+evaluates per coil, current and torque at the flux state (the map's one table,
+FluxMap.state_function, against eq 16's inverse and eq 19); and a whole closed-loop
+simulation (the fixed-gain torque
 cascade on a 2 s Fig 16 step, compiled, after a first run that builds it) of the spine
 with the FEA map as its coils against the shipped eq-16 spine (target: the flux map no
 more than 2x slower).
@@ -68,6 +70,8 @@ def main(argv=None):
 
 def bench_coil(repeats: int = 200) -> None:
     """Flux-map coil Function against the Froehlich one (1000 points per call)."""
+    import casadi as ca
+
     from identification.data import read_flux_csv
     from spinectl import flux as fx
     from spinectl.fluxmap import FluxMap
@@ -87,10 +91,20 @@ def bench_coil(repeats: int = 200) -> None:
     f_fro = fx.coil_function(c.degree).map(n)
     from spinectl.codegen import compiled
     g_map, g_fro = compiled(f_map), compiled(f_fro)  # as the simulation runs them
+    # what the plant evaluates per coil and sample: current and torque at the flux state
+    lam = np.asarray(f_map(th, cur)[0])
+    a_s, b_s = ca.SX.sym("lam"), ca.SX.sym("th")
+    i_s = fx.current_function(c.degree)(a_s, b_s, c.alpha, c.beta)
+    s_fro = ca.Function("s", [a_s, b_s], [i_s, fx.coil_function(c.degree)(
+        b_s, i_s, c.alpha, c.beta)[4]]).map(n)
+    s_map = fmap.state_function().map(n)
+    h_map, h_fro = compiled(s_map), compiled(s_fro)
     runs = {"fluxmap": lambda: f_map(th, cur),
             "froehlich": lambda: f_fro(th, cur, c.alpha, c.beta),
             "fluxmap C": lambda: g_map(th, cur),
-            "froehlich C": lambda: g_fro(th, cur, c.alpha, c.beta)}
+            "froehlich C": lambda: g_fro(th, cur, c.alpha, c.beta),
+            "fluxmap plant table C": lambda: h_map(lam, th),
+            "froehlich plant inverse C": lambda: h_fro(lam, th)}
     best = {k: np.inf for k in runs}
     for _ in range(repeats):  # interleaved, so machine load hits both alike
         for k, f in runs.items():
@@ -101,11 +115,13 @@ def bench_coil(repeats: int = 200) -> None:
         print(f"coil Function, {n} points: {k} {v * 1e6:.0f} us (best of {repeats})")
     for tag in ("", " C"):
         r = best["fluxmap" + tag] / best["froehlich" + tag]
-        print(f"flux map / Froehlich{tag or ' (CasADi VM)'}: {r:.2f}x (target <= 2x: "
-              f"{'met' if r <= 2 else 'NOT met'})")
+        print(f"coil Function flux map / Froehlich{tag or ' (CasADi VM)'}: {r:.2f}x")
+    r = best["fluxmap plant table C"] / best["froehlich plant inverse C"]
+    print(f"plant coil (flux, theta) -> (i, torque), flux-map table / eq-16 inverse, C: "
+          f"{r:.2f}x")
 
 
-def bench_simulation(repeats: int = 5) -> None:
+def bench_simulation(repeats: int = 10) -> None:
     """A 2 s Fig 16 step (pi-torque) on the FEA-map spine against the eq-16 spine."""
     import pandas as pd
 
