@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 
 from spinectl import cli, controllers, metrics, report, sweep
+from spinectl import flux as fx
 from spinectl import scenarios as scn
 from spinectl import simulate as sim
 from spinectl.controllers import CascadedPI, PIGains
@@ -270,6 +271,23 @@ def test_report_is_one_self_contained_page(swept):
         assert 2 <= len(df) <= 201 and df["t_s"].is_monotonic_increasing
     t3 = pd.read_csv(path / "table3_power.csv", index_col=0)
     assert list(t3.columns.astype(float)) == [0.0, 2.0] and len(t3) == 3
+
+
+def test_the_report_says_which_coil_model_the_plant_has(swept, tmp_path):
+    """The page's header names the plant's coil model: eq 16 on the default spine, the
+    flux map (with its source) on a map spine."""
+    import dataclasses
+
+    from spinectl.fluxmap import FluxMap
+    res, path = swept
+    assert "coils: eq 16 (Fröhlich, degree 2)" in (path / "index.html").read_text()
+    th, cur = np.linspace(-0.08, 0.08, 9), np.linspace(0.0, 5.0, 6)[1:]
+    t, i = np.meshgrid(th, cur, indexing="ij")
+    fmap = FluxMap.from_grid(th, cur, fx.flux_linkage(t, i, P.flux), source="a test map")
+    other = dataclasses.replace(res, plan=dataclasses.replace(res.plan,
+                                                             params=P.with_(flux_map=fmap)))
+    html = (report.write(other, tmp_path / "map").path / "index.html").read_text()
+    assert "coils: flux map (a test map)" in html
 
 
 # ------------------------------------------------------------------ keys and caching

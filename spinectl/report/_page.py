@@ -202,6 +202,7 @@ def write(res: SweepResult, out: str | Path, force: bool = False, executor=None)
         ctx["versions"] = versions()
         ctx["params"] = res.params
         ctx["params_text"] = _params_text(res.params)
+        ctx["coil_model"] = coil_model(res.params)
         ctx["seeds"] = list(spec.seeds)
         ctx["sensors"] = _sensor_rows(runs)
         ctx["perturbations"] = spec.perturbations
@@ -475,6 +476,24 @@ def _controller_rows(res, runs, desc) -> list[dict]:
                      "not_run": int((mine["status"] == "not run").sum()) if len(mine) else 0,
                      "build": fmt(info.wall_s, 3), **desc.get(name, {})})
     return rows
+
+
+def coil_model(p) -> str:
+    """One phrase: the plant's coil model (eq 16 or a flux map) and where it comes from.
+
+    Parameters
+    ----------
+    p : SpineParams
+
+    Returns
+    -------
+    str
+    """
+    if p.flux_map is not None:
+        return f"flux map ({p.flux_map.source or 'source not given'})"
+    own = p.flux.source and p.flux.source != p.source  # from a file of their own
+    src = f"; coefficients from {p.flux.source}" if own else ""
+    return f"eq 16 (Fröhlich, degree {p.flux.degree}){src}"
 
 
 def _params_text(p) -> str:
