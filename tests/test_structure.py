@@ -149,3 +149,21 @@ def test_library_errors_name_no_flags():
                             and flag.search(c.value):
                         found.append(f"{name}:{node.lineno}: {flag.search(c.value)[0]}")
     assert not found, found
+
+
+def test_the_top_level_help_and_the_package_import_are_light():
+    """``spinectl --help`` and ``import spinectl`` load no numerics (CasADi, SciPy, numpy):
+    a command's module, and what it needs, is imported only when that command runs."""
+    import subprocess
+    import sys
+
+    code = "\n".join([
+        "import contextlib, io, sys",
+        "import spinectl",
+        "from spinectl.cli import main",
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):",
+        "    main(['--help'])",
+        "print(sorted({'casadi', 'scipy', 'numpy'} & set(sys.modules)))"])
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=ROOT, check=False)
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr

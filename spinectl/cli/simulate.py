@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 
 from ..errors import SpinectlError
-from ..scenario_limits import check_scenario
 
 SIMULATE_EPILOG = """\
 examples:
@@ -117,6 +116,8 @@ _FLAGS = {"duration_s": "--duration", "load_kg": "--load-kg"}
 def _check_built(sc, par, a) -> None:
     """The built scenario against the spine (duration, load, references), naming the
     flag that set what is wrong."""
+    from ..scenario_limits import check_scenario  # not at import: `--help` stays quick
+
     amp = {"fig16": "--step-deg", "table3": "--angle-deg", "tip-torque": "--angle-deg"}.get(
         a.scenario or "fig16", "--scenario")
     check_scenario(sc, par, lambda opt: _FLAGS.get(opt, opt), amp)
