@@ -249,10 +249,11 @@ class FluxMap:
         :data:`STATE_DEGREE`) with two outputs,
         i / flux and torque / flux^2 (smooth down to no flux). The current is 0 at no
         flux and at negative flux (freewheeling diode); past the largest current the
-        table extends at its last ratios. On the P1 FEA map it is within 2e-4 A of the
-        map's inverse below 4.9 A and within 1.5e-4 of the largest torque of the map's
-        torque, at a sixth of the cost of the inverse's Newton steps and the torque after
-        them: a plant step on the map costs about 1.2x one on eq 16.
+        table extends at its last ratios. On the P1 FEA map it is within 2.3e-4 A of the
+        map's inverse below 4.9 A and within 2.2e-4 of the largest torque of the map's
+        torque. Compiled, it costs about 2x eq 16's closed-form inverse and torque, where
+        the inverse's Newton steps and the torque after them cost about 9x
+        (``benchmarks/bench_fea.py``).
         """
         return _state_table(self.theta_rad, self.current_A, self.coenergy_J)[0]
 

@@ -124,7 +124,8 @@ def _coil_model(params: SpineParams, ac, bc, degree: int):
     co-energy, torque), state(flux, theta) -> (i >= 0, torque), cap(theta) -> flux
     guard)``: eq 16 with the coefficients ``ac``, ``bc`` of the parameter vector, or the
     spine's flux map (:mod:`spinectl.fluxmap`, built into the Functions: its coil table
-    at the flux state, and its flux at the map's largest current as the guard)."""
+    at the flux state, and as the guard the table's normalising flux, just below the
+    flux at the map's largest current)."""
     fmap = params.flux_map
     if fmap is None:
         coil_f, cur_f = fx.coil_function(degree), fx.current_function(degree)
