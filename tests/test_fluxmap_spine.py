@@ -108,6 +108,37 @@ def test_the_plants_coil_table_is_the_map_at_the_flux_state(fea_map):
     assert np.all(guard <= top) and np.all(guard > 0.995 * top)
 
 
+def test_the_map_plant_balances_its_electrical_energy(fea_map):
+    """On the FEA-map plant (its one-table coils): int v i dt = copper loss + field energy
+    change + mechanical work of the coils, with field energy and torque from the map's
+    co-energy (W = lambda i - W'), as for eq 16 in tests/test_model.py; and the work the
+    plant's own torque does on the joints is the map's (the table's torque is the
+    co-energy's, not only its current)."""
+    from spinectl import simulate as sim
+    pm = P.with_(flux_map=fea_map)
+    duty = np.zeros(2 * N)
+    duty[N - 1] = 0.05  # left coil of joint 5
+    duty[N - 2] = 0.03
+    sc = scn.Scenario("pulse", 0.4, duty=scn.Signal.from_arrays([0.0, 0.25], [duty, duty * 0]))
+    res = sim.run(lz.model_for(pm), sc)
+    d, dt = res.data, res.dt_s
+    e_in, e_cu = d["power_W"].sum() * dt, d["copper_W"].sum() * dt
+    work, field = 0.0, 0.0
+    for j in range(N):
+        for side in ("left", "right"):
+            th = d[f"theta{j + 1}_rad"].to_numpy()
+            i = d[f"i_{side}{j + 1}_A"].to_numpy()
+            lam, _, _, wco, tau = fea_map.evaluate(th, i, side)
+            work += np.sum(tau[:-1] * np.diff(th))
+            w = lam * i - wco
+            field += w[-1] - w[0]
+    assert e_in > 0.01 and work > 1e-5
+    assert e_in == pytest.approx(e_cu + field + work, rel=2e-3)
+    plant = sum(np.sum(d[f"tau{j + 1}_Nm"].to_numpy()[:-1]
+                       * np.diff(d[f"theta{j + 1}_rad"].to_numpy())) for j in range(N))
+    assert plant == pytest.approx(work, rel=1e-3)
+
+
 def test_a_spine_file_takes_a_flux_map(tmp_path, eq16_map):
     (tmp_path / "map.toml").write_text(eq16_map.to_toml())
     text = data_path("spine_p1.toml").read_text()
