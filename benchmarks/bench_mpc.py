@@ -9,10 +9,13 @@ joint ramped to 2 deg with the paper's tip load, then held).
 
 Controllers, all in one process, the two RTI paths interleaved run by run:
 
-* ``rti-conic``: the RTI with its QP through CasADi's ``conic`` HPIPM (the old path,
-  ``qp_solver = "hpipm"``);
-* ``rti-direct``: the RTI with HPIPM's OCP-QP interface called directly on numpy
-  buffers (``qp_solver = "hpipm-ocp"``, the default);
+* ``rti-conic``: the RTI with its QP through CasADi's ``conic`` HPIPM, solved after the
+  measurement (the old path, ``qp_solver = "hpipm"``, ``feedback = "qp"``);
+* ``rti-direct-qp``: HPIPM's OCP-QP interface called directly on numpy buffers, the QP
+  still solved after the measurement (``qp_solver = "hpipm-ocp"``, ``feedback = "qp"``);
+* ``rti-direct``: the new path, the defaults (``qp_solver = "hpipm-ocp"``,
+  ``feedback = "sensitivity"``): the QP solved in the preparation at the predicted
+  state, the duty moved by its gain on the state estimate;
 * ``converged``: IPOPT to convergence every sample (the same OCP);
 * ``do-mpc``: do-mpc's MPC as its users write it: the continuous model (the same ODE
   expression, :attr:`spinectl.model.Spine.ode` with its flux guard), do-mpc's own
@@ -33,9 +36,9 @@ reference over the horizon; ``both``).
 
 Usage::
 
-    python benchmarks/bench_mpc.py [--duration 0.3] [--hold-duration 0.3] [--repeats 2]
+    python benchmarks/bench_mpc.py [--duration 1.0] [--hold-duration 0.3] [--repeats 2]
         [--preview off|on|both] [--dompc-duration 0.06] [--skip-dompc] [--skip-converged]
-        [--skip-candidates]
+        [--skip-fast] [--skip-candidates]
 
 Targets (issue 18), 2 ms sample on 2 cores: sample median <= 1.0 ms, p99 <= 2.0 ms,
 feedback p99 <= 0.5 ms; the new path's closed-loop cost within 1 % of the old one's.
@@ -61,7 +64,9 @@ from spinectl.mpc import NMPC, closed_loop_cost, latency_summary  # noqa: E402
 from spinectl.params import load_params  # noqa: E402
 from spinectl.simulate import PyController, run_python  # noqa: E402
 
-PATHS = {"rti-conic": "hpipm", "rti-direct": "hpipm-ocp"}
+PATHS = {"rti-conic": {"qp_solver": "hpipm", "feedback": "qp"},
+         "rti-direct-qp": {"qp_solver": "hpipm-ocp", "feedback": "qp"},
+         "rti-direct": {"qp_solver": "hpipm-ocp", "feedback": "sensitivity"}}
 
 
 class DoMPC(PyController):
@@ -185,15 +190,18 @@ def fmt_row(name, prev, st, cost, wall=None):
                 f"{st[phase + '_p99_s'] * ms:6.3f} {st[phase + '_max_s'] * ms:6.2f}")
 
     it = st["qp_time_per_iteration_s"]
-    return (f"{name:<11} {prev:<4} {q('sample')} | {q('feedback')} | "
+    return (f"{name:<13} {prev:<4} {q('sample')} | {q('feedback')} | "
             f"{st['prep_p50_s'] * ms:6.3f} {st['over_sample_share'] * 100:5.1f}% | "
             f"{st['qp_iterations_mean']:5.1f} {it * ms if np.isfinite(it) else np.nan:6.3f} "
+            f"{st.get('qp_in_feedback', st['samples']):4d} "
             f"{st['failures']:4d} {st['fallbacks']:4d} | {cost:9.5f}")
 
 
-HEADER = (f"{'controller':<11} {'prev':<4} {'sample p50  p95    p99    max':<27} | "
+HEADER = (f"{'controller':<13} {'prev':<4} {'sample p50  p95    p99    max':<27} | "
           f"{'feedback p50 p95  p99    max':<27} | {'prep50':>6} {'>dt':>6} | "
-          f"{'iter':>5} {'ms/it':>6} {'fail':>4} {'fb':>4} | {'cost':>9}")
+          f"{'iter':>5} {'ms/it':>6} {'qpfb':>4} {'fail':>4} {'fb':>4} | {'cost':>9}")
+LEGEND = ("qpfb: samples whose QP was solved between the measurement and the duty; fail: "
+          "samples without a usable solution; fb: fallbacks; cost: the closed-loop cost")
 
 
 def qp_candidates(params, model, count: int = 12):
@@ -261,8 +269,8 @@ def qp_candidates(params, model, count: int = 12):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=0.3,
-                    help="simulated time of the Fig 16 step run [s] (default 0.3)")
+    ap.add_argument("--duration", type=float, default=1.0,
+                    help="simulated time of the Fig 16 step run [s] (default 1.0: 500 samples)")
     ap.add_argument("--hold-duration", type=float, default=0.3,
                     help="simulated time of the loaded Table III hold [s] (default 0.3)")
     ap.add_argument("--step-deg", type=float, default=3.0, help="Fig 16 step of joint 5 [deg]")
@@ -274,6 +282,8 @@ def main():
                     help="simulated time of the do-mpc run [s] (default 0.06; Fig 16 step)")
     ap.add_argument("--skip-dompc", action="store_true", help="leave do-mpc out")
     ap.add_argument("--skip-converged", action="store_true", help="leave the converged NMPC out")
+    ap.add_argument("--skip-fast", action="store_true",
+                    help="leave the 1 ms sample variant out")
     ap.add_argument("--skip-candidates", action="store_true",
                     help="leave the QP candidates on recorded QPs out")
     a = ap.parse_args()
@@ -288,9 +298,9 @@ def main():
           f"{s.threads} thread(s); preview: {a.preview} ([mpc] default: "
           f"{'on' if s.preview else 'off'})")
     # build / compile / load once, outside the timing
-    for qs in PATHS.values():
+    for kw in PATHS.values():
         run_python(model, scn.fig16(params.n, 1.0, t_step_s=0.0, duration_s=0.004),
-                   NMPC(params, "rti", qp_solver=qs))
+                   NMPC(params, "rti", **kw))
     results = {}
     for label, sc in scenarios(params, a):
         for prev in previews:
@@ -298,10 +308,11 @@ def main():
             print(f"\n{label} ({sc.name}, {sc.duration_s:g} s = "
                   f"{int(round(sc.duration_s / s.dt_s))} samples), preview {tag}; times in ms")
             print(HEADER)
+            print(LEGEND)
             for rep in range(a.repeats):
                 order = list(PATHS.items()) if rep % 2 == 0 else list(PATHS.items())[::-1]
-                for name, qs in order:
-                    ctrl = NMPC(params, "rti", qp_solver=qs, preview=prev)
+                for name, kw in order:
+                    ctrl = NMPC(params, "rti", preview=prev, **kw)
                     res, st = run(model, ctrl, sc)
                     cost = closed_loop_cost(res, s, lim)
                     results.setdefault((label, tag, name), []).append((st, cost))
@@ -338,9 +349,31 @@ def main():
                         results[(label, tag, name + " short")] = [
                             (latency_summary(r2.stats, s.dt_s), closed_loop_cost(r2, s, lim))]
     summary(results, s.dt_s)
+    if not a.skip_fast:
+        fast_sample(params, model, a, previews)
     if not a.skip_candidates:
         qp_candidates(params, model)
     print(f"\nload average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+
+
+def fast_sample(params, model, a, previews):
+    """The new path at a 1 ms sample on the Fig 16 step: a 20 ms horizon (N = 20) and the
+    2 ms default's 40 ms (N = 40); two Heun steps per interval (0.5 ms, stable)."""
+    lim = params.mechanics.joint_limit_rad
+    sc = scn.fig16(params.n, a.step_deg, t_step_s=0.02, duration_s=a.duration)
+    print(f"\n1 ms sample, the new path, {sc.name} ({sc.duration_s:g} s); times in ms")
+    print(HEADER)
+    for horizon in (20, 40):
+        kw = {"dt_s": 1e-3, "horizon": horizon, "substeps": 2}
+        run_python(model, scn.fig16(params.n, 1.0, t_step_s=0.0, duration_s=0.004),
+                   NMPC(params, "rti", **kw))  # build outside the timing
+        for prev in previews:
+            ctrl = NMPC(params, "rti", preview=prev, **kw)
+            res, st = run(model, ctrl, sc)
+            cost = closed_loop_cost(res, ctrl.settings, lim)
+            print(fmt_row(f"N={horizon}", "on" if prev else "off", st, cost)
+                  + f"  feedback p99 <= 0.5 ms {ok(st['feedback_p99_s'] <= 0.5e-3)}, "
+                  f"sample p99 <= 1 ms {ok(st['sample_p99_s'] <= 1e-3)}")
 
 
 def summary(results, dt_s):

@@ -62,8 +62,9 @@ def test_settings_come_from_the_mpc_table_and_keywords():
     assert s.dt_s == table["dt_s"]
     c = NMPC(P, "rti", horizon=8, dt_s=2e-3, copper_weight=0.5, preview=True)
     assert (c.settings.horizon, c.settings.dt_s, c.settings.copper_weight) == (8, 2e-3, 0.5)
-    assert c.name == "nmpc-rti" and c.preview == 9 and c.dt_s == 2e-3
+    assert c.name == "nmpc-rti" and c.preview == 10 and c.dt_s == 2e-3  # N + 2 rows
     assert s.preview == table["preview"]
+    assert s.feedback == table["feedback"] == "sensitivity"
     assert NMPC(P).name == "nmpc"
 
 

@@ -92,6 +92,84 @@ def test_direct_qp_returns_conics_solution_on_recorded_qps():
 
 
 @needs_direct
+def test_the_qps_gain_on_the_initial_state_is_its_sensitivity():
+    """``OcpQP.gain`` (HPIPM's Riccati factorisation at the solution, x_0 eliminated:
+    d u_0 / d b_0 = -(Lr_0 Lr_0')^-1 B_0' P_1) against finite differences of the QP's
+    solution when the first stage's gap moves, on the recorded QPs solved tightly."""
+    ocp, qps = recorded_qps()
+    maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale, ocp.H_sp,
+                             ocp.A_sp)
+    tol = 1e-11
+
+    def solver():
+        return _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, iter_max=200, mu0=5e-7,
+                            tol_stat=tol, tol_eq=tol, tol_ineq=tol, tol_comp=tol, gain=True)
+
+    qp, other = solver(), solver()
+    nx, nu = ocp.nx, ocp.nu
+    b_mul = maps[3][:nx]
+    rng = np.random.default_rng(1)
+    errors = []
+    for q in qps[1::2]:
+        dz0 = qp.solve(q["h"], q["g"], q["a"], q["lba"], q["lbx"], q["ubx"])[0].copy()
+        gain = qp.gain().copy()
+        dba = np.zeros(q["lba"].size)
+        dba[:nx] = rng.standard_normal(nx) / b_mul * 1e-6  # the gaps as conic has them
+        predicted = gain @ (-dba[:nx] * b_mul)  # HPIPM's b_0 = -ba / scale
+        moved = other.solve(q["h"], q["g"], q["a"], q["lba"] + dba, q["lbx"], q["ubx"])[0]
+        fd = moved[:nu] - dz0[:nu]
+        errors.append(np.abs(fd - predicted).max() / np.abs(fd).max())
+    # the interior point's sensitivity: exact for the active set at a vanishing barrier;
+    # a wrong sign, transpose or scale is off by order 1
+    assert len(errors) >= 10
+    assert np.median(errors) < 0.03, errors
+    assert np.mean(np.array(errors) < 0.1) >= 0.7, errors
+
+
+@needs_direct
+def test_sensitivity_feedback_closed_loop_matches_the_qp_feedback():
+    """The advanced step (the QP solved ahead at the prediction, the duty moved by its
+    gain) against the QP solved after the measurement, on the Fig 16 step and the loaded
+    Table III hold, with preview: the same closed-loop cost within 0.1 % and duties that
+    differ by little; the feedback solves no QP, and its duty is out in a fraction of
+    the time."""
+    for sc in (fig16(3.0, 0.1), scn.table3(N, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05,
+                                             duration_s=0.1)):
+        out = {}
+        for fb in ("qp", "sensitivity"):
+            ctrl = NMPC(P, "rti", preview=True, feedback=fb)
+            res = sim.run_python(MODEL, sc, ctrl)
+            assert ctrl.feedback_path == fb
+            assert (res.stats["success"] == 1).all()
+            out[fb] = closed_loop_cost(res, ctrl.settings, LIM), res, ctrl.stats
+        (jq, rq, sq), (js, rs, ss) = out["qp"], out["sensitivity"]
+        assert abs(js - jq) <= 1e-3 * jq, (sc.name, js, jq)
+        duty = [r.data[[c for c in r.data.columns if c.startswith("duty_")]].to_numpy()
+                for r in (rq, rs)]
+        assert np.abs(duty[0] - duty[1]).max() < 0.02, sc.name
+        assert ss["qp_in_feedback"] == 0 and sq["qp_in_feedback"] == sq["samples"]
+        assert ss["feedback_p50_s"] < 0.5 * sq["feedback_p50_s"], (ss, sq)
+
+
+@needs_direct
+def test_an_unforeseen_reference_is_fed_back_through_the_qp():
+    """Without preview the reference step comes unforeseen: in that sample the QP solved
+    ahead is for the old reference, so the feedback solves the QP after the measurement
+    (once, counted), and the closed loop is the QP feedback's; the samples around it
+    use the QP solved ahead."""
+    out = {}
+    for fb in ("qp", "sensitivity"):
+        ctrl = NMPC(P, "rti", feedback=fb)
+        res = sim.run_python(MODEL, fig16(1.0, 0.06), ctrl)
+        out[fb] = closed_loop_cost(res, ctrl.settings, LIM), res.stats
+    (jq, _), (js, st) = out["qp"], out["sensitivity"]
+    at = np.flatnonzero(st["qp_in_feedback"].to_numpy())
+    assert list(at) == [10]  # t = 20 ms, the step
+    assert (st["success"] == 1).all()
+    assert abs(js - jq) <= 2e-3 * jq, (js, jq)
+
+
+@needs_direct
 def test_direct_path_closed_loop_matches_the_conic_path():
     """The same closed loop with both QP paths: the same duties to the QP's tolerance and
     a closed-loop cost within 1 %."""
@@ -109,12 +187,9 @@ def test_direct_path_closed_loop_matches_the_conic_path():
     assert np.abs(duty[0] - duty[1]).max() < 0.02
 
 
-@needs_direct
-def test_infeasible_qp_falls_back_and_is_counted():
-    """Three samples whose QP is made infeasible (a duty's lower bound above its upper
-    bound, for the relaxed retry too): each is retried, fails, applies the shifted
-    previous plan, and is counted; the loop then recovers."""
-    ctrl = NMPC(P, "rti", preview=True)
+def _bad_bounds(ctrl, bad_when):
+    """Make the QP infeasible (a duty's lower bound above its upper bound, for the relaxed
+    retry too) in the feedback Function's calls for which ``bad_when(call number)``."""
     orig_reset = ctrl.reset
     calls = {"n": 0}
 
@@ -129,12 +204,20 @@ def test_infeasible_qp_falls_back_and_is_counted():
 
         def feedback(num, x_prev):
             calls["n"] += 1
-            const[:] = bad if 20 <= calls["n"] < 23 else good
+            const[:] = bad if bad_when(calls["n"]) else good
             real(num, x_prev)
 
         d.feedback = feedback
 
     ctrl.reset = reset
+
+
+@needs_direct
+def test_infeasible_qp_falls_back_and_is_counted():
+    """Three samples whose QP is made infeasible: each is retried, fails, applies the
+    shifted previous plan, and is counted; the loop then recovers."""
+    ctrl = NMPC(P, "rti", preview=True, feedback="qp")
+    _bad_bounds(ctrl, lambda n: 20 <= n < 23)
     res = sim.run_python(MODEL, fig16(2.0, 0.08), ctrl)
     st = res.stats
     hit = st.index[19:22]
@@ -149,8 +232,35 @@ def test_infeasible_qp_falls_back_and_is_counted():
 
 
 @needs_direct
+def test_an_infeasible_qp_ahead_is_solved_again_after_the_measurement():
+    """Sensitivity feedback: the QP solved ahead in sample 18's preparation made
+    infeasible, and every QP of samples 19 and 20. Samples 19 and 20 find no QP solved
+    ahead, solve it after the measurement (counted in ``qp_in_feedback``), fail, and
+    apply the shifted previous plan; sample 21 solves it after the measurement again,
+    feasible now, and the loop goes on with QPs solved ahead."""
+    ctrl = NMPC(P, "rti", preview=True)
+    assert ctrl.settings.feedback == "sensitivity"
+    # the feedback Function's calls: sample 0 prepares in its feedback (call 1) and
+    # after it (2), so sample k's preparation is call k + 2; a sample without a QP
+    # solved ahead calls it once more in its feedback: calls 20-24 are sample 18's
+    # preparation, then the feedback and the preparation of samples 19 and 20
+    _bad_bounds(ctrl, lambda n: 20 <= n <= 24)
+    res = sim.run_python(MODEL, fig16(2.0, 0.08), ctrl)
+    st = res.stats
+    assert ctrl.feedback_path == "sensitivity"
+    hit = st.index[19:21]
+    assert (st.loc[hit, "success"] == 0).all() and (st.loc[hit, "fallback"] == 1).all()
+    assert (st.loc[hit, "qp_retry"] == 1).all()
+    assert list(st["qp_in_feedback"].to_numpy()[18:23]) == [0, 1, 1, 1, 0]
+    assert (st.drop(index=hit)["success"] == 1).all()
+    s = ctrl.stats
+    assert (s["failures"], s["fallbacks"], s["qp_in_feedback"]) == (2, 2, 3)
+    assert abs(res.data["theta5_rad"].to_numpy()[-50:].mean() - 2 * DEG) < 0.05 * DEG
+
+
+@needs_direct
 def test_a_qp_exception_falls_back_on_the_direct_path():
-    ctrl = NMPC(P, "rti", horizon=6, preview=True)
+    ctrl = NMPC(P, "rti", horizon=6, preview=True, feedback="qp")
     orig_reset = ctrl.reset
     calls = {"n": 0}
 
@@ -173,8 +283,9 @@ def test_a_qp_exception_falls_back_on_the_direct_path():
     assert all("injected QP failure" in e["message"] for e in res.events)
 
 
-def test_stats_carry_the_latency_and_qp_fields():
-    ctrl = NMPC(P, "rti", preview=True)
+@pytest.mark.parametrize("feedback", ["qp", "sensitivity"])
+def test_stats_carry_the_latency_and_qp_fields(feedback):
+    ctrl = NMPC(P, "rti", preview=True, feedback=feedback)
     res = sim.run_python(MODEL, fig16(1.0, 0.05), ctrl)
     s = ctrl.stats
     assert s["samples"] == len(res.stats) == 25
@@ -186,10 +297,15 @@ def test_stats_carry_the_latency_and_qp_fields():
     assert s["qp_iterations_mean"] >= 1 and s["qp_time_per_iteration_s"] > 0
     assert s["failures"] == s["fallbacks"] == 0
     st = res.stats
-    assert {"qp_time_s", "qp_status", "qp_retry", "feedback_time_s", "prep_time_s"} <= set(st)
-    # the QP is part of the feedback; the feedback part of the whole call
-    assert (st["qp_time_s"] <= st["feedback_time_s"]).all()
+    assert {"qp_time_s", "qp_status", "qp_retry", "feedback_time_s", "prep_time_s",
+            "qp_in_feedback"} <= set(st)
     assert (st["feedback_time_s"] <= st["solve_time_s"]).all()
+    if ctrl.feedback_path == "qp":  # the QP is part of the feedback
+        assert (st["qp_time_s"] <= st["feedback_time_s"]).all()
+        assert s["qp_in_feedback"] == 25
+    else:  # of the preparation before (the first sample prepares in its feedback)
+        assert (st["qp_time_s"].to_numpy()[1:] <= st["prep_time_s"].to_numpy()[:-1]).all()
+        assert s["qp_in_feedback"] == 0
     # the same summary from the simulator's table
     assert latency_summary(st, ctrl.dt_s)["feedback_p99_s"] == s["feedback_p99_s"]
     # after a new reset the statistics start again
@@ -203,7 +319,7 @@ def test_preview_setting():
     off = NMPC(P, "rti")
     on = NMPC(P, "rti", preview=True)
     assert not off.preview and int(off.preview) == 1
-    assert on.preview and int(on.preview) == on.settings.horizon + 1
+    assert on.preview and int(on.preview) == on.settings.horizon + 2
     assert off.settings.preview is False and "off" in repr(off.preview)
     text = open(P.source).read()
     assert "\npreview = false" in text  # the [mpc] table says it

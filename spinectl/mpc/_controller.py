@@ -42,11 +42,15 @@ class NMPC(_Converged, _RTI, PyController):
     preview : Preview
         Whether the plan sees the reference over its horizon (``settings.preview``):
         ``bool(preview)``. As an integer it is the number of reference rows
-        :meth:`step` wants (horizon + 1 with preview, else 1), which is what
+        :meth:`step` wants (horizon + 2 with preview: now to N samples ahead for this
+        sample's QP, and one more for the next one, prepared now; else 1), which is what
         :func:`spinectl.simulate.run_python` hands over.
     qp_path : str
         The RTI's QP path in use (``settings.qp_solver``, or ``hpipm`` where
         ``hpipm-ocp`` cannot be built); set at :meth:`reset`.
+    feedback_path : str
+        The RTI's feedback in use: ``settings.feedback`` on the ``hpipm-ocp`` path, else
+        ``qp``; set at :meth:`reset`.
     stats : dict
         Latency and solver counts since :meth:`reset`, see :func:`latency_summary`.
     events : list of dict
@@ -64,9 +68,10 @@ class NMPC(_Converged, _RTI, PyController):
         self.settings = MPCSettings.from_params(params, horizon=horizon, dt_s=dt_s, **settings)
         self.name = "nmpc" if mode == "converged" else "nmpc-rti"
         self.dt_s = self.settings.dt_s
-        self.preview = Preview(self.settings.horizon + 1 if self.settings.preview else 1,
+        self.preview = Preview(self.settings.horizon + 2 if self.settings.preview else 1,
                                self.settings.preview)
         self.qp_path = "ipopt" if mode == "converged" else self.settings.qp_solver
+        self.feedback_path = "ipopt" if mode == "converged" else self.settings.feedback
         self._log: dict[str, list] = {k: [] for k in LOG_FIELDS}
         self.events: list[dict] = []
         self._ocp: _OCP | None = None
@@ -173,7 +178,8 @@ class NMPC(_Converged, _RTI, PyController):
     # ------------------------------------------------------------------ one sample
     def step(self, t: float, meas: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, dict]:
         """Duty cycles (2N) for the next sample from the measurement ``[theta, i_L, i_R]``
-        and the reference preview (rows: now, 1, ..., N samples ahead; columns: joints).
+        and the reference preview (rows: now, 1, ..., N + 1 samples ahead; columns:
+        joints; fewer rows are held at the last one).
 
         Parameters
         ----------
@@ -182,7 +188,8 @@ class NMPC(_Converged, _RTI, PyController):
         meas : ndarray (3N,)
             Measured joint angles [rad], left and right coil currents [A].
         ref : ndarray
-            Reference joint angles [rad] (rows: now, 1, ..., N samples ahead).
+            Reference joint angles [rad] (rows: now, 1, ..., N + 1 samples ahead; row
+            N + 1 is the next sample's horizon end, for the QP prepared now).
 
         Returns
         -------
@@ -197,9 +204,12 @@ class NMPC(_Converged, _RTI, PyController):
         ref = np.atleast_2d(np.asarray(ref, dtype=float))
         if not self.preview:  # the current reference, held over the horizon
             ref = ref[:1]
-        if ref.shape[0] < ocp.N + 1:  # past the end of a scenario: hold the last row
-            ref = np.vstack([ref, np.repeat(ref[-1:], ocp.N + 1 - ref.shape[0], axis=0)])
-        ref = np.clip(ref[:ocp.N + 1], -self.theta_max, self.theta_max)
+        rows = ocp.N + 2  # this sample's QP and the next one's (prepared after the duty)
+        if ref.shape[0] < rows:  # past the end of a scenario (or no preview): hold the last
+            ref = np.vstack([ref, np.repeat(ref[-1:], rows - ref.shape[0], axis=0)])
+        ref = np.minimum(np.maximum(ref[:rows], -self.theta_max), self.theta_max)
+        ref_next = ref[1:]
+        ref = ref[:-1]
         meas = np.asarray(meas, dtype=float)
         x_hat = None
         self._dz = None  # the QP step of this sample, once there is one
@@ -220,8 +230,7 @@ class NMPC(_Converged, _RTI, PyController):
         t1 = time.perf_counter()
         if self.mode == "rti":
             try:
-                self._prepare(x_hat, u, np.vstack([ref[1:], ref[-1:]]), shift=True,
-                              dz=self._dz)
+                self._prepare(x_hat, u, ref_next, shift=True, dz=self._dz)
             except Exception as e:
                 self._prep = None
                 self.events.append({"t_s": float(t), "status": 5, "solver_status": "prepare",
@@ -249,10 +258,10 @@ class NMPC(_Converged, _RTI, PyController):
     def _apply(self, t, u, info) -> tuple[np.ndarray, dict]:
         """Accept a solution or fall back; keep the statistics numeric."""
         status = int(info.get("status", 4))
-        ok = u is not None and status in _OK and np.all(np.isfinite(u))
+        ok = u is not None and status in _OK and bool(np.isfinite(u).all())
         fallback = 0
         if ok:
-            u = np.clip(u, 0.0, 1.0)
+            u = np.minimum(np.maximum(u, 0.0), 1.0)  # np.clip costs 2x more
             self._ok_w = self._plan_w
             self._age = 0
             if status == 6:
@@ -278,7 +287,8 @@ class NMPC(_Converged, _RTI, PyController):
                "cost": float(info.get("cost", np.nan)),
                "qp_time_s": float(info.get("qp_time_s", 0.0)),
                "qp_status": int(info.get("qp_status", 0)),
-               "qp_retry": int(info.get("qp_retry", 0))}
+               "qp_retry": int(info.get("qp_retry", 0)),
+               "qp_in_feedback": int(info.get("qp_in_feedback", 0))}
         return u, out
 
     @property

@@ -56,7 +56,8 @@ def _library() -> ctypes.CDLL | None:
     lib = ctypes.CDLL(str(path))
     lib.spc_qp_new.restype = _PTR
     lib.spc_qp_new.argtypes = [_I, _I, _I, _I, _I, _PTR, _PTR, _PTR, _PTR, _I, _I,
-                               _D, _D, _D, _D, _D, _I]
+                               _D, _D, _D, _D, _D, _I, _I]
+    lib.spc_qp_gain.argtypes = [_PTR, _PTR]
     lib.spc_qp_free.argtypes = [_PTR]
     lib.spc_qp_solve.restype = _I
     lib.spc_qp_solve.argtypes = [_PTR] * 10
@@ -167,12 +168,15 @@ class OcpQP:
         Stationarity, equality and inequality tolerances (CasADi's defaults).
     warm_start : int
         HPIPM's warm start (0: cold; the RTI's step starts at 0 anyway).
+    gain : bool
+        Keep HPIPM's factorisation at the solution for :meth:`gain` (it costs one more
+        factorisation per solve).
     """
 
     def __init__(self, N: int, nx: int, nu: int, maps, mode: str = "speed_abs",
                  iter_max: int = 30, mu0: float = 5e-7, tol_comp: float = 1e-9,
                  tol_stat: float = 1e-6, tol_eq: float = 1e-8, tol_ineq: float = 1e-8,
-                 warm_start: int = 0):
+                 warm_start: int = 0, gain: bool = False):
         lib = _library()
         if lib is None:
             raise RuntimeError("the HPIPM OCP-QP library cannot be built here")
@@ -184,7 +188,9 @@ class OcpQP:
                                  a_dst.ctypes.data, a_mul.ctypes.data, b_mul.ctypes.data,
                                  _MODES[mode], int(iter_max), float(mu0), float(tol_stat),
                                  float(tol_eq), float(tol_ineq), float(tol_comp),
-                                 int(warm_start))
+                                 int(warm_start), int(bool(gain)))
+        self.nx, self.nu = nx, nu
+        self._gain = np.zeros((nx, nu)) if gain else None  # column major G: (nu, nx) = G.T
         self.dz = np.zeros(self.nw)
         self.info = np.zeros(2, dtype=np.int32)
         self.res = np.zeros(4)
@@ -217,6 +223,22 @@ class OcpQP:
         self._lib.spc_qp_solve(self._h, h.ctypes.data, g.ctypes.data, a.ctypes.data,
                                ba.ctypes.data, lbx.ctypes.data, ubx.ctypes.data, *self._out)
         return self.dz, int(self.info[0]), int(self.info[1])
+
+    def gain(self) -> np.ndarray:
+        """After a solve: the sensitivity ``d dz_u0 / d b_0`` of the first input's step to
+        the first stage's gap (HPIPM's dynamics x_1 = B_0 u_0 + b_0), shape (nu, nx), from
+        the Riccati factorisation at the solution (the barrier of the bounds included, so
+        an input at its bound does not move). Needs ``gain=True``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``-(Lr_0 Lr_0^T)^-1 B_0^T P_1``, overwritten by the next call.
+        """
+        if self._gain is None:
+            raise RuntimeError("OcpQP.gain needs the solver created with gain=True")
+        self._lib.spc_qp_gain(self._h, self._gain.ctypes.data)
+        return self._gain.T
 
     def __del__(self):
         h = getattr(self, "_h", None)

@@ -37,6 +37,8 @@ typedef struct {
        the offset of the bounds' copy in vec */
     int *h_dst, *a_dst, *w_dst, *w_sol, nvec;
     double *a_mul, *b_mul;
+    /* scratch of spc_qp_gain: Lr_0 (nu x nu), P_1 (nx x nx), B_0' P_1 (nu x nx) */
+    double *lr, *p1, *bp;
 } spc_qp;
 
 static void *zalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
@@ -45,7 +47,7 @@ static void *zalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
 spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, const int *a_dst,
                    const double *a_mul, const double *b_mul, int mode, int iter_max,
                    double mu0, double tol_stat, double tol_eq, double tol_ineq,
-                   double tol_comp, int warm_start)
+                   double tol_comp, int warm_start, int gain)
 {
     spc_qp *m = zalloc(sizeof(spc_qp));
     int k, i;
@@ -77,6 +79,8 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
     d_ocp_qp_ipm_arg_set_tol_ineq(&tol_ineq, &m->arg);
     d_ocp_qp_ipm_arg_set_tol_comp(&tol_comp, &m->arg);
     d_ocp_qp_ipm_arg_set_warm_start(&warm_start, &m->arg);
+    /* gain: the factorisation at the solution, not at the last iterate (spc_qp_gain) */
+    d_ocp_qp_ipm_arg_set_update_fact_exit(&gain, &m->arg);
     m->mem[4] = zalloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->arg));
     d_ocp_qp_ipm_ws_create(&m->dim, &m->arg, &m->ws, m->mem[4]);
     /* block buffer: per stage A (nx x nx_k), B (nx x nu_k), Q, S (nu x nx), R */
@@ -123,6 +127,9 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
     m->a_dst = zalloc(na * sizeof(int)); memcpy(m->a_dst, a_dst, na * sizeof(int));
     m->a_mul = zalloc(na * sizeof(double)); memcpy(m->a_mul, a_mul, na * sizeof(double));
     m->b_mul = zalloc(N * nx * sizeof(double)); memcpy(m->b_mul, b_mul, N * nx * sizeof(double));
+    m->lr = zalloc(nu * nu * sizeof(double));
+    m->p1 = zalloc(nx * nx * sizeof(double));
+    m->bp = zalloc(nu * nx * sizeof(double));
     return m;
 }
 
@@ -137,6 +144,7 @@ void spc_qp_free(spc_qp *m)
     free(m->idxbx); free(m->idxbu); free(m->idx);
     free(m->nxs); free(m->nus); free(m->nbx); free(m->nbu); free(m->ng); free(m->ns);
     free(m->h_dst); free(m->a_dst); free(m->a_mul); free(m->b_mul);
+    free(m->lr); free(m->p1); free(m->bp);
     free(m);
 }
 
@@ -173,4 +181,38 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
     info[1] = iter;
     return status;
 }
+
+/* After a solve: the sensitivity of the first input to the first stage's gap,
+   G = d u_0 / d b_0 = -(Lr_0 Lr_0')^-1 B_0' P_1 (nu x nx, column major), from HPIPM's
+   Riccati factorisation at the solution (x_0 is eliminated: x_1 = B_0 u_0 + b_0, so
+   u_0 minimises 1/2 u' R~ u + ... + V_1(B_0 u_0 + b_0) with R~ = Lr_0 Lr_0' holding
+   B_0' P_1 B_0 and the barrier of the bounds on u_0). */
+void spc_qp_gain(spc_qp *m, double *G)
+{
+    int nx = m->nx, nu = m->nu, i, j, c;
+    double *L = m->lr, *P = m->p1, *M = m->bp, *B = m->B[0];
+    d_ocp_qp_ipm_get_ric_Lr(&m->qp, &m->arg, &m->ws, 0, L);
+    d_ocp_qp_ipm_get_ric_P(&m->qp, &m->arg, &m->ws, 1, P);
+    for (j = 0; j < nx; j++)
+        for (c = 0; c < nu; c++) {
+            double s = 0.0;
+            for (i = 0; i < nx; i++) s += B[c * nx + i] * P[j * nx + i];
+            M[j * nu + c] = s;
+        }
+    for (j = 0; j < nx; j++) {
+        double *y = M + j * nu;
+        for (c = 0; c < nu; c++) {  /* L y = m (lower triangle of L only) */
+            double s = y[c];
+            for (i = 0; i < c; i++) s -= L[i * nu + c] * y[i];
+            y[c] = s / L[c * nu + c];
+        }
+        for (c = nu - 1; c >= 0; c--) {  /* L' z = y */
+            double s = y[c];
+            for (i = c + 1; i < nu; i++) s -= L[c * nu + i] * y[i];
+            y[c] = s / L[c * nu + c];
+        }
+        for (c = 0; c < nu; c++) G[j * nu + c] = -y[c];
+    }
+}
+
 """

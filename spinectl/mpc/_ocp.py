@@ -266,7 +266,13 @@ class _OCP:
                              "ng": [0] * (N + 1)}
 
     def _estimator(self, model: Spine):
-        """``(meas, x_prev, u_prev, p, dt, gain, first) -> (x_hat, x_pred)``."""
+        """``estimate``: ``(meas, x_prev, u_prev, p, dt, gain, first) -> (x_hat, x_pred)``,
+        the state estimate from the measurement and the prediction ``x_pred`` of the state
+        now from the last estimate and duty (the last estimate itself at the first
+        sample). ``affine``, the advanced-step feedback: ``(meas, x_pred, p, dt, gain, u0,
+        gain_u) -> (u, x_hat)``, the same estimate from a prediction already made (the
+        preparation's ``x0``), and the duty u = u0 + gain_u (x_hat - x_pred) within its
+        bounds [0, 1]."""
         n, nx, nu = self.n, self.nx, self.nu
         meas = ca.MX.sym("meas", 3 * n)
         xp = ca.MX.sym("x_prev", nx)
@@ -275,7 +281,7 @@ class _OCP:
         dt = ca.MX.sym("dt")
         gain = ca.MX.sym("gain")
         first = ca.MX.sym("first")
-        x_pred = ca.if_else(first, xp, self.F(xp, up, p, dt))
+        x_pred = ca.MX.sym("x_pred", nx)
         th = meas[:n]
         i_l = ca.fmax(meas[n:2 * n], 0)
         i_r = ca.fmax(meas[2 * n:], 0)
@@ -289,10 +295,20 @@ class _OCP:
         om_p = ca.if_else(past, 0, x_pred[n:2 * n])
         om = om_p + gain * (th - th_p) / dt
         x_hat = ca.vertcat(th, om, lam_l, lam_r)
+        at = ca.Function("mpc_estimate_at", [meas, x_pred, p, dt, gain], [x_hat])
+        pred = ca.if_else(first, xp, self.F(xp, up, p, dt))
         self.estimate = ca.Function("mpc_estimate", [meas, xp, up, p, dt, gain, first],
-                                    [x_hat, x_pred],
+                                    [at(meas, pred, p, dt, gain), pred],
                                     ["meas", "x_prev", "u_prev", "p", "dt", "gain", "first"],
                                     ["x_hat", "x_pred"])
+        # the advanced-step feedback (feedback = "sensitivity"): the first duty of the QP
+        # solved ahead at the prediction, moved by its gain on the estimate's departure
+        u0 = ca.MX.sym("u0", nu)
+        k = ca.MX.sym("gain_u", nu, nx)
+        u = ca.fmin(ca.fmax(u0 + ca.mtimes(k, x_hat - x_pred), 0), 1)
+        self.affine = ca.Function("mpc_affine", [meas, x_pred, p, dt, gain, u0, k], [u, x_hat],
+                                  ["meas", "x_pred", "p", "dt", "gain", "u0", "gain_u"],
+                                  ["u", "x_hat"])
 
     def _feedback(self):
         """The RTI's feedback phase up to the QP: the state estimate (from the measurement,

@@ -96,7 +96,7 @@ class SolveStats:
 #: Per-sample fields :class:`NMPC` keeps for :attr:`NMPC.stats` (the same columns as
 #: ``SimResult.stats``).
 LOG_FIELDS = ("feedback_time_s", "prep_time_s", "solve_time_s", "cpu_time_s", "qp_time_s",
-              "iterations", "success", "fallback", "qp_retry", "status")
+              "iterations", "success", "fallback", "qp_retry", "status", "qp_in_feedback")
 
 
 def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
@@ -124,6 +124,9 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
         feedback took longer than half a sample; ``qp_p50_s`` [s], ``qp_iterations_mean``,
         ``qp_time_per_iteration_s`` [s] (QP time over iterations, all samples);
         ``qp_retries`` (samples solved again with the angle bounds relaxed),
+        ``qp_in_feedback`` (samples whose QP was solved between the measurement and the
+        duty: all with ``feedback = "qp"``; with ``"sensitivity"`` those whose reference
+        changed unforeseen and those whose QP solved ahead failed),
         ``failures`` (samples without a usable solution), ``fallbacks`` (samples that
         applied the shifted previous plan or the safe duty); ``qp_path``.
     """
@@ -148,6 +151,7 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
     out["qp_iterations_mean"] = float(it.mean()) if it.size else np.nan
     out["qp_time_per_iteration_s"] = float(qp.sum() / it.sum()) if it.sum() > 0 else np.nan
     out["qp_retries"] = int(col("qp_retry").sum())
+    out["qp_in_feedback"] = int(col("qp_in_feedback").sum())
     out["failures"] = int((col("success") == 0).sum())
     out["fallbacks"] = int((col("fallback") > 0).sum())
     return out

@@ -31,14 +31,17 @@ class _RTI:
         self._prep = None
         self._direct = None
         self.qp_path = s.qp_solver
+        self.feedback_path = "qp"
         if s.qp_solver == "hpipm-ocp":
             if native and _hpipm.available():
                 from ._rti_direct import DirectRTI
 
                 self._direct = DirectRTI(ocp, s, const)
+                self.feedback_path = s.feedback
                 return
             warnings.warn("NMPC: qp_solver 'hpipm-ocp' needs a C compiler and the CasADi "
-                          "wheel's HPIPM; using 'hpipm' through CasADi's conic", stacklevel=3)
+                          "wheel's HPIPM; using 'hpipm' through CasADi's conic"
+                          + (" and feedback 'qp'" if s.feedback != "qp" else ""), stacklevel=3)
             self.qp_path = "hpipm"
         self._prepare_fn = ocp.function("prepare", native)
         if self.qp_path == "hpipm":
@@ -61,9 +64,19 @@ class _RTI:
         """Build the next QP around the plan ``self.w`` (+ the scaled step ``dz``)."""
         num = np.concatenate([self._prm(self._zeros_x, u_now, ref_next), [float(shift)]])
         w = self._w_lin if dz is not None else self.w
-        if self._direct is not None:
-            self._direct.prepare(w, dz, np.asarray(x_hat, dtype=float).ravel(), num)
+        d = self._direct
+        if d is not None:
+            d.prepare(w, dz, np.asarray(x_hat, dtype=float).ravel(), num)
             self._prep = ref_next.ravel()
+            if self.settings.feedback == "sensitivity":  # the QP now, at the prediction
+                info, dz = d.solve_ahead(np.concatenate(
+                    [np.zeros(3 * self._ocp.n), u_now, [0.0, 1.0], d.prep.outputs[0],
+                     self._prep, self._prep]))
+                info.update(cost=d.cost, qp_in_feedback=0, status=6 if info["qp_retry"] else 0)
+                if info["qp_retry"]:
+                    info["message"] = ("hpipm-ocp: the QP at the prediction solved with the "
+                                       "angle bounds relaxed")
+                self._ahead = info, dz, d.w_lin.copy()
             return
         out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
         self._prep = (out, ref_next.ravel())  # the QP's data stay CasADi matrices
@@ -74,6 +87,9 @@ class _RTI:
             x0 = self._estimate_from(meas) if x_given is None else x_given
             self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
+            if x_given is None and self._direct.ahead is not None and (
+                    ref.ravel() == self._prep).all():
+                return self._feedback_ahead(meas)
             return self._feedback_direct(meas, ref, x_given)
         (x0q, wq, hq, gq, aq, bq, a0, fmax, f), ref_q = self._prep
         given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
@@ -87,7 +103,7 @@ class _RTI:
         qp_time = time.perf_counter() - t0
         status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
         info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": f,
-                "qp_status": 0 if ok else 1, "qp_retry": 0}
+                "qp_status": 0 if ok else 1, "qp_retry": 0, "qp_in_feedback": 1}
         if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
             t0 = time.perf_counter()
             dz, ok, _, it2 = self._qp_solve(hq, g, aq, ba, lbx_r, ubx_r)
@@ -111,6 +127,18 @@ class _RTI:
         info["message"] = f"{self.qp_path}: return status {rs}"
         return None, info, x_hat
 
+    def _feedback_ahead(self, meas):
+        """The advanced-step feedback (``feedback = "sensitivity"``): the QP was solved in
+        the preparation at the predicted state, for this sample's reference; its first
+        duty moves by its gain on the estimate's departure from that prediction."""
+        info, dz, wq = self._ahead
+        u, x_hat = self._direct.feedback_ahead(meas)
+        self._w_lin = wq
+        self._dz = dz
+        self.w = self._plan_w = (wq, dz)
+        self.cost = info["cost"]
+        return u, info, x_hat
+
     def _feedback_direct(self, meas, ref, x_given):
         """:meth:`_feedback_rti` on numpy buffers (``qp_solver = "hpipm-ocp"``)."""
         d = self._direct
@@ -126,7 +154,7 @@ class _RTI:
         ok = rs == 0 and bool(np.all(np.isfinite(dz)))
         info = {"iterations": iters, "status": 0 if ok else (2 if rs == 1 else 4),
                 "solver_status": _hpipm.HPIPM_STATUS.get(rs, str(rs)), "cost": f,
-                "qp_status": rs, "qp_retry": 0}
+                "qp_status": rs, "qp_retry": 0, "qp_in_feedback": 1}
         if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
             t0 = time.perf_counter()
             dz, rs2, it2 = d.solve(relaxed=True)

@@ -58,10 +58,21 @@ class DirectRTI:
                 self._dense.append((k, np.zeros(sp.numel()), _projector(sp, dense)))
         maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale,
                                  ocp.prepare.sparsity_out(2), ocp.prepare.sparsity_out(4))
+        ahead = s.feedback == "sensitivity"
         self.qp = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, mode=s.qp_mode,
-                               iter_max=s.qp_max_iter, mu0=s.qp_mu0, tol_comp=s.qp_comp_tol)
+                               iter_max=s.qp_max_iter, mu0=s.qp_mu0, tol_comp=s.qp_comp_tol,
+                               gain=ahead)
         self.nu = ocp.nu
         self.scale_u = ocp.scale[:ocp.nu]
+        self._b_mul0 = maps[3][:ocp.nx]
+        self.ahead = None  # the QP solved ahead at the predicted state (see solve_ahead)
+        if ahead:  # the state estimate and the duty, for the sensitivity feedback
+            n_p = ocp.npar
+            self.aff = CCall(ocp.affine)
+            p, dt, gain = np.split(const[2 * ocp.nw + 1:2 * ocp.nw + 1 + n_p + 2], [n_p, n_p + 1])
+            self.aff.inputs[2][:], self.aff.inputs[3][:], self.aff.inputs[4][:] = p, dt, gain
+            # the prediction is the preparation's x0: F(last estimate, duty applied since)
+            self.aff.bind(1, self.prep.outputs[0])
 
     def prepare(self, w, dz, x_hat, num) -> None:
         """The preparation: ``w`` the linearisation point, ``dz`` the scaled step (or
@@ -79,6 +90,7 @@ class DirectRTI:
             The preparation's numeric input: the stage parameters (present input, reference,
             ...) followed by the shift flag (1.0 to shift the plan by one sample).
         """
+        self.ahead = None
         ins = self.prep.inputs
         ins[0][:] = w
         if dz is None:
@@ -133,6 +145,71 @@ class DirectRTI:
         po = self.prep.outputs
         return self.qp.solve(po[2], self._out(1), po[4], self._out(2), self._out(lo),
                              self._out(hi))
+
+    def solve_ahead(self, num) -> tuple[dict, np.ndarray | None]:
+        """The prepared QP solved at the state it was built for (the prediction of the next
+        state, ``x0``), before the measurement: the advanced-step feedback
+        (``feedback = "sensitivity"``). Keeps in :attr:`ahead` what :meth:`feedback_ahead`
+        needs: the first input of the solution and its gain on the state estimate.
+
+        Parameters
+        ----------
+        num : numpy.ndarray
+            The feedback Function's numeric input with ``use_given`` = 1 and ``x_given`` =
+            the prediction (see :meth:`feedback`).
+
+        Returns
+        -------
+        tuple of (dict, numpy.ndarray or None)
+            The QP's statistics (``iterations``, ``qp_status``, ``qp_retry``,
+            ``qp_time_s``, ``solver_status``) and its scaled step ``dz`` (None when the QP
+            failed with and without the angle bounds).
+        """
+        import time
+
+        self.feedback(num, self.prep.outputs[0])
+        t0 = time.perf_counter()
+        dz, rs, iters = self.solve()
+        info = {"iterations": iters, "qp_status": rs, "qp_retry": 0,
+                "solver_status": _hpipm.HPIPM_STATUS.get(rs, str(rs))}
+        ok = rs == 0 and bool(np.all(np.isfinite(dz)))
+        if not ok:
+            dz, rs2, it2 = self.solve(relaxed=True)
+            info["iterations"] += it2
+            info["qp_retry"] = 1
+            ok = rs2 == 0 and bool(np.all(np.isfinite(dz)))
+        if ok:
+            nx, nu = self.ocp.nx, self.nu
+            a0 = self.fb.inputs[6].reshape(nx, nx, order="F")
+            gain = (self.scale_u[:, None] * self.qp.gain() * self._b_mul0) @ a0
+            ins = self.aff.inputs
+            ins[5][:] = self.w_lin[:nu] + self.scale_u * dz[:nu]
+            ins[6][:] = gain.ravel(order="F")
+            self.ahead = dz.copy()
+        else:
+            self.ahead = None
+        info["qp_time_s"] = time.perf_counter() - t0
+        return info, (dz.copy() if ok else None)
+
+    def feedback_ahead(self, meas) -> tuple[np.ndarray, np.ndarray]:
+        """The advanced-step feedback: the state estimate from the measurement and the
+        prediction the preparation made, then the first duty of the QP solved ahead moved
+        by its gain on the estimate's departure from that prediction, within [0, 1] (one
+        compiled call).
+
+        Parameters
+        ----------
+        meas : numpy.ndarray
+            Measured joint angles [rad] and coil currents [A].
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            The duty cycles and the state estimate (new arrays).
+        """
+        self.aff.inputs[0][:] = meas
+        self.aff()
+        return self.aff.outputs[0].copy(), self.aff.outputs[1].copy()
 
     @property
     def x_hat(self) -> np.ndarray:

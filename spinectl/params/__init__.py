@@ -19,10 +19,10 @@ from ._load import (
            load_params,
            validate,
 )
-from ._mpc import INTEGRATORS, MODES, QP_MODES, QP_SOLVERS, MPCSettings
+from ._mpc import FEEDBACKS, INTEGRATORS, MODES, QP_MODES, QP_SOLVERS, MPCSettings
 from ._records import ControlSettings, Electrical, Geometry, Load, Mechanics, Timing
 
-__all__ = ["DEFAULT_SPINE", "INTEGRATORS", "MODES", "QP_MODES", "QP_SOLVERS", "ControlSettings",
-           "Electrical", "GainTargets", "Geometry", "Load", "MPCSettings", "Mechanics",
-           "SpineParams", "Timing", "damping", "data_path", "load_coeffs", "load_params",
-           "validate"]
+__all__ = ["DEFAULT_SPINE", "FEEDBACKS", "INTEGRATORS", "MODES", "QP_MODES", "QP_SOLVERS",
+           "ControlSettings", "Electrical", "GainTargets", "Geometry", "Load",
+           "MPCSettings", "Mechanics", "SpineParams", "Timing", "damping", "data_path",
+           "load_coeffs", "load_params", "validate"]

@@ -21,6 +21,8 @@ INTEGRATORS = ("heun", "rk4")
 QP_SOLVERS = ("hpipm-ocp", "hpipm", "osqp", "qrqp")
 #: HPIPM modes.
 QP_MODES = ("speed_abs", "speed", "balance", "robust")
+#: What the RTI's feedback phase does between the measurement and the duty.
+FEEDBACKS = ("qp", "sensitivity")
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,17 @@ class MPCSettings:
         with a persistent workspace, :mod:`spinectl.mpc._hpipm`; needs a C compiler,
         else ``hpipm``), ``hpipm`` (the same solver through CasADi's ``conic``),
         ``osqp`` or ``qrqp``.
+    feedback : str
+        The RTI's feedback phase, measurement to duty. ``sensitivity`` (default, with
+        ``qp_solver = "hpipm-ocp"``; other QP solvers feed back as ``qp``): an advanced
+        step. The preparation solves the QP at the predicted state, and the feedback
+        moves its first duty by the solution's gain on the estimate's departure from
+        that prediction (HPIPM's Riccati factorisation at the solution): one compiled
+        call. Where the reference is not the one the preparation foresaw (without
+        preview: a reference that changes) or the QP ahead failed, the feedback solves
+        the QP as ``qp`` does (``NMPC.stats["qp_in_feedback"]`` counts them). ``qp``:
+        the prepared QP is corrected for the estimated state and solved between the
+        measurement and the duty.
     qp_mode : str
         HPIPM mode: ``speed_abs``, ``speed``, ``balance`` or ``robust``.
     qp_max_iter : int
@@ -121,6 +134,7 @@ class MPCSettings:
     ipopt_acceptable_tol: float = setting(1e-4, gt=0)
     preview: bool = setting(False)
     qp_solver: str = setting("hpipm-ocp", choices=QP_SOLVERS)
+    feedback: str = setting("sensitivity", choices=FEEDBACKS)
     qp_mode: str = setting("speed_abs", choices=QP_MODES)
     qp_max_iter: int = setting(30, ge=0)
     qp_comp_tol: float = setting(1e-9, gt=0)

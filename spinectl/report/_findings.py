@@ -342,7 +342,9 @@ def describe(name: str, info) -> dict:
         d["preview"] = preview_of(c)
         mode = getattr(c, "mode", "")
         solver = ("IPOPT to convergence" if mode == "converged"
-                  else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample")
+                  else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample"
+                  + (", solved ahead at the predicted state; duty by its sensitivity"
+                     if getattr(s, "feedback", "qp") == "sensitivity" else ""))
         w = {k: getattr(s, k) for k in ("track_weight", "terminal_weight", "velocity_weight",
                                         "copper_weight", "rate_weight") if hasattr(s, k)}
         d["mpc"] = {"mode": f"{mode} ({solver})", "horizon": f"{s.horizon} × "
