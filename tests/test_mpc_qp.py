@@ -232,30 +232,29 @@ def test_infeasible_qp_falls_back_and_is_counted():
 
 
 @needs_direct
-def test_an_infeasible_qp_ahead_falls_back_at_once():
-    """Sensitivity feedback: the QPs solved ahead in the preparations of samples 18-20
-    made infeasible. Samples 19-21 then apply the shifted previous plan at once, with
-    no QP in their feedback, and are counted; sample 22 uses the QP solved ahead again
-    and the loop recovers."""
+def test_an_infeasible_qp_ahead_is_solved_again_after_the_measurement():
+    """Sensitivity feedback: the QP solved ahead in sample 18's preparation made
+    infeasible, and every QP of samples 19 and 20. Samples 19 and 20 find no QP solved
+    ahead, solve it after the measurement (counted in ``qp_in_feedback``), fail, and
+    apply the shifted previous plan; sample 21 solves it after the measurement again,
+    feasible now, and the loop goes on with QPs solved ahead."""
     ctrl = NMPC(P, "rti", preview=True)
     assert ctrl.settings.feedback == "sensitivity"
     # the feedback Function's calls: sample 0 prepares in its feedback (call 1) and
-    # after it (2), so sample k's preparation is call k + 2
-    _bad_bounds(ctrl, lambda n: 20 <= n <= 22)
+    # after it (2), so sample k's preparation is call k + 2; a sample without a QP
+    # solved ahead calls it once more in its feedback: calls 20-24 are sample 18's
+    # preparation, then the feedback and the preparation of samples 19 and 20
+    _bad_bounds(ctrl, lambda n: 20 <= n <= 24)
     res = sim.run_python(MODEL, fig16(2.0, 0.08), ctrl)
     st = res.stats
     assert ctrl.feedback_path == "sensitivity"
-    hit = st.index[19:22]
+    hit = st.index[19:21]
     assert (st.loc[hit, "success"] == 0).all() and (st.loc[hit, "fallback"] == 1).all()
-    assert (st.loc[hit, "qp_retry"] == 1).all() and (st.loc[hit, "qp_status"] != 0).all()
-    assert (st["qp_in_feedback"] == 0).all()
+    assert (st.loc[hit, "qp_retry"] == 1).all()
+    assert list(st["qp_in_feedback"].to_numpy()[18:23]) == [0, 1, 1, 1, 0]
     assert (st.drop(index=hit)["success"] == 1).all()
     s = ctrl.stats
-    assert (s["failures"], s["fallbacks"], s["qp_retries"]) == (3, 3, 3)
-    assert len(res.events) == 3 and all("solved ahead" in e["message"] for e in res.events)
-    # the feedback of a failed sample is the estimate and the fallback only
-    fb = st["feedback_time_s"].to_numpy()
-    assert fb[19:22].max() < st["prep_time_s"].to_numpy()[18:21].min()
+    assert (s["failures"], s["fallbacks"], s["qp_in_feedback"]) == (2, 2, 3)
     assert abs(res.data["theta5_rad"].to_numpy()[-50:].mean() - 2 * DEG) < 0.05 * DEG
 
 

@@ -126,7 +126,7 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
         ``qp_retries`` (samples solved again with the angle bounds relaxed),
         ``qp_in_feedback`` (samples whose QP was solved between the measurement and the
         duty: all with ``feedback = "qp"``; with ``"sensitivity"`` those whose reference
-        changed unforeseen),
+        changed unforeseen and those whose QP solved ahead failed),
         ``failures`` (samples without a usable solution), ``fallbacks`` (samples that
         applied the shifted previous plan or the safe duty); ``qp_path``.
     """

@@ -72,16 +72,10 @@ class _RTI:
                 info, dz = d.solve_ahead(np.concatenate(
                     [np.zeros(3 * self._ocp.n), u_now, [0.0, 1.0], d.prep.outputs[0],
                      self._prep, self._prep]))
-                info.update(cost=d.cost, qp_in_feedback=0)
-                rs = info.pop("failed_status", None)
-                if dz is None:
-                    info.update(status=2 if rs == 1 else 4, message="hpipm-ocp: return status "
-                                f"{info['solver_status']} (the QP solved ahead)")
-                elif info["qp_retry"]:
-                    info.update(status=6, message="hpipm-ocp: the QP solved ahead with the "
-                                "angle bounds relaxed")
-                else:
-                    info["status"] = 0
+                info.update(cost=d.cost, qp_in_feedback=0, status=6 if info["qp_retry"] else 0)
+                if info["qp_retry"]:
+                    info["message"] = ("hpipm-ocp: the QP at the prediction solved with the "
+                                       "angle bounds relaxed")
                 self._ahead = info, dz, d.w_lin.copy()
             return
         out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
@@ -93,7 +87,7 @@ class _RTI:
             x0 = self._estimate_from(meas) if x_given is None else x_given
             self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
-            if x_given is None and self.feedback_path == "sensitivity" and (
+            if x_given is None and self._direct.ahead is not None and (
                     ref.ravel() == self._prep).all():
                 return self._feedback_ahead(meas)
             return self._feedback_direct(meas, ref, x_given)
@@ -136,14 +130,9 @@ class _RTI:
     def _feedback_ahead(self, meas):
         """The advanced-step feedback (``feedback = "sensitivity"``): the QP was solved in
         the preparation at the predicted state, for this sample's reference; its first
-        duty moves by its gain on the estimate's departure from that prediction. Where
-        that QP failed, no duty (the caller falls back to the shifted previous plan)."""
+        duty moves by its gain on the estimate's departure from that prediction."""
         info, dz, wq = self._ahead
         u, x_hat = self._direct.feedback_ahead(meas)
-        if dz is None:  # the QP ahead failed: the fallback, at once (no QP in the feedback)
-            self._dz = None
-            self.w = wq  # keep the shifted plan for the next preparation
-            return None, info, x_hat
         self._w_lin = wq
         self._dz = dz
         self.w = self._plan_w = (wq, dz)

@@ -178,8 +178,6 @@ class DirectRTI:
             info["iterations"] += it2
             info["qp_retry"] = 1
             ok = rs2 == 0 and bool(np.all(np.isfinite(dz)))
-            if not ok:
-                info["failed_status"] = rs
         if ok:
             nx, nu = self.ocp.nx, self.nu
             a0 = self.fb.inputs[6].reshape(nx, nx, order="F")

@@ -89,9 +89,8 @@ class MPCSettings:
         moves its first duty by the solution's gain on the estimate's departure from
         that prediction (HPIPM's Riccati factorisation at the solution): one compiled
         call. Where the reference is not the one the preparation foresaw (without
-        preview: a reference that changes), the feedback solves the QP as ``qp`` does
-        (``NMPC.stats["qp_in_feedback"]`` counts them); where the QP ahead failed, it
-        falls back at once (the shifted previous plan, then coils off). ``qp``:
+        preview: a reference that changes) or the QP ahead failed, the feedback solves
+        the QP as ``qp`` does (``NMPC.stats["qp_in_feedback"]`` counts them). ``qp``:
         the prepared QP is corrected for the estimated state and solved between the
         measurement and the duty.
     qp_mode : str
