@@ -131,8 +131,11 @@ def test_sensitivity_feedback_closed_loop_matches_the_qp_feedback():
     """The advanced step (the QP solved ahead at the prediction, the duty moved by its
     gain) against the QP solved after the measurement, on the Fig 16 step and the loaded
     Table III hold, with preview: the same closed-loop cost within 0.1 % and duties that
-    differ by little; the feedback solves no QP, and its duty is out in a fraction of
-    the time."""
+    differ by little, far less than without the gain (the duty solved ahead applied as
+    it is); the feedback solves no QP, and its duty is out in a fraction of the time."""
+    def duty(r):
+        return r.data[[c for c in r.data.columns if c.startswith("duty_")]].to_numpy()
+
     for sc in (fig16(3.0, 0.1), scn.table3(N, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05,
                                              duration_s=0.1)):
         out = {}
@@ -144,9 +147,13 @@ def test_sensitivity_feedback_closed_loop_matches_the_qp_feedback():
             out[fb] = closed_loop_cost(res, ctrl.settings, LIM), res, ctrl.stats
         (jq, rq, sq), (js, rs, ss) = out["qp"], out["sensitivity"]
         assert abs(js - jq) <= 1e-3 * jq, (sc.name, js, jq)
-        duty = [r.data[[c for c in r.data.columns if c.startswith("duty_")]].to_numpy()
-                for r in (rq, rs)]
-        assert np.abs(duty[0] - duty[1]).max() < 0.02, sc.name
+        err = duty(rs) - duty(rq)
+        assert np.abs(err).max() < 0.02, sc.name
+        with pytest.MonkeyPatch.context() as mp:  # the same without the gain
+            mp.setattr(_hpipm.OcpQP, "gain", lambda self: np.zeros((self.nu, self.nx)))
+            r0 = sim.run_python(MODEL, sc, NMPC(P, "rti", preview=True))
+        err0 = duty(r0) - duty(rq)
+        assert np.sqrt(np.mean(err**2)) < 0.4 * np.sqrt(np.mean(err0**2)), sc.name
         assert ss["qp_in_feedback"] == 0 and sq["qp_in_feedback"] == sq["samples"]
         assert ss["feedback_p50_s"] < 0.5 * sq["feedback_p50_s"], (ss, sq)
 

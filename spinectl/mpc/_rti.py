@@ -87,7 +87,7 @@ class _RTI:
             x0 = self._estimate_from(meas) if x_given is None else x_given
             self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
-            if x_given is None and self._direct.ahead is not None and (
+            if x_given is None and self._direct.ahead and (
                     ref.ravel() == self._prep).all():
                 return self._feedback_ahead(meas)
             return self._feedback_direct(meas, ref, x_given)

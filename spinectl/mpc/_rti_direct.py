@@ -10,6 +10,8 @@ scattered into HPIPM's stage-wise blocks in C, and a sample is three C calls
 
 from __future__ import annotations
 
+import time
+
 import casadi as ca
 import numpy as np
 
@@ -65,7 +67,7 @@ class DirectRTI:
         self.nu = ocp.nu
         self.scale_u = ocp.scale[:ocp.nu]
         self._b_mul0 = maps[3][:ocp.nx]
-        self.ahead = None  # the QP solved ahead at the predicted state (see solve_ahead)
+        self.ahead = False  # a QP solved ahead at the predicted state (see solve_ahead)
         if ahead:  # the state estimate and the duty, for the sensitivity feedback
             n_p = ocp.npar
             self.aff = CCall(ocp.affine)
@@ -90,7 +92,7 @@ class DirectRTI:
             The preparation's numeric input: the stage parameters (present input, reference,
             ...) followed by the shift flag (1.0 to shift the plan by one sample).
         """
-        self.ahead = None
+        self.ahead = False
         ins = self.prep.inputs
         ins[0][:] = w
         if dz is None:
@@ -149,8 +151,9 @@ class DirectRTI:
     def solve_ahead(self, num) -> tuple[dict, np.ndarray | None]:
         """The prepared QP solved at the state it was built for (the prediction of the next
         state, ``x0``), before the measurement: the advanced-step feedback
-        (``feedback = "sensitivity"``). Keeps in :attr:`ahead` what :meth:`feedback_ahead`
-        needs: the first input of the solution and its gain on the state estimate.
+        (``feedback = "sensitivity"``). On success, :attr:`ahead` is True and the inputs of
+        :meth:`feedback_ahead` hold the solution's first duty and its gain on the state
+        estimate.
 
         Parameters
         ----------
@@ -165,8 +168,6 @@ class DirectRTI:
             ``qp_time_s``, ``solver_status``) and its scaled step ``dz`` (None when the QP
             failed with and without the angle bounds).
         """
-        import time
-
         self.feedback(num, self.prep.outputs[0])
         t0 = time.perf_counter()
         dz, rs, iters = self.solve()
@@ -185,9 +186,7 @@ class DirectRTI:
             ins = self.aff.inputs
             ins[5][:] = self.w_lin[:nu] + self.scale_u * dz[:nu]
             ins[6][:] = gain.ravel(order="F")
-            self.ahead = dz.copy()
-        else:
-            self.ahead = None
+        self.ahead = ok
         info["qp_time_s"] = time.perf_counter() - t0
         return info, (dz.copy() if ok else None)
 
