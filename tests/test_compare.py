@@ -720,6 +720,25 @@ def test_cached_results_are_data_files_equal_to_a_fresh_run(tmp_path):
             assert "prototype" not in p.read_text()
 
 
+def test_a_sweep_from_the_cache_still_says_what_its_controllers_are(tmp_path):
+    """The controllers table reads what each build recorded; a second sweep whose runs
+    and builds all come from the cache (no controller built, no prototype) says the
+    same: architecture, schedule, gains and their source."""
+    from spinectl.report import _findings as fnd
+
+    text = SMALL.replace('include = ["pi-current"]', 'include = ["pi-current", "pi-torque"]')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    fresh = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    hit = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    assert not hit.computed
+    for name in ("pi-current", "pi-torque"):
+        assert hit.controllers[name].prototype is None
+        d = fnd.describe(name, hit.controllers[name])
+        assert d == fnd.describe(name, fresh.controllers[name])
+        assert d["architecture"].startswith("cascaded PI, inner")
+        assert d["schedule"] == "fixed gains" and "[control] table of" in d["gains"]
+
+
 def test_tampered_cache_entries_are_misses_never_unpickled(tmp_path):
     text = SMALL.replace("step_deg = 1", "vary.step_deg = [1, 2, 3, 4]")
     spec = sweep.load_spec(write_spec(tmp_path, text))

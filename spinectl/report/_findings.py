@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import pickle
 import re
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from markupsafe import escape
 
+from ..sweep._describe import DASH
+from ..sweep._describe import describe as describe_controller
 from ._format import display, fmt, unit_of
-
-DASH = "—"
 
 
 def _val(rank: str, v) -> str:
@@ -266,40 +265,16 @@ def _unpickle(info):
         return None
 
 
-def preview_of(ctrl) -> str:
-    """The NMPC's reference preview in words.
-
-    Parameters
-    ----------
-    ctrl : object
-        A controller; its ``preview`` attribute is a bool or the number of reference
-        rows it is handed, ``dt_s`` its sample time [s].
-
-    Returns
-    -------
-    str
-    """
-    p = getattr(ctrl, "preview", False)
-    if isinstance(p, bool | np.bool_):
-        return "yes" if p else "no"
-    try:
-        k = int(p)
-    except (TypeError, ValueError):
-        return str(p)
-    dt = getattr(ctrl, "dt_s", None)
-    return (f"yes: {k - 1} samples ahead" + (f" ({(k - 1) * dt * 1e3:g} ms)" if dt else "")
-            if k > 1 else "no")
-
-
 def describe(name: str, info) -> dict:
-    """What a controller is, for the controllers table (read from the built controller).
+    """What a controller is, for the controllers table: what its build recorded
+    (``details``, kept in the cache), else read from the pickled controller.
 
     Parameters
     ----------
     name : str
         The controller's name.
     info : ControllerInfo
-        Its build outcome (the pickled controller in ``prototype``).
+        Its build outcome.
 
     Returns
     -------
@@ -307,53 +282,8 @@ def describe(name: str, info) -> dict:
         architecture, schedule, design_load, gains, certificate, mpc, preview ("—"
         where the controller does not say).
     """
-    c = _unpickle(info)
-    d = {"architecture": DASH, "schedule": DASH, "design_load": DASH, "gains": DASH,
-         "certificate": DASH, "mpc": None, "preview": None}
-    if c is None:
-        return d
-    arch = getattr(c, "arch", None)
-    if arch is not None:
-        d["architecture"] = {"current": "cascaded PI, inner current loop (Fig 13)",
-                             "torque": "cascaded PI, inner torque loop (Fig 14)"}.get(arch, arch)
-        sched = any(getattr(getattr(c, k, None), "scheduled", False) for k in ("outer", "inner"))
-        d["schedule"] = "scheduled in the joint angle" if sched else "fixed gains"
-        si = getattr(c, "schedule_info", None)
-        if isinstance(si, dict):
-            loads = si.get("loads_kg")
-            if loads:
-                d["design_load"] = ", ".join(f"{float(x):g}" for x in loads) + " kg"
-                if len(loads) > 1:
-                    d["schedule"] = "scheduled in the joint angle and the tip load"
-            if "certified" in si:
-                d["certificate"] = ("certified" if si["certified"] else "NOT certified") + (
-                    f": {si['certificate']}" if si.get("certificate") else "")
-        p = getattr(c, "params", None)
-        src = getattr(p, "source", None) or getattr(p, "name", None)
-        d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
-                      else f"[control] table of {Path(str(src)).name}" if src
-                      else "[control] table")
-        return d
-    s = getattr(c, "settings", None)
-    if s is not None and hasattr(s, "horizon"):
-        d["architecture"] = "nonlinear MPC on the full model (duty cycles)"
-        d["schedule"] = DASH
-        d["gains"] = "cost weights"
-        d["preview"] = preview_of(c)
-        mode = getattr(c, "mode", "")
-        solver = ("IPOPT to convergence" if mode == "converged"
-                  else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample"
-                  + (", solved ahead at the predicted state; duty by its sensitivity"
-                     if getattr(s, "feedback", "qp") == "sensitivity" else ""))
-        w = {k: getattr(s, k) for k in ("track_weight", "terminal_weight", "velocity_weight",
-                                        "copper_weight", "rate_weight") if hasattr(s, k)}
-        d["mpc"] = {"mode": f"{mode} ({solver})", "horizon": f"{s.horizon} × "
-                    f"{s.dt_s * 1e3:g} ms = {s.horizon * s.dt_s * 1e3:g} ms",
-                    "dt": f"{s.dt_s * 1e3:g} ms", "weights": ", ".join(
-                        f"{k.removesuffix('_weight')} {v:g}" for k, v in w.items())}
-        return d
-    d["architecture"] = type(c).__name__
-    return d
+    details = getattr(info, "details", None)
+    return dict(details) if details else describe_controller(_unpickle(info))
 
 
 def controller_label(name: str, desc: dict) -> str:

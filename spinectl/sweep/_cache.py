@@ -212,6 +212,7 @@ def _decode_info(doc: dict) -> ControllerInfo:
     info = ControllerInfo(**doc)
     if not isinstance(info.name, str) or not isinstance(info.kind, str) or \
             not all(isinstance(getattr(info, k), (int, float))
-                    for k in ("wall_s", "started", "dt_s", "step_s")):
+                    for k in ("wall_s", "started", "dt_s", "step_s")) or \
+            not isinstance(info.details, dict):
         raise ValueError("wrong types")
     return info

@@ -26,6 +26,7 @@ from ..errors import SimulationError, SpinectlError
 from ..io import csv_bytes
 from ..model import Spine
 from ..params import SpineParams
+from ._describe import describe
 from ._plan import ControllerRequest, Task, _is_import_path, request_key
 
 
@@ -57,6 +58,9 @@ class ControllerInfo:
         Python-side controllers: sample time [s].
     step_s : float
         And the measured CPU time of one call [s] (to schedule the runs).
+    details : dict
+        What the controller is, in words (:func:`spinectl.sweep._describe.describe`),
+        for the report; kept in the cache with the rest (the prototype is not).
     """
 
     name: str
@@ -70,6 +74,7 @@ class ControllerInfo:
     started: float = 0.0  # epoch time the build started [s]
     dt_s: float = 0.0  # Python-side controllers: sample time [s]
     step_s: float = 0.0  # and the measured time of one call [s] (to schedule the runs)
+    details: dict = field(default_factory=dict)  # what it is, in words (for the report)
 
     def __repr__(self):
         what = f"error: {self.error}" if self.error else f"{self.kind} {self.cls}"
@@ -255,6 +260,7 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
         c = _controller(req)
         info.cls = type(c).__name__
         info.description = (inspect.getdoc(c) or "").split("\n\n")[0].replace("\n", " ")
+        info.details = describe(c)
         if isinstance(c, sim.Controller):
             info.kind = "rolled"
             sim.chunk_function(model, c, sim.CHUNK, req.native)

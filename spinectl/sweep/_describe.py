@@ -1,0 +1,105 @@
+"""What a built controller is, in words, for the report's controllers table: read once
+when the controller is built (:func:`describe`) and kept with its build outcome, so that
+a report whose runs all come from the cache still says it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+DASH = "\u2014"
+
+
+def preview_of(ctrl) -> str:
+    """The NMPC's reference preview in words.
+
+    Parameters
+    ----------
+    ctrl : object
+        A controller; its ``preview`` attribute is a bool or the number of reference
+        rows it is handed, ``dt_s`` its sample time [s], ``settings.horizon`` (an NMPC)
+        how far its plan looks.
+
+    Returns
+    -------
+    str
+    """
+    p = getattr(ctrl, "preview", False)
+    if isinstance(p, bool | np.bool_):
+        return "yes" if p else "no"
+    try:
+        k = int(p)
+    except (TypeError, ValueError):
+        return str(p)
+    if k <= 1:
+        return "no"
+    # the plan looks its horizon ahead (an NMPC is handed one row more: the next sample's
+    # horizon end, for the QP it prepares)
+    ahead = getattr(getattr(ctrl, "settings", None), "horizon", k - 1)
+    dt = getattr(ctrl, "dt_s", None)
+    return f"yes: {ahead} samples ahead" + (f" ({ahead * dt * 1e3:g} ms)" if dt else "")
+
+
+def describe(c) -> dict:
+    """What a controller is: its architecture, schedule, design load, gains and their
+    source, certificate, and for an NMPC its mode, horizon and weights.
+
+    Parameters
+    ----------
+    c : object
+        The built controller (None: nothing known).
+
+    Returns
+    -------
+    dict
+        architecture, schedule, design_load, gains, certificate, mpc (a dict of strings,
+        or None), preview (a string, or None): plain strings, "\u2014" where the
+        controller does not say.
+    """
+    d = {"architecture": DASH, "schedule": DASH, "design_load": DASH, "gains": DASH,
+         "certificate": DASH, "mpc": None, "preview": None}
+    if c is None:
+        return d
+    arch = getattr(c, "arch", None)
+    if arch is not None:
+        d["architecture"] = {"current": "cascaded PI, inner current loop (Fig 13)",
+                             "torque": "cascaded PI, inner torque loop (Fig 14)"}.get(arch, arch)
+        sched = any(getattr(getattr(c, k, None), "scheduled", False) for k in ("outer", "inner"))
+        d["schedule"] = "scheduled in the joint angle" if sched else "fixed gains"
+        si = getattr(c, "schedule_info", None)
+        if isinstance(si, dict):
+            loads = si.get("loads_kg")
+            if loads:
+                d["design_load"] = ", ".join(f"{float(x):g}" for x in loads) + " kg"
+                if len(loads) > 1:
+                    d["schedule"] = "scheduled in the joint angle and the tip load"
+            if "certified" in si:
+                d["certificate"] = ("certified" if si["certified"] else "NOT certified") + (
+                    f": {si['certificate']}" if si.get("certificate") else "")
+        p = getattr(c, "params", None)
+        src = getattr(p, "source", None) or getattr(p, "name", None)
+        d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
+                      else f"[control] table of {Path(str(src)).name}" if src
+                      else "[control] table")
+        return d
+    s = getattr(c, "settings", None)
+    if s is not None and hasattr(s, "horizon"):
+        d["architecture"] = "nonlinear MPC on the full model (duty cycles)"
+        d["schedule"] = DASH
+        d["gains"] = "cost weights"
+        d["preview"] = preview_of(c)
+        mode = getattr(c, "mode", "")
+        solver = ("IPOPT to convergence" if mode == "converged"
+                  else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample"
+                  + (", solved ahead at the predicted state; duty by its sensitivity"
+                     if getattr(s, "feedback", "qp") == "sensitivity" else ""))
+        w = {k: getattr(s, k) for k in ("track_weight", "terminal_weight", "velocity_weight",
+                                        "copper_weight", "rate_weight") if hasattr(s, k)}
+        d["mpc"] = {"mode": f"{mode} ({solver})", "horizon": f"{s.horizon} × "
+                    f"{s.dt_s * 1e3:g} ms = {s.horizon * s.dt_s * 1e3:g} ms",
+                    "dt": f"{s.dt_s * 1e3:g} ms", "weights": ", ".join(
+                        f"{k.removesuffix('_weight')} {v:g}" for k, v in w.items())}
+        return d
+    d["architecture"] = type(c).__name__
+    return d
