@@ -151,9 +151,17 @@ def test_library_errors_name_no_flags():
     assert not found, found
 
 
-def test_the_top_level_help_and_the_package_import_are_light():
-    """``spinectl --help`` and ``import spinectl`` load no numerics (CasADi, SciPy, numpy):
-    a command's module, and what it needs, is imported only when that command runs."""
+def _help_commands():
+    from spinectl.cli import COMMANDS
+
+    return [[]] + [[c] for c in ["simulate", *COMMANDS]]
+
+
+@pytest.mark.parametrize("command", _help_commands(), ids=lambda c: " ".join(c) or "spinectl")
+def test_the_help_and_the_package_import_are_light(command):
+    """``spinectl --help``, every ``spinectl COMMAND --help`` and ``import spinectl`` load
+    no numerics (CasADi, SciPy, numpy): a command's library is imported only when that
+    command runs."""
     import subprocess
     import sys
 
@@ -162,8 +170,18 @@ def test_the_top_level_help_and_the_package_import_are_light():
         "import spinectl",
         "from spinectl.cli import main",
         "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):",
-        "    main(['--help'])",
+        f"    main({[*command, '--help']!r})",
         "print(sorted({'casadi', 'scipy', 'numpy'} & set(sys.modules)))"])
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        cwd=ROOT, check=False)
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr
+
+
+def test_the_export_options_offer_what_the_exporter_builds():
+    """``spinectl export-c``'s --arch and --precision choices, spelled out for a light
+    ``--help``, are the exporter's architectures and precisions."""
+    from spinectl.cli.export import ARCH_CHOICES, PRECISION_CHOICES
+    from spinectl.export import ARCHS, PRECISIONS
+
+    assert sorted(ARCH_CHOICES) == sorted(ARCHS)
+    assert sorted(PRECISION_CHOICES) == sorted(PRECISIONS)

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..design import run_design
-
 EPILOG = """\
 examples:
   spinectl design --out sizing/                      shipped Table I and typical motors
@@ -50,6 +48,8 @@ def add_cli(subparsers) -> None:
 
 
 def _cmd_design(a) -> int:
+    from ..design import run_design
+
     rep = run_design(a.out, a.motors, a.designs, a.force, a.settings)
     print(rep)
     return 0

@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .. import io
-from ..codegen import compiler
 from ..errors import ConfigError
-from ..export import ARCHS, PRECISIONS, CompilerError, build_controller, export_c
-from ..model import Spine
-from ..params import load_params
+
+#: The choices of --arch and --precision: the keys of ``spinectl.export.ARCHS`` and
+#: ``PRECISIONS`` (spelled out so that ``--help`` imports no numerics; a test compares).
+ARCH_CHOICES = ("pi-current", "pi-torque")
+PRECISION_CHOICES = ("double", "single")
 
 EXPORT_EPILOG = """\
 examples:
@@ -52,14 +52,14 @@ def add_cli(sub) -> None:
         "or estimate, inner PI, saturation and anti-windup, gain-schedule interpolation), "
         "wrapped in a small init/step API.",
         epilog=EXPORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--arch", required=True, choices=sorted(ARCHS),
+    p.add_argument("--arch", required=True, choices=ARCH_CHOICES,
                    help="pi-current: position PI -> current PI (paper architecture 1); "
                    "pi-torque: position PI -> torque PI (architecture 2)")
     p.add_argument("--gains", type=Path, metavar="SCHEDULE",
                    help="gain schedule written by `spinectl gains` (default: fixed gains)")
     p.add_argument("--load-kg", type=float, help="tip load [kg] whose designs to take from a "
                    "schedule that tabulates several")
-    p.add_argument("--precision", choices=sorted(PRECISIONS), default="double",
+    p.add_argument("--precision", choices=PRECISION_CHOICES, default="double",
                    help="C floating-point type (default double; single = float)")
     p.add_argument("--params", type=Path, help="spine parameter file (default: shipped P1)")
     p.add_argument("--table", type=Path, help="torque lookup table CSV (theta_rad, "
@@ -82,6 +82,9 @@ def _with_flag(e: ConfigError) -> ConfigError:
 
 def _require_compiler() -> None:
     """:class:`CompilerError` when there is no C compiler, naming the --no-build way out."""
+    from ..codegen import compiler
+    from ..export import CompilerError
+
     if compiler() is None:
         raise CompilerError("no C compiler found ($CC, cc, gcc or clang on PATH): install one "
                             "(e.g. apt-get install gcc) or set CC, or pass --no-build to only "
@@ -89,6 +92,11 @@ def _require_compiler() -> None:
 
 
 def _cmd_export(a) -> int:
+    from .. import io
+    from ..export import build_controller, export_c
+    from ..model import Spine
+    from ..params import load_params
+
     io.check_writable(a.out, a.force)
     if not a.no_build:
         _require_compiler()

@@ -6,11 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import SpinectlError
-from ..fea.geometry import load_geometry
-from ..fea.sweep import run_map
 
 EPILOG = """\
 examples:
@@ -82,6 +78,10 @@ def cmd_fea(a) -> int:
         import ngsolve  # noqa: F401
     except ImportError:
         raise SpinectlError("fea needs NGSolve: pip install 'spinectl[fea]'") from None
+    import numpy as np
+
+    from ..fea.geometry import load_geometry
+    from ..fea.sweep import run_map
 
     g = load_geometry(a.geometry)
     if a.angles < 1 or a.currents < 1:

@@ -8,21 +8,11 @@ one-line error (exit code 2) and leaves no file behind.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
-
-from identification.coeffile import coefficient_text
-from identification.fit import fit_flux
-from identification.forms import compare_forms
-from identification.steps import fit_steps
-from identification.table import table_from_coeffs, table_from_torque
-
-from .. import io
 from ..errors import DataError
-from ..params import load_coeffs
 
 FIT_EPILOG = """\
 input CSV columns (units in the names; lines starting with # are comments):
@@ -78,7 +68,7 @@ def _positive(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (np.isfinite(v) and v > 0):
+    if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return v
 
@@ -177,6 +167,8 @@ def add_cli(sub) -> None:
 
 def _check_outputs(paths, force: bool, inputs=()) -> list[Path]:
     """The outputs checked before any work: distinct, writable, none of them an input."""
+    from .. import io
+
     paths = [Path(p) for p in paths if p is not None]
     resolved = [p.resolve() for p in paths]
     if len(set(resolved)) != len(resolved):
@@ -189,6 +181,8 @@ def _check_outputs(paths, force: bool, inputs=()) -> list[Path]:
 def _write_all(outputs: list[tuple[Path, object]], force: bool) -> None:
     """Write (path, bytes | str | callable(tmp_path)) pairs atomically; if one fails, the
     files this call created are removed again."""
+    from .. import io
+
     created = []
     try:
         for path, content in outputs:
@@ -234,6 +228,9 @@ def cmd_fit(a) -> int:
     int
         Exit status.
     """
+    from identification.coeffile import coefficient_text
+    from identification.fit import fit_flux
+
     _check_outputs([a.out, a.plot], a.force, inputs=[a.csv])
     comparison = _compare(a.csv, a.degree, required=a.model == "fluxmap")
     if a.model == "fluxmap":
@@ -262,6 +259,7 @@ def cmd_fit(a) -> int:
 def _compare(csv, degree: int, required: bool):
     """Both forms' held-out scores (identification.forms), or None when the data are not
     a full grid (then only an error if the flux map was asked for)."""
+    from identification.forms import compare_forms
 
     try:
         return compare_forms(csv, degree=degree)
@@ -285,6 +283,11 @@ def cmd_fit_steps(a) -> int:
     int
         Exit status.
     """
+    import pandas as pd
+
+    from identification.coeffile import coefficient_text
+    from identification.steps import fit_steps
+
     _check_outputs([a.out, a.plot, a.points_out], a.force, inputs=[a.csv])
     if not 0 <= a.min_current_fraction < 1:
         raise DataError(f"--min-current-fraction: expected 0 <= F < 1, got "
@@ -322,7 +325,9 @@ def cmd_table(a) -> int:
     int
         Exit status.
     """
+    from identification.table import table_from_coeffs, table_from_torque
 
+    from ..params import load_coeffs
 
     if (a.csv is None) == (a.coeffs is None):
         raise DataError("table: give either a torque CSV or --from COEFFS.toml (exactly one)")
@@ -332,7 +337,7 @@ def cmd_table(a) -> int:
         if a.model is not None:
             res.coeffs = load_coeffs(a.model)
     else:
-        theta_max = np.deg2rad(a.theta_max_deg) if a.theta_max_deg else None
+        theta_max = math.radians(a.theta_max_deg) if a.theta_max_deg else None
         res = table_from_coeffs(load_coeffs(a.coeffs), theta_max, a.points)
     print(res)
     outputs = [(a.out, res.table.to_csv)]

@@ -6,13 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from .. import io
 from ..errors import ConfigError
-from ..gains import GainTargets, confidence_points, robust_certificate, schedule
-from ..params import load_params
 
 
 def _cmd_gains(a) -> int:
+    from .. import io
+    from ..gains import GainTargets, confidence_points, robust_certificate, schedule
+    from ..params import load_params
+
     par = load_params(a.params)
     arch = a.arch.removeprefix("pi-")
     targets = GainTargets.from_params(par)

@@ -5,16 +5,19 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from .. import io
 from ..errors import DomainError
-from ..linearize import linearize, save_statespace, trim
-from ..params import SpineParams, load_params
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..params import SpineParams
 
 
 def _numbers(text: str, n: int, what: str) -> np.ndarray:
+    import numpy as np
+
     try:
         vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
     except ValueError:
@@ -37,12 +40,18 @@ def _common(p):
 
 
 def _target_angles(a, par: SpineParams) -> np.ndarray:
+    import numpy as np
+
     if a.at_rad is not None:
         return _numbers(a.at_rad, par.n, "--at-rad")
     return np.deg2rad(_numbers(a.at_deg or "0", par.n, "--at-deg"))
 
 
 def _cmd_trim(a) -> int:
+    from .. import io
+    from ..linearize import trim
+    from ..params import load_params
+
     par = load_params(a.params)
     op = trim(par, _target_angles(a, par), a.load_kg)
     print(op)
@@ -53,6 +62,11 @@ def _cmd_trim(a) -> int:
 
 
 def _cmd_linearize(a) -> int:
+    import numpy as np
+
+    from ..linearize import linearize, save_statespace, trim
+    from ..params import load_params
+
     par = load_params(a.params)
     op = trim(par, _target_angles(a, par), a.load_kg)
     sys = linearize(par, op)
