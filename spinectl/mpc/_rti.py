@@ -69,17 +69,22 @@ class _RTI:
             d.prepare(w, dz, np.asarray(x_hat, dtype=float).ravel(), num)
             self._prep = ref_next.ravel()
             if self.settings.feedback == "sensitivity":  # the QP now, at the prediction
-                info, dz = d.solve_ahead(np.concatenate(
-                    [np.zeros(3 * self._ocp.n), u_now, [0.0, 1.0], d.prep.outputs[0],
-                     self._prep, self._prep]))
-                info.update(cost=d.cost, qp_in_feedback=0, status=6 if info["qp_retry"] else 0)
-                if info["qp_retry"]:
-                    info["message"] = ("hpipm-ocp: the QP at the prediction solved with the "
-                                       "angle bounds relaxed")
+                info, dz = d.solve_ahead(self._feedback_input(
+                    np.zeros(3 * self._ocp.n), u_now, False, d.prep.outputs[0], self._prep,
+                    self._prep))
+                info.update(cost=d.cost, qp_in_feedback=0)
                 self._ahead = info, dz, d.w_lin.copy()
             return
         out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
         self._prep = (out, ref_next.ravel())  # the QP's data stay CasADi matrices
+
+    def _feedback_input(self, meas, u_prev, first, given, ref, ref_q) -> np.ndarray:
+        """The feedback Function's numeric input: the measurement, the duty applied, the
+        first-sample flag, the state to use (``given``; None: the estimate from the
+        measurement), this sample's reference and the one the QP was prepared for."""
+        x = self._zeros_x if given is None else np.asarray(given, dtype=float).ravel()
+        return np.concatenate([meas, u_prev, [float(first), float(given is not None)], x,
+                               np.ravel(ref), ref_q])
 
     def _feedback_rti(self, meas, ref, x_given=None):
         """One feedback phase: duty cycles, statistics and the state estimate."""
@@ -92,9 +97,7 @@ class _RTI:
                 return self._feedback_ahead(meas)
             return self._feedback_direct(meas, ref, x_given)
         (x0q, wq, hq, gq, aq, bq, a0, fmax, f), ref_q = self._prep
-        given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
-        num = np.concatenate([meas, self.u_prev, [float(self._first), float(x_given is not None)],
-                              given, ref.ravel(), ref_q])
+        num = self._feedback_input(meas, self.u_prev, self._first, x_given, ref, ref_q)
         x_hat, g, ba, lbx, ubx, lbx_r, ubx_r = self._fb(num, self.x_hat, x0q, wq, gq, bq, a0,
                                                         fmax, self._fb_const)
         f = float(f)
@@ -142,35 +145,16 @@ class _RTI:
     def _feedback_direct(self, meas, ref, x_given):
         """:meth:`_feedback_rti` on numpy buffers (``qp_solver = "hpipm-ocp"``)."""
         d = self._direct
-        given = self._zeros_x if x_given is None else np.asarray(x_given, dtype=float).ravel()
-        num = np.concatenate([meas, self.u_prev, [float(self._first), float(x_given is not None)],
-                              given, ref.ravel(), self._prep])
-        d.feedback(num, np.asarray(self.x_hat, dtype=float).ravel())
+        d.feedback(self._feedback_input(meas, self.u_prev, self._first, x_given, ref,
+                                        self._prep),
+                   np.asarray(self.x_hat, dtype=float).ravel())
         x_hat = d.x_hat.copy()
         f = d.cost
-        t0 = time.perf_counter()
-        dz, rs, iters = d.solve()
-        qp_time = time.perf_counter() - t0
-        ok = rs == 0 and bool(np.all(np.isfinite(dz)))
-        info = {"iterations": iters, "status": 0 if ok else (2 if rs == 1 else 4),
-                "solver_status": _hpipm.HPIPM_STATUS.get(rs, str(rs)), "cost": f,
-                "qp_status": rs, "qp_retry": 0, "qp_in_feedback": 1}
-        if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
-            t0 = time.perf_counter()
-            dz, rs2, it2 = d.solve(relaxed=True)
-            qp_time += time.perf_counter() - t0
-            info["iterations"] += it2
-            info["qp_retry"] = 1
-            ok = rs2 == 0 and bool(np.all(np.isfinite(dz)))
-            if ok:
-                info.update(status=6, message=f"hpipm-ocp: return status "
-                            f"{info['solver_status']} with the angle bounds; solved with them "
-                            "relaxed")
-        info["qp_time_s"] = qp_time
+        dz, info = d.solve_or_relax()
+        info.update(cost=f, qp_in_feedback=1)
         wq = d.w_lin.copy()
         self._w_lin = wq
-        if ok:
-            dz = dz.copy()
+        if dz is not None:
             self._dz = dz
             self.w = self._plan_w = (wq, dz)  # a numpy vector only when asked for
             self.cost = f
@@ -178,7 +162,6 @@ class _RTI:
             return wq[:nu] + d.scale_u * dz[:nu], info, x_hat
         self._dz = None
         self.w = wq  # keep the shifted plan for the next preparation
-        info["message"] = f"hpipm-ocp: return status {info['solver_status']}"
         return None, info, x_hat
 
     def _qp_solve(self, h, g, a, ba, lbx, ubx):

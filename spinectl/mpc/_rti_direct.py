@@ -148,6 +148,37 @@ class DirectRTI:
         return self.qp.solve(po[2], self._out(1), po[4], self._out(2), self._out(lo),
                              self._out(hi))
 
+    def solve_or_relax(self) -> tuple[np.ndarray | None, dict]:
+        """:meth:`solve`, and where it fails (infeasible angle bounds, e.g. heading into a
+        stop too fast) again with the angle bounds relaxed.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray or None, dict)
+            The scaled step ``dz`` (a copy; None when both QPs failed) and the QP's
+            statistics: ``iterations`` (both solves), ``qp_status`` and ``solver_status``
+            (the first solve's), ``qp_retry`` (1: solved again relaxed), ``qp_time_s``
+            [s], ``status`` (0 solved, 6 solved relaxed, 2 out of iterations, 4 failed)
+            and, unless solved at once, ``message``.
+        """
+        t0 = time.perf_counter()
+        dz, rs, iters = self.solve()
+        ok = rs == 0 and bool(np.isfinite(dz).all())
+        st = _hpipm.HPIPM_STATUS.get(rs, str(rs))
+        info = {"iterations": iters, "status": 0 if ok else (2 if rs == 1 else 4),
+                "solver_status": st, "qp_status": rs, "qp_retry": 0}
+        if not ok:
+            dz, rs2, it2 = self.solve(relaxed=True)
+            info["iterations"] += it2
+            info["qp_retry"] = 1
+            ok = rs2 == 0 and bool(np.isfinite(dz).all())
+            info["message"] = f"hpipm-ocp: return status {st}" + (
+                " with the angle bounds; solved with them relaxed" if ok else "")
+            if ok:
+                info["status"] = 6
+        info["qp_time_s"] = time.perf_counter() - t0
+        return (dz.copy() if ok else None), info
+
     def solve_ahead(self, num) -> tuple[dict, np.ndarray | None]:
         """The prepared QP solved at the state it was built for (the prediction of the next
         state, ``x0``), before the measurement: the advanced-step feedback
@@ -164,31 +195,20 @@ class DirectRTI:
         Returns
         -------
         tuple of (dict, numpy.ndarray or None)
-            The QP's statistics (``iterations``, ``qp_status``, ``qp_retry``,
-            ``qp_time_s``, ``solver_status``) and its scaled step ``dz`` (None when the QP
-            failed with and without the angle bounds).
+            The QP's statistics and its scaled step ``dz``, as :meth:`solve_or_relax`
+            gives them (the step last).
         """
         self.feedback(num, self.prep.outputs[0])
-        t0 = time.perf_counter()
-        dz, rs, iters = self.solve()
-        info = {"iterations": iters, "qp_status": rs, "qp_retry": 0,
-                "solver_status": _hpipm.HPIPM_STATUS.get(rs, str(rs))}
-        ok = rs == 0 and bool(np.all(np.isfinite(dz)))
-        if not ok:
-            dz, rs2, it2 = self.solve(relaxed=True)
-            info["iterations"] += it2
-            info["qp_retry"] = 1
-            ok = rs2 == 0 and bool(np.all(np.isfinite(dz)))
-        if ok:
+        dz, info = self.solve_or_relax()
+        if dz is not None:
             nx, nu = self.ocp.nx, self.nu
             a0 = self.fb.inputs[6].reshape(nx, nx, order="F")
             gain = (self.scale_u[:, None] * self.qp.gain() * self._b_mul0) @ a0
             ins = self.aff.inputs
             ins[5][:] = self.w_lin[:nu] + self.scale_u * dz[:nu]
             ins[6][:] = gain.ravel(order="F")
-        self.ahead = ok
-        info["qp_time_s"] = time.perf_counter() - t0
-        return info, (dz.copy() if ok else None)
+        self.ahead = dz is not None
+        return info, dz
 
     def feedback_ahead(self, meas) -> tuple[np.ndarray, np.ndarray]:
         """The advanced-step feedback: the state estimate from the measurement and the
