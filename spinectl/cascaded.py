@@ -28,7 +28,11 @@ Function's structure (:meth:`CascadedPI.cache_key`).
 
 Controller state ``xc`` (length 1 + 6N): sample counter, outer integrators [N m]
 (N), held tau* [N m] (N), inner integrators [duty] of the left then right coils
-(2N), held duty cycles (2N).
+(2N), held duty cycles (2N). A PIDF position loop (outer gains with ``kd``) adds the
+angle of the last outer sample [rad] (N) and the filtered angle rate [rad/s] (N): its
+derivative acts on the measured angle, ``- kd s / (filter_s s + 1) theta``, discretised
+by backward Euler. A :class:`ReferenceGovernor` adds the shaped reference [rad] (N), its
+ramp rate [rad/s] (N) and the last limited target [rad] (N).
 
 What the model shows with the default gains of ``data/spine_p1.toml`` (tests in
 ``tests/test_controllers.py``): architecture 1 tracks the 1 and 2 deg steps of joint
@@ -44,6 +48,7 @@ angle. Architecture 2 holds the same steps: its loop gain d tau_hat/d i =
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -105,6 +110,48 @@ def default_sensors(params: SpineParams) -> Sensors:
                    seed=c.sensor_seed)
 
 
+# --------------------------------------------------------------------------- governor
+
+@dataclass(frozen=True)
+class ReferenceGovernor:
+    """What the scheduled controllers do to a reference before the position loop.
+
+    Each joint's reference is limited to the certified envelope ``+-envelope_rad[j]`` and
+    every change of the limited reference is shaped into a ramp of ``ramp_s`` seconds
+    (from where the shaped reference is to the new target), so a step does not excite
+    the loaded chain's sway mode beyond what the certificate covers.
+
+    Parameters
+    ----------
+    envelope_rad : tuple of float
+        Largest |reference| per joint [rad] (> 0).
+    ramp_s : float
+        Duration of the ramp a reference change is shaped into [s] (> 0).
+
+    Examples
+    --------
+    >>> ReferenceGovernor((0.06, 0.06), 0.7)
+    ReferenceGovernor(envelope +-[3.438, 3.438] deg, ramp 0.7 s)
+    """
+
+    envelope_rad: tuple
+    ramp_s: float
+
+    def __post_init__(self):
+        env = tuple(float(v) for v in np.atleast_1d(self.envelope_rad))
+        if not env or not all(np.isfinite(v) and v > 0 for v in env):
+            raise ConfigError(f"reference governor: envelope_rad must be > 0 rad per joint, "
+                              f"got {env}")
+        if not (np.isfinite(self.ramp_s) and self.ramp_s > 0):
+            raise ConfigError(f"reference governor: ramp_s must be > 0 s, got {self.ramp_s!r}")
+        object.__setattr__(self, "envelope_rad", env)
+        object.__setattr__(self, "ramp_s", float(self.ramp_s))
+
+    def __repr__(self):
+        deg = ", ".join(f"{np.rad2deg(v):.3f}" for v in self.envelope_rad)
+        return f"ReferenceGovernor(envelope +-[{deg}] deg, ramp {self.ramp_s:g} s)"
+
+
 # --------------------------------------------------------------------------- controller
 
 def _ratio(dt: float, plant_dt: float, what: str) -> int:
@@ -134,7 +181,10 @@ class CascadedPI(RolledController):
         Normalised torque at 1 A; default ``TorqueTable.for_params(params)`` (the
         spine's coil model at 1 A over its joint range).
     name : str, optional
-        Label in results (default ``"pi-current"`` / ``"pi-torque"``).
+        Label in results (default ``"pi-current"`` / ``"pi-torque"``, ``"pid-..."`` for
+        PIDF outer gains).
+    governor : ReferenceGovernor, optional
+        Limit and shape the references (the scheduled controllers' certified envelope).
 
     Notes
     -----
@@ -142,14 +192,16 @@ class CascadedPI(RolledController):
     Logged signals (``aux``): ``tau_ref{j}_Nm`` (tau*), ``tau_hat{j}_Nm``
     (eq-20 torque estimate of the selected coil), ``i_ref_left{j}_A`` and
     ``i_ref_right{j}_A`` (the coil current references; for the torque
-    architecture the current that eq 20 says gives tau*).
+    architecture the current that eq 20 says gives tau*); with a governor also
+    ``ref_shaped{j}_rad`` (the reference the position loop tracks) and
+    ``ref_limited{j}`` (1 where the reference lies outside the envelope).
     """
 
     command = "reference"
 
     def __init__(self, params: SpineParams, arch: str = "current", outer: PIGains | None = None,
                  inner: PIGains | None = None, table: TorqueTable | None = None,
-                 name: str | None = None):
+                 name: str | None = None, governor: ReferenceGovernor | None = None):
         if arch not in ARCHS:
             raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
         self.params = params
@@ -164,21 +216,30 @@ class CascadedPI(RolledController):
                 raise ConfigError(f"{what} gains: expected PIGains, got {type(g).__name__}")
             if g.n != n:
                 raise ConfigError(f"{what} gains: {g.n} joints, the spine has {n}")
+        if inner.rate:
+            raise ConfigError("inner gains: the current / torque loop is a PI (no kd)")
+        if governor is not None and len(governor.envelope_rad) != n:
+            raise ConfigError(f"reference governor: {len(governor.envelope_rad)} envelope "
+                              f"values, the spine has {n} joints")
         self.outer = outer
         self.inner = inner
+        self.governor = governor
         self.table = table or TorqueTable.for_params(params)
-        self.name = name or f"pi-{arch}"
+        self.name = name or f"{'pid' if outer.rate else 'pi'}-{arch}"
         t = params.timing
         self.r_outer = _ratio(t.outer_dt_s, t.plant_dt_s, "outer_dt_s")
         self.r_inner = _ratio(t.inner_dt_s, t.plant_dt_s, "inner_dt_s")
         if self.r_outer % self.r_inner:
             raise ConfigError(f"timing.outer_dt_s: {t.outer_dt_s} s is not a whole multiple of "
                               f"inner_dt_s = {t.inner_dt_s} s")
-        self.nxc = 1 + 6 * n
+        self.nxc = 1 + 6 * n + 2 * n * outer.rate + 3 * n * (governor is not None)
         j = range(1, n + 1)
         self.aux_names = tuple([f"tau_ref{k}_Nm" for k in j] + [f"tau_hat{k}_Nm" for k in j]
                                + [f"i_ref_left{k}_A" for k in j]
-                               + [f"i_ref_right{k}_A" for k in j])
+                               + [f"i_ref_right{k}_A" for k in j]
+                               + ([f"ref_shaped{k}_rad" for k in j] + [f"ref_limited{k}"
+                                                                       for k in j]
+                                  if governor is not None else []))
         self._fn = None
 
     # ----------------------------------------------------------------- parameters
@@ -189,12 +250,17 @@ class CascadedPI(RolledController):
         -------
         numpy.ndarray
             ``[outer gains, inner gains, outer_dt_s, inner_dt_s, r_outer, r_inner,
-            current_limit_A]`` (see :meth:`PIGains.vector` for the gain layout).
+            current_limit_A]`` (see :meth:`PIGains.vector` for the gain layout), then the
+            derivative filter's ``filter_s`` of PIDF outer gains, then a governor's
+            ``envelope_rad`` (N) and ``ramp_s``.
         """
         t = self.params.timing
+        extra = [[self.outer.filter_s]] if self.outer.rate else []
+        if self.governor is not None:
+            extra += [self.governor.envelope_rad, [self.governor.ramp_s]]
         return np.concatenate([self.outer.vector(), self.inner.vector(),
                                [t.outer_dt_s, t.inner_dt_s, self.r_outer, self.r_inner,
-                                self.params.electrical.current_limit_A]])
+                                self.params.electrical.current_limit_A], *extra])
 
     def with_gains(self, outer: PIGains | None = None, inner: PIGains | None = None,
                    name: str | None = None) -> CascadedPI:
@@ -212,7 +278,7 @@ class CascadedPI(RolledController):
         CascadedPI
         """
         return CascadedPI(self.params, self.arch, outer or self.outer, inner or self.inner,
-                          self.table, name or self.name)
+                          self.table, name or self.name, self.governor)
 
     @property
     def dt_s(self) -> float:
@@ -230,24 +296,37 @@ class CascadedPI(RolledController):
         """
         h = hashlib.sha256(np.array(self.table.theta_rad + self.table.torque_Nm_per_A2
                                     ).tobytes()).hexdigest()[:12]
+        gov = "-gov" if self.governor is not None else ""
         return (f"CascadedPI-{self.arch}-n{self.params.n}-o{self.outer.structure()}"
-                f"-i{self.inner.structure()}-t{h}")
+                f"-i{self.inner.structure()}-t{h}{gov}")
 
     def xc0(self, model, x0: np.ndarray) -> np.ndarray:
-        """The initial controller state: zero counters, integrators and held outputs.
+        """The initial controller state: zero counters, integrators and held outputs; the
+        derivative's last angle and the governor's shaped reference at the initial angles.
 
         Parameters
         ----------
         model : Spine
         x0 : numpy.ndarray
-            Initial plant state (unused).
+            Initial plant state (its first N entries are the joint angles [rad]).
 
         Returns
         -------
         numpy.ndarray
-            Zeros, length ``1 + 6N``.
+            Length :attr:`nxc`.
         """
-        return np.zeros(self.nxc)
+        n = self.params.n
+        xc = np.zeros(self.nxc)
+        th0 = np.asarray(x0, float)[:n]
+        k = 1 + 6 * n
+        if self.outer.rate:
+            xc[k:k + n] = th0
+            k += 2 * n
+        if self.governor is not None:
+            env = np.asarray(self.governor.envelope_rad)
+            xc[k:k + n] = np.clip(th0, -env, env)
+            xc[k + 2 * n:k + 3 * n] = xc[k:k + n]
+        return xc
 
     # ----------------------------------------------------------------- the step
     def build(self, model=None) -> ca.Function:
@@ -278,6 +357,7 @@ class CascadedPI(RolledController):
         no, ni = self.outer.vector().size, self.inner.vector().size
         pv_out, pv_in = pc[:no], pc[no:no + ni]
         dt_o, dt_i, r_o, r_i, i_max = (pc[no + ni + k] for k in range(5))
+        q = no + ni + 5  # the optional parameters: filter_s, then the governor's
 
         k = xc[0]
         i_out = xc[1:1 + n]
@@ -290,16 +370,32 @@ class CascadedPI(RolledController):
         inner_now = ca.fmod(k, r_i) == 0
         lookup = self.table.casadi()
 
-        kp_o, ki_o = _gains_at(self.outer, pv_out, th, "sched_outer")
-        kp_i, ki_i = _gains_at(self.inner, pv_in, th, "sched_inner")
+        kp_o, ki_o, kd_o = _gains_at(self.outer, pv_out, th, "sched_outer")
+        kp_i, ki_i, _ = _gains_at(self.inner, pv_in, th, "sched_inner")
 
         x_next = [None] * self.nxc
         u_l, u_r, aux_tr, aux_th, aux_il, aux_ir = [], [], [], [], [], []
         x_next[0] = ca.if_else(k + 1 >= r_o, 0, k + 1)
+        xs = 1 + 6 * n  # the optional states
+        rate = [ca.SX(0)] * n
+        if self.outer.rate:  # backward Euler of s / (tf s + 1) on the measured angle
+            tf = pc[q]
+            q += 1
+            th_prev, y_prev = xc[xs:xs + n], xc[xs + n:xs + 2 * n]
+            for j in range(n):
+                y = (tf * y_prev[j] + th[j] - th_prev[j]) / (tf + dt_o)
+                rate[j] = ca.if_else(outer_now, y, y_prev[j])
+                x_next[xs + j] = ca.if_else(outer_now, th[j], th_prev[j])
+                x_next[xs + n + j] = rate[j]
+            xs += 2 * n
+        target = [ref[j] for j in range(n)]
+        aux_gov = []
+        if self.governor is not None:
+            target, aux_gov = self._governed(xc, ref, pc, q, xs, dt_o, outer_now, x_next)
         for j in range(n):
-            # outer loop: discrete PI position controller -> desired torque tau* [N m]
-            e = ref[j] - th[j]
-            v = kp_o[j] * e + i_out[j]
+            # outer loop: discrete PI(DF) position controller -> desired torque tau* [N m]
+            e = target[j] - th[j]
+            v = kp_o[j] * e + i_out[j] - kd_o[j] * rate[j]
             s = ca.if_else(outer_now, v, tau_held[j]) >= 0  # coil selection by sign(tau*)
             sgn = 2 * s - 1
             tl = lookup(sgn * th[j])  # normalised torque of the selected coil [N m/A^2]
@@ -338,16 +434,40 @@ class CascadedPI(RolledController):
             aux_il.append(s * i_ref)
             aux_ir.append((1 - s) * i_ref)
         outs = ca.cse([ca.vertcat(*x_next), ca.vertcat(*u_l, *u_r),
-                       ca.vertcat(*aux_tr, *aux_th, *aux_il, *aux_ir)])
+                       ca.vertcat(*aux_tr, *aux_th, *aux_il, *aux_ir, *aux_gov)])
         self._fn = ca.Function(f"cascaded_pi_{self.arch}", [xc, meas, ref, pc], outs,
                                ["xc", "meas", "cmd", "pc"], ["xc_next", "u", "aux"])
         return self._fn
 
+    def _governed(self, xc, ref, pc, q: int, xs: int, dt_o, outer_now, x_next):
+        """The governor's step: each reference limited to the envelope, and every change
+        of the limited target shaped into a ramp of ``ramp_s`` from the shaped reference.
+        Writes the governor's next states into ``x_next``; returns the shaped references
+        and the aux signals (shaped references, then the limited flags)."""
+        n = self.params.n
+        env, ramp = pc[q:q + n], pc[q + n]
+        r_int, slope, last = xc[xs:xs + n], xc[xs + n:xs + 2 * n], xc[xs + 2 * n:xs + 3 * n]
+        shaped, limited = [], []
+        for j in range(n):
+            tgt = ca.fmin(ca.fmax(ref[j], -env[j]), env[j])
+            new = ca.logic_and(outer_now, tgt != last[j])
+            sl = ca.if_else(new, (tgt - r_int[j]) / ramp, slope[j])
+            step = r_int[j] + sl * dt_o
+            moved = ca.if_else(sl >= 0, ca.fmin(step, tgt), ca.fmax(step, tgt))
+            r_new = ca.if_else(outer_now, moved, r_int[j])
+            x_next[xs + j] = r_new
+            x_next[xs + n + j] = sl
+            x_next[xs + 2 * n + j] = ca.if_else(outer_now, tgt, last[j])
+            shaped.append(r_new)
+            limited.append(ca.fabs(ref[j]) > env[j])
+        return shaped, shaped + limited
+
     def __repr__(self):
         t = self.params.timing
+        gov = "" if self.governor is None else f", {self.governor}"
         return (f"CascadedPI({self.name}: arch={self.arch}, outer {self.outer} every "
                 f"{t.outer_dt_s:g} s, inner {self.inner} every {t.inner_dt_s:g} s, "
-                f"table {len(self.table.theta_rad)} points)")
+                f"table {len(self.table.theta_rad)} points{gov})")
 
 
 def lookup_mode(grid) -> str:
@@ -369,19 +489,23 @@ def lookup_mode(grid) -> str:
 
 
 def _gains_at(g: PIGains, pv, th, name: str):
-    """Symbolic (kp, ki) per joint: fixed entries of ``pv``, or the schedule interpolated
-    linearly in the measured angle (clamped to the grid's ends)."""
+    """Symbolic (kp, ki, kd) per joint: fixed entries of ``pv``, or the schedule
+    interpolated linearly in the measured angle (clamped to the grid's ends); kd is 0
+    for a PI loop."""
     n = g.n
+    w = 3 if g.rate else 2
     if not g.scheduled:
-        return [pv[j] for j in range(n)], [pv[n + j] for j in range(n)]
+        kd = [pv[2 * n + j] for j in range(n)] if g.rate else [ca.SX(0)] * n
+        return [pv[j] for j in range(n)], [pv[n + j] for j in range(n)], kd
     grid = [float(x) for x in g.theta_grid_rad]
     m = len(grid)
-    interp = ca.interpolant(name, "linear", [grid], 2,  # values parametric: pc entries
+    interp = ca.interpolant(name, "linear", [grid], w,  # values parametric: pc entries
                             {"lookup_mode": [lookup_mode(grid)]})
-    kp, ki = [], []
+    kp, ki, kd = [], [], []
     for j in range(n):
         thc = ca.fmin(ca.fmax(th[j], grid[0]), grid[-1])
-        val = interp(thc, pv[2 * m * j:2 * m * (j + 1)])
+        val = interp(thc, pv[w * m * j:w * m * (j + 1)])
         kp.append(val[0])
         ki.append(val[1])
-    return kp, ki
+        kd.append(val[2] if g.rate else ca.SX(0))
+    return kp, ki, kd

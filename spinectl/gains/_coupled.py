@@ -60,6 +60,8 @@ class CoupledPoint:
     inner_dt_s, outer_dt_s, delay_samples : float
         Loop sample times [s] and the sampling delay in samples of each loop (first-order
         Pade approximations).
+    filter_s : float
+        Time constant of the position loops' derivative filter [s] (PIDF gains).
     """
 
     op: lz.OperatingPoint
@@ -74,6 +76,7 @@ class CoupledPoint:
     inner_dt_s: float
     outer_dt_s: float
     delay_samples: float
+    filter_s: float = 5e-3
 
     @property
     def n(self) -> int:
@@ -158,11 +161,19 @@ def coupled_points(model, ops, arch: str, targets: GainTargets, table: TorqueTab
     return out
 
 
-def _gains(g, n: int, what: str) -> np.ndarray:
+def _gains(g, n: int, what: str, rate: bool = False) -> np.ndarray:
     g = np.asarray(g, float)
-    if g.shape != (2, n):
-        raise ConfigError(f"{what} gains: expected (kp, ki) of {n} joints, got shape {g.shape}")
+    if g.shape != (2, n) and not (rate and g.shape == (3, n)):
+        want = "(kp, ki) or (kp, ki, kd)" if rate else "(kp, ki)"
+        raise ConfigError(f"{what} gains: expected {want} of {n} joints, got shape {g.shape}")
     return g
+
+
+def _pidf(kp: float, ki: float, kd: float, tf: float):
+    """Position controller on (e, theta): kp e + ki int e - kd s / (tf s + 1) theta, the
+    derivative on the measured angle through a first-order filter of time constant tf."""
+    return _block([[0.0, 0.0], [0.0, -1.0 / tf]], [[1.0, 0.0], [0.0, 1.0 / tf]],
+                  [[ki, kd / tf]], [[kp, -kd / tf]])
 
 
 def blocks(cp: CoupledPoint, outer, inner, open_outer=(), open_inner=(), plant_only=False):
@@ -173,7 +184,8 @@ def blocks(cp: CoupledPoint, outer, inner, open_outer=(), open_inner=(), plant_o
     ----------
     outer, inner : array_like (2, N)
         (kp, ki) per joint of the position loops [N m/rad, N m/(rad s)] and of the inner
-        loops [1/A, 1/(A s)] or [1/(N m), 1/(N m s)].
+        loops [1/A, 1/(A s)] or [1/(N m), 1/(N m s)]; ``outer`` (3, N) adds the
+        derivative gain kd [N m s/rad] on the measured angle (filter ``cp.filter_s``).
     open_outer, open_inner : iterable of int
         Joints whose position loop is open at tau* (the outer delay's input), or whose
         inner loop is open at the duty (the plant's input).
@@ -189,7 +201,7 @@ def blocks(cp: CoupledPoint, outer, inner, open_outer=(), open_inner=(), plant_o
         (``("pi_out{j}", 0)`` or ``("dl_in{j}", 0)``), for the loop transfer functions.
     """
     n = cp.n
-    go, gi = _gains(outer, n, "outer"), _gains(inner, n, "inner")
+    go, gi = _gains(outer, n, "outer", rate=True), _gains(inner, n, "inner")
     open_outer, open_inner = list(open_outer), list(open_inner)
     s = cp.sign
     i = cp.current_A
@@ -213,7 +225,11 @@ def blocks(cp: CoupledPoint, outer, inner, open_outer=(), open_inner=(), plant_o
     d_out = cp.delay_samples * cp.outer_dt_s
     for j in range(n):
         if not (plant_only and j in open_outer):
-            blk[f"pi_out{j}"] = _pi(go[0, j], go[1, j])
+            if go.shape[0] == 3:  # PIDF: the derivative on the measured angle
+                blk[f"pi_out{j}"] = _pidf(go[0, j], go[1, j], go[2, j], cp.filter_s)
+                conn[(f"pi_out{j}", 1)] = [(1.0, ("spine", j))]
+            else:
+                blk[f"pi_out{j}"] = _pi(go[0, j], go[1, j])
             conn[(f"pi_out{j}", 0)] = [(1.0, ("ext", j)), (-1.0, ("spine", j))]
         blk[f"dl_out{j}"] = _pade(d_out)
         blk[f"ref{j}"] = _gain([[a_tau[j], a_th[j]]])

@@ -18,6 +18,7 @@ from ._ss import (
     _margins,
     _modal,
     _pade,
+    _phase_distance,
     _pi,
     _series,
     _step_info,
@@ -222,7 +223,7 @@ def _pi_family_margins(wcs, tz, kp, ki, pc2, pw):
     k, c = _crossings(kind, split, perm + n * np.arange(rows)[:, None])
     lw = (kp[k] + ki[k] / (1j * _W[c])) * pw[c]
     pm = np.full(kp.size, np.inf)
-    np.minimum.at(pm, k, np.remainder(np.angle(lw, deg=True), 360.0) - 180.0)
+    np.minimum.at(pm, k, _phase_distance(np.angle(lw, deg=True)))
     # phase crossings, all candidates at once
     wz = (wcs[:, None] * tz).ravel()
     perm = np.argsort(wz, kind="stable")

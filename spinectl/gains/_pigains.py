@@ -1,4 +1,5 @@
-"""The value type gain design produces: PI gains for N joints, fixed or scheduled."""
+"""The value type gain design produces: PI (or PIDF) gains for N joints, fixed or
+scheduled."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from ..errors import ConfigError
 
 @dataclass(frozen=True, eq=False)
 class PIGains:
-    """Gains of one PI loop for N joints, fixed or scheduled over the measured angle.
+    """Gains of one PI loop for N joints, fixed or scheduled over the measured angle; a
+    position loop may add a filtered derivative on the measured angle (PIDF).
 
     Parameters
     ----------
@@ -24,15 +26,40 @@ class PIGains:
         (the inner loops output a duty cycle).
     theta_grid_rad : array_like, optional
         Increasing joint-angle grid [rad] of a schedule (m >= 2 points).
+    kd : array_like, optional
+        Derivative gains of a position loop [N m s/rad], shaped like ``kp``: the loop
+        output gains ``- kd s / (filter_s s + 1) theta`` (the derivative of the measured
+        angle, not of the error, so a reference step kicks nothing). None: a PI loop.
+    filter_s : float
+        Time constant of the derivative's first-order filter [s] (with ``kd``).
+
+    Examples
+    --------
+    >>> g = PIGains.fixed([9.0, 7.0], [2.0, 1.0], 2, kd=0.1)
+    >>> g.rate, g.vector().tolist()
+    (True, [9.0, 7.0, 2.0, 1.0, 0.1, 0.1])
+    >>> g.matrix_at([0.0, 0.0]).shape
+    (3, 2)
     """
 
     kp: np.ndarray
     ki: np.ndarray
     theta_grid_rad: np.ndarray | None = None
+    kd: np.ndarray | None = None
+    filter_s: float = 5e-3
 
     def __post_init__(self):
         kp = np.array(self.kp, dtype=float)
         ki = np.array(self.ki, dtype=float)
+        if self.kd is not None:
+            kd = np.array(self.kd, dtype=float)
+            if kd.shape != kp.shape or not np.all(np.isfinite(kd)) or np.any(kd < 0):
+                raise ConfigError(f"PIDF gains: kd must be finite, >= 0 and shaped like kp "
+                                  f"{kp.shape}, got shape {kd.shape}")
+            if not (np.isfinite(self.filter_s) and self.filter_s > 0):
+                raise ConfigError(f"PIDF gains: filter_s must be > 0 s, got {self.filter_s!r}")
+            kd.setflags(write=False)
+            object.__setattr__(self, "kd", kd)
         if kp.shape != ki.shape or kp.ndim not in (1, 2) or kp.size == 0:
             raise ConfigError(f"PI gains: kp and ki must have the same shape (N,) or (N, m), "
                               f"got {kp.shape} and {ki.shape}")
@@ -59,7 +86,7 @@ class PIGains:
         object.__setattr__(self, "theta_grid_rad", grid)
 
     @classmethod
-    def fixed(cls, kp, ki, n: int) -> PIGains:
+    def fixed(cls, kp, ki, n: int, kd=None, filter_s: float = 5e-3) -> PIGains:
         """Fixed gains; scalars broadcast to ``n`` joints.
 
         Parameters
@@ -69,6 +96,10 @@ class PIGains:
             or ``n`` values.
         n : int
             Number of joints.
+        kd : float or array_like, optional
+            Derivative gains of a PIDF position loop [N m s/rad].
+        filter_s : float
+            Derivative filter time constant [s].
 
         Returns
         -------
@@ -77,10 +108,40 @@ class PIGains:
         try:
             kp_n = np.broadcast_to(np.asarray(kp, float), (n,))
             ki_n = np.broadcast_to(np.asarray(ki, float), (n,))
+            kd_n = None if kd is None else np.broadcast_to(np.asarray(kd, float), (n,))
         except ValueError:
             raise ConfigError(f"PI gains: expected a number or {n} values, got kp={kp!r}, "
-                              f"ki={ki!r}") from None
-        return cls(kp_n, ki_n)
+                              f"ki={ki!r}, kd={kd!r}") from None
+        return cls(kp_n, ki_n, kd=kd_n, filter_s=filter_s)
+
+    @property
+    def rate(self) -> bool:
+        """Whether the loop has a derivative (rate) term: PIDF."""
+        return self.kd is not None
+
+    def matrix_at(self, theta) -> np.ndarray:
+        """The gains per joint at given joint angles as one array.
+
+        Parameters
+        ----------
+        theta : float or array_like
+            Joint angles [rad], one or N.
+
+        Returns
+        -------
+        numpy.ndarray
+            (2, N) rows kp, ki, or (3, N) with kd for a PIDF loop (as the certificate
+            takes them).
+        """
+        rows = list(self.at(theta))
+        if self.rate:
+            if not self.scheduled:
+                rows.append(self.kd.copy())
+            else:
+                th = np.broadcast_to(np.asarray(theta, float), (self.n,))
+                rows.append(np.array([np.interp(th[j], self.theta_grid_rad, self.kd[j])
+                                      for j in range(self.n)]))
+        return np.array(rows)
 
     @property
     def n(self) -> int:
@@ -122,10 +183,11 @@ class PIGains:
             ``"fixed"``, or ``"schedM-HASH"`` for a schedule over M angles (hash of the
             grid).
         """
+        d = "-d" if self.rate else ""
         if not self.scheduled:
-            return "fixed"
+            return "fixed" + d
         h = hashlib.sha256(self.theta_grid_rad.tobytes()).hexdigest()[:12]
-        return f"sched{self.theta_grid_rad.size}-{h}"
+        return f"sched{self.theta_grid_rad.size}-{h}{d}"
 
     def vector(self) -> np.ndarray:
         """The gains as the controller's numeric parameters.
@@ -134,11 +196,13 @@ class PIGains:
         -------
         numpy.ndarray
             Fixed gains: ``[kp (N), ki (N)]``; scheduled, per joint the interleaved
-            values ``[kp(g_0), ki(g_0), kp(g_1), ki(g_1), ...]`` (N * 2m).
+            values ``[kp(g_0), ki(g_0), kp(g_1), ki(g_1), ...]`` (N * 2m). A PIDF loop
+            adds kd: ``[kp, ki, kd]`` (3N), or three values per grid angle (N * 3m).
         """
+        rows = [self.kp, self.ki] + ([self.kd] if self.rate else [])
         if not self.scheduled:
-            return np.concatenate([self.kp, self.ki])
-        return np.stack([self.kp, self.ki], axis=2).reshape(-1)
+            return np.concatenate(rows)
+        return np.stack(rows, axis=2).reshape(-1)
 
     def __eq__(self, other):
         if not isinstance(other, PIGains):
@@ -146,21 +210,28 @@ class PIGains:
         same_grid = (self.theta_grid_rad is None and other.theta_grid_rad is None) or (
             self.theta_grid_rad is not None and other.theta_grid_rad is not None
             and np.array_equal(self.theta_grid_rad, other.theta_grid_rad))
-        return same_grid and np.array_equal(self.kp, other.kp) and np.array_equal(self.ki,
-                                                                                  other.ki)
+        same_d = (self.kd is None and other.kd is None) or (
+            self.kd is not None and other.kd is not None and np.array_equal(self.kd, other.kd)
+            and self.filter_s == other.filter_s)
+        return (same_grid and same_d and np.array_equal(self.kp, other.kp)
+                and np.array_equal(self.ki, other.ki))
 
     def __hash__(self):
         g = b"" if self.theta_grid_rad is None else self.theta_grid_rad.tobytes()
-        return hash((self.kp.tobytes(), self.ki.tobytes(), g))
+        d = b"" if self.kd is None else self.kd.tobytes()
+        return hash((self.kp.tobytes(), self.ki.tobytes(), g, d))
 
     def __repr__(self):
         def fmt(a):
             return np.array2string(a, precision=4, separator=", ")
+        d = "" if not self.rate else f", filter {self.filter_s:g} s"
         if not self.scheduled:
-            return f"PIGains(kp={fmt(self.kp)}, ki={fmt(self.ki)})"
+            kd = "" if not self.rate else f", kd={fmt(self.kd)}"
+            return f"PIGains(kp={fmt(self.kp)}, ki={fmt(self.ki)}{kd}{d})"
         g = self.theta_grid_rad
+        kd = "" if not self.rate else f", kd {self.kd.min():.4g}..{self.kd.max():.4g}"
         return (f"PIGains(scheduled over {g.size} angles in [{np.rad2deg(g[0]):.2f}, "
                 f"{np.rad2deg(g[-1]):.2f}] deg, kp {self.kp.min():.4g}..{self.kp.max():.4g}, "
-                f"ki {self.ki.min():.4g}..{self.ki.max():.4g})")
+                f"ki {self.ki.min():.4g}..{self.ki.max():.4g}{kd}{d})")
 
 

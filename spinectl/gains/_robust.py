@@ -129,7 +129,7 @@ def certify_schedule(params: SpineParams, sched: GainSchedule, load_kg: float,
     cps = coupled_points(model, ops, sched.arch, targets, table, plant)
     rows = []
     for (sit, joint, th, theta), cp in zip(sits, cps, strict=True):
-        c = certify(cp, np.array(outer.at(theta)), np.array(inner.at(theta)), req)
+        c = certify(cp, outer.matrix_at(theta), np.array(inner.at(theta)), req)
         rows.append(_row(c, load_kg, sit, joint, th, np.nan, np.nan, ""))
     return pd.DataFrame(rows)
 

@@ -144,6 +144,13 @@ _W_FRD = np.logspace(-3, 6, 1800)
 _MAX_SS_STATES = 12
 
 
+def _phase_distance(phase_deg):
+    """Phase margin at a gain crossing of phase ``phase_deg`` [deg]: the least phase
+    change that puts the loop on -1, 180 - |phase wrapped to [-180, 180)| (a crossing near
+    L = +1 is 180 deg from -1, not -180)."""
+    return 180.0 - np.abs(np.remainder(np.asarray(phase_deg) + 180.0, 360.0) - 180.0)
+
+
 def _sampled_margins(lw, w):
     """(gm_db, pm_deg, wgc) of a loop sampled at ``w``: the least phase margin over the
     gain crossings (linear interpolation in log frequency) and the least -20 log10 |L|
@@ -156,7 +163,7 @@ def _sampled_margins(lw, w):
         lg = np.log(w[k]) + f * (np.log(w[k + 1]) - np.log(w[k]))
         ph = np.unwrap(np.angle(lw))
         phc = ph[k] + f * (ph[k + 1] - ph[k])
-        pms = np.remainder(np.rad2deg(phc), 360.0) - 180.0
+        pms = _phase_distance(np.rad2deg(phc))
         q = int(np.argmin(pms))
         pm, wgc = float(pms[q]), float(np.exp(lg[q]))
     up = lw.imag > 0
@@ -219,7 +226,7 @@ def _grid_margins(lw, absolute: bool = False):
     big = np.abs(lw) > 1.0
     r, c = np.nonzero(big[:, :-1] != big[:, 1:])
     pm = np.full(lw.shape[0], np.inf)
-    np.minimum.at(pm, r, np.remainder(np.angle(lw[r, c], deg=True), 360.0) - 180.0)
+    np.minimum.at(pm, r, _phase_distance(np.angle(lw[r, c], deg=True)))
     up = lw.imag > 0
     r, c = np.nonzero((up[:, :-1] != up[:, 1:]) & (lw.real[:, :-1] < 0))
     gm = np.full(lw.shape[0], np.inf)
