@@ -45,6 +45,21 @@ Definitions (``t0`` = the time the joint's reference starts to change, ``r0`` /
 
 Rise, settling and overshoot are NaN (undefined, not "did not settle") for a joint
 whose reference does not change.
+
+Reference limited: a controller with a reference governor (the scheduled controllers,
+:class:`spinectl.gains.ReferenceGovernor`) logs ``ref_limited{j}`` (1 where the
+requested reference lies outside the certified envelope) and ``ref_shaped{j}_rad`` (the
+limited, ramp-shaped reference its position loop tracks). ``reference_limited`` is the
+run's flag (the same on every joint: any ``ref_limited{j}`` above 0.5 at any sample;
+False for a controller that does not log them) and ``reference_limited_frac`` the
+joint's share of samples limited. A joint that was limited has every tracking metric
+above (step, rise, settling, overshoot, steady-state and held error, limit cycle,
+growing envelope) taken against ``ref_shaped{j}_rad``, the reference the controller
+could reach, not against the unreachable requested one: "on target" then means on the
+envelope, and the run's ``reference_limited`` flag says the requested step was not
+made (the report marks such a run and never ranks it best). A joint that was never
+limited keeps the requested reference ``ref{j}_rad`` (the governor's ramp counts as
+part of the controller's response).
 """
 
 from __future__ import annotations
@@ -107,6 +122,11 @@ class JointMetrics:
         Max |ref - theta| over the final part [rad].
     limit_cycle : bool
     growing_envelope : bool
+    reference_limited : bool
+        The run's requested reference left the certified envelope on some joint (the
+        same on every joint of the run).
+    reference_limited_frac : float
+        Share of samples at which this joint's reference was limited.
     """
 
     scenario: str
@@ -129,6 +149,8 @@ class JointMetrics:
     held_error_max_rad: float = float("nan")
     limit_cycle: bool = False
     growing_envelope: bool = False
+    reference_limited: bool = False
+    reference_limited_frac: float = 0.0
 
     @property
     def flags(self) -> list[str]:
@@ -148,7 +170,9 @@ class JointMetrics:
                 f"sat {100 * self.duty_saturation_frac:.2g} %, contacts {self.stop_contacts}, "
                 f"p2p {np.rad2deg(self.oscillation_p2p_rad):.2g} deg"
                 + (", did not settle" if self.did_not_settle else "")
-                + "".join(f", {f.upper()}" for f in self.flags))
+                + "".join(f", {f.upper()}" for f in self.flags)
+                + (f", reference limited {100 * self.reference_limited_frac:.3g} % of the time"
+                   if self.reference_limited_frac > 0 else ""))
 
     def as_dict(self) -> dict:
         """The fields as a dict.
@@ -184,6 +208,8 @@ JOINT_AGGREGATION = {
     "held_error_max_rad": "max_abs",
     "limit_cycle": "any",
     "growing_envelope": "any",
+    "reference_limited": "any",
+    "reference_limited_frac": "max",
     "run_steady_power_W": "first",
 }
 
@@ -263,6 +289,23 @@ def _growing(t, e, ref, tol: float, ratio: float) -> bool:
     return bool(a[-1] > ratio * a[0] and a[-1] > tol and np.sum(np.diff(a) > 0) >= 2)
 
 
+def _limited(d: pd.DataFrame, n: int) -> tuple[np.ndarray, list]:
+    """Per joint: the share of samples its reference was limited (0 without the governor's
+    ``ref_limited{j}``) and the reference its tracking metrics are taken against
+    (``ref_shaped{j}_rad`` where it was limited, else ``ref{j}_rad``; None without one)."""
+    frac = np.zeros(n)
+    refs = []
+    for j in range(1, n + 1):
+        ref = d[f"ref{j}_rad"].to_numpy() if f"ref{j}_rad" in d.columns else None
+        if f"ref_limited{j}" in d.columns:
+            lim = d[f"ref_limited{j}"].to_numpy(dtype=float) > 0.5
+            frac[j - 1] = float(lim.mean()) if lim.size else 0.0
+            if lim.any() and f"ref_shaped{j}_rad" in d.columns:
+                ref = d[f"ref_shaped{j}_rad"].to_numpy(dtype=float)
+        refs.append(ref)
+    return frac, refs
+
+
 def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             settle_abs_rad: float = SETTLE_ABS_RAD, osc_tol_rad: float = OSC_TOL_RAD,
             osc_crossings: int = OSC_CROSSINGS,
@@ -277,7 +320,10 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
     ----------
     result : SimResult
         A closed-loop run (columns ``ref{j}_rad`` are needed for the tracking metrics;
-        without them those are NaN).
+        without them those are NaN). Where a reference governor limited a joint
+        (``ref_limited{j}``), its tracking metrics are taken against the reference the
+        controller could reach, ``ref_shaped{j}_rad`` (see the module docstring), and
+        ``reference_limited`` is set on every joint of the run.
     params : SpineParams, optional
         Not needed for the numbers (the copper loss and bus power are apportioned
         from the logged totals ``copper_W`` and ``power_W``); accepted for
@@ -319,11 +365,12 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
     share_p = di / np.where(di.sum(1, keepdims=True) > 0, di.sum(1, keepdims=True), 1.0)
     copper_j = share_cu * d["copper_W"].to_numpy()[:, None]
     power_j = share_p * d["power_W"].to_numpy()[:, None]
+    frac_lim, refs = _limited(d, n)
     out = []
     for j in range(n):
         th = d[f"theta{j + 1}_rad"].to_numpy()
-        has_ref = f"ref{j + 1}_rad" in d.columns
-        ref = d[f"ref{j + 1}_rad"].to_numpy() if has_ref else np.full_like(th, np.nan)
+        has_ref = refs[j] is not None
+        ref = refs[j] if has_ref else np.full_like(th, np.nan)
         rise = settle = over = np.nan
         step = 0.0
         unsettled = False
@@ -372,7 +419,8 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
                                                | (dr[:, j] >= 1 - 1e-12))),
             stop_contacts=arrivals, oscillation_p2p_rad=p2p, chattering=chatter,
             did_not_settle=unsettled, held_error_max_rad=held, limit_cycle=lc,
-            growing_envelope=grow))
+            growing_envelope=grow, reference_limited=bool((frac_lim > 0).any()),
+            reference_limited_frac=float(frac_lim[j])))
     return out
 
 

@@ -26,8 +26,9 @@ examples:
 A closed-loop --out folder holds timeseries.csv (every state, current, duty and
 controller signal, units in the column names), metrics.csv (one row per joint:
 rise/settling time, overshoot, steady-state error, currents, copper-loss energy,
-steady bus power, duty saturation, stop contacts, chattering flag) and plot.png
-(positions and references, coil currents and their references, as in Fig 16).
+steady bus power, duty saturation, stop contacts, chattering flag, reference_limited:
+whether a governed controller limited the reference to its certified envelope) and
+plot.png (positions and references, coil currents and their references, as in Fig 16).
 Angles in degrees only where the option says so (--step-deg, --angle-deg).
 Controllers: open-loop, pi-current, pi-torque, pi-current-sched, pi-torque-sched,
 nmpc, nmpc-rti (those whose modules are installed).

@@ -25,7 +25,12 @@ the one with the lowest rank metric (the entry's ``rank_by``, default
 and whose runs finished with no flag on ANY joint (chattering, limit cycle, growing
 envelope), settled (when ranked by settling time: a dwell in the band to the end of
 the run, see :mod:`spinectl.metrics`) and stayed on target (steady-state error of
-every joint within ``[report] tolerance_deg``, default :data:`TOLERANCE_DEG`).
+every joint within ``[report] tolerance_deg``, default :data:`TOLERANCE_DEG`) and
+whose reference was not limited: a run whose reference governor limited a joint's
+reference to the certified envelope (``reference_limited`` in ``metrics.csv``; its
+tracking metrics are against the limited, shaped reference it could reach) did not
+make the requested move, is marked "limited" in the summary and scenario tables and
+is never the best.
 Controllers that tie are all marked; with several seeds the metric is averaged and a
 flag of any seed counts. A controller marked "not run" (e.g. too slow) or that the
 spec did not ask for in a scenario is never the best there.
@@ -37,6 +42,7 @@ from ._page import Report, versions, write
 from ._tables import (
                       DEFAULT_RANK,
                       FLAG_COLS,
+                      LIMITED_WORDS,
                       PAPER_TABLE3_W,
                       RUN_COLS,
                       TOLERANCE_DEG,
@@ -48,6 +54,6 @@ from ._tables import (
                       table3,
 )
 
-__all__ = ["DEFAULT_RANK", "DPI", "FLAG_COLS", "PAPER_TABLE3_W", "RUN_COLS", "TOLERANCE_DEG",
-           "Report", "Summary", "best_of", "display", "fmt", "frames", "label",
+__all__ = ["DEFAULT_RANK", "DPI", "FLAG_COLS", "LIMITED_WORDS", "PAPER_TABLE3_W", "RUN_COLS",
+           "TOLERANCE_DEG", "Report", "Summary", "best_of", "display", "fmt", "frames", "label",
            "render_figure", "run_values", "styles", "summary", "table3", "versions", "write"]

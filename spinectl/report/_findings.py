@@ -143,7 +143,8 @@ def _cost_sentence(top, group, summ, per_run, runs, ctrls) -> str:
 
 def _failures(group, summ, ctrls) -> list[str]:
     """One item per controller that cannot be ranked somewhere: each reason with the
-    scenarios where it holds."""
+    scenarios where it holds (a limited reference among them, with its joints, also
+    where another flag holds)."""
     why: dict[str, dict[str, list]] = {}
     for s, _, _ in summ.in_group(group):
         for c in ctrls:
@@ -161,8 +162,12 @@ def _failures(group, summ, ctrls) -> list[str]:
                 reasons = [f"failed ({note})"]
             elif f == "not run":
                 reasons = [note or "not run"]
+            elif f == "limited":
+                reasons = []
             else:
                 reasons = [f]
+            if (c, s) in summ.limited:  # the limited mark, whatever else holds
+                reasons.append(summ.limited[(c, s)])
             for r in reasons:
                 key = re.sub(r" \(joints? [0-9, ]+\)", "", r)
                 key = re.sub(r"estimated [0-9.]+ s", "estimated @ s", key)

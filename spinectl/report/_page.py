@@ -252,6 +252,7 @@ def _cell(summ, c, s, rank) -> dict:
         text = fmt(display(rank, v))
     return {"scenario": s, "present": present, "text": text, "flag": flag,
             "note": summ.notes.get((c, s), ""), "best": c in summ.best.get(s, []),
+            "limited": summ.limited.get((c, s), ""),
             "held": fmt(np.rad2deg(held), 2) if held is not None and np.isfinite(held) else "",
             "raw": "" if v is None or not np.isfinite(v) else repr(float(v))}
 
@@ -323,6 +324,7 @@ def _scenario_sections(res, runs, per_run, results, scen_df, sty, figures) -> li
                          "status": r["status"], "error": r["error"],
                          "joint": vals["shown_joint"] if vals is not None else "",
                          "flags": vals["flags"] if vals is not None and "flags" in vals else "",
+                         "limited": _limited_of(vals),
                          "cells": cells, "csv": r["timeseries"], "wall": fmt(r["wall_s"], 3)})
         sd = scen_of.loc[sc]
         amp = float(sd["amplitude_deg"])
@@ -342,6 +344,12 @@ def _scenario_sections(res, runs, per_run, results, scen_df, sty, figures) -> li
                     "sensors": (float(g["encoder_rad"].iloc[0]),
                                 float(g["current_noise_A"].iloc[0]))})
     return out
+
+
+def _limited_of(vals) -> str:
+    """The limited mark of a run's values (:func:`run_values`), "" when not limited."""
+    m = vals.get("limited", "") if vals is not None else ""
+    return m if isinstance(m, str) else ""
 
 
 def _solve_times(runs, results) -> pd.DataFrame | None:
@@ -420,7 +428,9 @@ def _sensitivity(res, runs, per_run, sty, figures) -> list[dict]:
         for _, r in g.iterrows():
             rows.append({"controller": r["controller"], "perturbation": r["perturbation"],
                          "value": fmt(r["pert_value"]) if r["perturbation"] != "nominal"
-                         else "nominal", "flags": r.get("flags", ""),
+                         else "nominal", "flags": "; ".join(
+                             x for x in (r.get("flags", ""), _limited_of(r))
+                             if isinstance(x, str) and x),
                          "cells": [fmt(display(m, r[m])) for m in metrics]})
         skipped = runs[runs["sensitivity"].astype(bool) & (runs["scenario"] == sc)
                        & (runs["status"] != "ok")]

@@ -20,6 +20,8 @@ TOLERANCE_DEG = 0.1
 #: Per-joint flags: any of them on any joint removes "best" (column -> words).
 FLAG_COLS = {"chattering": "chattering", "limit_cycle": "limit cycle",
              "growing_envelope": "growing envelope"}
+#: Words of the mark of a run whose reference a governor limited (``reference_limited``).
+LIMITED_WORDS = "reference limited to the certified envelope"
 #: Sourced: Table III measured steady input power at 0, 1, 2, 3, 4 deg [W].
 PAPER_TABLE3_W = (3.905, 5.278, 6.400, 5.637, 4.189)
 
@@ -56,7 +58,11 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
       and ``worst_joint``, the joint where it is largest;
     * ``flags``: the flags raised on any joint, with the joints (e.g.
       ``"growing envelope (joint 2)"``); the flag columns are true when any joint
-      raises them; ``off_target_rad``: the largest |steady-state error| of any joint.
+      raises them; ``off_target_rad``: the largest |steady-state error| of any joint;
+    * ``reference_limited``: a governor limited the reference of some joint to its
+      certified envelope (False when the runs do not say), and ``limited``: those
+      words with the joints (e.g. ``"reference limited to the certified envelope
+      (joint 5)"``, "" when not limited); a mark beside the flags, not one of them.
 
     Parameters
     ----------
@@ -100,11 +106,33 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
                     flags.append(f"{words} (joint{'s' if len(js) > 1 else ''} "
                                  f"{', '.join(map(str, js))})")
         row["flags"] = "; ".join(flags)
+        row["reference_limited"], row["limited"] = _limited_mark(g)
         if "steady_state_error_rad" in g:
             e = np.abs(g["steady_state_error_rad"].to_numpy(dtype=float))
             row["off_target_rad"] = float(np.nanmax(e)) if np.isfinite(e).any() else np.nan
         out.append(row)
     return pd.DataFrame(out)
+
+
+def _truthy(values: pd.Series) -> np.ndarray:
+    """Booleans of a column that may hold NaN (a run from before the column): NaN is
+    false."""
+    return pd.to_numeric(values, errors="coerce").fillna(0).to_numpy(dtype=float) > 0.5
+
+
+def _limited_mark(g: pd.DataFrame) -> tuple[bool, str]:
+    """(limited, words with the joints) of one run's rows (one per joint)."""
+    if "reference_limited_frac" in g:
+        frac = pd.to_numeric(g["reference_limited_frac"], errors="coerce").fillna(0.0)
+        js = [int(j) for j in g.loc[frac.to_numpy() > 0, "joint"]]
+    else:
+        js = []
+    limited = bool(js) or ("reference_limited" in g and bool(_truthy(g["reference_limited"])
+                                                               .any()))
+    if not limited:
+        return False, ""
+    where = f" (joint{'s' if len(js) > 1 else ''} {', '.join(map(str, js))})" if js else ""
+    return True, LIMITED_WORDS + where
 
 
 @dataclass
@@ -122,7 +150,8 @@ class Summary:
     flags : dict
         ``(controller, scenario)`` -> "" or one of: "not run" (with ``notes`` saying
         why), "failed", "flagged" (a joint chatters, has a limit cycle or a growing
-        envelope), "did not settle", "off target".
+        envelope), "did not settle", "off target", "limited" (none of those, but a
+        governor limited the reference to its certified envelope).
     best : dict
         Scenario -> the best controllers (empty: none qualifies).
     notes : dict
@@ -131,6 +160,10 @@ class Summary:
         ``(controller, scenario)`` -> largest held-joint error [rad].
     unsettled : set
         ``(controller, scenario)`` pairs that did not settle.
+    limited : dict
+        ``(controller, scenario)`` -> the words of the limited mark (e.g. "reference
+        limited to the certified envelope (joint 5)"), for every cell with a limited
+        run, whatever its flag.
     frame : DataFrame
         The summary as a table (``summary.csv``).
     """
@@ -143,6 +176,7 @@ class Summary:
     notes: dict = field(default_factory=dict)  # (controller, scenario) -> detail text
     held: dict = field(default_factory=dict)  # (controller, scenario) -> held error [rad]
     unsettled: set = field(default_factory=set)  # (controller, scenario): did not settle
+    limited: dict = field(default_factory=dict)  # (controller, scenario) -> limited mark
     frame: pd.DataFrame = field(default=None, repr=False)
 
     def groups(self) -> list[str]:
@@ -173,8 +207,9 @@ def best_of(values: dict, flags: dict, controllers, scenario, rtol: float = 1e-9
     """The best controllers of one scenario.
 
     The lowest finite value among the runs without a flag (not run, failed, any
-    joint flagged, did not settle, off target); several when they tie. A controller
-    without a value for the scenario (it did not run it) is never the best.
+    joint flagged, did not settle, off target, reference limited); several when they
+    tie. A controller without a value for the scenario (it did not run it) is never
+    the best.
 
     Parameters
     ----------
@@ -208,7 +243,11 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
     A cell is flagged (and cannot be "best") when the run did not run or failed, when
     any joint chatters, has a limit cycle or a growing envelope, when the rank metric
     is a settling time and the stepped joint did not settle, or when the steady-state
-    error of any joint exceeds ``tolerance_deg``.
+    error of any joint exceeds ``tolerance_deg``; a run with none of those whose
+    reference a governor limited to the certified envelope (``reference_limited``) is
+    flagged "limited": it did not make the requested move (its errors are against the
+    reference it could reach), so it is never the best. Every cell with a limited run
+    is in :attr:`Summary.limited` whatever its flag.
 
     Parameters
     ----------
@@ -228,6 +267,7 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
     scen = list(dict.fromkeys(zip(nom["scenario"], nom["rank_by"], nom["group"], strict=True)))
     values, flags, notes, held, rows = {}, {}, {}, {}, []
     unsettled_set: set = set()
+    limited: dict = {}
     pr = per_run.set_index("run_id") if len(per_run) else None
     tol = np.deg2rad(tolerance_deg)
     for (c, s), g in nom.groupby(["controller", "scenario"], sort=False):
@@ -252,6 +292,9 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
                      and sel["did_not_settle"].astype(bool).any())
         if unsettled:
             unsettled_set.add((c, s))
+        marks = [m for m in sel.get("limited", pd.Series(dtype=str)) if isinstance(m, str) and m]
+        if marks:
+            limited[(c, s)] = "; ".join(dict.fromkeys(marks))
         if joint_flags:
             flags[(c, s)] = "flagged"
             notes[(c, s)] = "; ".join(dict.fromkeys(joint_flags))
@@ -260,6 +303,8 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
         elif np.isfinite(err) and err > tol:
             flags[(c, s)] = "off target"
             notes[(c, s)] = f"steady-state error {np.rad2deg(err):.3g} deg"
+        elif marks:
+            flags[(c, s)] = "limited"
         else:
             flags[(c, s)] = ""
     best = {s: best_of(values, flags, controllers, s) for s, _, _ in scen}
@@ -270,9 +315,9 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
                              "value": values[(c, s)], "flag": flags[(c, s)],
                              "detail": notes.get((c, s), ""),
                              "held_error_max_rad": held.get((c, s), np.nan),
-                             "best": c in best[s]})
+                             "limited": limited.get((c, s), ""), "best": c in best[s]})
     return Summary(controllers, scen, values, flags, best, notes, held, unsettled_set,
-                   pd.DataFrame(rows))
+                   limited, pd.DataFrame(rows))
 
 
 def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
@@ -301,13 +346,19 @@ def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
         return None
     pr = per_run.set_index("run_id")
     df = nom.assign(power_W=[float(pr.loc[r, col]) for r in nom["run_id"]],
-                    flags=[pr.loc[r, "flags"] if "flags" in pr else "" for r in nom["run_id"]])
+                    flags=[_with_limited(pr.loc[r]) for r in nom["run_id"]])
     tab = df.pivot_table(index="controller", columns="angle_deg", values="power_W",
                          aggfunc="mean", sort=False)
     tab = tab.reindex(columns=sorted(tab.columns))
     flags = {(r.controller, r.angle_deg): r.flags for r in df.itertuples() if r.flags}
     length = {(r.controller, r.angle_deg): r.duration_s for r in df.itertuples()}
     return tab, col, flags, length
+
+
+def _with_limited(row: pd.Series) -> str:
+    """A run's flags and its limited mark, in one text ("" when neither)."""
+    parts = [row.get("flags", ""), row.get("limited", "")]
+    return "; ".join(p for p in parts if isinstance(p, str) and p)
 
 
 def power_col(cols) -> str | None:
