@@ -1,4 +1,4 @@
-"""``spinectl export-c``: a cascaded PI controller as standalone C99."""
+"""``spinectl export-c``: a cascaded PI or PIDF controller as standalone C99."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from ..errors import ConfigError
 
 #: The choices of --arch and --precision: the keys of ``spinectl.export.ARCHS`` and
 #: ``PRECISIONS`` (spelled out so that ``--help`` imports no numerics; a test compares).
-ARCH_CHOICES = ("pi-current", "pi-torque")
+ARCH_CHOICES = ("pi-current", "pi-torque", "pid-current", "pid-torque")
 PRECISION_CHOICES = ("double", "single")
 
 EXPORT_EPILOG = """\
@@ -21,6 +21,10 @@ examples:
       --out fw/ctrl
       architecture 2 with the no-load gain schedule designed by `spinectl gains`, in
       float arithmetic
+  spinectl export-c --arch pid-torque --gains sched_pid/ --out fw/ctrl
+      architecture 2 under a PIDF position loop, with the schedule that
+      `spinectl gains --arch pid-torque --out sched_pid/` designed (kp, ki, kd per angle;
+      an envelope.csv in the folder adds its reference governor)
   spinectl export-c --arch pi-current --no-build --out fw/ctrl
       only write the sources (no host compiler needed)
 
@@ -45,18 +49,22 @@ def add_cli(sub) -> None:
         The ``spinectl`` subcommand parsers.
     """
     p = sub.add_parser(
-        "export-c", help="export a cascaded PI controller to standalone C99",
-        description="Generate standalone C99 (no dynamic allocation) of a cascaded PI "
+        "export-c", help="export a cascaded PI or PIDF controller to standalone C99",
+        description="Generate standalone C99 (no dynamic allocation) of a cascaded "
         "controller for the module's microcontroller: CasADi code generation of the same "
-        "controller Function the simulator runs (position PI, coil selection, torque lookup "
-        "or estimate, inner PI, saturation and anti-windup, gain-schedule interpolation), "
-        "wrapped in a small init/step API.",
+        "controller Function the simulator runs (reference governor, position PI or PIDF, "
+        "coil selection, torque lookup or estimate, inner PI, saturation and anti-windup, "
+        "gain-schedule interpolation), wrapped in a small init/step API.",
         epilog=EXPORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", required=True, choices=ARCH_CHOICES,
                    help="pi-current: position PI -> current PI (paper architecture 1); "
-                   "pi-torque: position PI -> torque PI (architecture 2)")
+                   "pi-torque: position PI -> torque PI (architecture 2); pid-current, "
+                   "pid-torque: a PIDF position loop (derivative on the measured angle, not "
+                   "the error, with a first-order filter) over the current or torque PI")
     p.add_argument("--gains", type=Path, metavar="SCHEDULE",
-                   help="gain schedule written by `spinectl gains` (default: fixed gains)")
+                   help="gain schedule written by `spinectl gains` for the same --arch "
+                   "(default: fixed [control] gains for pi-*, the default PIDF schedule for "
+                   "pid-*); an envelope.csv in its folder adds the reference governor")
     p.add_argument("--load-kg", type=float, help="tip load [kg] whose designs to take from a "
                    "schedule that tabulates several")
     p.add_argument("--precision", choices=PRECISION_CHOICES, default="double",
@@ -91,6 +99,17 @@ def _require_compiler() -> None:
                             "generate the sources")
 
 
+def _title(a, ctrl) -> str:
+    """The controller's description in the sources and the README."""
+    if a.gains:
+        gains = f"gain schedule {a.gains.name}"
+    else:
+        gains = "default gain schedule" if ctrl.outer.scheduled else "fixed gains"
+    loop = "PIDF" if ctrl.outer.rate else "PI"
+    gov = ", reference governor" if ctrl.governor is not None else ""
+    return f"{a.arch} cascaded {loop}, {gains}{gov}"
+
+
 def _cmd_export(a) -> int:
     from .. import io
     from ..export import build_controller, export_c
@@ -108,8 +127,8 @@ def _cmd_export(a) -> int:
     cmd = ["spinectl export-c", f"--arch {a.arch}"]
     if a.gains:
         cmd.append(f"--gains {a.gains}")
-        if a.load_kg is not None:
-            cmd.append(f"--load-kg {a.load_kg:g}")
+    if a.load_kg is not None:
+        cmd.append(f"--load-kg {a.load_kg:g}")
     if a.params:
         cmd.append(f"--params {a.params}")
     if a.table:
@@ -117,8 +136,7 @@ def _cmd_export(a) -> int:
     cmd += [f"--precision {a.precision}", f"--out {a.out}"]
     if a.name != "spine_ctrl":
         cmd.append(f"--name {a.name}")
-    gains = f"gain schedule {a.gains.name}" if a.gains else "fixed gains"
-    title = f"{a.arch} cascaded PI, {gains}"
+    title = _title(a, ctrl)
     res = export_c(ctrl, Spine(par), a.out, precision=a.precision, name=a.name,
                    force=a.force, build=not a.no_build, title=title, command=" ".join(cmd))
     print(f"wrote {res}")

@@ -39,8 +39,9 @@ timing use it.
 Modules: ``_contract`` (the controller protocols), ``_generate`` (the sources),
 ``_ccode`` (C text transforms), ``_templates`` (jinja2), ``_markdown`` (README.md),
 ``_host`` (host build, harness), ``_reference`` (the CasADi reference run),
-``_result``, ``_export`` (the whole export), ``_controller`` (the cascaded PI from
-schedule and table files).
+``_result``, ``_export`` (the whole export), ``_controller`` (the cascaded PI or PIDF
+from schedule and table files), ``_layout`` (the state and parameter names of a cascaded
+controller).
 """
 
 from ._ccode import PRECISIONS

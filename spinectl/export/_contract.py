@@ -134,7 +134,7 @@ class MultiRateController(Protocol):
 
 @runtime_checkable
 class CascadedPIController(ExportableController, MultiRateController, Protocol):
-    """A cascaded PI controller (paper Figs 13, 14), described in words in the README.
+    """A cascaded PI or PIDF controller (paper Figs 13, 14), described in the README.
 
     Attributes
     ----------
@@ -150,6 +150,15 @@ class CascadedPIController(ExportableController, MultiRateController, Protocol):
         Normalised torque lookup table at 1 A (eq 19, 20); ``theta_rad`` [rad] its points.
     params : SpineParams
         The spine parameters; ``electrical.current_limit_A`` [A] is the coil current limit.
+
+    Notes
+    -----
+    Outer gains with ``kd`` (``PIGains.rate``) make the position loop a PIDF (derivative
+    on the measured angle, first-order filter of ``filter_s`` [s]). An optional attribute
+    ``governor`` (a :class:`spinectl.gains.ReferenceGovernor` or None, read with
+    ``getattr``) adds the reference governor's envelope [rad] and ramp [s] to the README
+    and ``export.json``. Without :class:`NamedLayout` the state and parameter names
+    follow the layout :class:`spinectl.cascaded.CascadedPI` documents.
     """
 
     arch: str

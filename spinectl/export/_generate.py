@@ -16,8 +16,9 @@ import numpy as np
 from ..errors import ConfigError
 from ..model import Spine
 from ._ccode import PRECISIONS, _c_array, _mark_unused_parameters, _to_single, _work_sizes
-from ._contract import ExportableController, NamedLayout, exportable, loop_every
-from ._markdown import describe
+from ._contract import ExportableController, exportable, loop_every
+from ._layout import layout_names
+from ._markdown import describe, loops
 from ._templates import render
 
 #: C identifier for the exported controller (prefix of every symbol and file).
@@ -160,7 +161,7 @@ def generate_sources(controller: ExportableController, model: Spine, folder: str
     )
     (folder / f"{name}.h").write_text(render("header.h.j2", **fields))
     (folder / f"{name}.c").write_text(render("wrapper.c.j2", **fields))
-    named = isinstance(controller, NamedLayout)
+    xc_names, pc_names = layout_names(controller)
     return {
         "name": name, "title": fields["title"], "controller": controller.name,
         "cache_key": controller.cache_key(), "spinectl_version": fields["version"],
@@ -168,11 +169,11 @@ def generate_sources(controller: ExportableController, model: Spine, folder: str
         "nxc": controller.nxc, "naux": naux, "npc": int(pc.size), "dt_s": float(dt),
         "outer_every": every, "inner_every": inner_every,
         "work": work,
-        "xc_names": _names(controller.xc_names, controller.nxc) if named else None,
+        "xc_names": _names(xc_names, controller.nxc),
         "aux_names": _names(controller.aux_names, naux),
-        "pc_names": _names(controller.pc_names, pc.size) if named else None,
+        "pc_names": _names(pc_names, pc.size),
         "controller_class": f"{type(controller).__module__}.{type(controller).__qualname__}",
-        "description": describe(controller),
+        "description": describe(controller), **loops(controller),
         "pc": pc.tolist(), "xc0": xc0.tolist(), "command": fields["command"],
         "pc_sha256": hashlib.sha256(pc.tobytes()).hexdigest()[:16],
     }
