@@ -10,8 +10,7 @@ import pandas as pd
 import pytest
 
 from spinectl import controllers, metrics, report, scenarios, sweep
-from spinectl.cascaded import CascadedPI
-from spinectl.gains import ReferenceGovernor
+from spinectl.cascaded import CascadedPI, ReferenceGovernor
 from spinectl.model import Spine
 from spinectl.params import load_params
 from spinectl.report import _findings
