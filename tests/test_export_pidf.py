@@ -15,10 +15,11 @@ import pytest
 from test_export import TOL_DOUBLE, check_run, needs_cc
 
 from spinectl import export, scenarios, simulate
+from spinectl.cascaded import ReferenceGovernor  # also spinectl.gains.ReferenceGovernor
 from spinectl.controllers import CascadedPI, default_gains
 from spinectl.errors import ConfigError, as_flags
 from spinectl.export._host import _meta
-from spinectl.gains import PIGains, ReferenceGovernor
+from spinectl.gains import PIGains
 from spinectl.model import Spine
 from spinectl.params import load_params
 
