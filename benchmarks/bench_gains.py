@@ -1,67 +1,32 @@
-"""Gain-schedule design speed: 5 joints x 41 angles x 2 loads, both architectures.
+"""Gain-schedule design speed: the joint tuning and its check-grid certificate.
 
-Prints the wall and CPU time of :func:`spinectl.gains.schedule` with the coupled-spine
-design and certificate (the default) and without it (``coupled=False``: each joint on its
-own loop model), for the tip loads 0 and 0.458 kg, with the share of certified points;
-and the per-joint design's ratio against a naive per-point loop, in the same process:
-each point trimmed on its own (scalar root bracketing, then
-:func:`spinectl.linearize.trim`), its Jacobian by central finite differences of the ODE,
-its loop model built and designed on its own. Target (coupled, with the certificate):
-5 joints x 41 angles x 2 loads in at most 10 s on 2 cores.
+For each architecture asked (default ``pid-torque`` and ``pi-torque``) this times
+:func:`spinectl.gains.schedule` on the shipped spine's ``[gains]`` grid (5 joints, the
+design loads 0 and 0.458 kg): every joint's position gains tuned together on the coupled
+spine at each design angle, then the certificate on the check grid (twice as fine, and
+1.2x the largest load) with the envelope. Interleaved with it, in the same process, runs
+the baseline: the fast per-joint PI design of the same grid without a certificate
+(``coupled=False``). Target: design plus certificate of one schedule <= 300 s on 2 cores.
 
-The machine's load average is printed before and after: on a busy machine the wall time
-exceeds the CPU time, and the figures of several rounds (``--repeat``) are given as
-best / median.
+Wall time, CPU time (this process and its finished workers) and the load average are
+printed for every round; with ``--repeat`` rounds the wall times are given as p50 / p99
+(nearest rank).
 
-Usage: ``python benchmarks/bench_gains.py [--points 41] [--repeat 1] [--baseline-points 6]``
-(the baseline runs on a subset of the angles and is scaled per design).
+Usage: ``python benchmarks/bench_gains.py [--arch pid-torque pi-torque] [--repeat 1]``
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import time
 
 import numpy as np
 
 from spinectl import gains as gn
-from spinectl import linearize as lz
-from spinectl.gains import _design as gd
 from spinectl.params import load_params
 
-TARGET_S = 10.0
-LOADS = [0.0, 0.458]
-
-
-def naive_point(params, model, targets, joint, theta, arch):
-    """One design, the slow way: trim by bisection, finite-difference Jacobians."""
-    from scipy.optimize import brentq
-
-    from spinectl import flux as fx
-
-    th = np.zeros(params.n)
-    th[joint] = theta
-    need = lz.holding_torque(params, th)
-    coil = "left" if need[joint] >= 0 or (need[joint] == 0 and theta >= 0) else "right"
-    s = 1.0 if coil == "left" else -1.0
-    i = 0.0 if need[joint] == 0 else brentq(
-        lambda c: s * fx.torque(theta, c, params.flux, coil, check="off") - abs(need[joint]),
-        0.0, params.electrical.current_limit_A)
-    op = lz.trim(model, th)  # the same point, for the data structure
-    pv = model.pvec(params)
-    f = lambda x, u: np.asarray(model.ode(x, u, np.zeros(params.n), pv)).ravel()  # noqa
-    x0, u0 = op.x, op.u
-    a = np.zeros((x0.size, x0.size))
-    for k in range(x0.size):
-        e = np.zeros(x0.size)
-        e[k] = 1e-7
-        a[:, k] = (f(x0 + e, u0) - f(x0 - e, u0)) / 2e-7
-    del a, i
-    lm = gn.loop_model(model, op, joint, arch, targets)
-    inner = gn.design_inner(lm, targets)
-    return gn.design_outer(lm, inner, targets)
+TARGET_S = 300.0
 
 
 def _cpu() -> float:
@@ -81,61 +46,45 @@ def _load() -> str:
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} cores"
 
 
+def _pct(v, q) -> float:
+    v = np.sort(np.asarray(v, float))
+    return float(v[min(v.size - 1, int(np.ceil(q / 100 * v.size)) - 1)])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--points", type=int, default=41, help="angles per joint (default 41)")
-    ap.add_argument("--repeat", type=int, default=1, help="schedule rounds per architecture")
-    ap.add_argument("--baseline-points", type=int, default=6,
-                    help="angles per joint of the naive baseline (scaled per design)")
+    ap.add_argument("--arch", nargs="+", default=["pid-torque", "pi-torque"],
+                    choices=gn.NAMES, help="architectures to time")
+    ap.add_argument("--repeat", type=int, default=1, help="rounds per architecture")
     a = ap.parse_args()
     par = load_params()
-    targets = gn.GainTargets.from_params(par).with_(grid_points=a.points)
-    model = lz.model_for(par)
+    targets = gn.GainTargets.from_params(par)
     print(f"before: {_load()}")
-    gn.schedule(par, "current", targets.with_(grid_points=3), loads=[0.0])  # warm up
-    grid = targets.grid(par)
-    pick = np.linspace(0, grid.size - 1, a.baseline_points).round().astype(int)
-    for arch in ("current", "torque"):
-        walls, cpus = [], []
-        for _ in range(a.repeat):
-            gd._INNER_CHECKS.clear()
-            s, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=LOADS,
-                                                                coupled=False))
+    print(f"grid: {par.n} joints x {targets.grid_points} angles x loads "
+          f"{list(targets.loads_kg)} kg; check grid refine {targets.check_refine}, check "
+          f"load factor {targets.check_load_factor:g}")
+    for arch in a.arch:
+        walls, cpus, base_w, base_c = [], [], [], []
+        for r in range(a.repeat):
+            _, bw, bc = _timed(lambda arch=arch: gn.schedule(
+                par, arch.replace("pid-", "pi-"), targets, coupled=False))
+            s, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets))
             walls.append(wall)
             cpus.append(cpu)
-        nd = len(s.table)
-        cw, cc = [], []
-        for _ in range(a.repeat):
-            c, wall, cpu = _timed(lambda arch=arch: gn.schedule(par, arch, targets, loads=LOADS))
-            cw.append(wall)
-            cc.append(cpu)
-        npts = len(c.certificate)
-        ok = int(c.certificate.passed.astype(bool).sum())
-        print(f"arch {arch}: coupled design + certificate, {nd} designs and {npts} certified "
-              f"systems ({par.n} joints x {a.points} angles x {len(LOADS)} loads): wall best "
-              f"{min(cw):.2f} s, CPU {min(cc):.2f} s; {ok}/{npts} points pass; target <= "
-              f"{TARGET_S:g} s: {'met' if min(cw) <= TARGET_S else 'NOT met'}; ratio to the "
-              f"per-joint design without certificate {min(cw) / min(walls):.1f}x")
-
-        def baseline(arch=arch):
-            for j in range(par.n):
-                for k in pick:
-                    naive_point(par, model, targets, j, grid[k], arch)
-
-        _, bwall, bcpu = _timed(baseline)
-        per_naive = bwall / (par.n * pick.size)
-        best, med = min(walls), statistics.median(walls)
-        met = int(s.table.outer_met.sum())
-        print(f"  per-joint design: outer targets met at {met}/{nd}")
-        print(f"  per-joint schedule (no certificate): wall best {best:.2f} s, median "
-              f"{med:.2f} s of {a.repeat} ({1e3 * best / nd:.1f} ms/design); CPU best "
-              f"{min(cpus):.2f} s, median {statistics.median(cpus):.2f} s")
-        nb = par.n * pick.size
-        print(f"  naive per-point loop (FD Jacobian, scalar trims, {nb} designs): "
-              f"{1e3 * per_naive:.1f} ms/design (CPU {1e3 * bcpu / nb:.1f}) -> "
-              f"{per_naive * nd:.2f} s for the schedule; ratio {per_naive * nd / best:.2f}x "
-              f"(median {per_naive * nd / med:.2f}x)")
+            base_w.append(bw)
+            base_c.append(bc)
+            print(f"  {arch} round {r + 1}: tuned + certified {wall:.1f} s wall, {cpu:.1f} s "
+                  f"CPU; per-joint PI baseline {bw:.2f} s wall, {bc:.2f} s CPU; {_load()}")
+        c = s.certificate
+        env = ", ".join(f"+-{s.envelope_deg(v):.2f} deg at {v:g} kg" for v in s.loads_kg)
+        print(f"{arch}: design + check-grid certificate wall p50 {_pct(walls, 50):.1f} s, "
+              f"p99 {_pct(walls, 99):.1f} s (CPU p50 {_pct(cpus, 50):.1f} s) over "
+              f"{a.repeat} round(s); target <= {TARGET_S:g} s: "
+              f"{'met' if _pct(walls, 50) <= TARGET_S else 'NOT met'}; "
+              f"{int(c.passed.astype(bool).sum())}/{len(c)} check points pass; envelope {env}; "
+              f"ratio to the per-joint PI design (no certificate) "
+              f"{_pct(walls, 50) / _pct(base_w, 50):.0f}x")
     print(f"after: {_load()}")
 
 

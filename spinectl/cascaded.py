@@ -48,13 +48,12 @@ angle. Architecture 2 holds the same steps: its loop gain d tau_hat/d i =
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from .errors import ConfigError
-from .gains import PIGains
+from .gains import PIGains, ReferenceGovernor
 from .lookup import TorqueTable
 from .params import SpineParams
 from .simulate import RolledController, Sensors
@@ -108,48 +107,6 @@ def default_sensors(params: SpineParams) -> Sensors:
     c = params.control
     return Sensors(encoder_rad=c.encoder_resolution_rad, current_noise_A=c.current_noise_A,
                    seed=c.sensor_seed)
-
-
-# --------------------------------------------------------------------------- governor
-
-@dataclass(frozen=True)
-class ReferenceGovernor:
-    """What the scheduled controllers do to a reference before the position loop.
-
-    Each joint's reference is limited to the certified envelope ``+-envelope_rad[j]`` and
-    every change of the limited reference is shaped into a ramp of ``ramp_s`` seconds
-    (from where the shaped reference is to the new target), so a step does not excite
-    the loaded chain's sway mode beyond what the certificate covers.
-
-    Parameters
-    ----------
-    envelope_rad : tuple of float
-        Largest |reference| per joint [rad] (> 0).
-    ramp_s : float
-        Duration of the ramp a reference change is shaped into [s] (> 0).
-
-    Examples
-    --------
-    >>> ReferenceGovernor((0.06, 0.06), 0.7)
-    ReferenceGovernor(envelope +-[3.438, 3.438] deg, ramp 0.7 s)
-    """
-
-    envelope_rad: tuple
-    ramp_s: float
-
-    def __post_init__(self):
-        env = tuple(float(v) for v in np.atleast_1d(self.envelope_rad))
-        if not env or not all(np.isfinite(v) and v > 0 for v in env):
-            raise ConfigError(f"reference governor: envelope_rad must be > 0 rad per joint, "
-                              f"got {env}")
-        if not (np.isfinite(self.ramp_s) and self.ramp_s > 0):
-            raise ConfigError(f"reference governor: ramp_s must be > 0 s, got {self.ramp_s!r}")
-        object.__setattr__(self, "envelope_rad", env)
-        object.__setattr__(self, "ramp_s", float(self.ramp_s))
-
-    def __repr__(self):
-        deg = ", ".join(f"{np.rad2deg(v):.3f}" for v in self.envelope_rad)
-        return f"ReferenceGovernor(envelope +-[{deg}] deg, ramp {self.ramp_s:g} s)"
 
 
 # --------------------------------------------------------------------------- controller
@@ -307,8 +264,9 @@ class CascadedPI(RolledController):
         Parameters
         ----------
         model : Spine
-        x0 : numpy.ndarray
-            Initial plant state (its first N entries are the joint angles [rad]).
+        x0 : numpy.ndarray or None
+            Initial plant state (its first N entries are the joint angles [rad]; None:
+            upright).
 
         Returns
         -------
@@ -317,7 +275,7 @@ class CascadedPI(RolledController):
         """
         n = self.params.n
         xc = np.zeros(self.nxc)
-        th0 = np.asarray(x0, float)[:n]
+        th0 = np.zeros(n) if x0 is None else np.asarray(x0, float)[:n]
         k = 1 + 6 * n
         if self.outer.rate:
             xc[k:k + n] = th0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from .cascaded import CascadedPI
 from .errors import SpinectlError
-from .gains import default_schedule, default_schedule_info
+from .gains import default_governor, default_schedule, default_schedule_info, split_arch
 from .mpc import NMPC
 from .params import SpineParams
 from .simulate import ControllerProtocol, OpenLoop
@@ -22,26 +22,32 @@ def _nmpc(mode):
     return build
 
 
-def _scheduled(arch):
+def _scheduled(name):
+    arch, _ = split_arch(name)
+
     def build(params, load_kg: float | None = None, **kw):
-        outer, inner = default_schedule(params, arch, load_kg)
-        kw.setdefault("name", f"pi-{arch}-sched")
+        outer, inner = default_schedule(params, name, load_kg)
+        kw.setdefault("name", f"{name}-sched")
+        kw.setdefault("governor", default_governor(params, name, load_kg))
         ctrl = CascadedPI(params, arch, outer=outer, inner=inner, **kw)
-        ctrl.schedule_info = default_schedule_info(params, arch, load_kg)
+        ctrl.schedule_info = default_schedule_info(params, name, load_kg)
         return ctrl
     return build
 
 
 #: Controllers whose gains depend on the tip load: a scenario's load is given to them as
 #: the keyword ``load_kg`` (:func:`takes_load`).
-_LOAD_SCHEDULED = ("pi-current-sched", "pi-torque-sched")
+_LOAD_SCHEDULED = ("pi-current-sched", "pi-torque-sched", "pid-current-sched",
+                   "pid-torque-sched")
 
 _REGISTRY = {
     "open-loop": lambda params, **kw: OpenLoop(),
     "pi-current": lambda params, **kw: CascadedPI(params, "current", **kw),
     "pi-torque": lambda params, **kw: CascadedPI(params, "torque", **kw),
-    "pi-current-sched": _scheduled("current"),
-    "pi-torque-sched": _scheduled("torque"),
+    "pi-current-sched": _scheduled("pi-current"),
+    "pi-torque-sched": _scheduled("pi-torque"),
+    "pid-current-sched": _scheduled("pid-current"),
+    "pid-torque-sched": _scheduled("pid-torque"),
     "nmpc": _nmpc("converged"),
     "nmpc-rti": _nmpc("rti"),
 }
@@ -58,8 +64,9 @@ def takes_load(name: str) -> bool:
     Returns
     -------
     bool
-        True for the scheduled PIs, which interpolate their gain schedule in the load
-        (keyword ``load_kg`` [kg] of :func:`make`).
+        True for the scheduled controllers, which interpolate their gain schedule in the
+        load and limit their references to its envelope at that load (keyword
+        ``load_kg`` [kg] of :func:`make`).
     """
     return name in _LOAD_SCHEDULED
 

@@ -152,7 +152,7 @@ def test_targets_validation(tmp_path):
     bad.write_text(text.replace("outer_phase_margin_deg = 60.0", "outer_phase_margin_deg = 120.0"))
     with pytest.raises(ConfigError, match="gains.outer_phase_margin_deg"):
         load_params(bad)
-    bad.write_text(text.replace("grid_points = 41", "# no grid points"))
+    bad.write_text(text.replace("grid_points = 21", "# no grid points"))
     with pytest.raises(ConfigError, match="missing field 'gains.grid_points'"):
         load_params(bad)
     bad.write_text(text.replace("[mpc]", "[mcp]"))
@@ -193,25 +193,38 @@ def test_cli_gains(tmp_path, capsys):
     assert (out / "schedule.csv").exists() and (out / "schedule.toml").exists()
     assert (out / "gains_load0kg.png").exists() and (out / "certificate_load0kg.png").exists()
     cert = pd.read_csv(out / "certificate.csv")
-    assert len(cert) == (N + 1) * 5 and cert.passed.all()
+    # the check grid: twice as fine as the 5 design angles; no load beyond 0 kg to check
+    assert len(cert) == (N + 1) * 9 and sorted(cert.load_kg.unique()) == [0.0]
+    env = pd.read_csv(out / "envelope.csv")
+    assert list(env.columns[:4]) == ["load_kg", "joint", "situation", "envelope_rad"]
+    printed = capsys.readouterr().out
+    assert "certified envelope" in printed and "0 kg (design load): +-" in printed
     assert cli.main(["gains", "--points", "5", "--out", str(out), "--quiet"]) == 2
     assert "exists" in capsys.readouterr().err
 
 
 def test_cli_gains_names_the_points_it_cannot_certify(tmp_path, capsys):
-    """A requirement no PI meets (a disk margin of 1.9): exit 2, the points named, the
-    schedule and its certificate still written for a look."""
+    """A requirement no design meets (a disk margin of 1.9): the schedule and its
+    certificate are written, the envelope printed and the exit status 0; asked for a
+    +-1 deg envelope, exit 3 naming the points that fail."""
     text = (load_params().source and open(load_params().source).read())
     text = text.replace("cert_disk_margin = 0.3", "cert_disk_margin = 1.9")
     par = tmp_path / "spine.toml"
     par.write_text(text)
     out = tmp_path / "sched"
-    assert cli.main(["gains", "--params", str(par), "--points", "3", "--loads-kg", "0",
-                     "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "fail the coupled-spine certificate" in err and "joint" in err and "deg" in err
+    args = ["gains", "--params", str(par), "--points", "3", "--loads-kg", "0", "--quiet"]
+    assert cli.main([*args, "--out", str(out)]) == 0
+    assert "+-0.00 deg" in capsys.readouterr().out
     cert = pd.read_csv(out / "certificate.csv")
     assert not cert.passed.any()
+    assert cli.main([*args, "--out", str(out), "--force", "--envelope-deg", "1"]) == 3
+    err = capsys.readouterr().err
+    assert "less than +-1 deg certified" in err and "joint" in err and "disk margin" in err
+
+
+def test_cli_gains_refuses_a_rate_design_without_the_certificate(capsys):
+    assert cli.main(["gains", "--arch", "pid-torque", "--no-certify", "--out", "x"]) == 2
+    assert "--no-certify" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ nonlinear closed loop

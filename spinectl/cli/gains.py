@@ -1,4 +1,4 @@
-"""``spinectl gains``: design PI gain schedules of the cascaded controllers."""
+"""``spinectl gains``: design and certify the gain schedules of the cascaded controllers."""
 
 from __future__ import annotations
 
@@ -8,6 +8,9 @@ from pathlib import Path
 
 from ..errors import ConfigError
 
+#: The --arch choices (spinectl.gains.NAMES, spelled out so that --help imports nothing).
+NAMES = ("pi-current", "pi-torque", "pid-current", "pid-torque")
+
 
 def _cmd_gains(a) -> int:
     from .. import io
@@ -15,7 +18,7 @@ def _cmd_gains(a) -> int:
     from ..params import load_params
 
     par = load_params(a.params)
-    arch = a.arch.removeprefix("pi-")
+    arch = a.arch
     targets = GainTargets.from_params(par)
     changes = {}
     if a.points is not None:
@@ -31,6 +34,12 @@ def _cmd_gains(a) -> int:
     targets = targets.with_(**changes) if changes else targets
     if targets.grid_points < 3:
         raise ConfigError("--points: expected an integer >= 3")
+    if a.envelope_deg is not None and not 0 < a.envelope_deg < 90:
+        raise ConfigError(f"--envelope-deg: expected an angle in (0, 90) deg, got "
+                          f"{a.envelope_deg:g}")
+    if a.no_certify and (arch.startswith("pid-") or a.envelope_deg is not None):
+        raise ConfigError("--no-certify: the pid-* architectures and --envelope-deg need the "
+                          "coupled design and its certificate")
     plants = []
     if a.robust:
         if a.no_certify:
@@ -56,21 +65,16 @@ def _cmd_gains(a) -> int:
                                                      dpi=150)
         if sch.certificate is not None:
             sch.certificate.to_csv(tmp / "certificate.csv", index=False)
+            sch.envelope.to_csv(tmp / "envelope.csv", index=False)
         if robust is not None:
             robust.to_csv(tmp / "certificate_robust.csv", index=False)
     print(sch.summary())
     print(f"wrote {a.out}/schedule.csv, schedule.toml, "
-          + ("certificate.csv, " if sch.certificate is not None else "") + "and the plots")
+          + ("certificate.csv, envelope.csv, " if sch.certificate is not None else "")
+          + "and the plots")
     code = 0
-    bad = sch.failing()
-    if len(bad):
-        pts = "; ".join(f"{r.situation} joint {r.joint} at {r.theta_deg:.3f} deg, "
-                        f"{r.load_kg:g} kg" for _, r in bad.head(8).iterrows())
-        more = f" and {len(bad) - 8} more" if len(bad) > 8 else ""
-        print(f"spinectl gains: {len(bad)} of {len(sch.certificate)} schedule points fail the "
-              f"coupled-spine certificate: {pts}{more} (see {a.out}/certificate.csv)",
-              file=sys.stderr)
-        code = 2
+    if a.envelope_deg is not None:
+        code = _envelope_verdict(sch, a.envelope_deg, a.out)
     if robust is not None:
         bad = robust[~robust["passed_worst"]]
         print(f"robust to the fit: {len(robust) - len(bad)}/{len(robust)} points pass at every "
@@ -85,8 +89,29 @@ def _cmd_gains(a) -> int:
             print(f"spinectl gains: {len(bad)} of {len(robust)} schedule points fail the "
                   f"certificate somewhere in the fit's 95 % confidence set: {pts}{more}",
                   file=sys.stderr)
-            code = 2
+            code = code or 3
     return code
+
+
+def _envelope_verdict(sch, want_deg: float, out) -> int:
+    """3 (naming the failing check points inside +-want_deg) when a design load's
+    certified envelope is less than +-want_deg, else 0."""
+    import numpy as np
+
+    short = [load for load in sch.loads_kg if sch.envelope_deg(load) < want_deg - 1e-9]
+    if not short:
+        print(f"envelope: +-{want_deg:g} deg certified at every design load")
+        return 0
+    c = sch.certificate
+    bad = c[~c["passed"].astype(bool) & np.isin(c["load_kg"], short)
+            & (np.abs(c["theta_deg"]) <= want_deg + 1e-9)]
+    pts = "; ".join(f"{r.situation} joint {r.joint} at {r.theta_deg:.3f} deg, {r.load_kg:g} kg"
+                    f" ({r.failures.split(';')[0]})" for _, r in bad.head(6).iterrows())
+    more = f" and {len(bad) - 6} more" if len(bad) > 6 else ""
+    got = ", ".join(f"+-{sch.envelope_deg(v):.2f} deg at {v:g} kg" for v in short)
+    print(f"spinectl gains: less than +-{want_deg:g} deg certified ({got}): {pts}{more} (see "
+          f"{out}/certificate.csv)", file=sys.stderr)
+    return 3
 
 
 def add_cli(sub) -> None:
@@ -98,26 +123,34 @@ def add_cli(sub) -> None:
         The subcommands of the ``spinectl`` parser.
     """
     p = sub.add_parser(
-        "gains", help="design PI gain schedules of the cascaded controllers",
+        "gains", help="design and certify the gain schedules of the cascaded controllers",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Design the outer position PI and the inner current (pi-current) or torque "
-        "(pi-torque) PI of every joint at each angle of a grid across the joint range, from the "
-        "linearized model and the targets of the [gains] table (inner bandwidth, outer "
-        "crossover and phase margin). The position loops are designed on the coupled spine "
-        "(every other joint's loops closed) and every point is certified there: closed-loop "
-        "poles and damping, loop-at-a-time margins of every loop, the multivariable disk "
-        "margin, with one joint at each angle (Fig 16) and every joint at it (Table III); "
-        "exit status 2 names the points that fail. Writes schedule.csv (gains, margins, "
-        "crossover, "
-        "bandwidth, step response per joint, load and angle), certificate.csv, schedule.toml "
-        "and plots of gains, margins and the certificate vs angle into the --out folder.",
+        description="Tune the position loop (PI, or PIDF: a derivative on the measured angle "
+        "with a first-order filter) over the inner current (..-current) or torque "
+        "(..-torque) PI of every joint, at each angle of a grid across the joint range, per "
+        "tip load of the [gains] table. All joints' position gains at an angle are tuned "
+        "together against the coupled linearised spine in both situations the schedule is "
+        "used in (one joint at the angle: Fig 16; every joint at it: Table III), maximising "
+        "the least normalised slack of the requirements: closed-loop poles with a decay "
+        "floor, damping, loop-at-a-time phase and gain margins of every loop, the "
+        "multivariable disk margin, below the gain ceilings. The schedule is then certified "
+        "on a check grid finer than the design grid and at 1.2x the largest design load, and "
+        "the certified envelope (the largest |angle| inside which every check point passes) "
+        "is printed; the scheduled controllers limit their references to it. Exit status 0; "
+        "with --envelope-deg X, 3 when less than +-X deg is certified at a design load "
+        "(naming the points that fail); 2 for bad input. Writes schedule.csv, "
+        "schedule.toml, certificate.csv, envelope.csv and plots of gains and certificate vs "
+        "angle into the --out folder.",
         epilog="examples:\n"
-        "  spinectl gains --arch pi-current --out sched/\n"
-        "  spinectl gains --arch pi-torque --crossover 8 --phase-margin 55 --out sched2/\n"
-        "  spinectl gains --points 21 --loads-kg 0 0.229 0.458 --out s3/ --force\n"
+        "  spinectl gains --arch pid-torque --out sched/\n"
+        "  spinectl gains --arch pid-torque --envelope-deg 3.5 --out sched/ --force\n"
+        "  spinectl gains --arch pi-current --points 7 --loads-kg 0 0.458 --out s2/\n"
+        "  spinectl gains --arch pi-torque --no-certify --out s3/   # fast per-joint PI design\n"
         "  spinectl gains --params my_spine.toml --robust --out s4/ # [flux] file = coeffs.toml\n")
-    p.add_argument("--arch", choices=("pi-current", "pi-torque"), default="pi-current",
-                   help="architecture 1 (current loop) or 2 (torque loop)")
+    p.add_argument("--arch", choices=NAMES, default="pi-current",
+                   help="pi-current / pi-torque: PI position loop over the current (paper "
+                   "architecture 1) or torque (architecture 2) PI; pid-current / pid-torque: "
+                   "PIDF position loop over the same inner loops")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--params", type=Path, help="spine parameter file (default: shipped P1)")
     p.add_argument("--points", type=int, help="grid angles across the range (default [gains])")
@@ -129,6 +162,8 @@ def add_cli(sub) -> None:
                    help="inner loop bandwidth target [rad/s]")
     p.add_argument("--loads-kg", "--load-kg", dest="load_kg", type=float, nargs="+",
                    metavar="KG", help="tip loads to design for [kg] (default [gains] loads_kg)")
+    p.add_argument("--envelope-deg", type=float, metavar="DEG",
+                   help="exit 3 unless at least +-DEG is certified at every design load")
     p.add_argument("--no-certify", action="store_true",
                    help="the fast per-joint design only, without the coupled-spine design "
                    "and certificate")

@@ -31,7 +31,9 @@ whether a governed controller limited the reference to its certified envelope) a
 plot.png (positions and references, coil currents and their references, as in Fig 16).
 Angles in degrees only where the option says so (--step-deg, --angle-deg).
 Controllers: open-loop, pi-current, pi-torque, pi-current-sched, pi-torque-sched,
-nmpc, nmpc-rti (those whose modules are installed).
+pid-current-sched, pid-torque-sched, nmpc, nmpc-rti (those whose modules are installed).
+The scheduled controllers (..-sched) limit every joint's reference to the envelope their
+schedule certifies at the scenario's tip load and ramp reference changes.
 """
 
 
@@ -56,7 +58,8 @@ def add_cli(sub) -> None:
                    "tip-torque, or a CSV time series (columns t_s, duty_left1.., tau1_Nm.., "
                    "ref1_rad.. or ref1_deg..)")
     p.add_argument("--controller", default="open-loop", help="open-loop (default), pi-current, "
-                   "pi-torque, pi-current-sched, pi-torque-sched, nmpc, nmpc-rti")
+                   "pi-torque, pi-current-sched, pi-torque-sched, pid-current-sched (PIDF position "
+                   "loop), pid-torque-sched, nmpc, nmpc-rti")
     p.add_argument("--duty", type=float, help="open loop: constant duty on every left coil")
     p.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's)")
     p.add_argument("--step-deg", type=float, default=1.0,

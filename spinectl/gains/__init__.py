@@ -33,19 +33,27 @@ gives :class:`PIGains` scheduled over the measured angle.
 from __future__ import annotations
 
 from ._certificate import PointCertificate, Requirements, certify
+from ._check import ENVELOPE_COLUMNS, certify_schedule, check, check_grid, governor_for
 from ._coupled import CoupledPoint, coupled_points
-from ._default import default_gain_schedule, default_schedule, default_schedule_info
+from ._default import (
+    default_gain_schedule,
+    default_governor,
+    default_schedule,
+    default_schedule_info,
+)
 from ._design import PIDesign, design, design_inner, design_outer
 from ._files import read_schedule
+from ._governor import ReferenceGovernor
 from ._loops import LoopModel, loop_model, loop_models, with_current
 from ._pigains import PIGains
-from ._robust import certify_schedule, confidence_points, robust_certificate
+from ._robust import confidence_points, robust_certificate
 from ._schedule import GainSchedule, schedule
-from ._targets import ARCHS, GainTargets
+from ._targets import ARCHS, NAMES, GainTargets, split_arch
 
-__all__ = ["ARCHS", "CoupledPoint", "GainSchedule", "GainTargets", "LoopModel", "PIDesign",
-           "PIGains", "PointCertificate", "Requirements", "certify", "certify_schedule",
-           "confidence_points", "coupled_points",
-           "default_gain_schedule", "default_schedule",
-           "default_schedule_info", "design", "design_inner", "design_outer", "loop_model",
-           "loop_models", "read_schedule", "robust_certificate", "schedule", "with_current"]
+__all__ = ["ARCHS", "ENVELOPE_COLUMNS", "NAMES", "CoupledPoint", "GainSchedule", "GainTargets",
+           "LoopModel", "PIDesign", "PIGains", "PointCertificate", "ReferenceGovernor",
+           "Requirements", "certify", "certify_schedule", "check", "check_grid",
+           "confidence_points", "coupled_points", "default_gain_schedule", "default_governor",
+           "default_schedule", "default_schedule_info", "design", "design_inner",
+           "design_outer", "governor_for", "loop_model", "loop_models", "read_schedule",
+           "robust_certificate", "schedule", "split_arch", "with_current"]

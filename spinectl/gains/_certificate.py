@@ -54,28 +54,44 @@ class Requirements:
         Least loop-at-a-time margins of every loop [deg, dB].
     disk_margin : float
         Least multivariable disk margin (skew 0) of the position loops.
+    min_decay_per_s : float
+        Least decay rate -Re of the slowest closed-loop pole [1/s].
+    max_gains : tuple of float
+        Ceilings of the position gains (kp [N m/rad], ki [N m/(rad s)], kd [N m s/rad]).
+
+    Examples
+    --------
+    >>> Requirements(0.05, 30.0, 6.0, 0.3, 0.5).min_decay_per_s
+    0.5
     """
 
     min_damping: float
     phase_margin_deg: float
     gain_margin_db: float
     disk_margin: float
+    min_decay_per_s: float = 0.0
+    max_gains: tuple = (np.inf, np.inf, np.inf)
 
     @classmethod
-    def from_targets(cls, t: GainTargets) -> Requirements:
+    def from_targets(cls, t: GainTargets, rate: bool = False) -> Requirements:
         """The certificate requirements of a ``[gains]`` table.
 
         Parameters
         ----------
         t : GainTargets
-            The design targets (their ``cert_*`` fields).
+            The design targets (their ``cert_*`` fields and gain ceilings).
+        rate : bool
+            For a PIDF schedule (its own decay floor).
 
         Returns
         -------
         Requirements
         """
         return cls(t.cert_min_damping, t.cert_phase_margin_deg, t.cert_gain_margin_db,
-                   t.cert_disk_margin)
+                   t.cert_disk_margin,
+                   t.pid_cert_min_decay_per_s if rate else t.cert_min_decay_per_s,
+                   (t.max_position_kp_Nm_per_rad, t.max_position_ki_Nm_per_rads,
+                    t.max_position_kd_Nms_per_rad))
 
 
 @dataclass(frozen=True)
@@ -198,7 +214,8 @@ def certify(cp: CoupledPoint, outer, inner, req: Requirements,
     ----------
     cp : CoupledPoint
     outer, inner : array_like (2, N)
-        (kp, ki) per joint of the position and inner loops.
+        (kp, ki) per joint of the position and inner loops; ``outer`` (3, N) adds kd
+        (PIDF).
     req : Requirements
     exact_disk : bool
         False: the disk margin is its scaled lower bound (no ``control.disk_margins``
@@ -230,6 +247,14 @@ def certify(cp: CoupledPoint, outer, inner, req: Requirements,
     fail = []
     if max_re >= 0:
         fail.append(f"unstable (pole at Re {max_re:.3g} 1/s)")
+    elif -max_re < req.min_decay_per_s:
+        fail.append(f"slowest pole decays at {-max_re:.3g} < {req.min_decay_per_s:g} 1/s")
+    go = np.asarray(outer, float)
+    for row, name, unit in ((0, "kp", "N m/rad"), (1, "ki", "N m/(rad s)"), (2, "kd", "N m s/rad")):
+        if row < go.shape[0] and np.any(go[row] > req.max_gains[row] * (1 + 1e-9)):
+            j = int(np.argmax(go[row]))
+            fail.append(f"{name} joint {j + 1} {go[row, j]:.3g} above its ceiling "
+                        f"{req.max_gains[row]:g} {unit}")
     if zeta < req.min_damping:
         fail.append(f"damping {zeta:.3f} < {req.min_damping:g} at {hz:.3g} Hz")
     for what, vals, lim, unit in (("outer PM", pm[:n], req.phase_margin_deg, "deg"),
@@ -244,6 +269,8 @@ def certify(cp: CoupledPoint, outer, inner, req: Requirements,
         fail.append(f"disk margin {dm:.3f} < {req.disk_margin:g} at {w_dm / (2 * np.pi):.3g} Hz")
     ratios = [zeta / max(req.min_damping, 1e-9), np.min(pm) / max(req.phase_margin_deg, 1e-9),
               np.min(gm) / max(req.gain_margin_db, 1e-9), dm / max(req.disk_margin, 1e-9)]
+    if req.min_decay_per_s > 0:
+        ratios.append(-max_re / req.min_decay_per_s)
     slack = float(min(ratios)) - 1.0 if max_re < 0 else -1.0 - max_re
     return PointCertificate(max_re < 0, max_re, zeta, hz, pm[:n], gm[:n], pm[n:], gm[n:], dm,
                             w_dm / (2 * np.pi), tuple(fail), slack)

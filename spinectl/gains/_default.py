@@ -1,13 +1,25 @@
-"""The default gain schedules of the controllers ``pi-current-sched`` and
-``pi-torque-sched``: shipped, cached or designed once per parameter set."""
+"""The default gain schedules of the controllers ``pi-current-sched``,
+``pi-torque-sched``, ``pid-current-sched`` and ``pid-torque-sched``: shipped, cached or
+designed once per parameter set."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..params import SpineParams
+from ._check import governor_for
 from ._files import _cache_folder, _load_cached, design_key, shipped_folder, write_schedule_files
+from ._governor import ReferenceGovernor
 from ._pigains import PIGains
 from ._schedule import GainSchedule, schedule
-from ._targets import GainTargets
+from ._targets import GainTargets, split_arch
+
+
+def full_name(arch: str) -> str:
+    """``pi-current``, ``pi-torque``, ``pid-current`` or ``pid-torque`` of any spelling
+    :func:`split_arch` takes."""
+    inner, rate = split_arch(arch)
+    return f"{'pid' if rate else 'pi'}-{inner}"
 
 _SCHEDULES: dict = {}
 _GAINS: dict = {}
@@ -23,14 +35,15 @@ def default_gain_schedule(params: SpineParams, arch: str = "current") -> GainSch
     params : SpineParams
         The spine parameters (their ``[gains]`` targets).
     arch : str
-        ``"current"`` or ``"torque"`` (``"pi-current-sched"`` etc. accepted).
+        ``"pi-current"``, ``"pi-torque"``, ``"pid-current"`` or ``"pid-torque"``
+        (``"pi-current-sched"`` etc., and ``"current"`` / ``"torque"`` for the PIs,
+        accepted).
 
     Returns
     -------
     GainSchedule
     """
-    if arch.startswith("pi-"):
-        arch = arch[3:].removesuffix("-sched")
+    arch = full_name(arch)
     targets = GainTargets.from_params(params)
     key = (params, arch, targets)
     if key not in _SCHEDULES:
@@ -64,18 +77,19 @@ def default_schedule(params: SpineParams, arch: str = "current",
     params : SpineParams
         The spine parameters.
     arch : str
-        ``"current"`` or ``"torque"`` (``"pi-current-sched"`` etc. accepted).
+        An architecture name (see :func:`default_gain_schedule`).
     load_kg : float, optional
         Tip load [kg] (default ``schedule_load_kg``).
 
     Returns
     -------
     (PIGains, PIGains)
-        Outer and inner gains scheduled over the joint angle [rad].
+        Outer and inner gains scheduled over the joint angle [rad] (PIDF outer gains for
+        the ``pid-*`` architectures).
     """
     targets = GainTargets.from_params(params)
     load = targets.schedule_load_kg if load_kg is None else float(load_kg)
-    key = (params, arch.removeprefix("pi-").removesuffix("-sched"), targets, load)
+    key = (params, full_name(arch), targets, load)
     if key not in _GAINS:
         _GAINS[key] = default_gain_schedule(params, arch).gains(load)
     return _GAINS[key]
@@ -92,22 +106,51 @@ def default_schedule_info(params: SpineParams, arch: str = "current",
     params : SpineParams
         The spine parameters.
     arch : str
-        ``"current"`` or ``"torque"``.
+        An architecture name (see :func:`default_gain_schedule`).
     load_kg : float, optional
         Tip load the schedule is used at [kg] (default ``schedule_load_kg``).
 
     Returns
     -------
     dict
-        ``loads_kg``, ``load_kg``, ``certified`` and ``certificate`` (text).
+        ``loads_kg``, ``load_kg``, ``certified``, ``certificate`` (text) and
+        ``envelope_deg`` (per joint, the reference limit at the load [deg]).
     """
     sch = default_gain_schedule(params, arch)
     targets = GainTargets.from_params(params)
     c = sch.certificate
     bad = sch.failing()
-    return {"loads_kg": sch.loads_kg,
-            "load_kg": targets.schedule_load_kg if load_kg is None else float(load_kg),
+    load = targets.schedule_load_kg if load_kg is None else float(load_kg)
+    gov = default_governor(params, arch, load)
+    env = [] if gov is None else [float(np.rad2deg(v)) for v in gov.envelope_rad]
+    return {"loads_kg": sch.loads_kg, "load_kg": load,
             "certified": sch.certified,
-            "certificate": (f"{len(c) - len(bad)}/{len(c)} points pass on the coupled spine "
-                            f"(least damping {c.min_damping.min():.3f}, disk margin >= "
-                            f"{c.disk_margin.min():.3f})") if c is not None else "none"}
+            "certificate": (f"{len(c) - len(bad)}/{len(c)} check points pass on the coupled "
+                            f"spine; certified envelope +-{min(env):.2f} deg at {load:g} kg, "
+                            "references beyond it limited") if env else "none",
+            "envelope_deg": env}
+
+
+def default_governor(params: SpineParams, arch: str,
+                     load_kg: float | None = None) -> ReferenceGovernor | None:
+    """The reference governor of a default schedule at a tip load: every joint's
+    reference limited to its certified envelope, changes ramped over
+    ``governor_ramp_s``.
+
+    Parameters
+    ----------
+    params : SpineParams
+        The spine parameters.
+    arch : str
+        An architecture name (see :func:`default_gain_schedule`).
+    load_kg : float, optional
+        Tip load [kg] (default ``schedule_load_kg``).
+
+    Returns
+    -------
+    ReferenceGovernor or None
+        None for a schedule without an envelope.
+    """
+    targets = GainTargets.from_params(params)
+    load = targets.schedule_load_kg if load_kg is None else float(load_kg)
+    return governor_for(default_gain_schedule(params, arch), load, n=params.n)

@@ -20,7 +20,7 @@ from ..io import read_table, read_toml
 from ..params import ControlSettings, MPCSettings, SpineParams, data_path
 from ._report import CERT_COLUMNS
 from ._schedule import _COLUMNS, GainSchedule
-from ._targets import GainTargets
+from ._targets import GainTargets, split_arch
 
 
 def _first_grid(tab: pd.DataFrame) -> np.ndarray:
@@ -111,7 +111,25 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
                           f"(field 'arch' of {toml_path.name}), "
                           f"not {arch!r} (the inner-loop gains differ in units)")
     df["joint"] = df["joint"].astype(int)
-    return GainSchedule(file_arch or arch, _first_grid(df), df, None), path
+    rate = doc.get("rate") if toml_path is not None else None
+    if not isinstance(rate, bool):
+        rate = "outer_kd" in df and bool((df["outer_kd"].to_numpy(float) > 0).any())
+    if rate:
+        kd = df["outer_kd"].to_numpy(float) if "outer_kd" in df else np.array([np.nan])
+        if not np.all(np.isfinite(kd)) or np.any(kd < 0):
+            raise DataError(f"{path}: a PIDF schedule needs finite 'outer_kd' >= 0 N m s/rad "
+                            "in every row")
+    env = None
+    env_path = (toml_path or path).parent / "envelope.csv"
+    if env_path.exists():
+        from ._check import ENVELOPE_COLUMNS
+
+        env = read_table(env_path, ENVELOPE_COLUMNS[:4], rest=True).frame(infer=True)
+        if "design_load" not in env:
+            env["design_load"] = True
+        env["envelope_deg"] = np.rad2deg(env["envelope_rad"].to_numpy(float))
+    return GainSchedule(file_arch or arch, _first_grid(df), df, None, rate=rate,
+                        envelope=env), path
 
 
 #: Modules of the gains package that do not design: file reading, writing and keys, and the
@@ -167,6 +185,8 @@ def write_schedule_files(sch: GainSchedule, folder: Path, key: str) -> None:
     try:
         sch.table.to_csv(tmp / "schedule.csv", index=False)
         sch.certificate.to_csv(tmp / "certificate.csv", index=False)
+        if sch.envelope is not None:
+            sch.envelope.to_csv(tmp / "envelope.csv", index=False)
         (tmp / "key.txt").write_text(key + "\n")
         shutil.rmtree(folder, ignore_errors=True)
         os.replace(tmp, folder)
@@ -176,9 +196,11 @@ def write_schedule_files(sch: GainSchedule, folder: Path, key: str) -> None:
 
 def _load_cached(folder: Path, arch: str, targets: GainTargets,
                  key: str | None = None) -> GainSchedule | None:
+    inner, rate = split_arch(arch)
     try:
         tab = pd.read_csv(folder / "schedule.csv")
         cert = pd.read_csv(folder / "certificate.csv")
+        env = pd.read_csv(folder / "envelope.csv")
     except (OSError, ValueError, pd.errors.ParserError):
         return None
     for df, cols in ((tab, ("coil", "binding", "note")), (cert, ("situation", "binding",
@@ -194,4 +216,4 @@ def _load_cached(folder: Path, arch: str, targets: GainTargets,
                 return None
         except OSError:
             return None
-    return GainSchedule(arch, _first_grid(tab), tab, targets, 0.0, cert)
+    return GainSchedule(inner, _first_grid(tab), tab, targets, 0.0, cert, rate, env)

@@ -28,22 +28,6 @@ def _row(c, load, situation, joint, th, bw, wc, binding):
             "passed": c.passed, "binding": binding, "failures": "; ".join(c.failures)}
 
 
-def certificate_rows(d, grid, load: float, upright: int) -> list[dict]:
-    """Rows of :data:`CERT_COLUMNS` of one load's :class:`LoadDesign`."""
-    n = len(d.outer)
-    rows = []
-    for j in range(n):
-        for k, th in enumerate(grid):
-            rows.append(_row(d.fig16[j][k], load, "fig16", j + 1, th,
-                             d.outer[j][k].bandwidth_radps, d.wc_target[j, k], d.binding[j, k]))
-    for k, th in enumerate(grid):
-        rows.append(_row(d.table3[k], load, "table3", 0, th,
-                         min(d.outer[j][k].bandwidth_radps for j in range(n)),
-                         float(np.min(d.wc_target[:, k])),
-                         next((b for b in d.binding[:, k] if b), "")))
-    return rows
-
-
 def certificate_figure(cert: pd.DataFrame, load: float, targets, title: str):
     """Figure of the certificate of one load against angle: least damping, loop-at-a-time
     phase and gain margins and disk margin, per joint (Fig 16 situation) and for every

@@ -20,14 +20,11 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from .. import linearize as lz
 from ..errors import ConfigError
 from ..flux import FluxCoeffs
-from ..lookup import TorqueTable
-from ..params import GainTargets, SpineParams
-from ._certificate import Requirements, certify, serial_blas
-from ._coupled import coupled_points
-from ._report import _row
+from ..params import SpineParams
+from ._certificate import serial_blas
+from ._check import certify_schedule
 from ._schedule import GainSchedule
 
 #: Figures of the certificate and which way is worse (the least is the worst but for
@@ -79,59 +76,6 @@ def confidence_points(flux: FluxCoeffs, level: float = 0.95) -> list[FluxCoeffs]
                                            source=f"{flux.source} ({level:.0%} set, axis "
                                                   f"{i + 1}{'+' if sign > 0 else '-'})"))
     return out
-
-
-def _situations(n: int, grid: np.ndarray):
-    for j in range(n):
-        for th in grid:
-            theta = np.zeros(n)
-            theta[j] = th
-            yield "fig16", j + 1, th, theta
-    for th in grid:
-        yield "table3", 0, th, np.full(n, th)
-
-
-@serial_blas
-def certify_schedule(params: SpineParams, sched: GainSchedule, load_kg: float,
-                     flux: FluxCoeffs | None = None,
-                     table: TorqueTable | None = None) -> pd.DataFrame:
-    """The certificate of a schedule's gains at one load on the spine with ``flux``.
-
-    Parameters
-    ----------
-    params : SpineParams
-        The spine the schedule was designed for (nominal coefficients).
-    sched : GainSchedule
-        The schedule (its gains at ``load_kg`` and its grid of that load).
-    load_kg : float
-        Tip load [kg].
-    flux : FluxCoeffs, optional
-        The plant's coefficients (default: the nominal ones).
-    table : TorqueTable, optional
-        The controllers' eq-20 table (default: of the nominal coefficients, what the
-        controllers run with whatever the plant).
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per situation, angle and joint, the columns of ``certificate.csv``
-        (bandwidth columns NaN: the certificate of given gains designs nothing).
-    """
-    targets = sched.targets or GainTargets.from_params(params)
-    req = Requirements.from_targets(targets)
-    table = table or TorqueTable.for_params(params)
-    plant = params if flux is None else params.with_(flux=flux)
-    model = lz.model_for(plant)
-    outer, inner = sched.gains(load_kg)
-    grid = sched.grid_of(load_kg)
-    sits = list(_situations(params.n, grid))
-    ops = lz.trim_many(model, np.array([th for *_, th in sits]), load_kg, params=plant)
-    cps = coupled_points(model, ops, sched.arch, targets, table, plant)
-    rows = []
-    for (sit, joint, th, theta), cp in zip(sits, cps, strict=True):
-        c = certify(cp, outer.matrix_at(theta), np.array(inner.at(theta)), req)
-        rows.append(_row(c, load_kg, sit, joint, th, np.nan, np.nan, ""))
-    return pd.DataFrame(rows)
 
 
 @serial_blas

@@ -15,22 +15,25 @@ from .. import linearize as lz
 from ..errors import ConfigError, DomainError
 from ..lookup import TorqueTable
 from ..params import SpineParams
-from ._certificate import Requirements, serial_blas
-from ._coupled import coupled_points
-from ._coupled_design import LoadDesign, design_load
+from ._certificate import Requirements, certify, serial_blas
+from ._check import _pool_map, check
+from ._coupled import closed_loop, coupled_points
 from ._design import design_inner, design_outer
+from ._joint import tune_load
 from ._loops import loop_models
 from ._pigains import PIGains
-from ._report import CERT_COLUMNS, certificate_figure, certificate_rows
-from ._targets import ARCHS, GainTargets
+from ._report import CERT_COLUMNS, certificate_figure
+from ._ss import _bandwidth, _modal, _step_info
+from ._targets import GainTargets, split_arch
 
 _COLUMNS = ["joint", "load_kg", "theta_rad", "theta_deg", "coil", "current_A", "torque_Nm",
             "inner_kp", "inner_ki", "inner_crossover_radps", "inner_phase_margin_deg",
             "inner_gain_margin_db", "inner_bandwidth_radps", "inner_met",
-            "outer_kp", "outer_ki", "outer_crossover_target_radps", "outer_crossover_radps",
-            "outer_phase_margin_deg",
+            "outer_kp", "outer_ki", "outer_kd", "outer_crossover_target_radps",
+            "outer_crossover_radps", "outer_phase_margin_deg",
             "outer_gain_margin_db", "outer_bandwidth_radps", "rise_time_s", "settling_time_s",
-            "overshoot_pct", "stable", "outer_met", "spec_met", "certified", "binding", "note"]
+            "overshoot_pct", "slowest_pole_per_s", "stable", "outer_met", "spec_met",
+            "certified", "binding", "note"]
 
 
 @dataclass
@@ -40,6 +43,7 @@ class GainSchedule:
     Attributes
     ----------
     arch : str
+        Inner loop: ``"current"`` or ``"torque"``.
     theta_grid_rad : ndarray (m,)
         Joint angles [rad] of the first (least) load's grid; every load has its own
         (:meth:`grid_of`).
@@ -50,9 +54,13 @@ class GainSchedule:
     wall_s : float
         Time the design took [s].
     certificate : pandas.DataFrame or None
-        The coupled-spine certificate, columns
+        The coupled-spine certificate on the check grid, columns
         :data:`spinectl.gains._report.CERT_COLUMNS` (None for a schedule read from a file
         without one).
+    rate : bool
+        PIDF position loops (``outer_kd`` in the table) instead of PI.
+    envelope : pandas.DataFrame or None
+        The certified envelope (:data:`spinectl.gains._check.ENVELOPE_COLUMNS`).
     """
 
     arch: str
@@ -61,6 +69,14 @@ class GainSchedule:
     targets: GainTargets
     wall_s: float = 0.0
     certificate: pd.DataFrame | None = None
+    rate: bool = False
+    envelope: pd.DataFrame | None = None
+
+    @property
+    def name(self) -> str:
+        """The architecture's full name: ``pi-current``, ``pi-torque``, ``pid-current``
+        or ``pid-torque``."""
+        return f"{'pid' if self.rate else 'pi'}-{self.arch}"
 
     @property
     def loads_kg(self) -> list[float]:
@@ -147,23 +163,27 @@ class GainSchedule:
             def arr(col):
                 return (1 - w) * self._arrays(lo, col, g) + w * self._arrays(hi, col, g)
 
-        return (PIGains(arr("outer_kp"), arr("outer_ki"), g),
+        kd = arr("outer_kd") if self.rate else None
+        tf = self.targets.derivative_filter_s if self.targets is not None else 5e-3
+        return (PIGains(arr("outer_kp"), arr("outer_ki"), g, kd=kd, filter_s=tf),
                 PIGains(arr("inner_kp"), arr("inner_ki"), g))
 
     def summary(self) -> str:
         """A few lines per joint and load: gain ranges, margins, targets met, certified."""
         t = self.table
-        lines = [f"gain schedule, architecture {self.arch}: {t['joint'].nunique()} joints x "
+        lines = [f"gain schedule {self.name}: {t['joint'].nunique()} joints x "
                  f"{self.theta_grid_rad.size} angles x {len(self.loads_kg)} loads "
                  f"({len(t)} designs, {self.wall_s:.2f} s)"]
         for (j, load), g in t.groupby(["joint", "load_kg"]):
             lines.append(
                 f"  joint {j} load {load:g} kg: outer kp {g.outer_kp.min():.3g}..."
                 f"{g.outer_kp.max():.3g} N m/rad, ki {g.outer_ki.min():.3g}..."
-                f"{g.outer_ki.max():.3g}; inner kp {g.inner_kp.min():.3g}...{g.inner_kp.max():.3g}"
-                f"; outer PM >= {g.outer_phase_margin_deg.min():.1f} deg, crossover "
-                f"{g.outer_crossover_radps.min():.3g}...{g.outer_crossover_radps.max():.3g} rad/s;"
-                f" targets met at {int(g.outer_met.sum() + 0)}/{len(g)} (outer), "
+                f"{g.outer_ki.max():.3g}"
+                + (f", kd {g.outer_kd.min():.3g}...{g.outer_kd.max():.3g}" if self.rate else "")
+                + f"; inner kp {g.inner_kp.min():.3g}...{g.inner_kp.max():.3g}"
+                f"; outer PM >= {g.outer_phase_margin_deg.min():.1f} deg, bandwidth "
+                f"{g.outer_bandwidth_radps.min():.3g}...{g.outer_bandwidth_radps.max():.3g} "
+                f"rad/s; margins met at {int(g.outer_met.sum() + 0)}/{len(g)} (outer), "
                 f"{int(g.inner_met.sum())}/{len(g)} (inner)"
                 + (f", certified at {int(g.certified.astype(bool).sum())}/{len(g)}"
                    if "certified" in g else ""))
@@ -176,10 +196,36 @@ class GainSchedule:
                 f"{min(c.outer_pm_deg.min(), c.inner_pm_deg.min()):.1f} deg, GM >= "
                 f"{min(c.outer_gm_db.min(), c.inner_gm_db.min()):.1f} dB, disk margin >= "
                 f"{c.disk_margin.min():.3f})")
-            for _, r in bad.head(10).iterrows():
+            if self.envelope is not None:
+                lines.append("  certified envelope (every check point inside passes):")
+                for load, g in self.envelope.groupby("load_kg"):
+                    kind = "design load" if g.design_load.iloc[0] else "check load"
+                    per = ", ".join(f"{'all' if r.joint == 0 else 'j' + str(r.joint)} "
+                                    f"{r.situation} +-{r.envelope_deg:.2f}"
+                                    for r in g.itertuples())
+                    lines.append(f"    {load:g} kg ({kind}): +-{g.envelope_deg.min():.2f} deg "
+                                 f"[{per}]")
+            outside = bad if self.envelope is None else self._failing_inside()
+            for _, r in outside.head(10).iterrows():
                 lines.append(f"  FAILS: load {r.load_kg:g} kg, {r.situation}, joint "
                              f"{r.joint}, {r.theta_deg:.3f} deg: {r.failures}")
         return "\n".join(lines)
+
+    def envelope_deg(self, load_kg: float) -> float:
+        """The least certified envelope over every joint and situation at a load [deg]."""
+        env = self.envelope
+        if env is None:
+            raise DomainError("gain schedule: no envelope (not certified)")
+        rows = env[np.isclose(env["load_kg"], load_kg)]
+        if not len(rows):
+            raise DomainError(f"gain schedule: no envelope at {load_kg:g} kg")
+        return float(rows["envelope_deg"].min())
+
+    def _failing_inside(self) -> pd.DataFrame:
+        """The failing certificate rows of the design loads whose |theta| is inside the
+        reach the design grid asked for (what an envelope short of the grid cost)."""
+        bad = self.failing()
+        return bad[np.isin(bad["load_kg"], self.loads_kg)]
 
     __str__ = summary
 
@@ -203,24 +249,29 @@ class GainSchedule:
         def arr(v):
             return "[" + ", ".join(f"{x:.10g}" for x in v) + "]"
 
-        out = [f"# PI gain schedule, architecture {self.arch} (spinectl gains)",
-               "# outer: tau* [N m] = kp e + ki int e, e [rad]; inner: duty = kp e + ki int e,",
+        pos = ("kp e + ki int e - kd s/(filter_s s + 1) theta" if self.rate else
+               "kp e + ki int e")
+        out = [f"# gain schedule {self.name} (spinectl gains)",
+               f"# outer: tau* [N m] = {pos}, e [rad]; inner: duty = kp e + ki int e,",
                "# e in " + ("A (current loop)" if self.arch == "current" else
                             "N m (torque loop on |tau*| - tau_lookup i^2)"),
-               f'arch = "{self.arch}"', f"theta_grid_rad = {arr(self.theta_grid_rad)}", ""]
+               f'arch = "{self.arch}"', f"rate = {'true' if self.rate else 'false'}",
+               f"theta_grid_rad = {arr(self.theta_grid_rad)}", ""]
         t = self.targets
         out += ["[targets]", f"inner_bandwidth_radps = {t.inner_bandwidth_radps:g}",
                 f"outer_crossover_radps = {arr(t.outer_crossover_radps)}",
-                f"outer_phase_margin_deg = {t.outer_phase_margin_deg:g}", ""]
+                f"outer_phase_margin_deg = {t.outer_phase_margin_deg:g}",
+                f"derivative_filter_s = {t.derivative_filter_s:g}", ""]
         for k, load in enumerate(self.loads_kg):
             tab = self.table[np.isclose(self.table["load_kg"], load)]
             for j, g in tab.groupby("joint"):
                 g = g.sort_values("theta_rad")
                 out += [f"[[schedule]]  # load {k + 1}, joint {j}", f"load_kg = {load:g}",
                         f"joint = {j}", f"theta_grid_rad = {arr(g['theta_rad'].to_numpy())}"]
-                for col in ("outer_kp", "outer_ki", "inner_kp", "inner_ki",
-                            "outer_phase_margin_deg", "outer_crossover_radps",
-                            "inner_phase_margin_deg"):
+                cols = ("outer_kp", "outer_ki") + (("outer_kd",) if self.rate else ()) + (
+                    "inner_kp", "inner_ki", "outer_phase_margin_deg", "outer_bandwidth_radps",
+                    "inner_phase_margin_deg")
+                for col in cols:
                     out.append(f"{col} = {arr(g[col].to_numpy())}")
                 out.append("")
         return "\n".join(out)
@@ -249,7 +300,8 @@ class GainSchedule:
                   ("inner_ki", "inner ki [1/(A s)]" if self.arch == "current" else
                    "inner ki [1/(N m s)]"),
                   ("outer_phase_margin_deg", "outer phase margin [deg]"),
-                  ("outer_crossover_radps", "outer crossover [rad/s]")]
+                  ("outer_kd", "outer kd [N m s/rad]") if self.rate else
+                  ("outer_bandwidth_radps", "outer closed-loop bandwidth [rad/s]")]
         for a, (col, label) in zip(ax.ravel(), panels, strict=True):
             for j, g in tab.groupby("joint"):
                 g = g.sort_values("theta_rad")
@@ -264,7 +316,7 @@ class GainSchedule:
         for a in ax[-1]:
             a.set_xlabel("joint angle [deg]")
         ax[0, 0].legend(fontsize=8)
-        fig.suptitle(f"PI gain schedule, architecture {self.arch}, tip load {load:g} kg")
+        fig.suptitle(f"Gain schedule {self.name}, tip load {load:g} kg")
         return fig
 
     def plot(self, path, load_kg: float | None = None) -> None:
@@ -295,47 +347,104 @@ class GainSchedule:
             raise DomainError("gain schedule: no certificate (read from a file without one)")
         load = self.loads_kg[0] if load_kg is None else load_kg
         return certificate_figure(self.certificate, load, self.targets,
-                                  f"Certificate on the coupled spine, architecture {self.arch}, "
+                                  f"Certificate on the coupled spine, {self.name}, "
                                   f"tip load {load:g} kg")
 
 
+def _start_gains(params: SpineParams, rate: bool) -> np.ndarray:
+    """(R, N) gains the upright tuning starts from: the ``[control]`` position gains, and
+    kd = 0.03 N m s/rad for a PIDF."""
+    c, n = params.control, params.n
+    kp = np.broadcast_to(np.asarray(c.position_kp_Nm_per_rad or [5.0], float), (n,))
+    ki = np.broadcast_to(np.asarray(c.position_ki_Nm_per_rads or [1.0], float), (n,))
+    rows = [kp, ki] + ([np.full(n, 0.03)] if rate else [])
+    return np.array(rows, float)
+
+
+def _tuned_row(cp, go, gi, j: int, req: Requirements, targets) -> dict:
+    """The outer-loop columns of joint j at a Fig 16 design point of a tuned schedule:
+    its loop-at-a-time margins, its closed-loop bandwidth and step (theta*_j -> theta_j,
+    every loop closed) and the slowest pole."""
+    c = certify(cp, go, gi, req, exact_disk=False)
+    a, b, cc, d = closed_loop(cp, go, gi)
+    siso = (a, b[:, j:j + 1], cc[j:j + 1], d[j:j + 1, j:j + 1])
+    mod = _modal(siso)
+    st = _step_info(siso, 4.0 * targets.spec_settling_s, mod=mod) if c.stable else {
+        "RiseTime": np.nan, "SettlingTime": np.nan, "Overshoot": np.nan}
+    return {"outer_kp": go[0, j], "outer_ki": go[1, j],
+            "outer_kd": go[2, j] if go.shape[0] == 3 else 0.0,
+            "outer_crossover_target_radps": np.nan, "outer_crossover_radps": np.nan,
+            "outer_phase_margin_deg": float(c.outer_pm_deg[j]),
+            "outer_gain_margin_db": float(c.outer_gm_db[j]),
+            "outer_bandwidth_radps": _bandwidth(siso, mod) if c.stable else np.nan,
+            "rise_time_s": st["RiseTime"], "settling_time_s": st["SettlingTime"],
+            "overshoot_pct": st["Overshoot"], "slowest_pole_per_s": -c.max_real,
+            "stable": c.stable,
+            "outer_met": bool(c.outer_pm_deg[j] >= req.phase_margin_deg
+                              and c.outer_gm_db[j] >= req.gain_margin_db)}
+
+
+def _designed_row(out) -> dict:
+    """The outer-loop columns of a per-joint design (:class:`PIDesign`)."""
+    st = out.step
+    return {"outer_kp": out.kp, "outer_ki": out.ki, "outer_kd": 0.0,
+            "outer_crossover_target_radps": out.target_crossover_radps,
+            "outer_crossover_radps": out.crossover_radps,
+            "outer_phase_margin_deg": out.phase_margin_deg,
+            "outer_gain_margin_db": out.gain_margin_db,
+            "outer_bandwidth_radps": out.bandwidth_radps, "rise_time_s": st["RiseTime"],
+            "settling_time_s": st["SettlingTime"], "overshoot_pct": st["Overshoot"],
+            "slowest_pole_per_s": np.nan, "stable": out.stable, "outer_met": out.met}
+
+
 @serial_blas
-def _one_load(args, tick=None) -> tuple[list, list]:
-    """Schedule rows and certificate rows of one tip load (see :func:`schedule`)."""
-    params, arch, targets, grid, upright, load, keep, table, coupled = args
-    req = Requirements.from_targets(targets)
+def _one_load(args, tick=None) -> list:
+    """Schedule rows of one tip load (see :func:`schedule`)."""
+    params, arch, rate, targets, grid, upright, load, keep, table, coupled = args
+    req = Requirements.from_targets(targets, rate)
     model = lz.model_for(params)
     n, m = params.n, grid.size
     theta = np.zeros((n * m + m, n))
     for j in range(n):
         theta[j * m:(j + 1) * m, j] = grid
     theta[n * m:] = grid[:, None]
-    rows, cert_rows = [], []
     ops = lz.trim_many(model, theta, load, params=params)
     f_ops = ops[:n * m]
     lms_flat = loop_models(model, f_ops, [j for j in range(n) for _ in range(m)], arch,
                            targets, table, params)
     lms = [lms_flat[j * m:(j + 1) * m] for j in range(n)]
     inner = [[design_inner(lm, targets) for lm in row] for row in lms]
+    gi = np.array([[[inner[j][k].kp for k in range(m)] for j in range(n)],
+                   [[inner[j][k].ki for k in range(m)] for j in range(n)]])
+    outer_cols = {}
     if coupled:
         cps = coupled_points(model, ops, arch, targets, table, params)
         fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
-        d = design_load(lms, inner, fig16, cps[n * m:], upright, targets, req,
-                        tick=tick)
-        cert_rows += certificate_rows(d, grid, load, upright)
+        goal = targets.pid_tune_decay_goal_per_s if rate else targets.tune_decay_goal_per_s
+        tu = tune_load(fig16, cps[n * m:], upright, gi, _start_gains(params, rate), req, goal,
+                       tick)
+        for j in keep:
+            for k in range(m):
+                g_in = gi[:, :, upright].copy()
+                g_in[:, j] = gi[:, j, k]
+                outer_cols[j, k] = _tuned_row(fig16[j][k], tu.gains(k, upright, j), g_in, j,
+                                              req, targets)
+                outer_cols[j, k]["binding"] = (f"tuned jointly (least slack "
+                                               f"{tu.slack[k]:+.3f})")
     else:
-        d = LoadDesign([[design_outer(lms[j][k], inner[j][k], targets) for k in range(m)]
-                        for j in range(n)], inner,
-                       np.array([[targets.outer_crossover_radps[j]] * m for j in range(n)]))
-        d.binding = np.full((n, m), "not certified (per-joint design)", dtype=object)
+        for j in keep:
+            for k in range(m):
+                outer_cols[j, k] = _designed_row(design_outer(lms[j][k], inner[j][k], targets))
+                outer_cols[j, k]["binding"] = "not certified (per-joint design)"
         if tick:
             tick(n * m)
+    rows = []
     for j in keep:
         for k, th in enumerate(grid):
-            op, lm, inn, out = f_ops[j * m + k], lms[j][k], d.inner[j][k], d.outer[j][k]
-            st = out.step
-            spec = bool(out.stable and st["SettlingTime"] <= targets.spec_settling_s
-                        and st["Overshoot"] <= targets.spec_overshoot_pct)
+            op, lm, inn, oc = f_ops[j * m + k], lms[j][k], inner[j][k], outer_cols[j, k]
+            spec = bool(oc["stable"] and oc["settling_time_s"] <= targets.spec_settling_s
+                        and oc["overshoot_pct"] <= targets.spec_overshoot_pct)
+            binding = oc.pop("binding")
             rows.append({
                 "joint": j + 1, "load_kg": load, "theta_rad": th,
                 "theta_deg": np.rad2deg(th), "coil": lm.plant.coil,
@@ -344,28 +453,20 @@ def _one_load(args, tick=None) -> tuple[list, list]:
                 "inner_crossover_radps": inn.crossover_radps,
                 "inner_phase_margin_deg": inn.phase_margin_deg,
                 "inner_gain_margin_db": inn.gain_margin_db,
-                "inner_bandwidth_radps": inn.bandwidth_radps, "inner_met": inn.met,
-                "outer_kp": out.kp, "outer_ki": out.ki,
-                "outer_crossover_target_radps": d.wc_target[j, k],
-                "outer_crossover_radps": out.crossover_radps,
-                "outer_phase_margin_deg": out.phase_margin_deg,
-                "outer_gain_margin_db": out.gain_margin_db,
-                "outer_bandwidth_radps": out.bandwidth_radps,
-                "rise_time_s": st["RiseTime"], "settling_time_s": st["SettlingTime"],
-                "overshoot_pct": st["Overshoot"], "stable": out.stable,
-                "outer_met": out.met, "spec_met": spec,
-                "certified": d.certified(j, k) if coupled else False,
-                "binding": d.binding[j, k],
-                "note": "; ".join(x for x in (inn.note, out.note) if x)})
-    return rows, cert_rows
+                "inner_bandwidth_radps": inn.bandwidth_radps, "inner_met": inn.met, **oc,
+                "spec_met": spec, "certified": False, "binding": binding,
+                "note": "; ".join(x for x in (inn.note, oc.get("note", "")) if x)})
+    return rows
 
 
 def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | None = None,
              joints=None, grid=None, loads=None, table: TorqueTable | None = None,
              progress: bool = False, coupled: bool = True,
              workers: int | None = None) -> GainSchedule:
-    """Design both loops of ``arch`` on a grid of joint angles, per tip load, on the coupled
-    spine, and certify every point (:mod:`spinectl.gains._coupled_design`).
+    """Tune the position gains of ``arch`` on a grid of joint angles, per tip load, on the
+    coupled spine (every joint together, :mod:`spinectl.gains._joint`), then certify the
+    schedule on its finer check grid and find the envelope it certifies
+    (:func:`check`).
 
     At grid angle theta_k of joint j the spine is trimmed with joint j at theta_k and the
     other joints upright (the Fig 16 situation), and with every joint at theta_k (Table
@@ -374,7 +475,9 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     Parameters
     ----------
     params : SpineParams
-    arch : {"current", "torque"}
+    arch : str
+        ``"pi-current"``, ``"pi-torque"``, ``"pid-current"`` or ``"pid-torque"`` (the
+        inner loop alone, ``"current"`` or ``"torque"``, means its PI).
     targets : GainTargets, optional
         Default from ``[gains]``.
     joints : iterable of int, optional
@@ -390,9 +493,9 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     progress : bool
         Show a progress bar.
     coupled : bool
-        Design on the coupled spine and certify (default). False: each joint's position
-        loop designed on its own loop model with the other joints' loops open, and no
-        certificate (the fast per-joint design).
+        Tune on the coupled spine and certify (default). False: each joint's position
+        PI designed on its own loop model with the other joints' loops open, and no
+        certificate (the fast per-joint design; PI only).
     workers : int, optional
         Processes designing the loads in parallel (default: one per load, up to the
         number of cores; 1 designs them here, one after the other).
@@ -400,10 +503,13 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     Returns
     -------
     GainSchedule
-        With its :attr:`GainSchedule.certificate` (None when not ``coupled``).
+        With its :attr:`GainSchedule.certificate` and :attr:`GainSchedule.envelope`
+        (None when not ``coupled``).
     """
-    if arch not in ARCHS:
-        raise ConfigError(f"gains: architecture must be one of {ARCHS}, got {arch!r}")
+    inner_arch, rate = split_arch(arch)
+    if rate and not coupled:
+        raise ConfigError(f"gains: {arch} is tuned on the coupled spine only (drop "
+                          "no-certify)")
     t0 = time.perf_counter()
     targets = targets or GainTargets.from_params(params)
     n = params.n
@@ -419,29 +525,20 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
         from tqdm import tqdm
         bar = tqdm(total=len(loads) * n * m, desc=f"gains {arch}", unit="point")
     workers = min(len(loads), os.cpu_count() or 1) if workers is None else max(1, workers)
-    args = [(params, arch, targets, g, int(np.nonzero(g == 0.0)[0][0]), load, keep, table,
-             coupled) for g, load in zip(grids, loads, strict=True)]
-    rows, cert_rows = [], []
+    args = [(params, inner_arch, rate, targets, g, int(np.nonzero(g == 0.0)[0][0]), load,
+             keep, table, coupled) for g, load in zip(grids, loads, strict=True)]
     if workers > 1 and len(loads) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-            for r, c in ex.map(_one_load, args):
-                rows += r
-                cert_rows += c
-                if bar is not None:
-                    bar.update(n * m)
+        parts = _pool_map(_one_load, args, workers, bar, n * m)
     else:
-        for a in args:
-            r, c = _one_load(a, bar.update if bar is not None else None)
-            rows += r
-            cert_rows += c
+        parts = [_one_load(a, bar.update if bar is not None else None) for a in args]
     if bar is not None:
         bar.close()
-    tab = pd.DataFrame(rows, columns=_COLUMNS)
-    cert = pd.DataFrame(cert_rows, columns=CERT_COLUMNS) if coupled else None
-    return GainSchedule(arch, grids[0], tab, targets, time.perf_counter() - t0, cert)
+    tab = pd.DataFrame([r for p in parts for r in p], columns=_COLUMNS)
+    sch = GainSchedule(inner_arch, grids[0], tab, targets, 0.0, None, rate)
+    if coupled:
+        check(params, sch, table, workers, progress)
+    sch.wall_s = time.perf_counter() - t0
+    return sch
 
 
 def _with_zero(grid) -> np.ndarray:

@@ -60,7 +60,28 @@ class GainTargets:
         Certificate: least multivariable disk margin (skew 0) of the position loops.
     backoff : float
         Factor in (0, 1) a position loop's crossover target is multiplied by when a point
-        fails its certificate, before it is designed again.
+        fails its certificate, before it is designed again (the per-joint design).
+    cert_min_decay_per_s : float
+        Certificate of a PI schedule: least decay rate -Re of the slowest closed-loop
+        pole [1/s] (a design cannot buy margins by switching its integrators off).
+    pid_cert_min_decay_per_s : float
+        The same for a PIDF schedule [1/s].
+    max_position_kp_Nm_per_rad, max_position_ki_Nm_per_rads, max_position_kd_Nms_per_rad
+        Gain ceilings of the position loops [N m/rad, N m/(rad s), N m s/rad]: the joint
+        tuning stays below them and the certificate fails a point above them.
+    derivative_filter_s : float
+        Time constant of a PIDF position loop's derivative filter [s].
+    tune_decay_goal_per_s, pid_tune_decay_goal_per_s : float
+        Decay rate of the slowest closed-loop pole the joint tuning of a PI / PIDF
+        schedule aims for beyond the floor [1/s] (speed bought with the room the other
+        requirements leave).
+    check_refine : int
+        The certificate's check grid has this many intervals per design-grid interval.
+    check_load_factor : float
+        The certificate also checks this multiple of the largest design load.
+    governor_ramp_s : float
+        The scheduled controllers shape every reference change into a ramp this long
+        [s] (at least one period of the loaded chain's sway mode).
     """
 
     inner_bandwidth_radps: float = setting(unit="rad/s", gt=0)
@@ -84,6 +105,17 @@ class GainTargets:
     cert_gain_margin_db: float = setting(unit="dB", ge=0)
     cert_disk_margin: float = setting(ge=0, lt=2)
     backoff: float = setting(gt=0, lt=1)
+    cert_min_decay_per_s: float = setting(0.1, unit="1/s", ge=0)
+    pid_cert_min_decay_per_s: float = setting(0.5, unit="1/s", ge=0)
+    max_position_kp_Nm_per_rad: float = setting(50.0, unit="N m/rad", gt=0)
+    max_position_ki_Nm_per_rads: float = setting(100.0, unit="N m/(rad s)", gt=0)
+    max_position_kd_Nms_per_rad: float = setting(1.0, unit="N m s/rad", gt=0)
+    derivative_filter_s: float = setting(5e-3, unit="s", gt=0, le=1)
+    tune_decay_goal_per_s: float = setting(1.0, unit="1/s", gt=0)
+    pid_tune_decay_goal_per_s: float = setting(2.0, unit="1/s", gt=0)
+    check_refine: int = setting(2, ge=1, le=8)
+    check_load_factor: float = setting(1.2, ge=1, le=3)
+    governor_ramp_s: float = setting(0.75, unit="s", gt=0, le=10)
 
     @classmethod
     def from_params(cls, params: SpineParams) -> GainTargets:
