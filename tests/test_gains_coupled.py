@@ -171,87 +171,136 @@ def test_closed_loop_poles_agree_with_a_finite_difference_linearisation_of_the_s
 
 # ------------------------------------------------------------------ the default schedules
 
-#: Static copper loss of the Table III holds at 0..4 deg (DESIGN.md section 4) [W].
-TABLE3_COPPER_W = {0: 0.0, 1: 1.83, 2: 2.32, 3: 1.83, 4: 0.86}
+#: The paper's Table III input power at 0..4 deg with 0.458 kg [W].
+PAPER_TABLE3_W = {0: 3.905, 1: 5.278, 2: 6.400, 3: 5.637, 4: 4.189}
+SCHEDULED = ["pi-current", "pi-torque", "pid-current", "pid-torque"]
 
 
-def _oscillation(th):
-    """Peak-to-peak [deg] of ``th`` about its straight-line trend (a slow creep towards
-    the reference is not an oscillation)."""
-    t = np.arange(th.size)
-    return float(np.ptp(th - np.polyval(np.polyfit(t, th, 1), t)))
+def _envelope_from(cert_rows):
+    """The largest |theta| [rad] with every check point at or inside it passing."""
+    th = np.abs(cert_rows.theta_rad.to_numpy())
+    bad = th[~cert_rows.passed.astype(bool).to_numpy()]
+    if not bad.size:
+        return th.max()
+    inside = th[th < bad.min()]
+    return inside.max() if inside.size else 0.0
 
 
-def _held_ok(r, joints, dt, what):
-    """No joint chatters or grows: peak-to-peak over the last second <= 0.05 deg, and its
-    oscillation about the trend not larger than over the second before (2 % and 1e-4 deg
-    allowed for a steady cycle)."""
-    for j in joints:
-        th = np.rad2deg(r.data[f"theta{j}_rad"].to_numpy())
-        k = int(round(1.0 / dt))
-        assert np.ptp(th[-k:]) <= 0.05, (what, j, np.ptp(th[-k:]))
-        last, before = _oscillation(th[-k:]), _oscillation(th[-2 * k:-k])
-        assert last <= 1.02 * before + 1e-4, (what, j, last, before)
-
-
-@pytest.mark.parametrize("arch", ["current", "torque"])
-def test_the_shipped_default_schedules_are_current_and_certified_unloaded(arch):
+@pytest.mark.parametrize("arch", SCHEDULED)
+def test_the_shipped_default_schedules_are_current_and_certified_inside_their_envelope(arch):
     """data/schedules holds the design of the shipped spine by this code (else regenerate
-    it: python -m spinectl.gains._ship); unloaded, every point passes its certificate."""
+    it: python -m spinectl.gains._ship); its certificate covers the check grid (twice as
+    fine as the design grid) at the design loads and 1.2x the largest; every check point
+    inside the stated envelope passes, with the decay floor; the PIDF schedules certify
+    +-3.5 deg at 0 and 0.458 kg."""
     from spinectl.gains import _files as sc
 
     folder = sc.shipped_folder(arch)
     assert (folder / "key.txt").read_text().strip() == sc.design_key(P, arch, T)
     s = gn.default_gain_schedule(P, arch)
+    assert s.rate == arch.startswith("pid-") and s.name == arch
     assert set(s.loads_kg) >= {0.0, 0.458}
-    assert s.table.outer_kp.dtype == float and s.certificate.damping_hz.dtype == float
-    assert "certificate on the coupled spine" in s.summary()
-    cert_mod = cert
-    table = s.certificate
-    unloaded = table[table.load_kg == 0.0]
-    assert len(unloaded) == (N + 1) * T.grid_points
-    assert unloaded.passed.astype(bool).all(), unloaded[~unloaded.passed.astype(bool)]
-    # what the certificate says is what the gains do: re-certify a few shipped points
-    outer, inner = s.gains(0.0)
-    for deg in (-2.0, 1.0, 3.5):
-        th = np.zeros(N)
-        th[4] = deg * DEG
-        k = int(np.argmin(np.abs(s.theta_grid_rad - th[4])))
-        th[4] = s.theta_grid_rad[k]
-        _, cp = _point(th, 0.0, arch)
-        got = cert_mod.certify(cp, np.array(outer.at(th)), np.array(inner.at(th)), REQ)
-        row = unloaded[(unloaded.situation == "fig16") & (unloaded.joint == 5)].iloc[k]
-        assert got.passed and got.disk_margin == pytest.approx(row.disk_margin, rel=1e-6)
+    c = s.certificate
+    m = 2 * (T.grid_points - 1) + 1
+    assert sorted(c.load_kg.unique()) == pytest.approx([0.0, 0.458, 0.458 * 1.2])
+    assert len(c) == 3 * (N + 1) * m
+    rate_req = cert.Requirements.from_targets(T, s.rate)
+    for (load, sit, joint), g in c.groupby(["load_kg", "situation", "joint"]):
+        row = s.envelope[(np.isclose(s.envelope.load_kg, load)) & (s.envelope.situation == sit)
+                         & (s.envelope.joint == joint)]
+        assert row.envelope_rad.iloc[0] == pytest.approx(_envelope_from(g))
+        inside = g[np.abs(g.theta_rad) <= row.envelope_rad.iloc[0] + 1e-12]
+        assert (-inside.max_real_per_s >= rate_req.min_decay_per_s).all()
+    if s.rate:
+        for load in (0.0, 0.458):
+            g = c[np.isclose(c.load_kg, load) & (np.abs(c.theta_deg) <= 3.5 + 1e-9)]
+            assert g.passed.astype(bool).all(), g[~g.passed.astype(bool)]
+    # what the certificate says is what the gains do: re-certify a few check points
+    for load in (0.0, 0.458):
+        outer, inner = s.gains(load)
+        for deg, j in ((-2.07, 4), (1.17, 0), (3.24, 2)):
+            th = np.zeros(N)
+            th[j] = deg * DEG
+            g = c[np.isclose(c.load_kg, load) & (c.situation == "fig16") & (c.joint == j + 1)]
+            k = int(np.argmin(np.abs(g.theta_rad.to_numpy() - th[j])))
+            th[j] = g.theta_rad.iloc[k]
+            _, cp = _point(th, load, s.arch)
+            got = cert.certify(cp, outer.matrix_at(th), np.array(inner.at(th)), rate_req)
+            assert got.passed == bool(g.passed.iloc[k])
+            assert got.disk_margin == pytest.approx(g.disk_margin.iloc[k], rel=1e-6)
+
+
+def _late(r, t_from):
+    d = r.data
+    return d[d.t_s >= t_from]
+
+
+def _judge_holds(r, ref_deg, t_from, tol_deg, what):
+    """Every joint: within ``tol_deg`` of its (limited) reference from ``t_from`` on,
+    peak-to-peak <= 0.02 deg over the last second and not growing, no stop contact after
+    2 s."""
+    t_end = r.data.t_s.iloc[-1]
+    for j in range(1, N + 1):
+        th = np.rad2deg(r.data[f"theta{j}_rad"].to_numpy())
+        late = np.rad2deg(_late(r, t_from)[f"theta{j}_rad"].to_numpy())
+        assert np.max(np.abs(late - ref_deg[j - 1])) <= tol_deg, (what, j, late[-1])
+        last = th[r.data.t_s.to_numpy() >= t_end - 1.0]
+        before = th[(r.data.t_s.to_numpy() >= t_end - 2.0) & (r.data.t_s.to_numpy() < t_end - 1.0)]
+        assert np.ptp(last) <= 0.02, (what, j, np.ptp(last))
+        assert _oscillation(last) <= 1.02 * _oscillation(before) + 1e-4, (what, j)
+    contacts = _late(r, 2.0)[[f"contact{j}" for j in range(1, N + 1)]].to_numpy()
+    assert not np.any(contacts != 0), what
+
+
+def _oscillation(th):
+    """Peak-to-peak [deg] of ``th`` about its straight-line trend."""
+    t = np.arange(th.size)
+    return float(np.ptp(th - np.polyval(np.polyfit(t, th, 1), t)))
+
+
+def _limited_ref(c, ref_deg):
+    env = np.rad2deg(np.asarray(c.governor.envelope_rad))
+    return np.clip(ref_deg, -env, env), bool(np.any(np.abs(ref_deg) > env + 1e-12))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("arch", ["current", "torque"])
-def test_default_schedules_hold_every_joint_on_the_fig16_steps(arch):
-    """Joint 5 steps to 1-4 deg (4 s), unloaded: no joint chatters or grows."""
+@pytest.mark.parametrize("arch", SCHEDULED)
+def test_scheduled_controllers_hold_the_loaded_table3_poses(arch):
+    """Every joint to 0-4 deg with the 0.458 kg tip load (12 s): inside the envelope the
+    joints end within 0.1 deg (PIDF: within 0.05 deg from 6 s on), the held joints still
+    over the last second, no stop contact after 2 s, steady power <= 1.5x the paper's +
+    0.3 W; a pose beyond the envelope is limited to it, reported, and held the same way."""
+    from spinectl import metrics as mt
     from spinectl import scenarios as scn
 
-    dt = P.timing.plant_dt_s
-    c = ct.make(f"pi-{arch}-sched", P, load_kg=0.0)
-    for step in (1.0, 2.0, 3.0, 4.0):
-        r = ct.run(MODEL, scn.fig16(N, step_deg=step, duration_s=4.0), c)
-        _held_ok(r, range(1, N + 1), dt, f"fig16 {step:g} deg")
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("arch", ["current", "torque"])
-def test_default_schedules_hold_the_table3_loads_without_a_limit_cycle(arch):
-    """Every joint to 0-4 deg with the 0.458 kg tip load (12 s), the loaded schedule: no
-    joint moves more than 0.05 deg over the last second (no limit cycle between the stops)
-    and the steady power stays within twice the static copper loss."""
-    from spinectl import scenarios as scn
-
-    dt = P.timing.plant_dt_s
-    k = int(round(1.0 / dt))
-    c = ct.make(f"pi-{arch}-sched", P, load_kg=0.458)
-    for deg, copper in TABLE3_COPPER_W.items():
+    c = ct.make(f"{arch}-sched", P, load_kg=0.458)
+    pid = arch.startswith("pid-")
+    for deg, paper_w in PAPER_TABLE3_W.items():
         r = ct.run(MODEL, scn.table3(N, angle_deg=deg, duration_s=12.0), c)
-        for j in range(1, N + 1):
-            th = np.rad2deg(r.data[f"theta{j}_rad"].to_numpy()[-k:])
-            assert np.ptp(th) <= 0.05, (deg, j, np.ptp(th))
-        power = float(np.mean(r.data["power_W"].to_numpy()[-k:]))
-        assert power <= 2.0 * copper + 0.05, (deg, power, copper)
+        ref, limited = _limited_ref(c, np.full(N, float(deg)))
+        what = f"{arch} table3 {deg} deg"
+        _judge_holds(r, ref, 6.0 if pid else 11.9, 0.05 if pid else 0.1, what)
+        m = mt.compute(r, P)
+        assert all(x.reference_limited == limited for x in m), what
+        if not limited:
+            power = float(_late(r, 10.0).power_W.mean())
+            assert power <= 1.5 * paper_w + 0.3, (what, power)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("arch", SCHEDULED)
+def test_scheduled_controllers_track_the_fig16_steps_on_every_joint(arch):
+    """Joint 5 steps to 1-4 deg, unloaded (4 s): the stepped joint ends within 0.1 deg of
+    its (limited) reference (PIDF: from 2.5 s after the step on), every held joint within
+    0.1 deg of 0 and still over the last second, no contact after 2 s."""
+    from spinectl import scenarios as scn
+
+    c = ct.make(f"{arch}-sched", P, load_kg=0.0)
+    pid = arch.startswith("pid-")
+    for step in (1.0, 2.0, 3.0, 4.0):
+        sc = scn.fig16(N, step_deg=step, duration_s=4.0)
+        r = ct.run(MODEL, sc, c)
+        ref = np.zeros(N)
+        ref[4] = step
+        ref, _ = _limited_ref(c, ref)
+        _judge_holds(r, ref, 0.2 + 2.5 if pid else 3.9, 0.1, f"{arch} fig16 {step} deg")

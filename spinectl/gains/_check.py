@@ -11,24 +11,22 @@ III) and certified with the schedule's gains at the measured angles.
 The *envelope* of a load, situation and joint is the largest |theta| inside which every
 check point passes. The scheduled controllers limit each joint's reference to the least
 envelope of its joint over both situations and the design loads around the tip load
-(:func:`governor_for`).
+(:func:`joint_envelope`, :func:`spinectl.gains.governor_for`).
 """
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .. import linearize as lz
-from ..errors import ConfigError, DataError, DomainError, SolverError
+from ..errors import DataError, DomainError, SolverError
 from ..lookup import TorqueTable
 from ..params import GainTargets, SpineParams
 from ._certificate import Requirements, certify, serial_blas
 from ._coupled import coupled_points
-from ._governor import ReferenceGovernor
 from ._report import CERT_COLUMNS, _row
 
 #: Columns of ``envelope.csv``: per load, situation and joint (0: every joint, Table III)
@@ -52,7 +50,25 @@ def situations(n: int, grid: np.ndarray):
 
 
 def check_grid(design_grid: np.ndarray, refine: int) -> np.ndarray:
-    """The design grid with ``refine - 1`` angles added evenly inside every interval."""
+    """The design grid with ``refine - 1`` angles added evenly inside every interval.
+
+    Parameters
+    ----------
+    design_grid : array_like
+        Increasing design angles [rad].
+    refine : int
+        Intervals of the check grid per design interval (>= 1).
+
+    Returns
+    -------
+    numpy.ndarray
+        The check angles [rad], the design angles among them.
+
+    Examples
+    --------
+    >>> check_grid([-1.0, 0.0, 1.0], 2).tolist()
+    [-1.0, -0.5, 0.0, 0.5, 1.0]
+    """
     g = np.asarray(design_grid, float)
     parts = [np.linspace(a, b, refine + 1)[:-1] for a, b in zip(g[:-1], g[1:], strict=True)]
     out = np.r_[np.concatenate(parts), g[-1]]
@@ -188,58 +204,6 @@ def joint_envelope(env: pd.DataFrame, n: int, load_kg: float) -> np.ndarray:
         rows = sel[(sel["joint"] == j + 1) | (sel["joint"] == 0)]
         out[j] = rows["envelope_rad"].min() if len(rows) else 0.0
     return out
-
-
-def governor_for(schedule, load_kg: float | None = None, ramp_s: float | None = None,
-                 n: int | None = None) -> ReferenceGovernor | None:
-    """The reference governor of a schedule at a tip load: each joint limited to its
-    certified envelope, reference changes ramped over ``governor_ramp_s``.
-
-    Parameters
-    ----------
-    schedule : GainSchedule or path
-        A schedule with its envelope, a folder holding ``envelope.csv`` or that file.
-    load_kg : float, optional
-        Tip load [kg] (default: the least design load).
-    ramp_s : float, optional
-        Ramp duration [s] (default: the schedule's ``governor_ramp_s``, else 0.75 s).
-    n : int, optional
-        Number of joints (default: from the envelope table).
-
-    Returns
-    -------
-    ReferenceGovernor or None
-        None when the schedule has no envelope.
-    """
-    if isinstance(schedule, str | Path):
-        path = Path(schedule)
-        path = path / "envelope.csv" if path.is_dir() else path.parent / "envelope.csv"
-        if not path.exists():
-            return None
-        try:
-            env = pd.read_csv(path)
-        except (OSError, ValueError) as e:
-            raise DataError(f"{path}: not a readable envelope table ({e})") from None
-        missing = [c for c in ENVELOPE_COLUMNS if c not in env]
-        if missing:
-            raise DataError(f"{path}: missing column '{missing[0]}' (expected "
-                            f"{', '.join(ENVELOPE_COLUMNS)})")
-        ramp = 0.75 if ramp_s is None else ramp_s
-    else:
-        env = schedule.envelope
-        if env is None:
-            return None
-        t = schedule.targets
-        ramp = ramp_s if ramp_s is not None else (t.governor_ramp_s if t else 0.75)
-    n = n or int(env["joint"].max())
-    load = float(env.loc[env["design_load"].astype(bool), "load_kg"].min()
-                 if load_kg is None else load_kg)
-    e = joint_envelope(env, n, load)
-    if np.any(e <= 0):
-        j = int(np.argmin(e))
-        raise ConfigError(f"envelope: joint {j + 1} has no certified envelope at "
-                          f"{load:g} kg (its upright point fails the certificate)")
-    return ReferenceGovernor(tuple(e), ramp)
 
 
 def _check_one(args) -> pd.DataFrame:

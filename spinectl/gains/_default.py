@@ -7,8 +7,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..params import SpineParams
-from ._check import governor_for
-from ._files import _cache_folder, _load_cached, design_key, shipped_folder, write_schedule_files
+from ._files import (
+    _cache_folder,
+    _load_cached,
+    design_key,
+    governor_for,
+    shipped_folder,
+    write_schedule_files,
+)
 from ._governor import ReferenceGovernor
 from ._pigains import PIGains
 from ._schedule import GainSchedule, schedule

@@ -18,6 +18,8 @@ from ..errors import ConfigError, DataError
 from ..fingerprint import hash_files
 from ..io import read_table, read_toml
 from ..params import ControlSettings, MPCSettings, SpineParams, data_path
+from ._check import ENVELOPE_COLUMNS, joint_envelope
+from ._governor import ReferenceGovernor
 from ._report import CERT_COLUMNS
 from ._schedule import _COLUMNS, GainSchedule
 from ._targets import GainTargets, split_arch
@@ -122,12 +124,7 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     env = None
     env_path = (toml_path or path).parent / "envelope.csv"
     if env_path.exists():
-        from ._check import ENVELOPE_COLUMNS
-
-        env = read_table(env_path, ENVELOPE_COLUMNS[:4], rest=True).frame(infer=True)
-        if "design_load" not in env:
-            env["design_load"] = True
-        env["envelope_deg"] = np.rad2deg(env["envelope_rad"].to_numpy(float))
+        env = read_envelope(env_path)
     return GainSchedule(file_arch or arch, _first_grid(df), df, None, rate=rate,
                         envelope=env), path
 
@@ -217,3 +214,70 @@ def _load_cached(folder: Path, arch: str, targets: GainTargets,
         except OSError:
             return None
     return GainSchedule(inner, _first_grid(tab), tab, targets, 0.0, cert, rate, env)
+
+
+def read_envelope(path: Path) -> pd.DataFrame:
+    """An ``envelope.csv`` written by ``spinectl gains`` (columns
+    :data:`spinectl.gains._check.ENVELOPE_COLUMNS`; ``design_load`` may be absent: every
+    load is then a design load).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    env = read_table(path, ENVELOPE_COLUMNS[:4], rest=True).frame(infer=True)
+    if "design_load" not in env:
+        env["design_load"] = True
+    env["design_load"] = env["design_load"].astype(str).str.lower().isin(("true", "1"))
+    env["envelope_deg"] = np.rad2deg(env["envelope_rad"].to_numpy(float))
+    return env
+
+
+def governor_for(schedule, load_kg: float | None = None, ramp_s: float | None = None,
+                 n: int | None = None) -> ReferenceGovernor | None:
+    """The reference governor of a schedule at a tip load: each joint limited to its
+    certified envelope, reference changes ramped over ``governor_ramp_s``.
+
+    Parameters
+    ----------
+    schedule : GainSchedule or path
+        A schedule with its envelope, a folder holding ``envelope.csv`` or that file.
+    load_kg : float, optional
+        Tip load [kg] (default: the least design load).
+    ramp_s : float, optional
+        Ramp duration [s] (default: the schedule's ``governor_ramp_s``, else 0.75 s).
+    n : int, optional
+        Number of joints (default: from the envelope table).
+
+    Returns
+    -------
+    ReferenceGovernor or None
+        None when the schedule has no envelope.
+    """
+    if isinstance(schedule, str | Path):
+        path = Path(schedule)
+        path = path / "envelope.csv" if path.is_dir() else path.parent / "envelope.csv"
+        if not path.exists():
+            return None
+        env = read_envelope(path)
+        ramp = 0.75 if ramp_s is None else ramp_s
+    else:
+        env = schedule.envelope
+        if env is None:
+            return None
+        t = schedule.targets
+        ramp = ramp_s if ramp_s is not None else (t.governor_ramp_s if t else 0.75)
+    n = n or int(env["joint"].max())
+    load = float(env.loc[env["design_load"].astype(bool), "load_kg"].min()
+                 if load_kg is None else load_kg)
+    e = joint_envelope(env, n, load)
+    if np.any(e <= 0):
+        j = int(np.argmin(e))
+        raise ConfigError(f"envelope: joint {j + 1} has no certified envelope at "
+                          f"{load:g} kg (its upright point fails the certificate)")
+    return ReferenceGovernor(tuple(e), ramp)

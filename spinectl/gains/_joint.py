@@ -15,10 +15,13 @@ damping, loop-at-a-time phase and gain margins of every loop, the disk margin), 
 epigraph problem ``max s  s.t.  r_i(gains) >= s`` solved by SLSQP in log gains, bounded
 by the gain ceilings. Each ratio is capped (:data:`CAP`), so once a requirement is met
 with room the others are pushed; the slowest pole's ratio keeps rising past its floor
-towards a speed goal (``tune_decay_goal_per_s``), so the room left is spent on speed. The angles are tuned outwards from upright, each one
-warm-started from its inward neighbour and pulled weakly towards it (:data:`SMOOTH`),
-so that the schedule varies smoothly and its interpolation between design angles holds
-(the check grid of :mod:`spinectl.gains._check` verifies that).
+towards a speed goal (``tune_decay_goal_per_s``), so the room left is spent on speed.
+The angles are tuned outwards from upright, each one warm-started from its inward
+neighbour and pulled weakly towards it (:data:`SMOOTH`), so that the schedule varies
+smoothly and its interpolation between design angles holds (the check grid of
+:mod:`spinectl.gains._check` verifies that). An angle whose tuning
+ends short of a requirement is tuned again without the speed goal, from where it ended
+and then from the upright gains, with more iterations; the best is kept.
 
 The inner loops keep their single-joint design (:func:`spinectl.gains.design_inner`).
 """
@@ -234,6 +237,14 @@ def tune_load(fig16: list, table3: list[CoupledPoint], upright: int, inner: np.n
 
             prev, t.slack[k] = _tune(models, deps, req, goal_per_s, prev, prev, bounds,
                                      ITERATIONS, counter)
+            if t.slack[k] < 0:  # retries: no speed goal, then from the upright gains
+                for goal, start in ((0.0, prev), (0.0, x)):
+                    y, sl = _tune(models, deps, req, goal, start, start, bounds,
+                                  3 * ITERATIONS, counter)
+                    if sl > t.slack[k]:
+                        prev, t.slack[k] = y, sl
+                    if t.slack[k] >= 0:
+                        break
             t.outer[:, :, k] = np.exp(prev).reshape(rows, n)
             if tick:
                 tick(n)

@@ -212,7 +212,18 @@ class GainSchedule:
         return "\n".join(lines)
 
     def envelope_deg(self, load_kg: float) -> float:
-        """The least certified envelope over every joint and situation at a load [deg]."""
+        """The least certified envelope over every joint and situation at a load.
+
+        Parameters
+        ----------
+        load_kg : float
+            A load of the certificate [kg].
+
+        Returns
+        -------
+        float
+            The envelope [deg].
+        """
         env = self.envelope
         if env is None:
             raise DomainError("gain schedule: no envelope (not certified)")

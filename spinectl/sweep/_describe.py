@@ -63,17 +63,27 @@ def describe(c) -> dict:
         return d
     arch = getattr(c, "arch", None)
     if arch is not None:
-        d["architecture"] = {"current": "cascaded PI, inner current loop (Fig 13)",
-                             "torque": "cascaded PI, inner torque loop (Fig 14)"}.get(arch, arch)
+        rate = bool(getattr(getattr(c, "outer", None), "rate", False))
+        pos = "PIDF position loop (rate feedback)" if rate else "PI position loop"
+        d["architecture"] = {"current": f"cascaded: {pos}, inner current PI (Fig 13)",
+                             "torque": f"cascaded: {pos}, inner torque PI (Fig 14)"
+                             }.get(arch, arch)
         sched = any(getattr(getattr(c, k, None), "scheduled", False) for k in ("outer", "inner"))
         d["schedule"] = "scheduled in the joint angle" if sched else "fixed gains"
+        gov = getattr(c, "governor", None)
+        if gov is not None:
+            env = ", ".join(f"{np.rad2deg(v):.2f}" for v in gov.envelope_rad)
+            d["schedule"] += (f"; references limited to the certified envelope +-[{env}] deg, "
+                              f"changes ramped over {gov.ramp_s:g} s")
         si = getattr(c, "schedule_info", None)
         if isinstance(si, dict):
             loads = si.get("loads_kg")
             if loads:
                 d["design_load"] = ", ".join(f"{float(x):g}" for x in loads) + " kg"
                 if len(loads) > 1:
-                    d["schedule"] = "scheduled in the joint angle and the tip load"
+                    d["schedule"] = d["schedule"].replace(
+                        "scheduled in the joint angle", "scheduled in the joint angle and the "
+                        "tip load", 1)
             if "certified" in si:
                 d["certificate"] = ("certified" if si["certified"] else "NOT certified") + (
                     f": {si['certificate']}" if si.get("certificate") else "")
