@@ -735,7 +735,7 @@ def test_a_sweep_from_the_cache_still_says_what_its_controllers_are(tmp_path):
         assert hit.controllers[name].prototype is None
         d = fnd.describe(name, hit.controllers[name])
         assert d == fnd.describe(name, fresh.controllers[name])
-        assert d["architecture"].startswith("cascaded PI, inner")
+        assert d["architecture"].startswith("cascaded: PI position loop, inner")
         assert d["schedule"] == "fixed gains" and "[control] table of" in d["gains"]
 
 

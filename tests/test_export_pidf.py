@@ -17,7 +17,7 @@ from test_export import TOL_DOUBLE, check_run, needs_cc
 from spinectl import export, scenarios, simulate
 from spinectl.cascaded import ReferenceGovernor  # also spinectl.gains.ReferenceGovernor
 from spinectl.controllers import CascadedPI, default_gains
-from spinectl.errors import ConfigError, as_flags
+from spinectl.errors import ConfigError
 from spinectl.export._host import _meta
 from spinectl.gains import PIGains
 from spinectl.model import Spine
@@ -236,63 +236,32 @@ def test_pidf_schedule_refused_for_a_pi_arch(model, tmp_path, monkeypatch):
     assert export.build_controller(par, "pid-current", folder).outer.rate
 
 
-def test_pid_arch_without_gains(model, monkeypatch, tmp_path, capsys):
-    """No --gains for pid-*: the default PIDF schedule, or one line saying to give one while
-    default_schedule designs PI schedules only."""
-    import spinectl.gains as gmod
+def test_pid_arch_without_gains_takes_the_default_pidf_schedule_and_its_governor(model):
+    """No --gains for pid-*: the shipped default PIDF schedule at the tip load, with the
+    reference governor of its certified envelope; the PI archs keep their fixed gains."""
+    from spinectl.gains import default_governor, default_schedule
+
     par = model.params
-
-    def pi_only(params, arch, load_kg=None):
-        raise ConfigError(f"gains: architecture must be one of ('current', 'torque'), "
-                          f"got {arch!r}")
-
-    monkeypatch.setattr(gmod, "default_schedule", pi_only)
-    with pytest.raises(ConfigError) as e:
-        export.build_controller(par, "pid-current")
-    assert as_flags(str(e.value)) == ("--arch pid-current: give --gains SCHEDULE (a folder "
-                                      "written by spinectl gains --arch pid-current)")
-    from spinectl.cli import main
-    assert main(["export-c", "--arch", "pid-current", "--no-build", "--out",
-                 str(tmp_path / "x")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err == ("spinectl export-c: error: --arch pid-current: give --gains SCHEDULE (a "
-                   "folder written by spinectl gains --arch pid-current)")
-    assert not (tmp_path / "x").exists()
-    seen = {}
-
-    def pidf(params, arch, load_kg=None):
-        seen.update(arch=arch, load_kg=load_kg)
-        return pidf_scheduled(params, "torque")
-
-    monkeypatch.setattr(gmod, "default_schedule", pidf)
-    ctrl = export.build_controller(par, "pid-torque", load_kg=0.2)
+    ctrl = export.build_controller(par, "pid-torque", load_kg=0.458)
+    outer, inner = default_schedule(par, "pid-torque", 0.458)
     assert ctrl.outer.rate and ctrl.arch == "torque" and ctrl.name == "pid-torque"
-    assert seen == {"arch": "pid-torque", "load_kg": 0.2}
-    # the PI archs keep their fixed [control] gains
+    assert ctrl.outer == outer and ctrl.inner == inner
+    assert ctrl.governor == default_governor(par, "pid-torque", 0.458) is not None
     assert not export.build_controller(par, "pi-current").outer.scheduled
 
 
-def test_envelope_file_adds_the_governor(model, tmp_path, monkeypatch):
-    import spinectl.gains as gmod
+def test_envelope_file_adds_the_governor(model, tmp_path):
     par = model.params
     folder = write_pi_schedule(par, "torque", tmp_path / "sched")
     assert export.build_controller(par, "pi-torque", folder).governor is None
-    pd.DataFrame({"load_kg": [0.0] * par.n, "joint": range(1, par.n + 1),
-                  "situation": ["nominal"] * par.n, "envelope_rad": [0.05] * par.n}
-                 ).to_csv(folder / "envelope.csv", index=False)
-    if not hasattr(gmod, "governor_for"):
-        with pytest.raises(ConfigError, match="envelope.csv"):
-            export.build_controller(par, "pi-torque", folder)
-    calls = []
-
-    def governor_for(path, load_kg):
-        calls.append((str(path), load_kg))
-        return ReferenceGovernor((0.05,) * par.n, 0.4)
-
-    monkeypatch.setattr(gmod, "governor_for", governor_for, raising=False)
+    rows = [{"load_kg": 0.0, "joint": j, "situation": "fig16", "envelope_rad": 0.05 + 0.001 * j}
+            for j in range(1, par.n + 1)]
+    rows.append({"load_kg": 0.0, "joint": 0, "situation": "table3", "envelope_rad": 0.0535})
+    pd.DataFrame(rows).to_csv(folder / "envelope.csv", index=False)
     ctrl = export.build_controller(par, "pi-torque", folder / "schedule.csv")
-    assert ctrl.governor == ReferenceGovernor((0.05,) * par.n, 0.4)
-    assert calls == [(str(folder / "schedule.csv"), 0.0)]
+    # each joint: the least of its own Fig 16 envelope and the Table III one
+    want = tuple(min(0.05 + 0.001 * j, 0.0535) for j in range(1, par.n + 1))
+    assert ctrl.governor.envelope_rad == pytest.approx(want)
 
 
 def test_cli_help_names_the_pid_archs():

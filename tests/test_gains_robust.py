@@ -103,7 +103,7 @@ def test_cli_robust_writes_the_worst_case_or_names_what_is_missing(fitted, tmp_p
     code = cli.main(["gains", "--params", str(fitted[2]), "--points", "3", "--loads-kg", "0",
                      "--robust", "--quiet", "--out", str(out)])
     rob = pd.read_csv(out / "certificate_robust.csv")
-    assert code == (0 if rob.passed_worst.all() else 2)
+    assert code == (0 if rob.passed_worst.all() else 3)
     assert {"disk_margin_worst", "outer_pm_deg_worst", "worst_plant"} <= set(rob.columns)
     assert "robust to the fit" in capsys.readouterr().out
     assert cli.main(["gains", "--points", "3", "--robust", "--quiet",

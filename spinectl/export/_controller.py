@@ -60,7 +60,7 @@ def build_controller(params: SpineParams, arch: str, gains: str | Path | None = 
         kw["outer"], kw["inner"] = outer, inner
         kw["governor"] = _governor(gains, load)
     elif rate:
-        kw["outer"], kw["inner"] = _default_pidf(params, arch, load_kg)
+        kw["outer"], kw["inner"], kw["governor"] = _default_pidf(params, arch, load_kg)
     return CascadedPI(params, arch=cascade, table=tab, **kw)
 
 
@@ -74,23 +74,13 @@ def _check_rate(outer: PIGains, arch: str, rate: bool, where: str) -> None:
                           f"{option('arch', want)}{alt})")
 
 
-def _default_pidf(params: SpineParams, arch: str,
-                  load_kg: float | None) -> tuple[PIGains, PIGains]:
-    """The default PIDF schedule of ``arch`` (:func:`spinectl.gains.default_schedule`), or a
-    clear error while that function designs PI schedules only."""
-    from ..gains import default_schedule
+def _default_pidf(params: SpineParams, arch: str, load_kg: float | None):
+    """(outer, inner, governor) of the default PIDF schedule of ``arch`` at a tip load
+    (:func:`spinectl.gains.default_schedule`, :func:`spinectl.gains.default_governor`)."""
+    from ..gains import default_governor, default_schedule
 
-    need = (f"{option('arch', arch)}: give {option('gains', 'SCHEDULE')} (a folder written by "
-            f"spinectl gains {option('arch', arch)})")
-    try:
-        outer, inner = default_schedule(params, arch, load_kg)
-    except ConfigError as e:
-        if "architecture" not in str(e):
-            raise
-        raise ConfigError(need) from None
-    if not outer.rate:
-        raise ConfigError(need)
-    return outer, inner
+    outer, inner = default_schedule(params, arch, load_kg)
+    return outer, inner, default_governor(params, arch, load_kg)
 
 
 def _scheduled(path: str | Path, arch: str,
@@ -143,19 +133,12 @@ def load_schedule(path: str | Path, arch: str,
 
 
 def _governor(path: str | Path, load_kg: float):
-    """The reference governor a schedule folder certifies (its ``envelope.csv``), or None.
-
-    Built by ``spinectl.gains.governor_for(path, load_kg)``; a folder with an envelope
-    is refused when that function is missing (the controller would track references
-    outside the certified envelope)."""
+    """The reference governor a schedule folder certifies (its ``envelope.csv``, read by
+    :func:`spinectl.gains.governor_for`), or None without one."""
     path = Path(path)
     folder = path if path.is_dir() else path.parent
     if not (folder / ENVELOPE_FILE).exists():
         return None
-    from .. import gains as gmod
+    from ..gains import governor_for
 
-    governor_for = getattr(gmod, "governor_for", None)
-    if governor_for is None:
-        raise ConfigError(f"gains: {folder / ENVELOPE_FILE}: this spinectl cannot build the "
-                          "reference governor it certifies (no spinectl.gains.governor_for)")
     return governor_for(path, load_kg)

@@ -157,7 +157,8 @@ def coupled_points(model, ops, arch: str, targets: GainTargets, table: TorqueTab
         lk, slope = lookup_local(table, s * op.theta_rad)
         out.append(CoupledPoint(op, arch, coils, cur, lk, s * slope, jac["A"][k],
                                 np.hstack([jac["B"][k], jac["Bw"][k]]), jac["C"][k],
-                                t.inner_dt_s, t.outer_dt_s, targets.delay_samples))
+                                t.inner_dt_s, t.outer_dt_s, targets.delay_samples,
+                                targets.derivative_filter_s))
     return out
 
 

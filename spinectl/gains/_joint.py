@@ -16,12 +16,15 @@ epigraph problem ``max s  s.t.  r_i(gains) >= s`` solved by SLSQP in log gains, 
 by the gain ceilings. Each ratio is capped (:data:`CAP`), so once a requirement is met
 with room the others are pushed; the slowest pole's ratio keeps rising past its floor
 towards a speed goal (``tune_decay_goal_per_s``), so the room left is spent on speed.
-The angles are tuned outwards from upright, each one warm-started from its inward
-neighbour and pulled weakly towards it (:data:`SMOOTH`), so that the schedule varies
+The angles are tuned outwards from upright (on a symmetric grid only the upper half:
+the spine is mirror-symmetric, so -theta takes the gains of theta), each one warm-started
+from its inward neighbour and pulled weakly towards it (:data:`SMOOTH`), so that the schedule varies
 smoothly and its interpolation between design angles holds (the check grid of
 :mod:`spinectl.gains._check` verifies that). An angle whose tuning
-ends short of a requirement is tuned again without the speed goal, from where it ended
-and then from the upright gains, with more iterations; the best is kept.
+ends short of a requirement is tuned again without the speed goal, from its inward
+neighbour's gains, from the upright gains and from the inward gains with the starting
+proportional gains, with more iterations; the best is kept. Then, from the outside in, an
+angle still short starts once more from its outward neighbour's gains where those pass.
 
 The inner loops keep their single-joint design (:func:`spinectl.gains.design_inner`).
 """
@@ -173,7 +176,7 @@ def _tune(models, deps: list, req: Requirements, goal: float, x0: np.ndarray,
 
 def tune_load(fig16: list, table3: list[CoupledPoint], upright: int, inner: np.ndarray,
               start: np.ndarray, req: Requirements, goal_per_s: float = 0.0,
-              tick=None) -> JointTuning:
+              tick=None, mirror: bool = False, mid: tuple | None = None) -> JointTuning:
     """Tune every joint's position gains at every design angle of one tip load.
 
     Parameters
@@ -193,6 +196,16 @@ def tune_load(fig16: list, table3: list[CoupledPoint], upright: int, inner: np.n
         Decay rate of the slowest pole the tuning aims for past the floor [1/s].
     tick : callable, optional
         Called with the number of joints finished at each angle (progress).
+    mirror : bool
+        The grid is symmetric about upright: the angles below it take the gains of their
+        mirror angles above it (the spine, its coils and its load are mirror-symmetric,
+        so the models at -theta are those at theta with the coils swapped), and only the
+        upper half is tuned.
+    mid : (fig16, table3), optional
+        The models halfway between neighbouring design angles ([joint][interval] and
+        [interval], interval k between angles k and k + 1): each angle is tuned with the
+        midpoint of its interval towards upright too, at the gains the schedule
+        interpolates there, so the schedule holds between its design angles.
 
     Returns
     -------
@@ -204,16 +217,15 @@ def tune_load(fig16: list, table3: list[CoupledPoint], upright: int, inner: np.n
     lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     t = JointTuning(np.zeros((rows, n, m)), np.zeros(m))
     counter = [0]
+    up_gains = t.outer[:, :, upright]  # a view: filled by the upright tuning below
 
-    def inner_at(k, joint=None):
-        if joint is None:
-            return inner[:, :, k]
-        g = inner[:, :, upright].copy()
-        g[:, joint] = inner[:, joint, k]
+    def with_joint(base, j, g_j):
+        g = base.copy()
+        g[:, j] = g_j
         return g
 
     def models_up(x, q):
-        return certify(table3[upright], np.exp(x).reshape(rows, n), inner_at(upright), req,
+        return certify(table3[upright], np.exp(x).reshape(rows, n), inner[:, :, upright], req,
                        exact_disk=False)
 
     x, t.slack[upright] = _tune(models_up, [[0]] * (rows * n), req, goal_per_s,
@@ -222,31 +234,70 @@ def tune_load(fig16: list, table3: list[CoupledPoint], upright: int, inner: np.n
     t.outer[:, :, upright] = np.exp(x).reshape(rows, n)
     if tick:
         tick(n)
-    # variable (row, joint j) acts on Table III (model 0) and joint j's Fig 16 (1 + j)
-    deps = [[0, 1 + j] for _ in range(rows) for j in range(n)]
-    for side in (range(upright + 1, m), range(upright - 1, -1, -1)):
-        prev = x
-        for k in side:
-            def models(z, q, k=k):
-                g = np.exp(z).reshape(rows, n)
-                if q == 0:
-                    return certify(table3[k], g, inner_at(k), req, exact_disk=False)
-                gj = t.outer[:, :, upright].copy()
-                gj[:, q - 1] = g[:, q - 1]
-                return certify(fig16[q - 1][k], gj, inner_at(k, q - 1), req, exact_disk=False)
 
-            prev, t.slack[k] = _tune(models, deps, req, goal_per_s, prev, prev, bounds,
-                                     ITERATIONS, counter)
-            if t.slack[k] < 0:  # retries: no speed goal, then from the upright gains
-                for goal, start in ((0.0, prev), (0.0, x)):
-                    y, sl = _tune(models, deps, req, goal, start, start, bounds,
-                                  3 * ITERATIONS, counter)
-                    if sl > t.slack[k]:
-                        prev, t.slack[k] = y, sl
-                    if t.slack[k] >= 0:
-                        break
-            t.outer[:, :, k] = np.exp(prev).reshape(rows, n)
+    def angle_models(k: int, k_in: int):
+        """(models(z, q), deps) of angle k whose inward neighbour is k_in: Table III and
+        each joint's Fig 16 at k, and (with ``mid``) at the midpoint towards k_in."""
+        iv = min(k, k_in)
+        g_in, i_in = t.outer[:, :, k_in], inner[:, :, k_in]
+        i_mid = 0.5 * (i_in + inner[:, :, k])
+
+        def models(z, q):
+            g = np.exp(z).reshape(rows, n)
+            if q == 0:
+                return certify(table3[k], g, inner[:, :, k], req, exact_disk=False)
+            if q <= n:
+                j = q - 1
+                return certify(fig16[j][k], with_joint(up_gains, j, g[:, j]),
+                               with_joint(inner[:, :, upright], j, inner[:, j, k]), req,
+                               exact_disk=False)
+            g_mid = 0.5 * (g_in + g)
+            if q == n + 1:
+                return certify(mid[1][iv], g_mid, i_mid, req, exact_disk=False)
+            j = q - n - 2
+            return certify(mid[0][j][iv], with_joint(up_gains, j, g_mid[:, j]),
+                           with_joint(inner[:, :, upright], j, i_mid[:, j]), req,
+                           exact_disk=False)
+
+        deps = [[0, 1 + j] + ([n + 1, n + 2 + j] if mid is not None else [])
+                for _ in range(rows) for j in range(n)]
+        return models, deps
+
+    def tune_at(k: int, k_in: int, starts, floor: float = -np.inf) -> None:
+        """Tune angle k from ``starts``; kept when its slack beats ``floor``."""
+        models, deps = angle_models(k, k_in)
+        y, sl = _tune(models, deps, req, goal_per_s, starts[0], starts[0], bounds,
+                      ITERATIONS, counter)
+        for s0 in starts if sl < 0 else ():  # retries without the speed goal
+            y2, sl2 = _tune(models, deps, req, 0.0, s0, s0, bounds, 3 * ITERATIONS, counter)
+            if sl2 > sl:
+                y, sl = y2, sl2
+            if sl >= 0:
+                break
+        if sl <= floor:
+            return
+        t.outer[:, :, k] = np.exp(y).reshape(rows, n)
+        t.slack[k] = sl
+        if mirror:  # the spine is mirror-symmetric: -theta takes the gains of theta
+            t.outer[:, :, 2 * upright - k] = t.outer[:, :, k]
+            t.slack[2 * upright - k] = sl
+
+    sides = [list(range(upright + 1, m))]
+    if not mirror:
+        sides.append(list(range(upright - 1, -1, -1)))
+    for side in sides:
+        step = 1 if side and side[0] > upright else -1
+        for k in side:
+            inward = np.log(t.outer[:, :, k - step]).ravel()
+            stiff = inward.copy()  # the inward gains with the starting proportional gains
+            stiff[:n] = np.clip(np.log(start[0]), lo[:n], hi[:n])
+            tune_at(k, k - step, [inward, x, stiff])
             if tick:
-                tick(n)
+                tick(2 * n if mirror else n)
+        # repair, from the outside in: an angle short of a requirement starts again from
+        # its outward neighbour's gains where that neighbour passes
+        for k in reversed(side[:-1]):
+            if t.slack[k] < 0 <= t.slack[k + step]:
+                tune_at(k, k - step, [np.log(t.outer[:, :, k + step]).ravel()], t.slack[k])
     t.evaluations = counter[0]
     return t

@@ -16,7 +16,7 @@ from ..errors import ConfigError, DomainError
 from ..lookup import TorqueTable
 from ..params import SpineParams
 from ._certificate import Requirements, certify, serial_blas
-from ._check import _pool_map, check
+from ._check import _pool_map, check, situations
 from ._coupled import closed_loop, coupled_points
 from ._design import design_inner, design_outer
 from ._joint import tune_load
@@ -362,6 +362,12 @@ class GainSchedule:
                                   f"tip load {load:g} kg")
 
 
+def _situation_angles(n: int, grid: np.ndarray) -> np.ndarray:
+    """Joint angles [rad] of the Fig 16 situations (joint j at each angle, the others
+    upright; joint after joint), then of the Table III ones (every joint at the angle)."""
+    return np.array([th for *_, th in situations(n, grid)]).reshape(-1, n)
+
+
 def _start_gains(params: SpineParams, rate: bool) -> np.ndarray:
     """(R, N) gains the upright tuning starts from: the ``[control]`` position gains, and
     kd = 0.03 N m s/rad for a PIDF."""
@@ -415,10 +421,9 @@ def _one_load(args, tick=None) -> list:
     req = Requirements.from_targets(targets, rate)
     model = lz.model_for(params)
     n, m = params.n, grid.size
-    theta = np.zeros((n * m + m, n))
-    for j in range(n):
-        theta[j * m:(j + 1) * m, j] = grid
-    theta[n * m:] = grid[:, None]
+    mids = 0.5 * (grid[:-1] + grid[1:])
+    theta = np.vstack([_situation_angles(n, grid), _situation_angles(n, mids)
+                       if coupled else np.zeros((0, n))])
     ops = lz.trim_many(model, theta, load, params=params)
     f_ops = ops[:n * m]
     lms_flat = loop_models(model, f_ops, [j for j in range(n) for _ in range(m)], arch,
@@ -431,9 +436,12 @@ def _one_load(args, tick=None) -> list:
     if coupled:
         cps = coupled_points(model, ops, arch, targets, table, params)
         fig16 = [cps[j * m:(j + 1) * m] for j in range(n)]
+        q, mm = (n + 1) * m, m - 1  # the midpoints' models follow the design angles'
+        mid = ([cps[q + j * mm:q + (j + 1) * mm] for j in range(n)], cps[q + n * mm:])
         goal = targets.pid_tune_decay_goal_per_s if rate else targets.tune_decay_goal_per_s
-        tu = tune_load(fig16, cps[n * m:], upright, gi, _start_gains(params, rate), req, goal,
-                       tick)
+        tu = tune_load(fig16, cps[n * m:(n + 1) * m], upright, gi, _start_gains(params, rate),
+                       req, goal, tick, mid=mid,
+                       mirror=bool(np.allclose(grid, -grid[::-1], rtol=0, atol=1e-12)))
         for j in keep:
             for k in range(m):
                 g_in = gi[:, :, upright].copy()
