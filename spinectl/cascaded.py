@@ -55,6 +55,7 @@ import numpy as np
 from .errors import ConfigError
 from .gains import PIGains, ReferenceGovernor
 from .lookup import TorqueTable
+from .mechanics import MECH_PARAMS, mech_vector, mechanics_function
 from .params import SpineParams
 from .simulate import RolledController, Sensors
 
@@ -142,6 +143,11 @@ class CascadedPI(RolledController):
         PIDF outer gains).
     governor : ReferenceGovernor, optional
         Limit and shape the references (the scheduled controllers' certified envelope).
+    feedforward_load_kg : float, optional
+        Add the holding torque of the (shaped) reference pose with this tip load [kg] to
+        tau*, from the model's statics (eq 14 at rest: g(theta*) + K theta*), so that the
+        integrators correct only the model's error. None: no feedforward (the paper's
+        loops).
 
     Notes
     -----
@@ -158,7 +164,8 @@ class CascadedPI(RolledController):
 
     def __init__(self, params: SpineParams, arch: str = "current", outer: PIGains | None = None,
                  inner: PIGains | None = None, table: TorqueTable | None = None,
-                 name: str | None = None, governor: ReferenceGovernor | None = None):
+                 name: str | None = None, governor: ReferenceGovernor | None = None,
+                 feedforward_load_kg: float | None = None):
         if arch not in ARCHS:
             raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
         self.params = params
@@ -178,9 +185,15 @@ class CascadedPI(RolledController):
         if governor is not None and len(governor.envelope_rad) != n:
             raise ConfigError(f"reference governor: {len(governor.envelope_rad)} envelope "
                               f"values, the spine has {n} joints")
+        if feedforward_load_kg is not None and not (np.isfinite(feedforward_load_kg)
+                                                    and feedforward_load_kg >= 0):
+            raise ConfigError(f"feedforward_load_kg: expected a tip load >= 0 kg, got "
+                              f"{feedforward_load_kg!r}")
         self.outer = outer
         self.inner = inner
         self.governor = governor
+        self.feedforward_load_kg = (None if feedforward_load_kg is None
+                                    else float(feedforward_load_kg))
         self.table = table or TorqueTable.for_params(params)
         self.name = name or f"{'pid' if outer.rate else 'pi'}-{arch}"
         t = params.timing
@@ -209,12 +222,17 @@ class CascadedPI(RolledController):
             ``[outer gains, inner gains, outer_dt_s, inner_dt_s, r_outer, r_inner,
             current_limit_A]`` (see :meth:`PIGains.vector` for the gain layout), then the
             derivative filter's ``filter_s`` of PIDF outer gains, then a governor's
-            ``envelope_rad`` (N) and ``ramp_s``.
+            ``envelope_rad`` (N) and ``ramp_s``, then the feedforward's mechanical
+            parameters (:data:`spinectl.mechanics.MECH_PARAMS`, the tip load among them)
+            and joint springs [N m/rad] (N).
         """
         t = self.params.timing
         extra = [[self.outer.filter_s]] if self.outer.rate else []
         if self.governor is not None:
             extra += [self.governor.envelope_rad, [self.governor.ramp_s]]
+        if self.feedforward_load_kg is not None:
+            extra += [mech_vector(self.params, self.feedforward_load_kg),
+                      self.params.mechanics.springs_Nm_per_rad]
         return np.concatenate([self.outer.vector(), self.inner.vector(),
                                [t.outer_dt_s, t.inner_dt_s, self.r_outer, self.r_inner,
                                 self.params.electrical.current_limit_A], *extra])
@@ -235,7 +253,8 @@ class CascadedPI(RolledController):
         CascadedPI
         """
         return CascadedPI(self.params, self.arch, outer or self.outer, inner or self.inner,
-                          self.table, name or self.name, self.governor)
+                          self.table, name or self.name, self.governor,
+                          self.feedforward_load_kg)
 
     @property
     def dt_s(self) -> float:
@@ -253,7 +272,8 @@ class CascadedPI(RolledController):
         """
         h = hashlib.sha256(np.array(self.table.theta_rad + self.table.torque_Nm_per_A2
                                     ).tobytes()).hexdigest()[:12]
-        gov = "-gov" if self.governor is not None else ""
+        gov = ("-gov" if self.governor is not None else "") + (
+            "-ff" if self.feedforward_load_kg is not None else "")
         return (f"CascadedPI-{self.arch}-n{self.params.n}-o{self.outer.structure()}"
                 f"-i{self.inner.structure()}-t{h}{gov}")
 
@@ -350,10 +370,17 @@ class CascadedPI(RolledController):
         aux_gov = []
         if self.governor is not None:
             target, aux_gov = self._governed(xc, ref, pc, q, xs, dt_o, outer_now, x_next)
+            q += n + 1
+        ff = [ca.SX(0)] * n
+        if self.feedforward_load_kg is not None:  # eq 14 at rest: g(theta*) + K theta*
+            nm = len(MECH_PARAMS)
+            tgt = ca.vertcat(*target)
+            g = mechanics_function(n)(tgt, ca.SX.zeros(n), pc[q:q + nm])[2]
+            ff = [g[j] + pc[q + nm + j] * target[j] for j in range(n)]
         for j in range(n):
             # outer loop: discrete PI(DF) position controller -> desired torque tau* [N m]
             e = target[j] - th[j]
-            v = kp_o[j] * e + i_out[j] - kd_o[j] * rate[j]
+            v = kp_o[j] * e + i_out[j] - kd_o[j] * rate[j] + ff[j]
             s = ca.if_else(outer_now, v, tau_held[j]) >= 0  # coil selection by sign(tau*)
             sgn = 2 * s - 1
             tl = lookup(sgn * th[j])  # normalised torque of the selected coil [N m/A^2]

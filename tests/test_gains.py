@@ -222,6 +222,26 @@ def test_cli_gains_names_the_points_it_cannot_certify(tmp_path, capsys):
     assert "less than +-1 deg certified" in err and "joint" in err and "disk margin" in err
 
 
+def test_cli_gains_pidf_schedule_round_trips_with_its_envelope(tmp_path):
+    """A PIDF schedule written by spinectl gains reads back with its kd and its envelope;
+    the governor of that folder limits each joint to its least certified envelope."""
+    out = tmp_path / "pid"
+    assert cli.main(["gains", "--arch", "pid-torque", "--points", "5", "--load-kg", "0",
+                     "--out", str(out), "--quiet"]) == 0
+    tab = pd.read_csv(out / "schedule.csv")
+    assert (tab.outer_kd > 0).all()
+    sch, _ = gn.read_schedule(out, "torque")
+    assert sch.rate and sch.name == "pid-torque"
+    outer, _ = sch.gains(0.0)
+    assert outer.rate and outer.kd.shape == (N, 5)
+    env = pd.read_csv(out / "envelope.csv")
+    gov = gn.governor_for(out, 0.0)
+    for j in range(N):
+        rows = env[(env.joint == j + 1) | (env.joint == 0)]
+        assert gov.envelope_rad[j] == pytest.approx(rows.envelope_rad.min())
+    assert gov.ramp_s > 0
+
+
 def test_cli_gains_refuses_a_rate_design_without_the_certificate(capsys):
     assert cli.main(["gains", "--arch", "pid-torque", "--no-certify", "--out", "x"]) == 2
     assert "--no-certify" in capsys.readouterr().err

@@ -216,3 +216,23 @@ def test_joint_tuning_certifies_a_loaded_point_the_fixed_gains_fail():
     got = cert.certify(cps[N * 3 + 2], tu.gains(2, 1), gi[:, :, 2], req)
     assert got.passed and -got.max_real >= req.min_decay_per_s
     assert np.all(tu.outer[2] <= T.max_position_kd_Nms_per_rad * (1 + 1e-9))
+
+
+def test_the_feedforward_is_the_holding_torque_of_the_reference_pose():
+    """At rest on its reference with empty integrators, the controller asks for exactly
+    the torque that holds the pose with the tip load (lz.holding_torque: the statics
+    evaluated on its own), so the integrators are left only the model's error."""
+    load = 0.458
+    c = ct.CascadedPI(P, "torque", feedforward_load_kg=load)
+    step = _step_fn(c)
+    ref = np.deg2rad([1.0, 2.0, -1.5, 3.0, 0.5])
+    out = step(c.xc0(None, np.r_[ref, np.zeros(3 * N)]), ref, ref)
+    names = list(c.aux_names)
+    aux = np.asarray(out[2]).ravel()
+    tau = np.array([aux[names.index(f"tau_ref{j + 1}_Nm")] for j in range(N)])
+    np.testing.assert_allclose(tau, lz.holding_torque(P, ref, load), rtol=1e-9, atol=1e-12)
+    plain = ct.CascadedPI(P, "torque")
+    aux0 = np.asarray(_step_fn(plain)(plain.xc0(None, None), ref, ref)[2]).ravel()
+    assert np.allclose(aux0[:N], 0.0)  # no feedforward: no torque at zero error
+    with pytest.raises(gn.ReferenceGovernor.__init__.__globals__["ConfigError"]):
+        ct.CascadedPI(P, "torque", feedforward_load_kg=-1.0)

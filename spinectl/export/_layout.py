@@ -70,7 +70,8 @@ def cascaded_pc_names(controller: CascadedPIController) -> list[str]:
     list of str
         Outer gains, inner gains (schedules: per joint, per grid point ``atK``), the
         sample times and ratios, the current limit, a PIDF loop's ``filter_s``, a
-        governor's envelope and ramp time.
+        governor's envelope and ramp time, the holding-torque feedforward's mechanical
+        parameters and springs.
     """
     outer, inner = controller.outer, controller.inner
     n = outer.n
@@ -81,6 +82,11 @@ def cascaded_pc_names(controller: CascadedPIController) -> list[str]:
         names.append("derivative_filter_s")
     if getattr(controller, "governor", None) is not None:
         names += _per_joint(n, "envelope{}_rad") + ["ramp_s"]
+    if getattr(controller, "feedforward_load_kg", None) is not None:
+        from ..mechanics import MECH_PARAMS
+
+        names += [f"feedforward_{k}" for k in MECH_PARAMS] + _per_joint(
+            n, "feedforward_spring{}_Nm_per_rad")
     return names
 
 

@@ -80,6 +80,13 @@ def _position_lines(controller: CascadedPIController) -> list[str]:
         f"filter time constant T_f = {tf_ms:g} ms, backward Euler at the position-loop "
         f"period, y[k] = (T_f y[k-1] + theta[k] - theta[k-1]) / (T_f + {dt_ms:g} ms); "
         f"{_gains(outer, 'position (kp, ki, kd)')};")
+    ff = getattr(controller, "feedforward_load_kg", None)
+    if ff is not None:
+        lines.append(
+            "- **holding-torque feedforward** added to tau*: g(ref) + K ref [N m], the "
+            f"statics of the spine (gravity of the modules and of a {ff:g} kg tip load, the "
+            "joint springs) at the (shaped) reference pose, so the integrators correct only "
+            "the model's error;")
     return lines
 
 
