@@ -204,7 +204,7 @@ def _load_cached(folder: Path, arch: str, targets: GainTargets,
                                                                  "failures"))):
         for c in cols:
             if c in df:
-                df[c] = df[c].fillna("").astype(str)  # empty text cells read as NaN
+                df[c] = df[c].astype(object).where(df[c].notna(), "").astype(str)  # NaN: ""
     if list(tab.columns) != _COLUMNS or list(cert.columns) != CERT_COLUMNS:
         return None
     if key is not None:
