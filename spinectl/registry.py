@@ -10,13 +10,7 @@ from __future__ import annotations
 
 from .cascaded import CascadedPI
 from .errors import SpinectlError
-from .gains import (
-    GainTargets,
-    default_governor,
-    default_schedule,
-    default_schedule_info,
-    split_arch,
-)
+from .gains import default_governor, default_schedule, default_schedule_info, split_arch
 from .mpc import NMPC
 from .params import SpineParams
 from .simulate import ControllerProtocol, OpenLoop
@@ -29,19 +23,16 @@ def _nmpc(mode):
 
 
 def _scheduled(name):
-    """The scheduled controller of an architecture: its default schedule at the tip load,
-    the reference governor of its envelope there and, for a PIDF, the holding-torque
-    feedforward of that load (a PI's weak proportional action cannot follow the
-    feedforward's fast approach near the stops: its integrators do the holding)."""
-    arch, rate = split_arch(name)
+    """The scheduled controller of an architecture: its default schedule at the tip load
+    and the reference governor of its envelope there. (No holding-torque feedforward: on
+    the Fig 16 steps it makes joint 5 overshoot by a quarter of the step, onto the stop on
+    the limited 4 deg step, and the PIDF holds are as tight without it.)"""
+    arch, _ = split_arch(name)
 
     def build(params, load_kg: float | None = None, **kw):
         outer, inner = default_schedule(params, name, load_kg)
         kw.setdefault("name", f"{name}-sched")
         kw.setdefault("governor", default_governor(params, name, load_kg))
-        if rate:
-            kw.setdefault("feedforward_load_kg", GainTargets.from_params(params)
-                          .schedule_load_kg if load_kg is None else load_kg)
         ctrl = CascadedPI(params, arch, outer=outer, inner=inner, **kw)
         ctrl.schedule_info = default_schedule_info(params, name, load_kg)
         return ctrl

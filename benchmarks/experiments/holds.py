@@ -26,8 +26,7 @@ def make(name, par, load):
     sch = _load_cached(shipped_folder(arch), arch, GainTargets.from_params(par))
     outer, inner = sch.gains(load)
     return CascadedPI(par, split_arch(arch)[0], outer, inner, name=name,
-                      governor=governor_for(sch, load, n=par.n),
-                      feedforward_load_kg=load if sch.rate else None)
+                      governor=governor_for(sch, load, n=par.n))
 
 PAPER_W = {0: 3.905, 1: 5.278, 2: 6.400, 3: 5.637, 4: 4.189}
 

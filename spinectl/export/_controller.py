@@ -37,8 +37,7 @@ def build_controller(params: SpineParams, arch: str, gains: str | Path | None = 
     gains : path, optional
         A gain schedule folder or file written by ``spinectl gains`` (default: the fixed
         ``[control]`` gains for ``pi-``, the default PIDF schedule for ``pid-``). A folder
-        holding ``envelope.csv`` adds the reference governor it certifies. A PIDF
-        controller adds the holding-torque feedforward of the tip load.
+        holding ``envelope.csv`` adds the reference governor it certifies.
     table : path, optional
         Torque lookup table CSV (``theta_rad``, ``torque_Nm_per_A2``; default: from the
         flux model, eq 19).
@@ -55,7 +54,6 @@ def build_controller(params: SpineParams, arch: str, gains: str | Path | None = 
     cascade, rate = ARCHS[arch]
     tab = TorqueTable.from_csv(table) if table is not None else None
     kw = {}
-    load = load_kg
     if gains is not None:
         outer, inner, load, source = _scheduled(gains, cascade, load_kg)
         _check_rate(outer, arch, rate, f"gains: {source}")
@@ -63,9 +61,6 @@ def build_controller(params: SpineParams, arch: str, gains: str | Path | None = 
         kw["governor"] = _governor(gains, load)
     elif rate:
         kw["outer"], kw["inner"], kw["governor"] = _default_pidf(params, arch, load_kg)
-        load = load_kg if load_kg is not None else params.gains.schedule_load_kg
-    if rate:  # as the scheduled PIDF controllers: the holding torque of the tip load
-        kw["feedforward_load_kg"] = load
     return CascadedPI(params, arch=cascade, table=tab, **kw)
 
 
