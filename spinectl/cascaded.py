@@ -356,16 +356,9 @@ class CascadedPI(RolledController):
         x_next[0] = ca.if_else(k + 1 >= r_o, 0, k + 1)
         xs = 1 + 6 * n  # the optional states
         rate = [ca.SX(0)] * n
-        if self.outer.rate:  # backward Euler of s / (tf s + 1) on the measured angle
-            tf = pc[q]
-            q += 1
-            th_prev, y_prev = xc[xs:xs + n], xc[xs + n:xs + 2 * n]
-            for j in range(n):
-                y = (tf * y_prev[j] + th[j] - th_prev[j]) / (tf + dt_o)
-                rate[j] = ca.if_else(outer_now, y, y_prev[j])
-                x_next[xs + j] = ca.if_else(outer_now, th[j], th_prev[j])
-                x_next[xs + n + j] = rate[j]
-            xs += 2 * n
+        if self.outer.rate:
+            rate = self._filtered_rates(xc, th, pc[q], xs, dt_o, outer_now, x_next)
+            q, xs = q + 1, xs + 2 * n
         target = [ref[j] for j in range(n)]
         aux_gov = []
         if self.governor is not None:
@@ -374,8 +367,7 @@ class CascadedPI(RolledController):
         ff = [ca.SX(0)] * n
         if self.feedforward_load_kg is not None:  # eq 14 at rest: g(theta*) + K theta*
             nm = len(MECH_PARAMS)
-            tgt = ca.vertcat(*target)
-            g = mechanics_function(n)(tgt, ca.SX.zeros(n), pc[q:q + nm])[2]
+            g = mechanics_function(n)(ca.vertcat(*target), ca.SX.zeros(n), pc[q:q + nm])[2]
             ff = [g[j] + pc[q + nm + j] * target[j] for j in range(n)]
         for j in range(n):
             # outer loop: discrete PI(DF) position controller -> desired torque tau* [N m]
@@ -423,6 +415,20 @@ class CascadedPI(RolledController):
         self._fn = ca.Function(f"cascaded_pi_{self.arch}", [xc, meas, ref, pc], outs,
                                ["xc", "meas", "cmd", "pc"], ["xc_next", "u", "aux"])
         return self._fn
+
+    def _filtered_rates(self, xc, th, tf, xs: int, dt_o, outer_now, x_next) -> list:
+        """The PIDF derivative's step: backward Euler of s / (tf s + 1) on each measured
+        angle, y_k = (tf y_k-1 + theta_k - theta_k-1) / (tf + dt), on outer samples.
+        Writes the last angles and rates into ``x_next``; returns the rates [rad/s]."""
+        n = self.params.n
+        th_prev, y_prev = xc[xs:xs + n], xc[xs + n:xs + 2 * n]
+        rate = []
+        for j in range(n):
+            y = (tf * y_prev[j] + th[j] - th_prev[j]) / (tf + dt_o)
+            rate.append(ca.if_else(outer_now, y, y_prev[j]))
+            x_next[xs + j] = ca.if_else(outer_now, th[j], th_prev[j])
+            x_next[xs + n + j] = rate[j]
+        return rate
 
     def _governed(self, xc, ref, pc, q: int, xs: int, dt_o, outer_now, x_next):
         """The governor's step: each reference limited to the envelope, and every change

@@ -86,7 +86,7 @@ PARAMS = [
     (spine("horizon = 20", "horizon = 1"), "mpc.horizon"),
     (spine('qp_solver = "hpipm-ocp"', 'qp_solver = "cplex"'), "mpc.qp_solver"),
     (spine("preview = false", 'preview = "no"'), "mpc.preview"),
-    (spine("grid_points = 41", "grid_points = 2"), "gains.grid_points"),
+    (spine("grid_points = 21", "grid_points = 2"), "gains.grid_points"),
     (spine("backoff = 0.8", "backoff = 1.5"), "gains.backoff"),
     (spine("[mpc]", "[mcp]"), "'mcp'"),
     (spine("[timing]", "[timings]"), "timings"),

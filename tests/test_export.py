@@ -408,13 +408,18 @@ def pi_case(model, arch, gains, root):
         if gains == "scheduled":
             kw["outer"], kw["inner"] = scheduled_gains(par, arch)
         ctrl = controllers.CascadedPI(par, arch, **kw)
-        hosts = {}
-        for prec in ("double", "single"):
-            out = root / f"{arch}_{gains}_{prec}"
-            export.export_c(ctrl, model, out, precision=prec, build=False)
-            hosts[prec] = export.compile_host(out)
-        _PI_BUILDS[key] = ctrl, hosts
+        _PI_BUILDS[key] = ctrl, host_builds(ctrl, model, root, f"{arch}_{gains}")
     return _PI_BUILDS[key]
+
+
+def host_builds(ctrl, model, root, stem: str) -> dict:
+    """{precision: HostController} of ``ctrl`` exported to ``root / stem_precision``."""
+    hosts = {}
+    for prec in ("double", "single"):
+        out = root / f"{stem}_{prec}"
+        export.export_c(ctrl, model, out, precision=prec, build=False)
+        hosts[prec] = export.compile_host(out)
+    return hosts
 
 
 @pytest.fixture(scope="module")

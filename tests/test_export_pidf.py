@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_export import TOL_DOUBLE, check_run, needs_cc
+from test_export import TOL_DOUBLE, check_run, host_builds, needs_cc
 
 from spinectl import export, scenarios, simulate
 from spinectl.cascaded import ReferenceGovernor  # also spinectl.gains.ReferenceGovernor
@@ -57,12 +57,7 @@ _BUILDS: dict = {}
 def case(model, key, ctrl, root):
     """(controller, {precision: HostController}) of ``ctrl``, exported once per ``key``."""
     if key not in _BUILDS:
-        hosts = {}
-        for prec in ("double", "single"):
-            out = root / f"{key}_{prec}"
-            export.export_c(ctrl, model, out, precision=prec, build=False)
-            hosts[prec] = export.compile_host(out)
-        _BUILDS[key] = ctrl, hosts
+        _BUILDS[key] = ctrl, host_builds(ctrl, model, root, key)
     return _BUILDS[key]
 
 

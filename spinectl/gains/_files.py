@@ -230,7 +230,10 @@ def read_envelope(path: Path) -> pd.DataFrame:
     -------
     pandas.DataFrame
     """
-    env = read_table(path, ENVELOPE_COLUMNS[:4], rest=True).frame(infer=True)
+    env = read_table(path, ["load_kg", "joint", "envelope_rad"], rest=True).frame(infer=True)
+    if "situation" not in env:
+        raise DataError(f"{path}: missing column 'situation' (expected "
+                        f"{', '.join(ENVELOPE_COLUMNS)})")
     if "design_load" not in env:
         env["design_load"] = True
     env["design_load"] = env["design_load"].astype(str).str.lower().isin(("true", "1"))
