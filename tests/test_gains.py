@@ -219,7 +219,8 @@ def test_cli_gains_names_the_points_it_cannot_certify(tmp_path, capsys):
     assert not cert.passed.any()
     assert cli.main([*args, "--out", str(out), "--force", "--envelope-deg", "1"]) == 3
     err = capsys.readouterr().err
-    assert "less than +-1 deg certified" in err and "joint" in err and "disk margin" in err
+    assert "less than +-1 deg certified" in err and "fig16 joint 1 at 0.000 deg" in err
+    assert cert.failures.str.contains("disk margin").all()
 
 
 def test_cli_gains_pidf_schedule_round_trips_with_its_envelope(tmp_path):
@@ -261,19 +262,21 @@ def _hold_step(th0_deg, th1_deg, joint=5, t_step=1.5, duration=3.5):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("arch", ["current", "torque"])
-def test_scheduled_gains_meet_the_spec_for_small_steps(arch):
+def test_scheduled_pidf_gains_meet_the_spec_for_small_steps(arch):
+    """Small steps of joint 5 from holds across the range (the governor's 0.75 s ramp
+    counted in the settling time): the [gains] step spec, no stop contact."""
     from spinectl import controllers as ct
     from spinectl import metrics as mt
 
     model = lz.model_for(P)
-    c = ct.make(f"pi-{arch}-sched", P)
+    c = ct.make(f"pid-{arch}-sched", P)
     for th0, th1 in [(0.0, 0.5), (2.0, 2.5), (2.5, 3.0), (-2.0, -2.5)]:
         r = ct.run(model, _hold_step(th0, th1), c)
         m = mt.compute(r, P)[4]
         assert not m.chattering and m.stop_contacts == 0, (th0, th1)
         assert m.settling_time_s <= T.spec_settling_s, (th0, th1, m.settling_time_s)
         assert m.overshoot_pct <= T.spec_overshoot_pct, (th0, th1, m.overshoot_pct)
-        assert abs(m.steady_state_error_rad) < 0.02 * DEG
+        assert abs(m.steady_state_error_rad) < 0.05 * DEG  # the 0.05 deg band of the holds
         others = r.data[[f"theta{j}_rad" for j in range(1, N)]].to_numpy()
         assert np.max(np.abs(others)) < 0.5 * DEG  # the coupled joints are disturbed a little
         assert np.max(np.abs(others[-1])) < 0.1 * DEG  # and come back (slowly)
@@ -282,25 +285,25 @@ def test_scheduled_gains_meet_the_spec_for_small_steps(arch):
 @pytest.mark.slow
 def test_schedule_removes_the_chattering_of_architecture_1():
     """Fig 16 steps of joint 5: with the fixed [control] gains architecture 1 chatters
-    between the stops at 3 and 4 deg; with the gain schedule (inner loop at the
-    [gains] bandwidth, outer PI per angle, certified on the coupled spine) the model tracks
-    all four steps."""
+    between the stops at 3 and 4 deg; with the PIDF schedule over the same current loop
+    (inner loop at the [gains] bandwidth, the position gains tuned jointly and certified
+    on the coupled spine, the 4 deg step limited to the certified envelope) the model
+    tracks all four steps."""
     from spinectl import controllers as ct
     from spinectl import metrics as mt
     from spinectl.scenarios import fig16
 
     model = lz.model_for(P)
     fixed = ct.make("pi-current", P)
-    sched = ct.make("pi-current-sched", P)
+    sched = ct.make("pid-current-sched", P)
     for step in (1.0, 2.0, 3.0, 4.0):
         sc = fig16(N, step_deg=step, duration_s=3.0)
         mf = mt.compute(ct.run(model, sc, fixed), P)[4]
         ms = mt.compute(ct.run(model, sc, sched), P)[4]
         assert mf.chattering == (step >= 3.0), (step, mf)
-        # 4 deg lies past the schedule's certified grid (+-3.825 deg, the gains held there):
-        # the step may touch the stop once on its way in, but never chatters
-        assert not ms.chattering and ms.stop_contacts <= (step > 3.9), (step, ms)
-        assert abs(ms.steady_state_error_rad) < 0.02 * DEG
+        assert not ms.chattering and ms.stop_contacts == 0, (step, ms)
+        assert ms.reference_limited == (step > 3.6), (step, ms)
+        assert abs(ms.steady_state_error_rad) < 0.05 * DEG
         assert ms.settling_time_s < 2.8  # settles within the run (2 % band)
 
 

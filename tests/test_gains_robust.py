@@ -73,8 +73,9 @@ def test_no_covariance_is_refused_naming_the_field():
 
 def test_the_nominal_recertification_is_the_designs_own_certificate(small):
     par, s = small
-    again = gn.certify_schedule(par, s, 0.0)
-    mine = s.certificate
+    grid = gn.check_grid(s.grid_of(0.0), s.targets.check_refine)
+    again = gn.certify_schedule(par, s, 0.0, grid=grid)
+    mine = s.certificate[s.certificate.load_kg == 0.0]
     for col in ("disk_margin", "min_damping", "outer_pm_deg", "outer_gm_db", "inner_pm_deg"):
         assert np.allclose(again[col].to_numpy(float), mine[col].to_numpy(float),
                            rtol=1e-9, atol=1e-12), col
