@@ -816,3 +816,42 @@ def test_compare_prints_its_estimate_and_asks_before_a_long_sweep(tmp_path, caps
     assert _compare(tmp_path, SMALL, "--force") == 0
     out = capsys.readouterr().out
     assert "(1 cached)" in out and "start it?" not in out
+
+
+def test_a_load_scheduled_controller_runs_at_its_scenarios_load(tmp_path):
+    """A scheduled controller in a loaded scenario runs with the gains and the envelope of
+    that load, in a sweep and in spinectl simulate, exactly as built by hand at that load
+    (the sweep's prototype is of the spec's request, the unloaded one: not reused)."""
+    from spinectl.params import load_params
+
+    text = """
+[sweep]
+name = "loaded"
+seeds = [0]
+[controllers]
+include = ["pid-torque-sched"]
+[[scenarios]]
+kind = "table3"
+angle_deg = 2
+duration_s = 1.0
+"""
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    (r,) = res.results.values()
+    par = load_params()
+    sc = scn.table3(par.n, angle_deg=2.0, duration_s=1.0)
+    model = Spine(par)
+
+    def direct(load):
+        run = controllers.run(model, sc, controllers.make("pid-torque-sched", par,
+                                                          load_kg=load))
+        return [m.held_error_max_rad for m in metrics.compute(run, par)]
+
+    got = [m["held_error_max_rad"] for m in r.metrics]
+    assert np.allclose(got, direct(0.458), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, direct(0.0), rtol=1e-3, atol=1e-9)
+    out = tmp_path / "sim"
+    assert cli.main(["simulate", "--controller", "pid-torque-sched", "--scenario", "table3",
+                     "--angle-deg", "2", "--duration", "1", "--out", str(out)]) == 0
+    sim = pd.read_csv(out / "metrics.csv")
+    assert np.allclose(sim.held_error_max_rad, direct(0.458), rtol=1e-9, atol=1e-12)

@@ -170,7 +170,9 @@ def _simulate_closed_loop(a, par, model) -> int:
                             "use fig16, table3, tip-torque or a CSV of references")
     sc = _closed_loop_scenario(a, par.n)
     _check_built(sc, par, a)
-    ctrl = controllers.make(a.controller, par)
+    # a load-scheduled controller at the scenario's tip load (its gains and envelope)
+    kw = {"load_kg": sc.load_kg} if controllers.takes_load(a.controller) else {}
+    ctrl = controllers.make(a.controller, par, **kw)
     res = controllers.run(model, sc, ctrl, par, native=not a.vm, progress=True)
     ms = metrics.compute(res, par)
     print(res)

@@ -472,11 +472,17 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
                     heapq.heappush(ready, (-_cost(t, info), next(order), t))
             return dropped
 
+        built = {r.name: r for r in plan.requests}
+
         def fill():
             while ready and executor.pending() < limit:
                 cost, _, t = heapq.heappop(ready)
-                executor.submit(_run_item, (t, infos[t.controller.name].prototype),
-                                priority=-cost)
+                # the prototype is the controller of the request as the spec names it; a
+                # task that asks for other options (a load-scheduled controller at its
+                # scenario's tip load) builds its own
+                proto = (infos[t.controller.name].prototype
+                         if t.controller == built.get(t.controller.name) else None)
+                executor.submit(_run_item, (t, proto), priority=-cost)
 
         n_built = 0
         for r in reqs:
