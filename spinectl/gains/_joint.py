@@ -211,93 +211,129 @@ def tune_load(fig16: list, table3: list[CoupledPoint], upright: int, inner: np.n
     -------
     JointTuning
     """
-    rows, n = start.shape
-    m = len(table3)
-    bounds = _bounds(req, rows, n)
-    lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
-    t = JointTuning(np.zeros((rows, n, m)), np.zeros(m))
-    counter = [0]
-    up_gains = t.outer[:, :, upright]  # a view: filled by the upright tuning below
+    tuner = _LoadTuner(fig16, table3, upright, inner, start, req, goal_per_s, mid)
+    x = tuner.tune_upright()
+    if tick:
+        tick(tuner.n)
+    sides = [list(range(upright + 1, len(table3)))]
+    if not mirror:
+        sides.append(list(range(upright - 1, -1, -1)))
+    for side in sides:
+        tuner.sweep(side, x, mirror, tick)
+        tuner.repair(side, mirror)
+    tuner.result.evaluations = tuner.counter[0]
+    return tuner.result
 
-    def with_joint(base, j, g_j):
+
+class _LoadTuner:
+    """The state of one load's tuning (see :func:`tune_load`): the models, the gains found
+    so far (:attr:`result`) and the evaluation counter."""
+
+    def __init__(self, fig16, table3, upright, inner, start, req, goal_per_s, mid):
+        self.fig16, self.table3, self.upright, self.inner = fig16, table3, upright, inner
+        self.start, self.req, self.goal, self.mid = start, req, goal_per_s, mid
+        self.rows, self.n = start.shape
+        self.bounds = _bounds(req, self.rows, self.n)
+        self.lo = np.array([b[0] for b in self.bounds])
+        self.hi = np.array([b[1] for b in self.bounds])
+        m = len(table3)
+        self.result = JointTuning(np.zeros((self.rows, self.n, m)), np.zeros(m))
+        self.counter = [0]
+
+    def _gains(self, k: int) -> np.ndarray:
+        return self.result.outer[:, :, k]
+
+    @staticmethod
+    def _with_joint(base, j, g_j):
         g = base.copy()
         g[:, j] = g_j
         return g
 
-    def models_up(x, q):
-        return certify(table3[upright], np.exp(x).reshape(rows, n), inner[:, :, upright], req,
-                       exact_disk=False)
+    def tune_upright(self) -> np.ndarray:
+        """Tune the upright gains against the upright spine; returns their log gains."""
+        u, rows, n = self.upright, self.rows, self.n
 
-    x, t.slack[upright] = _tune(models_up, [[0]] * (rows * n), req, goal_per_s,
-                                np.clip(np.log(start).ravel(), lo, hi), None, bounds,
-                                3 * ITERATIONS, counter)
-    t.outer[:, :, upright] = np.exp(x).reshape(rows, n)
-    if tick:
-        tick(n)
+        def models_up(x, q):
+            return certify(self.table3[u], np.exp(x).reshape(rows, n), self.inner[:, :, u],
+                           self.req, exact_disk=False)
 
-    def angle_models(k: int, k_in: int):
+        x, self.result.slack[u] = _tune(models_up, [[0]] * (rows * n), self.req, self.goal,
+                                        np.clip(np.log(self.start).ravel(), self.lo, self.hi),
+                                        None, self.bounds, 3 * ITERATIONS, self.counter)
+        self.result.outer[:, :, u] = np.exp(x).reshape(rows, n)
+        return x
+
+    def angle_models(self, k: int, k_in: int):
         """(models(z, q), deps) of angle k whose inward neighbour is k_in: Table III and
         each joint's Fig 16 at k, and (with ``mid``) at the midpoint towards k_in."""
+        rows, n, inner, req = self.rows, self.n, self.inner, self.req
+        up_gains, i_up = self._gains(self.upright), inner[:, :, self.upright]
         iv = min(k, k_in)
-        g_in, i_in = t.outer[:, :, k_in], inner[:, :, k_in]
+        g_in, i_in = self._gains(k_in), inner[:, :, k_in]
         i_mid = 0.5 * (i_in + inner[:, :, k])
+        wj = self._with_joint
 
         def models(z, q):
             g = np.exp(z).reshape(rows, n)
             if q == 0:
-                return certify(table3[k], g, inner[:, :, k], req, exact_disk=False)
+                return certify(self.table3[k], g, inner[:, :, k], req, exact_disk=False)
             if q <= n:
                 j = q - 1
-                return certify(fig16[j][k], with_joint(up_gains, j, g[:, j]),
-                               with_joint(inner[:, :, upright], j, inner[:, j, k]), req,
-                               exact_disk=False)
+                return certify(self.fig16[j][k], wj(up_gains, j, g[:, j]),
+                               wj(i_up, j, inner[:, j, k]), req, exact_disk=False)
             g_mid = 0.5 * (g_in + g)
             if q == n + 1:
-                return certify(mid[1][iv], g_mid, i_mid, req, exact_disk=False)
+                return certify(self.mid[1][iv], g_mid, i_mid, req, exact_disk=False)
             j = q - n - 2
-            return certify(mid[0][j][iv], with_joint(up_gains, j, g_mid[:, j]),
-                           with_joint(inner[:, :, upright], j, i_mid[:, j]), req,
-                           exact_disk=False)
+            return certify(self.mid[0][j][iv], wj(up_gains, j, g_mid[:, j]),
+                           wj(i_up, j, i_mid[:, j]), req, exact_disk=False)
 
-        deps = [[0, 1 + j] + ([n + 1, n + 2 + j] if mid is not None else [])
+        deps = [[0, 1 + j] + ([n + 1, n + 2 + j] if self.mid is not None else [])
                 for _ in range(rows) for j in range(n)]
         return models, deps
 
-    def tune_at(k: int, k_in: int, starts, floor: float = -np.inf) -> None:
-        """Tune angle k from ``starts``; kept when its slack beats ``floor``."""
-        models, deps = angle_models(k, k_in)
-        y, sl = _tune(models, deps, req, goal_per_s, starts[0], starts[0], bounds,
-                      ITERATIONS, counter)
-        for s0 in starts if sl < 0 else ():  # retries without the speed goal
-            y2, sl2 = _tune(models, deps, req, 0.0, s0, s0, bounds, 3 * ITERATIONS, counter)
+    def tune_at(self, k: int, k_in: int, starts, mirror: bool,
+                floor: float = -np.inf) -> None:
+        """Tune angle k from ``starts`` (retried without the speed goal while short of a
+        requirement); kept when its slack beats ``floor``."""
+        models, deps = self.angle_models(k, k_in)
+        y, sl = _tune(models, deps, self.req, self.goal, starts[0], starts[0], self.bounds,
+                      ITERATIONS, self.counter)
+        for s0 in starts if sl < 0 else ():
+            y2, sl2 = _tune(models, deps, self.req, 0.0, s0, s0, self.bounds,
+                            3 * ITERATIONS, self.counter)
             if sl2 > sl:
                 y, sl = y2, sl2
             if sl >= 0:
                 break
         if sl <= floor:
             return
-        t.outer[:, :, k] = np.exp(y).reshape(rows, n)
+        t = self.result
+        t.outer[:, :, k] = np.exp(y).reshape(self.rows, self.n)
         t.slack[k] = sl
         if mirror:  # the spine is mirror-symmetric: -theta takes the gains of theta
-            t.outer[:, :, 2 * upright - k] = t.outer[:, :, k]
-            t.slack[2 * upright - k] = sl
+            t.outer[:, :, 2 * self.upright - k] = t.outer[:, :, k]
+            t.slack[2 * self.upright - k] = sl
 
-    sides = [list(range(upright + 1, m))]
-    if not mirror:
-        sides.append(list(range(upright - 1, -1, -1)))
-    for side in sides:
-        step = 1 if side and side[0] > upright else -1
+    def sweep(self, side: list, x_up: np.ndarray, mirror: bool, tick=None) -> None:
+        """Tune the angles of ``side`` outwards, each from its inward neighbour's gains,
+        the upright gains and the inward gains with the starting proportional gains."""
+        n = self.n
+        step = 1 if side and side[0] > self.upright else -1
         for k in side:
-            inward = np.log(t.outer[:, :, k - step]).ravel()
-            stiff = inward.copy()  # the inward gains with the starting proportional gains
-            stiff[:n] = np.clip(np.log(start[0]), lo[:n], hi[:n])
-            tune_at(k, k - step, [inward, x, stiff])
+            inward = np.log(self._gains(k - step)).ravel()
+            stiff = inward.copy()
+            stiff[:n] = np.clip(np.log(self.start[0]), self.lo[:n], self.hi[:n])
+            self.tune_at(k, k - step, [inward, x_up, stiff], mirror)
             if tick:
                 tick(2 * n if mirror else n)
-        # repair, from the outside in: an angle short of a requirement starts again from
-        # its outward neighbour's gains where that neighbour passes
+
+    def repair(self, side: list, mirror: bool) -> None:
+        """From the outside in, an angle short of a requirement starts again from its
+        outward neighbour's gains where that neighbour passes."""
+        step = 1 if side and side[0] > self.upright else -1
+        sl = self.result.slack
         for k in reversed(side[:-1]):
-            if t.slack[k] < 0 <= t.slack[k + step]:
-                tune_at(k, k - step, [np.log(t.outer[:, :, k + step]).ravel()], t.slack[k])
-    t.evaluations = counter[0]
-    return t
+            if sl[k] < 0 <= sl[k + step]:
+                self.tune_at(k, k - step, [np.log(self._gains(k + step)).ravel()], mirror,
+                             sl[k])

@@ -133,15 +133,17 @@ class PIGains:
             (2, N) rows kp, ki, or (3, N) with kd for a PIDF loop (as the certificate
             takes them).
         """
-        rows = list(self.at(theta))
-        if self.rate:
-            if not self.scheduled:
-                rows.append(self.kd.copy())
-            else:
-                th = np.broadcast_to(np.asarray(theta, float), (self.n,))
-                rows.append(np.array([np.interp(th[j], self.theta_grid_rad, self.kd[j])
-                                      for j in range(self.n)]))
-        return np.array(rows)
+        rows = [self.kp, self.ki] + ([self.kd] if self.rate else [])
+        return np.array([self._interp(r, theta) for r in rows])
+
+    def _interp(self, values: np.ndarray, theta) -> np.ndarray:
+        """(N,) of fixed ``values``, or the schedule (N, m) interpolated per joint at its
+        angle (clamped at the grid's ends)."""
+        if not self.scheduled:
+            return values.copy()
+        th = np.broadcast_to(np.asarray(theta, float), (self.n,))
+        return np.array([np.interp(th[j], self.theta_grid_rad, values[j])
+                         for j in range(self.n)])
 
     @property
     def n(self) -> int:
@@ -167,12 +169,7 @@ class PIGains:
             Shape (N,): fixed gains, or the schedule interpolated linearly in ``theta``
             (clamped at the grid's ends).
         """
-        if not self.scheduled:
-            return self.kp.copy(), self.ki.copy()
-        th = np.broadcast_to(np.asarray(theta, float), (self.n,))
-        g = self.theta_grid_rad
-        return (np.array([np.interp(th[j], g, self.kp[j]) for j in range(self.n)]),
-                np.array([np.interp(th[j], g, self.ki[j]) for j in range(self.n)]))
+        return self._interp(self.kp, theta), self._interp(self.ki, theta)
 
     def structure(self) -> str:
         """What the compiled controller depends on (not the gain values).

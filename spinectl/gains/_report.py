@@ -28,21 +28,27 @@ def _row(c, load, situation, joint, th, bw, wc, binding):
             "passed": c.passed, "binding": binding, "failures": "; ".join(c.failures)}
 
 
-def certificate_figure(cert: pd.DataFrame, load: float, targets, title: str):
-    """Figure of the certificate of one load against angle: least damping, loop-at-a-time
-    phase and gain margins and disk margin, per joint (Fig 16 situation) and for every
-    joint at the angle (Table III), with the requirements dashed."""
+def certificate_figure(cert: pd.DataFrame, load: float, targets, title: str,
+                       decay_floor: float = 0.0):
+    """Figure of the certificate of one load against angle: least damping, the slowest
+    pole's decay (its floor ``decay_floor`` [1/s]), loop-at-a-time phase and gain margins
+    and disk margin, per joint (Fig 16 situation) and for every joint at the angle (Table
+    III), with the requirements dashed."""
     from matplotlib.figure import Figure
 
-    tab = cert[np.isclose(cert["load_kg"], load)]
-    fig = Figure(figsize=(11, 8), layout="constrained")
-    ax = fig.subplots(2, 2, sharex=True)
+    tab = cert[np.isclose(cert["load_kg"], load)].assign(
+        decay_per_s=lambda t: -t["max_real_per_s"])
+    fig = Figure(figsize=(11, 11), layout="constrained")
+    ax = fig.subplots(3, 2, sharex=True)
     panels = [("min_damping", "least damping ratio", targets.cert_min_damping),
+              ("decay_per_s", "slowest pole's decay rate -Re [1/s]", decay_floor),
               ("outer_pm_deg", "least phase margin, position loops [deg]",
                targets.cert_phase_margin_deg),
               ("outer_gm_db", "least gain margin, position loops [dB]",
                targets.cert_gain_margin_db),
-              ("disk_margin", "disk margin, position loops", targets.cert_disk_margin)]
+              ("disk_margin", "disk margin, position loops", targets.cert_disk_margin),
+              ("inner_pm_deg", "least phase margin, inner loops [deg]",
+               targets.cert_phase_margin_deg)]
     for a, (col, label, lim) in zip(ax.ravel(), panels, strict=True):
         for j, g in tab[tab["situation"] == "fig16"].groupby("joint"):
             a.plot(g.theta_deg, g[col], lw=1.2, label=f"joint {j} at the angle, others at 0")

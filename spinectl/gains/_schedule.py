@@ -357,9 +357,10 @@ class GainSchedule:
         if self.certificate is None:
             raise DomainError("gain schedule: no certificate (read from a file without one)")
         load = self.loads_kg[0] if load_kg is None else load_kg
+        floor = Requirements.from_targets(self.targets, self.rate).min_decay_per_s
         return certificate_figure(self.certificate, load, self.targets,
                                   f"Certificate on the coupled spine, {self.name}, "
-                                  f"tip load {load:g} kg")
+                                  f"tip load {load:g} kg", floor)
 
 
 def _situation_angles(n: int, grid: np.ndarray) -> np.ndarray:
