@@ -48,6 +48,7 @@ angle. Architecture 2 holds the same steps: its loop gain d tau_hat/d i =
 from __future__ import annotations
 
 import hashlib
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -364,46 +365,16 @@ class CascadedPI(RolledController):
         if self.governor is not None:
             target, aux_gov = self._governed(xc, ref, pc, q, xs, dt_o, outer_now, x_next)
             q += n + 1
-        ff = [ca.SX(0)] * n
-        if self.feedforward_load_kg is not None:  # eq 14 at rest: g(theta*) + K theta*
-            nm = len(MECH_PARAMS)
-            g = mechanics_function(n)(ca.vertcat(*target), ca.SX.zeros(n), pc[q:q + nm])[2]
-            ff = [g[j] + pc[q + nm + j] * target[j] for j in range(n)]
+        ff = self._feedforward(target, pc, q)
+        st = SimpleNamespace(i_out=i_out, tau_held=tau_held, i_in=i_in, d_held=d_held,
+                             i_l=i_l, i_r=i_r, outer_now=outer_now, inner_now=inner_now,
+                             dt_o=dt_o, dt_i=dt_i, i_max=i_max, lookup=lookup)
         for j in range(n):
-            # outer loop: discrete PI(DF) position controller -> desired torque tau* [N m]
-            e = target[j] - th[j]
-            v = kp_o[j] * e + i_out[j] - kd_o[j] * rate[j] + ff[j]
-            s = ca.if_else(outer_now, v, tau_held[j]) >= 0  # coil selection by sign(tau*)
-            sgn = 2 * s - 1
-            tl = lookup(sgn * th[j])  # normalised torque of the selected coil [N m/A^2]
-            tau_lim = tl * i_max**2  # what the selected coil gives at the current limit
-            v_sat = ca.fmin(ca.fmax(v, -tau_lim), tau_lim)
-            integrate = ca.logic_or(v == v_sat, e * v < 0)  # anti-windup
-            x_next[1 + j] = ca.if_else(outer_now, i_out[j] + integrate * ki_o[j] * dt_o * e,
-                                       i_out[j])
-            tau_ref = ca.if_else(outer_now, v_sat, tau_held[j])
-            x_next[1 + n + j] = tau_ref
-            mag = ca.fabs(tau_ref)
-            i_sel = ca.if_else(s, i_l[j], i_r[j])
-            i_ref = ca.fmin(ca.sqrt(mag / tl), i_max)  # eq 20: i* = sqrt(|tau*| / tau_lookup)
-            tau_hat = tl * i_sel**2  # eq 20: torque estimate of the selected coil
-            if self.arch == "current":
-                err = i_ref - i_sel
-            else:
-                err = mag - tau_hat
-            # inner loop: PI current / torque controller -> duty of the selected coil
-            i_int = ca.if_else(s, i_in[j], i_in[n + j])
-            dv = kp_i[j] * err + i_int
-            d = ca.fmin(ca.fmax(dv, 0), 1)
-            ok = ca.logic_or(dv == d, (dv > 1) * (err < 0) + (dv < 0) * (err > 0))
-            i_int_new = ca.if_else(inner_now, i_int + ok * ki_i[j] * dt_i * err, i_int)
-            d_l = ca.if_else(inner_now, s * d, d_held[j])
-            d_r = ca.if_else(inner_now, (1 - s) * d, d_held[n + j])
-            # the unselected coil's integrator is frozen until its coil is selected again
-            x_next[1 + 2 * n + j] = ca.if_else(s, i_int_new, i_in[j])
-            x_next[1 + 3 * n + j] = ca.if_else(s, i_in[n + j], i_int_new)
-            x_next[1 + 4 * n + j] = d_l
-            x_next[1 + 5 * n + j] = d_r
+            s, tl, tau_ref = self._position_step(
+                j, st, target[j] - th[j], th[j], (kp_o[j], ki_o[j], kd_o[j]), rate[j], ff[j],
+                x_next)
+            d_l, d_r, tau_hat, i_ref = self._coil_step(j, st, s, tl, tau_ref,
+                                                       (kp_i[j], ki_i[j]), x_next)
             u_l.append(d_l)
             u_r.append(d_r)
             aux_tr.append(tau_ref)
@@ -415,6 +386,60 @@ class CascadedPI(RolledController):
         self._fn = ca.Function(f"cascaded_pi_{self.arch}", [xc, meas, ref, pc], outs,
                                ["xc", "meas", "cmd", "pc"], ["xc_next", "u", "aux"])
         return self._fn
+
+    def _feedforward(self, target, pc, q: int) -> list:
+        """The holding torque of the (shaped) reference pose [N m], eq 14 at rest:
+        g(theta*) + K theta* (zero without ``feedforward_load_kg``)."""
+        n = self.params.n
+        if self.feedforward_load_kg is None:
+            return [ca.SX(0)] * n
+        nm = len(MECH_PARAMS)
+        g = mechanics_function(n)(ca.vertcat(*target), ca.SX.zeros(n), pc[q:q + nm])[2]
+        return [g[j] + pc[q + nm + j] * target[j] for j in range(n)]
+
+    def _position_step(self, j: int, st, e, th_j, gains, rate_j, ff_j, x_next):
+        """Joint j's discrete PI(DF) position controller -> desired torque tau* [N m],
+        limited to what the coil selected by sign(tau*) gives at the current limit, with
+        conditional-integration anti-windup. Returns (coil selected: 1 left, 0 right,
+        tau_lookup of that coil [N m/A^2], tau*)."""
+        n = self.params.n
+        kp, ki, kd = gains
+        v = kp * e + st.i_out[j] - kd * rate_j + ff_j
+        s = ca.if_else(st.outer_now, v, st.tau_held[j]) >= 0  # coil selection by sign(tau*)
+        tl = st.lookup((2 * s - 1) * th_j)  # normalised torque of the selected coil
+        tau_lim = tl * st.i_max**2  # what the selected coil gives at the current limit
+        v_sat = ca.fmin(ca.fmax(v, -tau_lim), tau_lim)
+        integrate = ca.logic_or(v == v_sat, e * v < 0)  # anti-windup
+        x_next[1 + j] = ca.if_else(st.outer_now, st.i_out[j] + integrate * ki * st.dt_o * e,
+                                   st.i_out[j])
+        tau_ref = ca.if_else(st.outer_now, v_sat, st.tau_held[j])
+        x_next[1 + n + j] = tau_ref
+        return s, tl, tau_ref
+
+    def _coil_step(self, j: int, st, s, tl, tau_ref, gains, x_next):
+        """Joint j's eq-20 conversion and inner PI current / torque controller -> duty of
+        the selected coil (the other coil's integrator frozen). Returns (duty left, duty
+        right, torque estimate [N m], current reference [A])."""
+        n = self.params.n
+        kp, ki = gains
+        mag = ca.fabs(tau_ref)
+        i_sel = ca.if_else(s, st.i_l[j], st.i_r[j])
+        i_ref = ca.fmin(ca.sqrt(mag / tl), st.i_max)  # eq 20: i* = sqrt(|tau*| / tau_lookup)
+        tau_hat = tl * i_sel**2  # eq 20: torque estimate of the selected coil
+        err = i_ref - i_sel if self.arch == "current" else mag - tau_hat
+        i_int = ca.if_else(s, st.i_in[j], st.i_in[n + j])
+        dv = kp * err + i_int
+        d = ca.fmin(ca.fmax(dv, 0), 1)
+        ok = ca.logic_or(dv == d, (dv > 1) * (err < 0) + (dv < 0) * (err > 0))
+        i_int_new = ca.if_else(st.inner_now, i_int + ok * ki * st.dt_i * err, i_int)
+        d_l = ca.if_else(st.inner_now, s * d, st.d_held[j])
+        d_r = ca.if_else(st.inner_now, (1 - s) * d, st.d_held[n + j])
+        # the unselected coil's integrator is frozen until its coil is selected again
+        x_next[1 + 2 * n + j] = ca.if_else(s, i_int_new, st.i_in[j])
+        x_next[1 + 3 * n + j] = ca.if_else(s, st.i_in[n + j], i_int_new)
+        x_next[1 + 4 * n + j] = d_l
+        x_next[1 + 5 * n + j] = d_r
+        return d_l, d_r, tau_hat, i_ref
 
     def _filtered_rates(self, xc, th, tf, xs: int, dt_o, outer_now, x_next) -> list:
         """The PIDF derivative's step: backward Euler of s / (tf s + 1) on each measured
