@@ -235,6 +235,9 @@ def test_cli_gains_pidf_schedule_round_trips_with_its_envelope(tmp_path):
     assert sch.rate and sch.name == "pid-torque"
     outer, _ = sch.gains(0.0)
     assert outer.rate and outer.kd.shape == (N, 5)
+    toml_only, _ = gn.read_schedule(out / "schedule.toml", "torque")  # kd to 10 digits
+    assert toml_only.rate
+    np.testing.assert_allclose(toml_only.gains(0.0)[0].kd, outer.kd, rtol=1e-9)
     env = pd.read_csv(out / "envelope.csv")
     gov = gn.governor_for(out, 0.0)
     for j in range(N):

@@ -58,7 +58,28 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
     DataError
         A malformed schedule file.
     """
-    path = Path(path)
+    path, toml_path = _schedule_paths(Path(path))
+    doc = read_toml(toml_path, "schedule file") if toml_path is not None else {}
+    file_arch = doc.get("arch")
+    if path.suffix == ".toml":
+        df = _toml_rows(doc, path)
+    else:
+        df = read_table(path, _SCHED_COLS, rest=True).frame(infer=True)
+    if file_arch is not None and file_arch != arch:
+        raise ConfigError(f"gain schedule {path}: a schedule for architecture {file_arch!r} "
+                          f"(field 'arch' of {toml_path.name}), "
+                          f"not {arch!r} (the inner-loop gains differ in units)")
+    df["joint"] = df["joint"].astype(int)
+    rate = _rate_of(doc.get("rate"), df, path)
+    env_path = (toml_path or path).parent / "envelope.csv"
+    env = read_envelope(env_path) if env_path.exists() else None
+    return GainSchedule(file_arch or arch, _first_grid(df), df, None, rate=rate,
+                        envelope=env), path
+
+
+def _schedule_paths(path: Path) -> tuple[Path, Path | None]:
+    """(the file the gains come from, the schedule.toml that names the architecture) of
+    a schedule folder or file."""
     toml_path = None
     if path.is_dir():
         toml_path = path / "schedule.toml" if (path / "schedule.toml").exists() else None
@@ -73,60 +94,54 @@ def read_schedule(path: str | Path, arch: str) -> tuple[GainSchedule, Path]:
         toml_path = path
     if not path.exists():
         raise ConfigError(f"gain schedule {path}: no such file or folder")
-    file_arch = None
-    if toml_path is not None:
-        doc = read_toml(toml_path, "schedule file")
-        file_arch = doc.get("arch")
-    if path.suffix == ".toml":
-        blocks = doc.get("schedule")
-        if not isinstance(doc.get("theta_grid_rad"), list) or not isinstance(blocks, list) \
-                or not blocks:
-            raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
-        rows = []
-        for b, blk in enumerate(blocks, 1):
-            grid = blk.get("theta_grid_rad", doc["theta_grid_rad"])  # a load's own grid
-            if not isinstance(grid, list):
-                raise DataError(f"{path}: [[schedule]] entry {b}, field 'theta_grid_rad': "
-                                "expected a list of angles [rad]")
-            for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
-                if key not in blk:
-                    raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
-            for key in ("outer_kp", "outer_ki", "inner_kp", "inner_ki"):
-                if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
-                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
-                                    f"{len(grid)} numbers (one per theta_grid_rad point)")
-            for key in _SCHED_COLS[1:2] + _SCHED_COLS[3:]:
-                vals = blk[key] if isinstance(blk[key], list) else [blk[key]]
-                bad = [v for v in vals if isinstance(v, bool)
-                       or not isinstance(v, int | float) or not np.isfinite(v)]
-                if bad:
-                    raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
-                                    f"finite numbers, got {bad[0]!r}")
-            for k, th in enumerate(grid):
-                rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
-                             **{c: blk[c][k] for c in _SCHED_COLS[3:]}})
-        df = pd.DataFrame(rows)
-    else:
-        df = read_table(path, _SCHED_COLS, rest=True).frame(infer=True)
-    if file_arch is not None and file_arch != arch:
-        raise ConfigError(f"gain schedule {path}: a schedule for architecture {file_arch!r} "
-                          f"(field 'arch' of {toml_path.name}), "
-                          f"not {arch!r} (the inner-loop gains differ in units)")
-    df["joint"] = df["joint"].astype(int)
-    rate = doc.get("rate") if toml_path is not None else None
-    if not isinstance(rate, bool):
-        rate = "outer_kd" in df and bool((df["outer_kd"].to_numpy(float) > 0).any())
+    return path, toml_path
+
+
+def _toml_rows(doc: dict, path: Path) -> pd.DataFrame:
+    """The schedule table of a schedule.toml's [[schedule]] blocks (one row per joint,
+    load and angle; ``outer_kd`` where the blocks carry it)."""
+    blocks = doc.get("schedule")
+    if not isinstance(doc.get("theta_grid_rad"), list) or not isinstance(blocks, list) \
+            or not blocks:
+        raise DataError(f"{path}: expected 'theta_grid_rad' and [[schedule]] tables")
+    rows = []
+    for b, blk in enumerate(blocks, 1):
+        grid = blk.get("theta_grid_rad", doc["theta_grid_rad"])  # a load's own grid
+        if not isinstance(grid, list):
+            raise DataError(f"{path}: [[schedule]] entry {b}, field 'theta_grid_rad': "
+                            "expected a list of angles [rad]")
+        for key in ("joint", "load_kg", "outer_kp", "outer_ki", "inner_kp", "inner_ki"):
+            if key not in blk:
+                raise DataError(f"{path}: [[schedule]] entry {b}: missing field '{key}'")
+        gains = list(_SCHED_COLS[3:]) + (["outer_kd"] if "outer_kd" in blk else [])
+        for key in gains:
+            if not isinstance(blk[key], list) or len(blk[key]) != len(grid):
+                raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
+                                f"{len(grid)} numbers (one per theta_grid_rad point)")
+        for key in ["load_kg", *gains]:
+            vals = blk[key] if isinstance(blk[key], list) else [blk[key]]
+            bad = [v for v in vals if isinstance(v, bool)
+                   or not isinstance(v, int | float) or not np.isfinite(v)]
+            if bad:
+                raise DataError(f"{path}: [[schedule]] entry {b}, field '{key}': expected "
+                                f"finite numbers, got {bad[0]!r}")
+        for k, th in enumerate(grid):
+            rows.append({"joint": blk["joint"], "load_kg": blk["load_kg"], "theta_rad": th,
+                         **{c: blk[c][k] for c in gains}})
+    return pd.DataFrame(rows)
+
+
+def _rate_of(declared, df: pd.DataFrame, path: Path) -> bool:
+    """Whether a schedule is a PIDF one: its TOML's ``rate``, else any ``outer_kd`` > 0;
+    a PIDF schedule needs a finite kd >= 0 in every row."""
+    rate = declared if isinstance(declared, bool) else (
+        "outer_kd" in df and bool((df["outer_kd"].to_numpy(float) > 0).any()))
     if rate:
         kd = df["outer_kd"].to_numpy(float) if "outer_kd" in df else np.array([np.nan])
         if not np.all(np.isfinite(kd)) or np.any(kd < 0):
             raise DataError(f"{path}: a PIDF schedule needs finite 'outer_kd' >= 0 N m s/rad "
                             "in every row")
-    env = None
-    env_path = (toml_path or path).parent / "envelope.csv"
-    if env_path.exists():
-        env = read_envelope(env_path)
-    return GainSchedule(file_arch or arch, _first_grid(df), df, None, rate=rate,
-                        envelope=env), path
+    return rate
 
 
 #: Modules of the gains package that do not design: file reading, writing and keys, and the
