@@ -67,6 +67,14 @@ _INNER_KEYS = {"current": ("current_kp_per_A", "current_ki_per_As"),
                "torque": ("torque_kp_per_Nm", "torque_ki_per_Nms")}
 _OUTER_KEYS = ("position_kp_Nm_per_rad", "position_ki_Nm_per_rads")
 
+#: The share of the model's holding torque that a scheduled PI controller feeds forward
+#: (``pi-*-sched``, and ``export-c`` of a PI schedule). The eq-20 estimate under-reads
+#: the coil's torque by 10-16 % at the Fig 16 holds (under 1 A the coil gives more than
+#: tau_lookup i^2), so the whole holding torque puts joint 5 past its reference and, on
+#: the limited 4 deg step, onto the stop; 0.7 stays short of every hold and the
+#: integrators close the rest from below.
+SCHEDULED_PI_FEEDFORWARD = 0.7
+
 
 # --------------------------------------------------------------------------- [control] table
 
@@ -149,6 +157,11 @@ class CascadedPI(RolledController):
         tau*, from the model's statics (eq 14 at rest: g(theta*) + K theta*), so that the
         integrators correct only the model's error. None: no feedforward (the paper's
         loops).
+    feedforward_fraction : float
+        The share (0, 1] of that holding torque fed forward. Below 1 where the eq-20
+        estimate under-reads the coil's torque (at currents under 1 A the coil gives more
+        than ``tau_lookup i^2``), so that the fed-forward torque stays short of the hold
+        and the integrators close the rest from below instead of unwinding an overshoot.
 
     Notes
     -----
@@ -166,7 +179,7 @@ class CascadedPI(RolledController):
     def __init__(self, params: SpineParams, arch: str = "current", outer: PIGains | None = None,
                  inner: PIGains | None = None, table: TorqueTable | None = None,
                  name: str | None = None, governor: ReferenceGovernor | None = None,
-                 feedforward_load_kg: float | None = None):
+                 feedforward_load_kg: float | None = None, feedforward_fraction: float = 1.0):
         if arch not in ARCHS:
             raise ConfigError(f"controller architecture: expected one of {ARCHS}, got {arch!r}")
         self.params = params
@@ -190,11 +203,15 @@ class CascadedPI(RolledController):
                                                     and feedforward_load_kg >= 0):
             raise ConfigError(f"feedforward_load_kg: expected a tip load >= 0 kg, got "
                               f"{feedforward_load_kg!r}")
+        if not (np.isfinite(feedforward_fraction) and 0 < feedforward_fraction <= 1):
+            raise ConfigError(f"feedforward_fraction: expected a share in (0, 1], got "
+                              f"{feedforward_fraction!r}")
         self.outer = outer
         self.inner = inner
         self.governor = governor
         self.feedforward_load_kg = (None if feedforward_load_kg is None
                                     else float(feedforward_load_kg))
+        self.feedforward_fraction = float(feedforward_fraction)
         self.table = table or TorqueTable.for_params(params)
         self.name = name or f"{'pid' if outer.rate else 'pi'}-{arch}"
         t = params.timing
@@ -224,8 +241,8 @@ class CascadedPI(RolledController):
             current_limit_A]`` (see :meth:`PIGains.vector` for the gain layout), then the
             derivative filter's ``filter_s`` of PIDF outer gains, then a governor's
             ``envelope_rad`` (N) and ``ramp_s``, then the feedforward's mechanical
-            parameters (:data:`spinectl.mechanics.MECH_PARAMS`, the tip load among them)
-            and joint springs [N m/rad] (N).
+            parameters (:data:`spinectl.mechanics.MECH_PARAMS`, the tip load among them),
+            joint springs [N m/rad] (N) and ``feedforward_fraction``.
         """
         t = self.params.timing
         extra = [[self.outer.filter_s]] if self.outer.rate else []
@@ -233,7 +250,7 @@ class CascadedPI(RolledController):
             extra += [self.governor.envelope_rad, [self.governor.ramp_s]]
         if self.feedforward_load_kg is not None:
             extra += [mech_vector(self.params, self.feedforward_load_kg),
-                      self.params.mechanics.springs_Nm_per_rad]
+                      self.params.mechanics.springs_Nm_per_rad, [self.feedforward_fraction]]
         return np.concatenate([self.outer.vector(), self.inner.vector(),
                                [t.outer_dt_s, t.inner_dt_s, self.r_outer, self.r_inner,
                                 self.params.electrical.current_limit_A], *extra])
@@ -255,7 +272,7 @@ class CascadedPI(RolledController):
         """
         return CascadedPI(self.params, self.arch, outer or self.outer, inner or self.inner,
                           self.table, name or self.name, self.governor,
-                          self.feedforward_load_kg)
+                          self.feedforward_load_kg, self.feedforward_fraction)
 
     @property
     def dt_s(self) -> float:
@@ -388,14 +405,15 @@ class CascadedPI(RolledController):
         return self._fn
 
     def _feedforward(self, target, pc, q: int) -> list:
-        """The holding torque of the (shaped) reference pose [N m], eq 14 at rest:
-        g(theta*) + K theta* (zero without ``feedforward_load_kg``)."""
+        """The fed-forward share of the (shaped) reference pose's holding torque [N m],
+        eq 14 at rest: f (g(theta*) + K theta*) (zero without ``feedforward_load_kg``)."""
         n = self.params.n
         if self.feedforward_load_kg is None:
             return [ca.SX(0)] * n
         nm = len(MECH_PARAMS)
         g = mechanics_function(n)(ca.vertcat(*target), ca.SX.zeros(n), pc[q:q + nm])[2]
-        return [g[j] + pc[q + nm + j] * target[j] for j in range(n)]
+        share = pc[q + nm + n]
+        return [share * (g[j] + pc[q + nm + j] * target[j]) for j in range(n)]
 
     def _position_step(self, j: int, st, e, th_j, gains, rate_j, ff_j, x_next):
         """Joint j's discrete PI(DF) position controller -> desired torque tau* [N m],

@@ -8,9 +8,15 @@ Every controller it builds satisfies :class:`spinectl.simulate.ControllerProtoco
 
 from __future__ import annotations
 
-from .cascaded import CascadedPI
+from .cascaded import SCHEDULED_PI_FEEDFORWARD, CascadedPI
 from .errors import SpinectlError
-from .gains import default_governor, default_schedule, default_schedule_info, split_arch
+from .gains import (
+    GainTargets,
+    default_governor,
+    default_schedule,
+    default_schedule_info,
+    split_arch,
+)
 from .mpc import NMPC
 from .params import SpineParams
 from .simulate import ControllerProtocol, OpenLoop
@@ -24,15 +30,22 @@ def _nmpc(mode):
 
 def _scheduled(name):
     """The scheduled controller of an architecture: its default schedule at the tip load
-    and the reference governor of its envelope there. (No holding-torque feedforward: on
-    the Fig 16 steps it makes joint 5 overshoot by a quarter of the step, onto the stop on
-    the limited 4 deg step, and the PIDF holds are as tight without it.)"""
-    arch, _ = split_arch(name)
+    and the reference governor of its envelope there. The PI ones feed forward the share
+    :data:`spinectl.cascaded.SCHEDULED_PI_FEEDFORWARD` of the holding torque of their
+    (shaped) reference at that load: their slowest closed-loop poles (0.1-0.4 1/s) leave
+    the Fig 16 steps several per cent short after 4 s without it. The PIDF ones run
+    without feedforward (with it the limited 4 deg step reaches the stop; without it they
+    settle within 0.03 deg)."""
+    arch, rate = split_arch(name)
 
     def build(params, load_kg: float | None = None, **kw):
         outer, inner = default_schedule(params, name, load_kg)
         kw.setdefault("name", f"{name}-sched")
         kw.setdefault("governor", default_governor(params, name, load_kg))
+        if not rate:
+            kw.setdefault("feedforward_load_kg", GainTargets.from_params(
+                params).schedule_load_kg if load_kg is None else load_kg)
+            kw.setdefault("feedforward_fraction", SCHEDULED_PI_FEEDFORWARD)
         ctrl = CascadedPI(params, arch, outer=outer, inner=inner, **kw)
         ctrl.schedule_info = default_schedule_info(params, name, load_kg)
         return ctrl

@@ -541,7 +541,13 @@ def test_gain_schedule_files_travel_with_the_controller(model, small_schedule, t
                                                         capsys):
     from spinectl.cli import main
     sch, folder = small_schedule
-    want = controllers.CascadedPI(model.params, "torque", *sch.gains(0.0)).pvec()
+    from spinectl.cascaded import SCHEDULED_PI_FEEDFORWARD
+
+    def want_at(load):  # a PI schedule travels as pi-torque-sched: with the feedforward
+        return controllers.CascadedPI(model.params, "torque", *sch.gains(0.0),
+                                      feedforward_load_kg=load,
+                                      feedforward_fraction=SCHEDULED_PI_FEEDFORWARD).pvec()
+    want = want_at(0.0)
     for src, rtol in ((folder, 1e-15), (folder / "schedule.csv", 1e-15),
                       (folder / "schedule.toml", 1e-9)):  # the TOML keeps 10 digits
         out = tmp_path / f"out_{Path(src).name}"
@@ -549,7 +555,9 @@ def test_gain_schedule_files_travel_with_the_controller(model, small_schedule, t
                      "--out", str(out)]) == 0
         meta = _meta(out)
         np.testing.assert_allclose(meta["pc"], want, rtol=rtol, atol=0)
-        assert "scheduled over the measured angle (5 points" in (out / "README.md").read_text()
+        readme = (out / "README.md").read_text()
+        assert "scheduled over the measured angle (5 points" in readme
+        assert f"{SCHEDULED_PI_FEEDFORWARD:g} x (g(ref) + K ref)" in readme
     capsys.readouterr()
     # a torque-loop schedule refused for the current architecture (gains in other units)
     assert main(["export-c", "--arch", "pi-current", "--gains", str(folder), "--no-build",
@@ -564,7 +572,7 @@ def test_gain_schedule_files_travel_with_the_controller(model, small_schedule, t
     assert "--load-kg" in capsys.readouterr().err
     assert main(["export-c", "--arch", "pi-torque", "--gains", str(two), "--load-kg", "0.458",
                  "--no-build", "--out", str(tmp_path / "amb")]) == 0
-    np.testing.assert_allclose(_meta(tmp_path / "amb")["pc"], want, rtol=1e-15)
+    np.testing.assert_allclose(_meta(tmp_path / "amb")["pc"], want_at(0.458), rtol=1e-15)
 
 
 # ------------------------------------------------------------------ the exporter's contract

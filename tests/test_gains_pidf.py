@@ -234,5 +234,13 @@ def test_the_feedforward_is_the_holding_torque_of_the_reference_pose():
     plain = ct.CascadedPI(P, "torque")
     aux0 = np.asarray(_step_fn(plain)(plain.xc0(None, None), ref, ref)[2]).ravel()
     assert np.allclose(aux0[:N], 0.0)  # no feedforward: no torque at zero error
-    with pytest.raises(gn.ReferenceGovernor.__init__.__globals__["ConfigError"]):
+    part = ct.CascadedPI(P, "torque", feedforward_load_kg=load, feedforward_fraction=0.7)
+    aux7 = np.asarray(_step_fn(part)(part.xc0(None, None), ref, ref)[2]).ravel()
+    np.testing.assert_allclose(aux7[:N], 0.7 * lz.holding_torque(P, ref, load), rtol=1e-9,
+                               atol=1e-12)
+    err = gn.ReferenceGovernor.__init__.__globals__["ConfigError"]
+    with pytest.raises(err):
         ct.CascadedPI(P, "torque", feedforward_load_kg=-1.0)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(err, match="feedforward_fraction"):
+            ct.CascadedPI(P, "torque", feedforward_load_kg=load, feedforward_fraction=bad)

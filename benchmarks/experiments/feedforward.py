@@ -1,20 +1,28 @@
-"""The holding-torque feedforward on the Fig 16 steps: with and without it, two ramps.
+"""The holding-torque feedforward on the Fig 16 steps: none, and shares of it.
 
-    python benchmarks/experiments/feedforward.py
+    python benchmarks/experiments/feedforward.py [controller ...]
 
-The shipped PIDF schedules, joint 5 stepped to 3 and 4 deg (the 4 deg step limited to
-the certified envelope): the largest angle joint 5 reaches, its final angle and the
-samples it spends at the stop. Measured: with the feedforward joint 5 overshoots to
-3.4-3.7 deg on the 3 deg step and rides the 4.5 deg stop for about 0.8 s on the 4 deg one
-(either ramp); without it neither overshoots. The scheduled controllers therefore run
-without it (``CascadedPI(feedforward_load_kg=...)`` keeps it as an option).
+Each shipped schedule (default: all four) with its governor, joint 5 stepped to 1-4 deg
+(the 4 deg step limited to the certified envelope), with no feedforward and with 0.5,
+0.7, 0.85 and 1.0 of the model's holding torque: joint 5's largest and final error
+against its (limited) reference, and the samples spent at a stop. Also printed: the
+steady tau* the PI schedule's loops settle on against the model's holding torque (the
+eq-20 estimate's bias: 0.84-0.90 of it on these holds).
+
+Measured (PI schedules): without feedforward joint 5 ends 0.08-0.22 deg short after 4 s;
+with 0.7 every step ends within 0.05 deg, no contact (pi-torque's limited 4 deg step
+passes its 3.6 deg target by 0.22 deg on the way); with 0.85 pi-torque overshoots onto the
+stop at the limited 4 deg step, with 1.0 both do. PIDF schedules: without feedforward
+within 0.001 deg; with 0.7 or more the limited 4 deg step reaches the stop, with the whole
+of it every step overshoots (by 0.05-0.57 deg).
 """
+
+import sys
 
 import numpy as np
 
-from spinectl import controllers, scenarios
+from spinectl import controllers, linearize, scenarios
 from spinectl.cascaded import CascadedPI
-from spinectl.gains import ReferenceGovernor
 from spinectl.model import Spine
 from spinectl.params import load_params
 
@@ -22,20 +30,28 @@ from spinectl.params import load_params
 def main():
     par = load_params()
     model = Spine(par)
-    for name in ("pid-current-sched", "pid-torque-sched"):
+    names = sys.argv[1:] or ["pi-current-sched", "pi-torque-sched", "pid-current-sched",
+                             "pid-torque-sched"]
+    for name in names:
         base = controllers.make(name, par, load_kg=0.0)
-        for ff in (0.0, None):
-            for ramp in (0.75, 1.5):
-                for step in (3.0, 4.0):
-                    c = CascadedPI(par, base.arch, base.outer, base.inner,
-                                   governor=ReferenceGovernor(base.governor.envelope_rad, ramp),
-                                   feedforward_load_kg=ff)
-                    d = controllers.run(model, scenarios.fig16(par.n, step_deg=step), c).data
-                    print(f"{name} {'feedforward' if ff is not None else 'none':11s} ramp "
-                          f"{ramp:g} s, {step:g} deg step: joint 5 max "
-                          f"{np.rad2deg(d.theta5_rad.max()):.3f} deg, final "
-                          f"{np.rad2deg(d.theta5_rad.iloc[-1]):.3f} deg, samples at the stop "
-                          f"{int((d.contact5 != 0).sum())}", flush=True)
+        env5 = np.rad2deg(base.governor.envelope_rad[4])
+        for share in (None, 0.5, 0.7, 0.85, 1.0):
+            c = CascadedPI(par, base.arch, base.outer, base.inner, governor=base.governor,
+                           feedforward_load_kg=None if share is None else 0.0,
+                           feedforward_fraction=share or 1.0)
+            for step in (1.0, 2.0, 3.0, 4.0):
+                d = controllers.run(model, scenarios.fig16(par.n, step_deg=step), c).data
+                th5 = np.rad2deg(d.theta5_rad.to_numpy())
+                tgt = min(step, env5)
+                contact = int((d[[f"contact{j}" for j in range(1, par.n + 1)]] != 0).sum().sum())
+                print(f"{name} share {share}: {step:g} deg step, joint 5 max error "
+                      f"{th5.max() - tgt:+.3f} deg, final {th5[-1] - tgt:+.3f} deg, samples at "
+                      f"a stop {contact}", flush=True)
+                if share is None and not base.outer.rate and step < env5:
+                    th = d[[f"theta{j}_rad" for j in range(1, par.n + 1)]].to_numpy()[-1]
+                    hold = linearize.holding_torque(par, th, 0.0)[4]
+                    print(f"    steady tau*5 / holding torque at the final pose: "
+                          f"{d.tau_ref5_Nm.iloc[-1] / hold:.3f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -13,20 +13,14 @@ import sys
 import numpy as np
 
 from spinectl import controllers, scenarios
-from spinectl.cascaded import CascadedPI
-from spinectl.gains import GainTargets, governor_for, split_arch
-from spinectl.gains._files import _load_cached, shipped_folder
 from spinectl.model import Spine
 from spinectl.params import load_params
 
 
 def make(name, par, load):
-    """The scheduled controller from the shipped files, whatever their key."""
-    arch = name.removesuffix("-sched")
-    sch = _load_cached(shipped_folder(arch), arch, GainTargets.from_params(par))
-    outer, inner = sch.gains(load)
-    return CascadedPI(par, split_arch(arch)[0], outer, inner, name=name,
-                      governor=governor_for(sch, load, n=par.n))
+    """The registry's scheduled controller at a tip load (its schedule, governor and, for
+    the PI ones, the holding-torque feedforward)."""
+    return controllers.make(name, par, load_kg=load)
 
 PAPER_W = {0: 3.905, 1: 5.278, 2: 6.400, 3: 5.637, 4: 4.189}
 

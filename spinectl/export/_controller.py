@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cascaded import SCHEDULED_PI_FEEDFORWARD
 from ..controllers import CascadedPI, PIGains
 from ..errors import ConfigError, option
 from ..lookup import TorqueTable
@@ -37,7 +38,9 @@ def build_controller(params: SpineParams, arch: str, gains: str | Path | None = 
     gains : path, optional
         A gain schedule folder or file written by ``spinectl gains`` (default: the fixed
         ``[control]`` gains for ``pi-``, the default PIDF schedule for ``pid-``). A folder
-        holding ``envelope.csv`` adds the reference governor it certifies.
+        holding ``envelope.csv`` adds the reference governor it certifies; a PI schedule
+        adds the holding-torque feedforward of the scheduled PI controllers
+        (:data:`spinectl.cascaded.SCHEDULED_PI_FEEDFORWARD` of it, at ``load_kg``).
     table : path, optional
         Torque lookup table CSV (``theta_rad``, ``torque_Nm_per_A2``; default: from the
         flux model, eq 19).
@@ -59,6 +62,9 @@ def build_controller(params: SpineParams, arch: str, gains: str | Path | None = 
         _check_rate(outer, arch, rate, f"gains: {source}")
         kw["outer"], kw["inner"] = outer, inner
         kw["governor"] = _governor(gains, load)
+        if not rate:  # as pi-*-sched: the share of the holding torque fed forward
+            kw["feedforward_load_kg"] = load
+            kw["feedforward_fraction"] = SCHEDULED_PI_FEEDFORWARD
     elif rate:
         kw["outer"], kw["inner"], kw["governor"] = _default_pidf(params, arch, load_kg)
     return CascadedPI(params, arch=cascade, table=tab, **kw)

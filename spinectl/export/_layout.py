@@ -71,7 +71,7 @@ def cascaded_pc_names(controller: CascadedPIController) -> list[str]:
         Outer gains, inner gains (schedules: per joint, per grid point ``atK``), the
         sample times and ratios, the current limit, a PIDF loop's ``filter_s``, a
         governor's envelope and ramp time, the holding-torque feedforward's mechanical
-        parameters and springs.
+        parameters, springs and share.
     """
     outer, inner = controller.outer, controller.inner
     n = outer.n
@@ -86,7 +86,7 @@ def cascaded_pc_names(controller: CascadedPIController) -> list[str]:
         from ..mechanics import MECH_PARAMS
 
         names += [f"feedforward_{k}" for k in MECH_PARAMS] + _per_joint(
-            n, "feedforward_spring{}_Nm_per_rad")
+            n, "feedforward_spring{}_Nm_per_rad") + ["feedforward_fraction"]
     return names
 
 

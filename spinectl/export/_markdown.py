@@ -70,7 +70,7 @@ def _position_lines(controller: CascadedPIController) -> list[str]:
         lines.append(f"- **position PI** per joint, every {r_o} calls: desired joint torque "
                      "tau* [N m] from the angle error e = ref - theta [rad]; "
                      f"{_gains(outer, 'position')};")
-        return lines
+        return lines + _feedforward_lines(controller)
     tf_ms = outer.filter_s * 1e3
     lines.append(
         f"- **position PIDF** per joint, every {r_o} calls ({dt_ms:g} ms): desired joint "
@@ -80,14 +80,20 @@ def _position_lines(controller: CascadedPIController) -> list[str]:
         f"filter time constant T_f = {tf_ms:g} ms, backward Euler at the position-loop "
         f"period, y[k] = (T_f y[k-1] + theta[k] - theta[k-1]) / (T_f + {dt_ms:g} ms); "
         f"{_gains(outer, 'position (kp, ki, kd)')};")
+    return lines + _feedforward_lines(controller)
+
+
+def _feedforward_lines(controller: CascadedPIController) -> list[str]:
+    """The bullet of the holding-torque feedforward (if any)."""
     ff = getattr(controller, "feedforward_load_kg", None)
-    if ff is not None:
-        lines.append(
-            "- **holding-torque feedforward** added to tau*: g(ref) + K ref [N m], the "
-            f"statics of the spine (gravity of the modules and of a {ff:g} kg tip load, the "
-            "joint springs) at the (shaped) reference pose, so the integrators correct only "
-            "the model's error;")
-    return lines
+    if ff is None:
+        return []
+    share = getattr(controller, "feedforward_fraction", 1.0)
+    part = "" if share == 1 else f"{share:g} x "
+    return [f"- **holding-torque feedforward** added to tau*: {part}(g(ref) + K ref) [N m], "
+            f"the statics of the spine (gravity of the modules and of a {ff:g} kg tip load, "
+            "the joint springs) at the (shaped) reference pose, so the integrators correct "
+            "only the model's error;"]
 
 
 def describe(controller: ExportableController) -> str:
