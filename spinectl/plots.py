@@ -8,6 +8,52 @@ import numpy as np
 
 from .io import atomic_write
 
+#: One colour, line style and marker per controller name, the same in every figure of the
+#: report and the notebooks (controllers not listed get the unused colours, in order).
+CONTROLLER_STYLES = {
+    "pi-current": ("#1f77b4", "-", "o"),
+    "pi-torque": ("#d62728", "--", "s"),
+    "pi-current-sched": ("#2ca02c", "-.", "^"),
+    "pi-torque-sched": ("#ff7f0e", ":", "D"),
+    "pid-current-sched": ("#9467bd", "-", "v"),
+    "pid-torque-sched": ("#8c564b", "--", "P"),
+    "nmpc": ("#e377c2", "-.", "X"),
+    "nmpc-rti": ("#17becf", ":", "*"),
+    "open-loop": ("#7f7f7f", (0, (5, 1, 1, 1)), "o"),
+}
+_SPARE = ("#bcbd22", "#000000", "#aec7e8", "#ff9896", "#98df8a", "#c5b0d5")
+
+
+def controller_styles(names) -> dict:
+    """The fixed style of each controller name.
+
+    Parameters
+    ----------
+    names : iterable of str
+        Controller names (any order: a name's style does not depend on it).
+
+    Returns
+    -------
+    dict
+        Name -> ``{"color", "ls", "marker"}``; no two names share a colour while spare
+        colours last.
+
+    Examples
+    --------
+    >>> controller_styles(["nmpc-rti", "pi-current"])["pi-current"]["color"]
+    '#1f77b4'
+    """
+    names = list(dict.fromkeys(names))
+    out, k = {}, 0
+    for name in names:
+        if name in CONTROLLER_STYLES:
+            c, ls, m = CONTROLLER_STYLES[name]
+        else:
+            c, ls, m = _SPARE[k % len(_SPARE)], "-", "o"
+            k += 1
+        out[name] = {"color": c, "ls": ls, "marker": m}
+    return out
+
 
 def _plt():
     import matplotlib

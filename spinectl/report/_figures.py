@@ -17,32 +17,25 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter
 
+from ..plots import controller_styles
 from ._format import display, label
 
 #: Resolution of the PNGs [dots per inch].
 DPI = 150
-#: One colour and one line style per controller (in sweep order); distinct hues.
-PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
-           "#17becf", "#7f7f7f", "#bcbd22")
-STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)))
-MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
-
-
 def styles(controllers) -> dict:
-    """One style per controller: no two controllers share a colour.
+    """One style per controller, fixed by its name (:func:`spinectl.plots.controller_styles`).
 
     Parameters
     ----------
     controllers : iterable of str
-        Controller names, in sweep order.
+        Controller names.
 
     Returns
     -------
     dict
         Controller -> ``{"color", "ls", "marker"}``.
     """
-    return {c: {"color": PALETTE[i % len(PALETTE)], "ls": STYLES[i % len(STYLES)],
-                "marker": MARKERS[i % len(MARKERS)]} for i, c in enumerate(controllers)}
+    return controller_styles(controllers)
 
 
 def _figure(w: float, h: float):
