@@ -24,8 +24,6 @@ from pathlib import Path
 
 import pytest
 
-from spinectl import cli
-
 CHROMIUM = next((p for p in ("/usr/bin/chromium", shutil.which("chromium") or "",
                              shutil.which("chromium-browser") or "") if p and Path(p).exists()),
                 None)
@@ -95,12 +93,9 @@ def chromium(*args, width: int, height: int = 1000, timeout: float = 120
 
 
 @pytest.fixture(scope="module")
-def default_report(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("browser")
-    out = tmp / "report"
-    assert cli.main(["compare", "--out", str(out), "--cache", str(tmp / "cache"),
-                     "--quiet"]) == 0
-    return out
+def default_report(default_comparison):
+    assert default_comparison.status == 0, default_comparison.stderr
+    return default_comparison.out
 
 
 class _Refs(HTMLParser):
