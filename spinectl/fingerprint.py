@@ -3,6 +3,7 @@ sweep cache and the default gain schedules' cache are keyed by it)."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 from pathlib import Path
 
@@ -60,3 +61,56 @@ def hash_files(files, root: Path) -> str:
         h.update(name.encode())
         h.update(Path(p).read_bytes())
     return h.hexdigest()[:16]
+
+
+def _code_of(text: str, name: str) -> str:
+    """The syntax tree of Python source without its docstrings (comments and layout are
+    not in a tree), as text."""
+    tree = ast.parse(text, filename=name)
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(
+                    getattr(body[0], "value", None), ast.Constant) and isinstance(
+                    body[0].value.value, str):
+                node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
+def hash_code(files, root: Path) -> str:
+    r"""Hash (16 hex digits) of the names (relative to ``root``) and the code of Python
+    ``files``: their docstrings, comments and layout left out, so that documentation
+    does not change it.
+
+    Parameters
+    ----------
+    files : iterable of str or pathlib.Path
+        Python source files.
+    root : pathlib.Path
+        Directory the recorded names are relative to.
+
+    Returns
+    -------
+    str
+        The first 16 hex digits of the SHA-256 of names and code.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> _ = (d / "m.py").write_text("def f(x):\n    'Twice x.'\n    return 2 * x  # double\n")
+    >>> a = hash_code([d / "m.py"], d)
+    >>> _ = (d / "m.py").write_text("def f(x):\n    'Two times x.'\n    return 2*x\n")
+    >>> hash_code([d / "m.py"], d) == a
+    True
+    >>> _ = (d / "m.py").write_text("def f(x):\n    return 3 * x\n")
+    >>> hash_code([d / "m.py"], d) == a
+    False
+    """
+    h = hashlib.sha256()
+    for p in sorted(files):
+        name = str(Path(p).relative_to(root))
+        h.update(name.encode())
+        h.update(_code_of(Path(p).read_text(), name).encode())
+    return h.hexdigest()[:16]
+

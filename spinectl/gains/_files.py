@@ -15,7 +15,7 @@ import pandas as pd
 
 from ..codegen import cache_dir
 from ..errors import ConfigError, DataError
-from ..fingerprint import hash_files
+from ..fingerprint import hash_code
 from ..io import read_table, read_toml
 from ..params import ControlSettings, MPCSettings, SpineParams, data_path
 from ._check import ENVELOPE_COLUMNS, joint_envelope
@@ -157,7 +157,8 @@ _DESIGN_SOURCES = ("linearize", "model.py", "flux.py", "mechanics.py", "lookup.p
 def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     """Hash (24 hex digits) of what a default schedule depends on: the parameters (not
     their file name, nor the tables other than ``[gains]``), the architecture, the
-    targets and the source of the design code."""
+    targets and the code of the design (its docstrings and comments left out:
+    :func:`spinectl.fingerprint.hash_code`)."""
     root = Path(__file__).resolve().parent.parent
     # the gains package, less the modules that only read, write and key the files
     files = sorted(f for f in Path(__file__).resolve().parent.glob("*.py")
@@ -171,7 +172,7 @@ def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
     # nor where the files are (an installed package reads them from elsewhere)
     par = dataclasses.replace(params, source="", flux=dataclasses.replace(params.flux, source=""),
                               control=ControlSettings(), mpc=MPCSettings())
-    doc = repr((par, arch, targets, hash_files(files, root)))
+    doc = repr((par, arch, targets, hash_code(files, root)))
     return hashlib.sha256(doc.encode()).hexdigest()[:24]
 
 
