@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 import warnings
 from contextlib import contextmanager
@@ -162,6 +163,11 @@ def native_stderr(verbose: bool):
 def main(argv=None) -> int:
     """Run ``spinectl`` with the arguments ``argv`` (default: the command line).
 
+    Every command runs under the same guards: its numbers within range and its outputs
+    checked against its inputs before any work (:mod:`spinectl.cli._guard`), its outputs
+    locked while it runs, and SIGINT, SIGTERM and SIGHUP ending it, its workers and its
+    children at once (:mod:`spinectl._signals`).
+
     Parameters
     ----------
     argv : list of str, optional
@@ -170,10 +176,25 @@ def main(argv=None) -> int:
     Returns
     -------
     int
-        Exit status: 0 done, 2 bad input or an output that cannot be written (one line on
-        stderr naming the file or field), 130 interrupted.
+        Exit status: 0 done, 1 a run failed, 2 bad input or an output that cannot be
+        written (one line on stderr naming the file or field), 130 / 143 / 129 stopped by
+        SIGINT / SIGTERM / SIGHUP.
     """
+    from .. import _signals
+
     argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command(argv) or ""
+    try:
+        with _signals.stop_on_signals(command):
+            return _main(argv)
+    except (KeyboardInterrupt, _signals.Stopped):
+        return _signals.finish(_signals.signalled() or signal.SIGINT, command)
+
+
+def _main(argv) -> int:
+    from .. import io
+    from . import _guard
+
     verbose = "--verbose" in argv  # before or after the command
     argv = [x for x in argv if x != "--verbose"]
     ap = parser(argv)
@@ -187,18 +208,26 @@ def main(argv=None) -> int:
         ap.print_help()
         return 2
     try:
-        with warnings.catch_warnings(), native_stderr(verbose):
+        with warnings.catch_warnings(), native_stderr(verbose), io.session():
             warnings.simplefilter("default")
+            _guard.check_numbers(a, ap)
+            _guard.check_files(a)
             return int(a.func(a) or 0)
     except SpinectlError as e:
         print(f"spinectl {a.command}: error: {as_flags(str(e))}", file=sys.stderr)
-        return 2
+        return int(getattr(e, "exit_status", 2))
     except OSError as e:  # an output folder that is read-only, full, a file, ...
         print(f"spinectl {a.command}: error: {os_error_line(e)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("spinectl: interrupted", file=sys.stderr)
-        return 130
+    except RecursionError:
+        print(f"spinectl {a.command}: error: input nested too deeply (a cycle of file "
+              "references?)", file=sys.stderr)
+        return 2
+    except (OverflowError, MemoryError) as e:
+        what = "a number out of range" if isinstance(e, OverflowError) else "out of memory"
+        print(f"spinectl {a.command}: error: {what} ({e or type(e).__name__}); an input "
+              "too large?", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,12 +12,16 @@ from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
+from .. import _signals
 from ..errors import ConfigError, OutputExistsError, SpinectlError, option
+from . import _guard
 from ._csv import Table, cell_problem
 from ._csv import open_csv as _open_csv
+from ._guard import check_regular, guard, session
 
-__all__ = ["Table", "atomic_write", "cell_problem", "check_writable", "csv_bytes", "data_path",
-           "open_table", "output_dir", "read_table", "read_toml", "write_text"]
+__all__ = ["Table", "atomic_write", "cell_problem", "check_regular", "check_writable",
+           "csv_bytes", "data_path", "guard", "open_table", "output_dir", "read_table",
+           "read_toml", "session", "write_text"]
 
 
 def data_path(name: str) -> Path:
@@ -59,21 +63,27 @@ def check_writable(path: str | Path, force: bool = False, inputs=(),
     Returns
     -------
     Path
+        The path to write: ``path``, or the real path of the file or folder a symbolic
+        link at ``path`` points to (written through, the link kept).
 
     Raises
     ------
     OutputExistsError
         The output exists and ``force`` is false.
     SpinectlError
-        The output is one of the inputs, or it cannot be created there (a file where a
-        folder belongs, a folder where a file belongs, no write permission).
+        The output is one of the inputs or holds one, it is a dangling symbolic link, its
+        name (or its temporary sibling's) is too long, or it cannot be created there (a
+        file where a folder belongs, a folder where a file belongs, no write permission).
     """
-    path = Path(path)
+    given = Path(path)
+    path = _guard.check_link(given)
+    _guard.check_name(path)
     for src in inputs:
-        if src is not None and Path(src).exists() and path.exists() and \
-                os.path.samefile(src, path):
-            raise SpinectlError(f"{path}: is also an input of this command; write the output "
-                                "elsewhere")
+        if src is None or not Path(src).exists():
+            continue
+        r, s = _guard.real(path), _guard.real(src)
+        if s == r or r in s.parents:
+            raise SpinectlError(_guard._clash(given, src, s == r))
     if path.exists():
         if folder is True and not path.is_dir():
             raise SpinectlError(f"{path}: a file is there, expected a folder for the outputs")
@@ -114,13 +124,17 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], force: bool = 
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
+    _signals.register(tmp)
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
         write(Path(tmp))
+        _guard.check_replace(path)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    finally:
+        _signals.forget(tmp)
     return path
 
 
@@ -168,16 +182,19 @@ def output_dir(path: str | Path, force: bool = False):
     """
     path = check_writable(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    os.chmod(tmp, 0o777 & ~_umask())
+    tmp = _signals.register(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
+        _guard.check_replace(path)
+        if path.exists():
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+        os.replace(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if path.exists():
-        shutil.rmtree(path) if path.is_dir() else path.unlink()
-    os.replace(tmp, path)
+    finally:
+        _signals.forget(tmp)
 
 
 def read_toml(path: str | Path, what: str = "file") -> dict:
@@ -194,6 +211,8 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
     dict
     """
     path = Path(path)
+    check_regular(path, "file")
+    _guard.note_read(path)
     try:
         return tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is not an error
     except FileNotFoundError:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 
 #: Rows per chunk of the streamed CSV parse (bounds the parser's working memory).
 CHUNK_ROWS = 1 << 16
@@ -197,8 +197,15 @@ def _infer(cells: np.ndarray) -> np.ndarray:
 def scan(path: Path) -> tuple[str, np.ndarray]:
     """One streamed pass over a file's bytes: its SHA-256, the UTF-8 check, and the
     line numbers (1-based) of its non-blank, non-comment lines (header and data rows)."""
+    from ._guard import check_regular, note_read
+
     h = hashlib.sha256()
     dec = codecs.getincrementaldecoder("utf-8")()
+    try:
+        check_regular(path, "CSV file")
+    except ConfigError as e:
+        raise DataError(str(e)) from None
+    note_read(path)
     skip = []  # line numbers of the blank and comment lines
     n_lines, offset, carry = 0, 0, b""
     try:
@@ -266,9 +273,26 @@ def open_csv(path: str | Path, allow_empty: bool = False) -> Table:
     raw = {}
     for c in header:
         raw.setdefault(str(c).strip(), c)
+    _refuse_duplicates(path)
     if content.size == 1 and not allow_empty:
         raise DataError(f"{path}: no data rows after the header")
     return Table(str(path), list(raw), raw, content[1:], sha)
+
+
+def _refuse_duplicates(path: Path) -> None:
+    """A header that names a column twice (pandas would read the second as ``name.1``
+    and the first would be used silently) is refused, naming the column."""
+    try:
+        row = pd.read_csv(path, nrows=1, header=None, dtype=str,
+                          **pandas_options(index_col=None))
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError):
+        return
+    seen = set()
+    for c in (str(v).strip() for v in row.iloc[0].tolist()) if len(row) else ():
+        if c in seen:
+            raise DataError(f"{path}: column '{c}' is given twice in the header (expected "
+                            "each column once)")
+        seen.add(c)
 
 
 def chunks(t: Table, columns: list, dtype):
