@@ -46,6 +46,11 @@ Definitions (``t0`` = the time the joint's reference starts to change, ``r0`` /
 Rise, settling and overshoot are NaN (undefined, not "did not settle") for a joint
 whose reference does not change.
 
+Hold check (:func:`hold_check`, from a run's series, every joint, held ones too):
+settled (inside the settling band above over the whole final dwell), still (peak-to-peak
+angle within ``HOLD_P2P_RAD`` over the last ``HOLD_WINDOW_S``) and growing (that
+peak-to-peak above ``GROWTH_RATIO`` x the one of the window before).
+
 Reference limited: a controller with a reference governor (the scheduled controllers,
 :class:`spinectl.gains.ReferenceGovernor`) logs ``ref_limited{j}`` (1 where the
 requested reference lies outside the certified envelope) and ``ref_shaped{j}_rad`` (the
@@ -81,6 +86,10 @@ SETTLE_DWELL_S = 0.5
 SETTLE_DWELL_FRACTION = 0.1
 LC_TOL_RAD = float(np.deg2rad(0.1))
 GROWTH_RATIO = 1.5
+#: The hold check (:func:`hold_check`): the last window of a run [s] whose peak-to-peak
+#: angle a held joint must keep within :data:`HOLD_P2P_RAD` [rad].
+HOLD_WINDOW_S = 1.0
+HOLD_P2P_RAD = float(np.deg2rad(0.1))
 
 
 @dataclass(frozen=True)
@@ -422,6 +431,76 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             growing_envelope=grow, reference_limited=bool((frac_lim > 0).any()),
             reference_limited_frac=float(frac_lim[j])))
     return out
+
+
+def hold_check(data: pd.DataFrame, duration_s: float | None = None,
+               settle_abs_rad: float = SETTLE_ABS_RAD, settle_dwell_s: float = SETTLE_DWELL_S,
+               settle_dwell_fraction: float = SETTLE_DWELL_FRACTION,
+               window_s: float = HOLD_WINDOW_S, hold_p2p_rad: float = HOLD_P2P_RAD,
+               growth_ratio: float = GROWTH_RATIO) -> pd.DataFrame:
+    """Whether every joint of a run ends settled and still, judged from its time series.
+
+    A joint *settled* when ``theta`` stays inside the settling band of its reference,
+    max(2 % |step|, ``settle_abs_rad``) around the reference (the one its tracking
+    metrics use: ``ref_shaped{j}_rad`` where a governor limited it), over the whole final
+    max(``settle_dwell_s``, ``settle_dwell_fraction`` x the run's length), the band and
+    the dwell of :func:`compute`'s settling time; here every joint counts, held ones
+    too. It is *still* when its peak-to-peak angle over the last ``window_s`` is at most
+    ``hold_p2p_rad``, and *growing* when that peak-to-peak exceeds ``growth_ratio`` x the
+    one of the window before it (and a quarter of ``hold_p2p_rad``).
+
+    Parameters
+    ----------
+    data : DataFrame
+        A run's series: ``t_s``, ``theta{j}_rad`` and ``ref{j}_rad`` (a full-rate series,
+        or its min/max envelope, :func:`spinectl.sweep.envelope`, which keeps the peaks).
+    duration_s : float, optional
+        The run's length [s] (default: the span of ``t_s``).
+    settle_abs_rad, settle_dwell_s, settle_dwell_fraction : float
+        Settling band floor [rad] and dwell (as :func:`compute`).
+    window_s, hold_p2p_rad, growth_ratio : float
+        The last window [s], its largest peak-to-peak [rad] and the growth that counts.
+
+    Returns
+    -------
+    DataFrame
+        One row per joint: ``joint`` (1-based), ``band_rad``, ``dwell_s``,
+        ``final_dev_rad`` (max |theta - ref| over the dwell; NaN when the run is shorter
+        than the dwell or has no reference), ``settled``, ``last_p2p_rad`` and
+        ``prev_p2p_rad`` (peak-to-peak over the last window and the one before; NaN
+        when the run is too short), ``still``, ``growing`` and ``ref_final_rad``.
+    """
+    n = sum(1 for c in data.columns if c.startswith("theta") and c.endswith("_rad"))
+    t = data["t_s"].to_numpy(dtype=float)
+    length = float(duration_s) if duration_s else float(t[-1] - t[0]) if t.size else 0.0
+    dwell = max(settle_dwell_s, settle_dwell_fraction * length)
+    end = t[0] + length if t.size else 0.0
+    in_dwell = t >= end - dwell - 1e-12
+    last = t >= end - window_s - 1e-12
+    prev = (t >= end - 2 * window_s - 1e-12) & ~last
+    short = length < dwell - 1e-12
+    _, refs = _limited(data, n)
+    rows = []
+    for j in range(1, n + 1):
+        th = data[f"theta{j}_rad"].to_numpy(dtype=float)
+        ref = refs[j - 1]
+        band, dev, r1 = settle_abs_rad, np.nan, np.nan
+        if ref is not None and th.size:
+            r1 = float(ref[-1])
+            band = max(0.02 * abs(r1 - float(ref[0])), settle_abs_rad)
+            if not short and in_dwell.any():
+                dev = float(np.max(np.abs(th[in_dwell] - ref[in_dwell])))
+        p_last = float(np.ptp(th[last])) if last.sum() >= 2 else np.nan
+        full = length >= 2 * window_s - 1e-12 and prev.sum() >= 2
+        p_prev = float(np.ptp(th[prev])) if full else np.nan
+        grow = bool(np.isfinite(p_prev) and p_last > growth_ratio * p_prev
+                    and p_last > 0.25 * hold_p2p_rad)
+        rows.append({"joint": j, "band_rad": band, "dwell_s": dwell, "final_dev_rad": dev,
+                     "settled": bool(np.isfinite(dev) and dev <= band),
+                     "last_p2p_rad": p_last, "prev_p2p_rad": p_prev,
+                     "still": bool(np.isfinite(p_last) and p_last <= hold_p2p_rad and not short),
+                     "growing": grow, "ref_final_rad": r1})
+    return pd.DataFrame(rows)
 
 
 def steady_power(result, tail_fraction: float = TAIL_FRACTION) -> float:

@@ -228,6 +228,12 @@ def test_findings_name_the_winner_the_margin_and_why_the_others_lose(written):
     assert "peak current" in text and "copper energy" in text
 
 
+def _realtime_section(path):
+    html = (path / "index.html").read_text()
+    start = html.index('id="realtime-table"')
+    return html[start:html.index("</table>", start)]
+
+
 def test_realtime_verdict_counts_the_calls_over_the_sample_period(tmp_path):
     rng = np.random.default_rng(0)
     k = 2000
@@ -238,25 +244,48 @@ def test_realtime_verdict_counts_the_calls_over_the_sample_period(tmp_path):
     out = fair_outcomes()
     out[("nmpc-rti", 2.0)] = series(first_order(0.1))
     res = fake_sweep(tmp_path, out, stats={"nmpc-rti": st})
-    path = report.write(res, tmp_path / "r").path
-    html = (path / "index.html").read_text()
-    sec = html[html.index('id="realtime-table"'):html.index("</table>",
-                                                            html.index('id="realtime-table"'))]
+    sec = _realtime_section(report.write(res, tmp_path / "r").path)
     over = 100 * np.mean(fb + prep > 2e-3)
     assert 9 < over < 11
     assert f"<td>{over:.3g}</td>" in sec
     assert "does NOT meet the 2 ms budget" in sec
     assert "feedback phase alone" in sec  # feedback p99 < 2 ms
     p99 = np.percentile((fb + prep) * 1e3, 99)
-    assert f"<td>{p99:.3g}</td>" in sec
+    assert f"<td>{p99:.3g}</td>" in sec and f"p99 {p99:.3g} ms" in sec
     # with the CPU time reported (here: the calls waited for a core), the verdict reads it
     st["cpu_time_s"] = 0.9 * np.minimum(fb + prep, 2e-3)
     res = fake_sweep(tmp_path, out, stats={"nmpc-rti": st})
-    html = (report.write(res, tmp_path / "r2").path / "index.html").read_text()
-    sec = html[html.index('id="realtime-table"'):html.index("</table>",
-                                                            html.index('id="realtime-table"'))]
-    assert "meets the 2 ms budget on every call (CPU time)" in sec
+    sec = _realtime_section(report.write(res, tmp_path / "r2").path)
+    assert "meets the 2 ms budget (CPU time): p99 1.8 ms" in sec and "NOT" not in sec
     assert f"<td>{over:.3g}</td>" in sec  # the wall-time share is still shown
+
+
+@pytest.mark.parametrize("what, words", [
+    ("slow call", "1 call over 2× the sample period (max 4.5 ms)"),
+    ("fallback", "3 fallback calls"),
+    ("not converged", "2 calls not converged (0.1 %)")])
+def test_realtime_meets_only_without_slow_fallback_or_failed_calls(tmp_path, what, words):
+    """p99 within the sample period is not enough: one call over twice the sample, a
+    fallback or a call that did not converge is a miss, said with its numbers."""
+    k = 2000
+    cpu = np.full(k, 1.0e-3)
+    fallback, success = np.zeros(k), np.ones(k, bool)
+    if what == "slow call":
+        cpu[500] = 4.5e-3
+    elif what == "fallback":
+        fallback[[10, 20, 30]] = 1
+    else:
+        success[[5, 6]] = False
+    st = pd.DataFrame({"t_s": np.arange(k) * 2e-3, "wall_s": cpu, "solve_time_s": cpu,
+                       "cpu_time_s": cpu, "fallback": fallback, "success": success})
+    assert np.percentile(cpu, 99) <= 2e-3
+    out = fair_outcomes()
+    out[("nmpc-rti", 2.0)] = series(first_order(0.1))
+    path = report.write(fake_sweep(tmp_path, out, stats={"nmpc-rti": st}), tmp_path / "r").path
+    sec = _realtime_section(path)
+    assert "does NOT meet the 2 ms budget (CPU time)" in sec and words in sec
+    first = (path / "index.html").read_text().split('id="verdict"')[1].split("</table>")[0]
+    assert "Real time" in first and "<b>none</b>" in first and words in first
 
 
 def test_writing_a_report_leaves_the_matplotlib_backend_alone(tmp_path):
@@ -269,27 +298,38 @@ def test_writing_a_report_leaves_the_matplotlib_backend_alone(tmp_path):
         matplotlib.use(before)
 
 
-def test_every_file_the_page_names_is_linked_and_exists(written):
+class _Links(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.hrefs = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "a" and a.get("href") and not a["href"].startswith("#"):
+            self.hrefs.append(a["href"])
+
+
+def test_every_file_the_page_names_is_linked_and_exists(written, tmp_path):
     _, path, _ = written
     html = (path / "index.html").read_text()
-
-    class Links(HTMLParser):
-        def __init__(self):
-            super().__init__()
-            self.hrefs = []
-
-        def handle_starttag(self, tag, attrs):
-            a = dict(attrs)
-            if tag == "a" and a.get("href") and not a["href"].startswith("#"):
-                self.hrefs.append(a["href"])
-
-    p = Links()
+    p = _Links()
     p.feed(html)
-    assert any(h.endswith(".png") for h in p.hrefs) and any(h.endswith(".csv") for h in p.hrefs)
+    assert any(h.endswith(".csv") for h in p.hrefs)
     for h in p.hrefs:
         assert (path / h).is_file(), h
     for f in ("metrics.csv", "runs.csv", "summary.csv"):
         assert f'href="{f}"' in html
+    # the figures are embedded once: no png/ folder, no link to one, unless asked
+    assert not (path / "png").exists() and not any("png/" in h for h in p.hrefs)
+    assert html.count("data:image/") >= 2
+    res = fake_sweep(tmp_path, fair_outcomes())
+    both = report.write(res, tmp_path / "files", figure_files=True).path
+    p = _Links()
+    p.feed((both / "index.html").read_text())
+    pngs = [h for h in p.hrefs if h.startswith("png/")]
+    assert pngs and all((both / h).is_file() for h in pngs)
+    assert len(list((both / "png").iterdir())) == (both / "index.html").read_text().count(
+        "data:image/")
 
 
 def test_too_slow_runs_and_groups_are_marked_not_run(tmp_path):

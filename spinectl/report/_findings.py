@@ -20,6 +20,21 @@ def _val(rank: str, v) -> str:
     return f"{fmt(display(rank, v), 3)} {u}".strip()
 
 
+def short_name(name: str) -> str:
+    """A scenario's short name: its second dash-separated part (fig16-2deg-j5 -> 2deg).
+
+    Parameters
+    ----------
+    name : str
+
+    Returns
+    -------
+    str
+    """
+    parts = name.split("-")
+    return parts[1] if len(parts) > 2 else name
+
+
 def _short(names: list[str]) -> str:
     """Scenario names without their common prefix and suffix (fig16-1deg-j5, fig16-2deg-j5
     -> 1deg, 2deg)."""
@@ -141,42 +156,48 @@ def _cost_sentence(top, group, summ, per_run, runs, ctrls) -> str:
             if parts else "")
 
 
+_JOINTS = re.compile(r" \((joints? [0-9, ]+)(?::\s*([^)]*))?\)$")
+
+
+def _split(words: str) -> tuple[str, list, str]:
+    """(what, joints, detail) of a reason's words: ``"did not settle (joints 1, 2: up to
+    0.1° off)"`` -> ``("did not settle", ["1", "2"], "up to 0.1° off")``."""
+    m = _JOINTS.search(words)
+    if not m:
+        return words, [], ""
+    return words[:m.start()], re.findall(r"\d+", m.group(1)), m.group(2) or ""
+
+
+def _largest(details: list[str]) -> str:
+    """The detail with the largest number in it (the worst case of several)."""
+    def top(d):
+        xs = [float(x) for x in re.findall(r"\d+(?:\.\d+)?", d)]
+        return max(xs) if xs else 0.0
+    return max(details, key=top) if details else ""
+
+
 def _failures(group, summ, ctrls) -> list[str]:
-    """One item per controller that cannot be ranked somewhere: each reason with the
-    scenarios where it holds (a limited reference among them, with its joints, also
-    where another flag holds)."""
-    why: dict[str, dict[str, list]] = {}
+    """One item per controller that cannot be ranked somewhere: each reason with its
+    joints and the scenarios where it holds (a limited reference among them, with its
+    joints, also where another criterion holds), the worst case's numbers."""
+    why: dict[str, dict[str, dict]] = {}
     for s, _, _ in summ.in_group(group):
         for c in ctrls:
-            f = summ.flags.get((c, s))
-            if not f:
-                continue
-            note = summ.notes.get((c, s), "")
-            if f == "flagged":
-                reasons = [re.sub(r" \(joints? [0-9, ]+\)", "", r) for r in note.split("; ")]
-                joints = {r.split(" (")[0]: r for r in note.split("; ")}
-                reasons = [joints.get(r, r) for r in dict.fromkeys(reasons)]
-            elif f == "off target":
-                reasons = [f"off target ({note})"]
-            elif f == "failed":
-                reasons = [f"failed ({note})"]
-            elif f == "not run":
-                reasons = [note or "not run"]
-            elif f == "limited":
-                reasons = []
-            else:
-                reasons = [f]
-            if (c, s) in summ.limited:  # the limited mark, whatever else holds
-                reasons.append(summ.limited[(c, s)])
-            for r in reasons:
-                key = re.sub(r" \(joints? [0-9, ]+\)", "", r)
-                key = re.sub(r"estimated [0-9.]+ s", "estimated @ s", key)
+            reasons = list(summ.reasons.get((c, s), []))
+            if (c, s) in summ.limited and not any(k == "limited" for k, _ in reasons):
+                reasons.append(("limited", summ.limited[(c, s)]))
+            for crit, words in reasons:
+                if crit == "failed":
+                    words = f"failed ({words})"
+                what, js, detail = _split(words)
+                key = re.sub(r"estimated [0-9.]+ s", "estimated @ s", what)
                 d = why.setdefault(c, {}).setdefault(key, {"scen": [], "joints": set(),
-                                                           "est": []})
+                                                           "est": [], "detail": []})
                 d["scen"].append(s)
-                d["est"] += [float(x) for x in re.findall(r"estimated ([0-9.]+) s", r)]
-                d["joints"].update(re.findall(r"\d+", r.split("(joint")[1]) if "(joint" in r
-                                   else [])
+                d["est"] += [float(x) for x in re.findall(r"estimated ([0-9.]+) s", words)]
+                d["joints"].update(js)
+                if detail:
+                    d["detail"].append(detail)
     if not why:
         return ["Every controller qualifies in every scenario of the group."]
     out = []
@@ -188,21 +209,102 @@ def _failures(group, summ, ctrls) -> list[str]:
             if d["est"]:
                 lo, hi = min(d["est"]), max(d["est"])
                 r = r.replace("@", f"{lo:.0f}" if lo == hi else f"{lo:.0f}–{hi:.0f}")
-            parts.append(f"{esc(r)}{jt} in {esc(_short(d['scen']))}")
+            worst = _largest(d["detail"])
+            det = f" ({'worst: ' if len(d['detail']) > 1 else ''}{worst})" if worst else ""
+            parts.append(f"{esc(r)}{jt} in {esc(_short(d['scen']))}{esc(det)}")
         out.append(f"not ranked: <b>{esc(c)}</b> — " + "; ".join(parts))
     return out
 
 
 # ------------------------------------------------------------------ real-time verdict
 
+def converged_col(st: pd.DataFrame) -> str | None:
+    """The column of the per-call statistics that says whether a call converged.
+
+    Parameters
+    ----------
+    st : DataFrame
+
+    Returns
+    -------
+    str or None
+    """
+    return next((c for c in ("success", "ok", "converged") if c in st), None)
+
+
+def _percentiles(g: pd.DataFrame) -> dict:
+    """p50/p95/p99 [ms] of each time column of the calls ("—" where not reported)."""
+    row = {}
+    for col, key in (("time_s", "total"), ("feedback_time_s", "fb"), ("prep_time_s", "prep"),
+                     ("cpu_time_s", "cpu")):
+        if col in g:
+            ms = g[col].to_numpy(dtype=float) * 1e3
+            row[key] = [fmt(np.percentile(ms, q), 3) for q in (50, 95, 99)]
+        else:
+            row[key] = [DASH] * 3
+    return row
+
+
+def realtime_verdict(g: pd.DataFrame, b: float) -> tuple[bool, str]:
+    """Whether a controller's calls meet its budget, and the words.
+
+    It meets the budget only when the p99 of a call is within the sample period ``b``,
+    no call takes over 2 ``b``, no call fell back (``fallback``) and every call
+    converged; otherwise the words say which of these fails, with the numbers. The
+    CPU time of a call is read where the controller reports it, else the wall time.
+
+    Parameters
+    ----------
+    g : DataFrame
+        The controller's calls (``time_s`` and optionally ``cpu_time_s``,
+        ``feedback_time_s``, ``fallback`` and a converged column).
+    b : float
+        The sample period [s].
+
+    Returns
+    -------
+    tuple
+        ``(meets, words)``.
+    """
+    basis = "cpu_time_s" if "cpu_time_s" in g else "time_s"
+    what = "CPU time" if basis == "cpu_time_s" else "wall time"
+    tot = g[basis].to_numpy(dtype=float)
+    p99, top = float(np.percentile(tot, 99)), float(tot.max())
+    fails = []
+    if p99 > b:
+        fails.append(f"p99 {p99 * 1e3:.3g} ms ({p99 / b:.2g}× the sample period)")
+    n2 = int(np.sum(tot > 2 * b))
+    if n2:
+        fails.append(f"{n2} call{'s' if n2 > 1 else ''} over 2× the sample period (max "
+                     f"{top * 1e3:.3g} ms)")
+    nfb = int((g["fallback"].to_numpy(dtype=float) > 0).sum()) if "fallback" in g else 0
+    if nfb:
+        fails.append(f"{nfb} fallback call{'s' if nfb > 1 else ''}")
+    ok = converged_col(g)
+    bad = int((~g[ok].astype(bool)).sum()) if ok else 0
+    if bad:
+        fails.append(f"{bad} call{'s' if bad > 1 else ''} not converged "
+                     f"({100 * bad / len(g):.2g} %)")
+    over = 100 * float(np.mean(tot > b))
+    if not fails:
+        return True, (f"meets the {b * 1e3:g} ms budget ({what}): p99 {p99 * 1e3:.3g} ms, max "
+                      f"{top * 1e3:.3g} ms, {over:.3g} % of the calls over, no fallback"
+                      + ("" if ok else "; convergence not reported"))
+    v = f"does NOT meet the {b * 1e3:g} ms budget ({what}): " + "; ".join(fails)
+    if "feedback_time_s" in g and p99 > b:
+        fb99 = np.percentile(g["feedback_time_s"].to_numpy(dtype=float), 99)
+        if fb99 <= b:
+            v += (f"; its feedback phase alone (p99 {fb99 * 1e3:.3g} ms) fits, with the "
+                  "preparation run after the duty cycles are applied")
+    return False, v
+
+
 def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
     """The real-time verdict of every Python-side controller.
 
     Per controller: percentiles (p50/p95/p99) of the wall time of a call (total,
     feedback, preparation) [ms], of its CPU time where reported, the share of calls
-    over the sample period and a verdict. The verdict reads the CPU time when the
-    controller reports it (not inflated by other processes sharing the cores), else
-    the wall time.
+    over the sample period and the verdict (:func:`realtime_verdict`).
 
     Parameters
     ----------
@@ -214,46 +316,21 @@ def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
     Returns
     -------
     list of dict
-        One row per controller for the page.
+        One row per controller for the page (``meets``: bool, or None without a sample
+        period).
     """
     rows = []
     for c, g in st.groupby("controller", sort=False):
         b = budgets.get(c)
         row = {"controller": c, "calls": len(g), "runs": g["run_id"].nunique(),
-               "budget": fmt(b * 1e3, 3) if b else DASH}
-        for col, key in (("time_s", "total"), ("feedback_time_s", "fb"), ("prep_time_s", "prep"),
-                         ("cpu_time_s", "cpu")):
-            if col in g:
-                ms = g[col].to_numpy(dtype=float) * 1e3
-                row[key] = [fmt(np.percentile(ms, q), 3) for q in (50, 95, 99)]
-            else:
-                row[key] = [DASH] * 3
-        wall = g["time_s"].to_numpy(dtype=float)
+               "budget": fmt(b * 1e3, 3) if b else DASH, **_percentiles(g)}
         basis = "cpu_time_s" if "cpu_time_s" in g else "time_s"
-        tot = g[basis].to_numpy(dtype=float)
-        what = "CPU time" if basis == "cpu_time_s" else "wall time"
-        row["over_wall"] = fmt(100 * float(np.mean(wall > b)), 3) if b else DASH
-        row["over"] = fmt(100 * float(np.mean(tot > b)), 3) if b else DASH
+        row["over_wall"] = fmt(100 * float(np.mean(g["time_s"] > b)), 3) if b else DASH
+        row["over"] = fmt(100 * float(np.mean(g[basis] > b)), 3) if b else DASH
         if b:
-            over = float(np.mean(tot > b))
-            p99 = np.percentile(tot, 99)
-            if over == 0:
-                v = f"meets the {b * 1e3:g} ms budget on every call ({what})"
-            elif p99 <= b:
-                v = (f"meets the {b * 1e3:g} ms budget at p99 ({what}); {100 * over:.3g} % of "
-                     "the calls are over")
-            else:
-                v = (f"does NOT meet the {b * 1e3:g} ms budget: {what} p99 {p99 * 1e3:.3g} ms "
-                     f"({p99 / b:.2g}× the sample period), {100 * over:.3g} % of the calls "
-                     "over")
-            if "feedback_time_s" in g and p99 > b:
-                fb99 = np.percentile(g["feedback_time_s"].to_numpy(dtype=float), 99)
-                if fb99 <= b:
-                    v += (f"; its feedback phase alone (p99 {fb99 * 1e3:.3g} ms) fits, with the "
-                          "preparation run after the duty cycles are applied")
-            row["verdict"] = v
+            row["meets"], row["verdict"] = realtime_verdict(g, b)
         else:
-            row["verdict"] = "no sample period known"
+            row["meets"], row["verdict"] = None, "no sample period known"
         rows.append(row)
     return rows
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import platform
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -17,20 +16,13 @@ import pandas as pd
 
 from .. import codegen
 from .. import io as sio
-from .. import metrics as mx
-from ..sweep import SweepResult, TaskResult
+from ..sweep import FAILED, NOT_RUN, SweepResult, TaskResult
 from . import _findings as fnd
+from . import _sections as sec
+from . import _verdict as vd
 from ._figures import Figures, styles
-from ._format import display, fmt, label
+from ._format import fmt, label
 from ._tables import PAPER_TABLE3_W, TOLERANCE_DEG, frames, power_col, run_values, summary, table3
-
-#: Metrics of the sensitivity plots when the spec names none (those present are used).
-DEFAULT_SENSITIVITY = ("settling_time_s", "steady_state_error_rad", "overshoot_pct",
-                       "steady_power_W")
-#: Columns of the per-scenario detail tables (those present, in this order).
-DETAIL = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_rad",
-          "held_error_max_rad", "peak_current_A", "rms_current_A", "copper_energy_J",
-          "steady_power_W", "duty_saturation_frac", "stop_contacts")
 
 
 @dataclass
@@ -42,11 +34,17 @@ class Report:
     path : Path
         The folder.
     runs, failed, not_run : int
-        Runs in it, failed and not run.
+        Runs in it; failed (stopped with an error) and not run (left out before they
+        started, e.g. estimated too slow).
     figures : int
         Figures drawn.
     wall_s : float
         Time to write it [s].
+    flagged : int
+        Runs that ran to their end with a flag on a joint (chattering, limit cycle,
+        growing envelope).
+    qualify : int
+        Runs that qualify (:mod:`spinectl.report._qualify`).
     """
 
     path: Path
@@ -55,10 +53,24 @@ class Report:
     figures: int
     wall_s: float
     not_run: int = 0
+    flagged: int = 0
+    qualify: int = 0
+
+    def counts(self) -> str:
+        """The runs in the report's words: ``N runs: X ok (Q qualify, F flagged), Y failed,
+        Z not run``.
+
+        Returns
+        -------
+        str
+        """
+        ok = self.runs - self.failed - self.not_run
+        return (f"{self.runs} runs: {ok} ok ({self.qualify} qualify, {self.flagged} flagged), "
+                f"{self.failed} failed, {self.not_run} not run")
 
     def __repr__(self):
-        return (f"Report({self.path}: {self.runs} runs, {self.failed} failed, {self.not_run} "
-                f"not run, {self.figures} figures, written in {self.wall_s:.1f} s)")
+        return (f"Report({self.path}: {self.counts()}; {self.figures} figures, written in "
+                f"{self.wall_s:.1f} s)")
 
 
 def _own_version() -> str:
@@ -93,17 +105,15 @@ def versions() -> dict:
     return out
 
 
-def _uri(png: bytes) -> str:
-    return "data:image/png;base64," + base64.b64encode(png).decode()
+def _uri(data: bytes) -> str:
+    """A figure (PNG or SVG bytes) as a data URI."""
+    mime = "image/svg+xml" if data.lstrip()[:1] == b"<" else "image/png"
+    return f"data:{mime};base64," + base64.b64encode(data).decode()
 
 
-def _slug(s: str) -> str:
-    return re.sub(r"[^A-Za-z0-9.+-]+", "-", s).strip("-")
-
-
-def write(res: SweepResult, out: str | Path, force: bool = False, executor=None) -> Report:
-    """Write the report folder of a sweep (atomically; refuses to overwrite ``out``
-    without ``force``).
+def write(res: SweepResult, out: str | Path, force: bool = False, executor=None,
+          figure_files: bool = False) -> Report:
+    """Write the report folder of a sweep (see :mod:`spinectl.report`).
 
     Parameters
     ----------
@@ -116,6 +126,9 @@ def write(res: SweepResult, out: str | Path, force: bool = False, executor=None)
     executor : optional
         A local :mod:`spinectl.sweep` executor whose workers render the figures in
         parallel (default: in this process).
+    figure_files : bool
+        Also write every figure to ``png/`` (each figure of the page then links to its
+        file); by default the figures are only embedded in the page, never stored twice.
 
     Returns
     -------
@@ -124,105 +137,194 @@ def write(res: SweepResult, out: str | Path, force: bool = False, executor=None)
     t0 = time.perf_counter()
     out = Path(out)
     sio.check_writable(out, force)
+    d = _tables_of(res)
+    figures = Figures()
+    ctx = _context(res, d, figures)
+    with sio.output_dir(out, force=True) as tmp:
+        _write_data(tmp, res, d)
+        ctx["figure_files"] = figure_files
+        ctx["files"] = [f for f in ("metrics.csv", "per_run.csv", "runs.csv", "summary.csv",
+                                    "table3_power.csv", "solve_times.csv", "spec.toml")
+                        if (tmp / f).exists()]
+        if not figure_files:
+            _unlink_figures(ctx)
+        html = _render(ctx)
+        drawn = figures.render(executor, _figure_cache())
+        if figure_files:
+            (tmp / "png").mkdir()
+        for f, data in drawn.items():
+            if figure_files:
+                (tmp / "png" / f).write_bytes(data)
+            html = html.replace(Figures.token(f), _uri(data))
+        (tmp / "index.html").write_text(html, encoding="utf-8")
+    runs, per_run = d["runs"], d["per_run"]
+    n = {k: int((runs["status"] == k).sum()) if len(runs) else 0 for k in (FAILED, NOT_RUN)}
+    flagged = int(per_run["flags"].astype(bool).sum()) if "flags" in per_run else 0
+    qualify = int(per_run["qualifies"].astype(bool).sum()) if "qualifies" in per_run else 0
+    return Report(out, len(runs), n[FAILED], len(figures), time.perf_counter() - t0,
+                  n[NOT_RUN], flagged, qualify)
+
+
+def _tables_of(res: SweepResult) -> dict:
+    """The sweep's tables with every run judged: ``runs`` (with ``flagged``,
+    ``qualifies`` and ``why_not``), ``met``, ``scen``, ``per_run``, ``results`` (run_id ->
+    TaskResult), ``summ`` and ``tol`` [deg]."""
     runs, met, scen_df = frames(res)
-    spec = res.spec
     results: dict[str, TaskResult] = (
         {rid: res.results[k] for rid, k in zip(runs["run_id"], runs["key"], strict=True)}
         if len(runs) else {})
-    per_run = run_values(met)
-    tol = float(spec.report.get("tolerance_deg", TOLERANCE_DEG))
+    tol = float(res.spec.report.get("tolerance_deg", TOLERANCE_DEG))
+    series = {rid: r.envelope if r.envelope is not None else r.timeseries
+              for rid, r in results.items()}
+    durations = dict(zip(runs["run_id"], runs["duration_s"], strict=True)) if len(runs) else {}
+    per_run = run_values(met, series, durations,
+                         float(res.params.mechanics.joint_limit_rad), tol)
+    runs = _judged_runs(runs, per_run)
     summ = summary(runs, per_run, tol) if len(runs) else None
+    return {"runs": runs, "met": met, "scen": scen_df, "per_run": per_run,
+            "results": results, "summ": summ, "tol": tol}
+
+
+def _judged_runs(runs: pd.DataFrame, per_run: pd.DataFrame) -> pd.DataFrame:
+    """``runs`` with ``flagged``, ``qualifies`` and ``why_not`` (a run that failed or was
+    not run does not qualify: its status and error say why)."""
+    if not len(runs):
+        return runs
+    pr = per_run.set_index("run_id") if len(per_run) else pd.DataFrame()
+    flagged, qual, why = [], [], []
+    for rid, st, err in zip(runs["run_id"], runs["status"], runs["error"], strict=True):
+        if st != "ok" or rid not in pr.index:
+            flagged.append(False)
+            qual.append(False)
+            why.append(err if str(err).startswith(st) else f"{st}: {err}")
+            continue
+        v = pr.loc[rid]
+        flagged.append(bool(v.get("flags", "")))
+        qual.append(bool(v.get("qualifies", True)))
+        why.append(v.get("why_not", "") or "")
+    return runs.assign(flagged=flagged, qualifies=qual, why_not=why)
+
+
+def _write_data(tmp: Path, res: SweepResult, d: dict) -> None:
+    """The data files of the folder (time series, CSVs, the spec)."""
+    (tmp / "timeseries").mkdir()
+    for rid, r in d["results"].items():
+        if r.timeseries is not None:
+            (tmp / "timeseries" / f"{rid}.csv").write_bytes(r.timeseries_csv
+                                                            or sio.csv_bytes(r.timeseries))
+    d["runs"].to_csv(tmp / "runs.csv", index=False)
+    d["met"].to_csv(tmp / "metrics.csv", index=False)
+    sec.plain(d["per_run"]).to_csv(tmp / "per_run.csv", index=False)
+    if d["summ"] is not None:
+        d["summ"].frame.to_csv(tmp / "summary.csv", index=False)
+    (tmp / "spec.toml").write_text(res.spec.text or "")
+    if d.get("t3") is not None:
+        d["t3"][0].to_csv(tmp / "table3_power.csv", float_format="%.6g")
+    if d.get("st") is not None:
+        d["st"].to_csv(tmp / "solve_times.csv", index=False, float_format="%.6g")
+
+
+def _unlink_figures(ctx: dict) -> None:
+    """No figure files: no figure links to one."""
+    def unlink(img):
+        if isinstance(img, dict) and "href" in img:
+            img["href"] = ""
+    for sect in ("groups", "scenarios", "sensitivity"):
+        for s in ctx.get(sect) or []:
+            unlink(s.get("img"))
+    for sect in ("table3", "solve"):
+        if ctx.get(sect):
+            unlink(ctx[sect].get("img"))
+
+
+def _context(res: SweepResult, d: dict, figures: Figures) -> dict:
+    """The template's context (queues the figures)."""
+    runs, per_run, summ, spec = d["runs"], d["per_run"], d["summ"], res.spec
     ctrl_names = list(dict.fromkeys(runs["controller"])) if len(runs) else []
     sty = styles(ctrl_names)
     desc = {name: fnd.describe(name, info) for name, info in res.controllers.items()}
     labels = {c: fnd.controller_label(c, desc.get(c, {})) for c in ctrl_names}
-    figures = Figures()
-    n_fail = int((runs["status"] == "failed").sum()) if len(runs) else 0
-    n_not = int((runs["status"] == "not run").sum()) if len(runs) else 0
     ctx: dict = {"title": spec.report.get("title", f"Controller comparison: {spec.name}"),
-                 "spec": spec, "res": res, "fmt": fmt, "label": label, "tolerance": tol,
-                 "labels": labels, "n_runs": len(runs), "n_failed": n_fail,
-                 "n_not_run": n_not}
-    with sio.output_dir(out, force=True) as tmp:
-        (tmp / "timeseries").mkdir()
-        (tmp / "png").mkdir()
-        for rid, r in results.items():
-            if r.timeseries is not None:
-                (tmp / "timeseries" / f"{rid}.csv").write_bytes(r.timeseries_csv
-                                                                or sio.csv_bytes(r.timeseries))
-        runs.to_csv(tmp / "runs.csv", index=False)
-        met.to_csv(tmp / "metrics.csv", index=False)
-        per_run.to_csv(tmp / "per_run.csv", index=False)
-        if summ is not None:
-            summ.frame.to_csv(tmp / "summary.csv", index=False)
-        (tmp / "spec.toml").write_text(spec.text or "")
+                 "spec": spec, "res": res, "fmt": fmt, "label": label, "tolerance": d["tol"],
+                 "labels": labels, "n_runs": len(runs),
+                 "n_failed": int((runs["status"] == FAILED).sum()) if len(runs) else 0,
+                 "n_not_run": int((runs["status"] == NOT_RUN).sum()) if len(runs) else 0,
+                 "n_flagged": int(runs["flagged"].sum()) if len(runs) else 0,
+                 "n_qualify": int(runs["qualifies"].sum()) if len(runs) else 0,
+                 "summary": summ}
+    scen = sec.scenario_sections(res, runs, per_run, d["results"], d["scen"], sty, figures)
+    ctx["groups"] = sec.groups(summ, runs, per_run, scen, sty, figures) if summ else []
+    ctx["scenarios"] = scen
+    ctx["table3"] = _table3_context(res, d, sty, labels, figures)
+    ctx["solve"] = _solve_context(res, d, sty, figures)
+    ctx["sensitivity"] = sec.sensitivity(res, runs, per_run, sty, figures)
+    ctx["controllers"] = _controller_rows(res, runs, desc)
+    ctx["failures"] = (runs[runs["status"] != "ok"][["run_id", "controller", "scenario",
+                                                     "perturbation", "status", "error"]]
+                       .to_dict("records") if len(runs) else [])
+    anchors = {g["name"]: g["anchor"] for g in ctx["groups"]}
+    ctx["verdict"] = vd.verdict_rows(summ, runs, per_run, anchors,
+                                     ctx["solve"]["verdict"] if ctx["solve"] else [],
+                                     fnd.short_name)
+    ctx["caveats"] = vd.caveats(res.params, desc, runs, per_run, spec) if len(runs) else []
+    ctx.update(notes=res.notes, warnings=_warnings(res, runs, d["results"]),
+               versions=versions(), params=res.params, params_text=_params_text(res.params),
+               coil_model=coil_model(res.params), seeds=list(spec.seeds),
+               sensors=_sensor_rows(runs), perturbations=spec.perturbations,
+               generated=time.strftime("%Y-%m-%d %H:%M:%S %Z"), figures=list(figures.jobs),
+               plant_dt=res.params.timing.plant_dt_s)
+    return ctx
 
-        scen = _scenario_sections(res, runs, per_run, results, scen_df, sty, figures)
-        ctx["groups"] = _groups(summ, runs, per_run, scen, sty, figures) if summ else []
-        ctx["summary"] = summ
-        ctx["scenarios"] = scen
-        # ---- Table III
-        ctx["table3"] = None
-        t3 = table3(runs, per_run) if len(runs) else None
-        measured = spec.report.get("table3_measured_W", PAPER_TABLE3_W)
-        if t3 is not None:
-            tab, col, t3flags, length = t3
-            img = figures.add("table3_power.png", "plot_power", tab, measured, sty)
-            tab.to_csv(tmp / "table3_power.csv", float_format="%.6g")
-            rows = []
-            for c, row in tab.iterrows():
-                rows.append({"controller": c, "label": labels.get(c, c),
-                             "cells": [{"v": fmt(v), "flag": t3flags.get((c, a), ""),
-                                        "len": length.get((c, a))}
-                                       for a, v in zip(tab.columns, row, strict=True)],
-                             "delta": [fmt(v - row.iloc[0]) for v in row[1:]]})
-            ctx["table3"] = {"tab": tab, "rows": rows, "metric": col, "img": img,
-                             "lengths": sorted({v for v in length.values()}),
-                             "measured": list(measured) if len(measured) == tab.shape[1]
-                             else None,
-                             "source": spec.report.get("table3_measured_source",
-                                                       "paper Table III (measured, 0.458 kg "
-                                                       "load)")}
-        # ---- solve times
-        st = _solve_times(runs, results)
-        ctx["solve"] = None
-        if st is not None:
-            st.to_csv(tmp / "solve_times.csv", index=False, float_format="%.6g")
-            budgets = _budgets(res, st)
-            img = figures.add("solve_times.png", "plot_solve_times", st, budgets, sty)
-            ctx["solve"] = {"rows": _solve_rows(st, runs, results), "img": img,
-                            "verdict": fnd.realtime_rows(st, budgets)}
-        ctx["sensitivity"] = _sensitivity(res, runs, per_run, sty, figures)
-        ctx["controllers"] = _controller_rows(res, runs, desc)
-        ctx["failures"] = (runs[runs["status"] != "ok"][["run_id", "controller", "scenario",
-                                                         "perturbation", "status", "error"]]
-                           .to_dict("records") if len(runs) else [])
-        ctx["notes"] = res.notes
-        ctx["warnings"] = _warnings(res, runs, results)
-        ctx["versions"] = versions()
-        ctx["params"] = res.params
-        ctx["params_text"] = _params_text(res.params)
-        ctx["coil_model"] = coil_model(res.params)
-        ctx["seeds"] = list(spec.seeds)
-        ctx["sensors"] = _sensor_rows(runs)
-        ctx["perturbations"] = spec.perturbations
-        ctx["generated"] = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-        ctx["figures"] = list(figures.jobs)
-        ctx["plant_dt"] = res.params.timing.plant_dt_s
-        ctx["files"] = [f for f in ("metrics.csv", "per_run.csv", "runs.csv", "summary.csv",
-                                    "table3_power.csv", "solve_times.csv", "spec.toml")
-                        if (tmp / f).exists()]
-        html = _render(ctx)
-        pngs = figures.render(executor, _figure_cache())
-        for f, png in pngs.items():
-            (tmp / "png" / f).write_bytes(png)
-            html = html.replace(Figures.token(f), _uri(png))
-        (tmp / "index.html").write_text(html, encoding="utf-8")
-    return Report(out, len(runs), n_fail, len(figures), time.perf_counter() - t0, n_not)
+
+def _table3_context(res, d, sty, labels, figures) -> dict | None:
+    """The Table III section: the power per controller and angle, a steady figure only
+    where the run settled (else why not)."""
+    runs, per_run, spec = d["runs"], d["per_run"], res.spec
+    t3 = table3(runs, per_run) if len(runs) else None
+    d["t3"] = t3
+    if t3 is None:
+        return None
+    tab, col, why, length, settled = t3
+    measured = spec.report.get("table3_measured_W", PAPER_TABLE3_W)
+    shown = tab.copy()
+    shown.attrs["qualifies"] = {f"{c}@{a:g}": not why.get((c, a)) for c in tab.index
+                                for a in tab.columns}
+    shown.attrs["why_not"] = {f"{c}@{a:g}": why.get((c, a), "") for c in tab.index
+                              for a in tab.columns}
+    img = figures.add("table3_power.png", "plot_power", shown, measured, sty)
+    rows = []
+    for c, row in tab.iterrows():
+        cells, delta = [], []
+        base_ok = settled.get((c, tab.columns[0]), True)
+        for a, v in zip(tab.columns, row, strict=True):
+            ok = settled.get((c, a), True)
+            cells.append({"v": fmt(v) if ok else "not settled", "flag": why.get((c, a), ""),
+                          "len": length.get((c, a))})
+            if a != tab.columns[0]:
+                delta.append(fmt(v - row.iloc[0]) if ok and base_ok else "not settled")
+        rows.append({"controller": c, "label": labels.get(c, c), "cells": cells,
+                     "delta": delta})
+    return {"tab": tab, "rows": rows, "metric": col, "img": img,
+            "lengths": sorted({v for v in length.values()}),
+            "measured": list(measured) if len(measured) == tab.shape[1] else None,
+            "source": spec.report.get("table3_measured_source",
+                                      "paper Table III (measured, 0.458 kg load)")}
+
+
+def _solve_context(res, d, sty, figures) -> dict | None:
+    """The real-time section of the Python-side controllers (None without any)."""
+    st = sec.solve_times(d["runs"], d["results"])
+    d["st"] = st
+    if st is None:
+        return None
+    budgets = sec.budgets(res, st)
+    img = figures.add("solve_times.png", "plot_solve_times", st, budgets, sty)
+    return {"rows": sec.solve_rows(st, d["runs"], d["results"]), "img": img,
+            "verdict": fnd.realtime_rows(st, budgets)}
 
 
 def _figure_cache() -> Path | None:
-    """``$SPINECTL_CACHE/figures``: PNGs of figures drawn before (keyed by their inputs)."""
+    """``$SPINECTL_CACHE/figures``: figures drawn before (keyed by their inputs)."""
     try:
         return codegen.cache_dir() / "figures"
     except OSError:
@@ -230,6 +332,7 @@ def _figure_cache() -> Path | None:
 
 
 def _render(ctx: dict) -> str:
+    """The page from the template."""
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(Path(__file__).parents[1] / "templates")),
         autoescape=jinja2.select_autoescape(["html", "j2"]), undefined=jinja2.StrictUndefined,
@@ -237,218 +340,8 @@ def _render(ctx: dict) -> str:
     return env.get_template("report.html.j2").render(**ctx)
 
 
-def _cell(summ, c, s, rank) -> dict:
-    present = (c, s) in summ.values
-    v = summ.values.get((c, s))
-    flag = summ.flags.get((c, s), "")
-    held = summ.held.get((c, s))
-    if not present:
-        text = "—"
-    elif flag in ("not run", "failed"):
-        text = flag
-    elif v is None or not np.isfinite(v):
-        text = "did not settle" if (c, s) in summ.unsettled else "undefined"
-    else:
-        text = fmt(display(rank, v))
-    return {"scenario": s, "present": present, "text": text, "flag": flag,
-            "note": summ.notes.get((c, s), ""), "best": c in summ.best.get(s, []),
-            "limited": summ.limited.get((c, s), ""),
-            "held": fmt(np.rad2deg(held), 2) if held is not None and np.isfinite(held) else "",
-            "raw": "" if v is None or not np.isfinite(v) else repr(float(v))}
-
-
-def _groups(summ, runs, per_run, scen_sections, sty, figures) -> list[dict]:
-    anchors = {s["name"]: s["anchor"] for s in scen_sections}
-    out = []
-    pr = per_run.set_index("run_id") if len(per_run) else None
-    for k, g in enumerate(summ.groups()):
-        scen = summ.in_group(g)
-        ctrls = [c for c in summ.controllers if any((c, s) in summ.values for s, _, _ in scen)]
-        rows = [{"controller": c, "cells": [_cell(summ, c, s, r) for s, r, _ in scen]}
-                for c in ctrls]
-        img = None
-        nom = runs[(runs["perturbation"] == "nominal") & (runs["group"] == g)
-                   & (runs["status"] == "ok")]
-        rank = scen[0][1]
-        if pr is not None and len(nom) and "copper_energy_J" in pr and rank in pr:
-            pts = []
-            for (c, s), gg in nom.groupby(["controller", "scenario"], sort=False):
-                sel = pr.loc[gg["run_id"]]
-                tag = s.split("-")[1] if s.count("-") else s
-                pts.append({"controller": c, "tag": tag,
-                            "x": float(pd.to_numeric(sel["copper_energy_J"]).mean()),
-                            "y": float(display(rank, pd.to_numeric(sel[rank],
-                                                                   errors="coerce").mean())),
-                            "flagged": bool(summ.flags.get((c, s)))})
-            df = pd.DataFrame(pts).rename(columns={"x": "copper_energy_J", "y": rank})
-            if len(df) >= 2 and np.isfinite(df[rank]).sum() >= 2:
-                    img = figures.add(f"group_{k:02d}_{_slug(g)}.png", "plot_tradeoff", g, df,
-                                  sty, "copper_energy_J", rank)
-        out.append({"name": g, "anchor": f"g{k}", "rank": label(rank),
-                    "scenarios": [{"name": s, "anchor": anchors.get(s, "")} for s, _, _ in scen],
-                    "rows": rows, "img": img,
-                    "findings": fnd.group_findings(g, summ, per_run, runs)})
-    return out
-
-
-def _scenario_sections(res, runs, per_run, results, scen_df, sty, figures) -> list[dict]:
-    out = []
-    if not len(runs):
-        return out
-    nom = runs[(runs["perturbation"] == "nominal")]
-    pr = per_run.set_index("run_id") if len(per_run) else None
-    p = res.params
-    scen_of = scen_df.set_index("scenario")
-    n, lim = p.n, float(p.mechanics.joint_limit_rad)
-    for k, (sc, g) in enumerate(nom.groupby("scenario", sort=False)):
-        series, worst, rows = {}, {}, []
-        cols = [c for c in DETAIL if pr is not None and c in pr.columns]
-        seed0 = g["seed"].min()
-        for _, r in g.iterrows():
-            tr = results[r["run_id"]]
-            vals = pr.loc[r["run_id"]] if pr is not None and r["run_id"] in pr.index else None
-            if r["seed"] == seed0 and tr.timeseries is not None:
-                series[r["controller"]] = (tr.envelope if tr.envelope is not None
-                                           else tr.timeseries)
-                if vals is not None and "worst_joint" in vals and np.isfinite(vals["worst_joint"]):
-                    worst[r["controller"]] = int(vals["worst_joint"])
-            cells = []
-            for c in cols:
-                v = vals[c] if vals is not None else None
-                text = fmt(display(c, v))
-                if c == "settling_time_s" and vals is not None and bool(vals.get("did_not_settle",
-                                                                                 False)):
-                    text = "did not settle"
-                cells.append(text)
-            rows.append({"controller": r["controller"], "seed": r["seed"],
-                         "status": r["status"], "error": r["error"],
-                         "joint": vals["shown_joint"] if vals is not None else "",
-                         "flags": vals["flags"] if vals is not None and "flags" in vals else "",
-                         "limited": _limited_of(vals),
-                         "cells": cells, "csv": r["timeseries"], "wall": fmt(r["wall_s"], 3)})
-        sd = scen_of.loc[sc]
-        amp = float(sd["amplitude_deg"])
-        step = np.deg2rad(amp if np.isfinite(amp) else 0.0)
-        band = max(0.02 * abs(step), mx.SETTLE_ABS_RAD)
-        img = None
-        if series:
-            img = figures.add(f"scenario_{k:02d}_{_slug(sc)}.png", "plot_scenario", sc, series,
-                              int(g["active_joint"].iloc[0]), n, sty, worst, band, lim)
-        dur = float(sd["duration_s"])
-        out.append({"name": sc, "anchor": f"sc{k}", "description": sd["description"],
-                    "group": g["group"].iloc[0], "load": float(sd["load_kg"]), "duration": dur,
-                    "cols": [label(c) for c in cols], "rows": rows, "img": img,
-                    "rank_by": label(g["rank_by"].iloc[0]),
-                    "dwell": max(mx.SETTLE_DWELL_S, mx.SETTLE_DWELL_FRACTION * dur),
-                    "seeds": sorted(set(g["seed"])),
-                    "sensors": (float(g["encoder_rad"].iloc[0]),
-                                float(g["current_noise_A"].iloc[0]))})
-    return out
-
-
-def _limited_of(vals) -> str:
-    """The limited mark of a run's values (:func:`run_values`), "" when not limited."""
-    m = vals.get("limited", "") if vals is not None else ""
-    return m if isinstance(m, str) else ""
-
-
-def _solve_times(runs, results) -> pd.DataFrame | None:
-    """Per-call statistics of the nominal runs of Python-side controllers; ``time_s`` is
-    the controller's own ``solve_time_s`` where it reports one, else the wall time of
-    the call measured by the simulator."""
-    parts = []
-    for rid, ctrl, scen, pert in _run_labels(runs):
-        r = results[rid]
-        if r.stats is not None and "wall_s" in r.stats and pert == "nominal":
-            st = r.stats.assign(controller=ctrl, scenario=scen, run_id=rid)
-            st["time_s"] = st["solve_time_s"] if "solve_time_s" in st else st["wall_s"]
-            parts.append(st)
-    return pd.concat(parts, ignore_index=True) if parts else None
-
-
-def _budgets(res, st) -> dict:
-    """controller -> sample period [s] (its real-time budget per call)."""
-    out = {}
-    for c, g in st.groupby("controller", sort=False):
-        info = res.controllers.get(c)
-        dt = (info.dt_s if info is not None else 0.0) or 0.0
-        if not dt and "t_s" in g:
-            d = np.diff(g.sort_values("t_s")["t_s"].to_numpy())
-            d = d[d > 0]
-            dt = float(np.median(d)) if d.size else 0.0
-        out[c] = dt or None
-    return out
-
-
-def _solve_rows(st: pd.DataFrame, runs, results) -> list[dict]:
-    rows = []
-    it_col = next((c for c in ("iterations", "iter", "iters", "sqp_iter") if c in st), None)
-    ok_col = next((c for c in ("success", "ok", "converged") if c in st), None)
-    ev = {}
-    for rid, ctrl, _, pert in _run_labels(runs):
-        if pert == "nominal":
-            ev[ctrl] = ev.get(ctrl, 0) + len(results[rid].events)
-    for c, g in st.groupby("controller", sort=False):
-        ms = g["time_s"].to_numpy() * 1e3
-        rows.append({"controller": c, "runs": g["run_id"].nunique(), "calls": len(g),
-                     "median": fmt(np.median(ms), 3), "p95": fmt(np.percentile(ms, 95), 3),
-                     "p99": fmt(np.percentile(ms, 99), 3), "max": fmt(ms.max(), 3),
-                     "mean_iter": fmt(g[it_col].mean(), 3) if it_col else "–",
-                     "fail": fmt(float((~g[ok_col].astype(bool)).mean() * 100), 3)
-                     if ok_col else "–",
-                     "fallbacks": int((g["fallback"] > 0).sum()) if "fallback" in g else "–",
-                     "cpu_median": fmt(np.median(g["cpu_time_s"]) * 1e3, 3)
-                     if "cpu_time_s" in g else "–",
-                     "cpu_p95": fmt(np.percentile(g["cpu_time_s"], 95) * 1e3, 3)
-                     if "cpu_time_s" in g else "–",
-                     "events": ev.get(c, 0)})
-    return rows
-
-
-def _sensitivity(res, runs, per_run, sty, figures) -> list[dict]:
-    spec = res.spec
-    if not spec.perturbations or not len(per_run):
-        return []
-    sens = per_run[per_run["sensitivity"].astype(bool)]
-    ok = set(runs[runs["status"] == "ok"]["run_id"])
-    sens = sens[sens["run_id"].isin(ok)]
-    if not len(sens):
-        return []
-    wanted = spec.report.get("sensitivity_metrics", DEFAULT_SENSITIVITY)
-    metrics = [m for m in wanted if m in sens.columns][:5]
-    perts = [(p.name, p.nominal, p.unit) for p in spec.perturbations]
-    out = []
-    for k, (sc, g) in enumerate(sens.groupby("scenario", sort=False)):
-        g = g[g["seed"] == g["seed"].min()]
-        if not metrics or not len(g):
-            continue
-        img = figures.add(f"sensitivity_{k:02d}_{_slug(sc)}.png", "plot_sensitivity", sc, g,
-                          metrics, perts, sty)
-        rows = []
-        for _, r in g.iterrows():
-            rows.append({"controller": r["controller"], "perturbation": r["perturbation"],
-                         "value": fmt(r["pert_value"]) if r["perturbation"] != "nominal"
-                         else "nominal", "flags": "; ".join(
-                             x for x in (r.get("flags", ""), _limited_of(r))
-                             if isinstance(x, str) and x),
-                         "cells": [fmt(display(m, r[m])) for m in metrics]})
-        skipped = runs[runs["sensitivity"].astype(bool) & (runs["scenario"] == sc)
-                       & (runs["status"] != "ok")]
-        out.append({"name": sc, "img": img, "cols": [label(m) for m in metrics],
-                    "rows": rows, "skipped": skipped[["controller", "perturbation", "status",
-                                                      "error"]].to_dict("records")})
-    return out
-
-
-def _run_labels(runs: pd.DataFrame):
-    """(run_id, controller, scenario, perturbation) of every run, in plan order."""
-    if not len(runs):
-        return []
-    return zip(runs["run_id"], runs["controller"], runs["scenario"], runs["perturbation"],
-               strict=True)
-
-
 def _sensor_rows(runs) -> list[dict]:
+    """The sensor cases of the sweep: what, in which scenarios, which seeds."""
     if not len(runs):
         return []
     out = []
@@ -468,7 +361,7 @@ def _warnings(res, runs, results) -> list[dict]:
     for name, info in res.controllers.items():
         for w in info.warnings:
             seen.setdefault(w, {"message": w, "runs": 0, "where": set()})["where"].add(name)
-    for rid, ctrl, _, _ in _run_labels(runs):
+    for rid, ctrl, _, _ in sec.run_labels(runs):
         for w in results[rid].warnings:
             d = seen.setdefault(w, {"message": w, "runs": 0, "where": set()})
             d["runs"] += 1
@@ -477,13 +370,15 @@ def _warnings(res, runs, results) -> list[dict]:
 
 
 def _controller_rows(res, runs, desc) -> list[dict]:
+    """One row per controller: what it is, its runs (ok, failed, not run) and build time."""
     rows = []
     for name, info in res.controllers.items():
         mine = runs[runs["controller"] == name] if len(runs) else runs
         rows.append({"name": name, "kind": info.kind, "cls": info.cls,
                      "description": info.description, "error": info.error or "",
                      "runs": int((mine["status"] == "ok").sum()) if len(mine) else 0,
-                     "not_run": int((mine["status"] == "not run").sum()) if len(mine) else 0,
+                     "failed": int((mine["status"] == FAILED).sum()) if len(mine) else 0,
+                     "not_run": int((mine["status"] == NOT_RUN).sum()) if len(mine) else 0,
                      "build": fmt(info.wall_s, 3), **desc.get(name, {})})
     return rows
 
@@ -507,6 +402,7 @@ def coil_model(p) -> str:
 
 
 def _params_text(p) -> str:
+    """The parameter file's text (the parameters' repr when it cannot be read)."""
     try:
         return Path(p.source).read_text()
     except (OSError, TypeError):

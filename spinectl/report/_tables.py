@@ -10,6 +10,7 @@ import pandas as pd
 
 from ..metrics import aggregate_joints
 from ..sweep import FAILED, NOT_RUN, RUN_COLS, SweepFrames, SweepResult
+from ._qualify import CRITERIA, FLAG_COLS, STEADY, joints_text, judge_run, limited_mark, outcome
 
 #: Rank metric of a scenario entry without ``rank_by`` (lower is better), by kind:
 #: the steady input power for the Table III holds, the settling time otherwise.
@@ -17,11 +18,6 @@ DEFAULT_RANK = {"table3": "run_steady_power_W", "": "settling_time_s"}
 #: A run whose steady-state error exceeds this [deg] on any joint is "off target" and
 #: cannot be the best.
 TOLERANCE_DEG = 0.1
-#: Per-joint flags: any of them on any joint removes "best" (column -> words).
-FLAG_COLS = {"chattering": "chattering", "limit_cycle": "limit cycle",
-             "growing_envelope": "growing envelope"}
-#: Words of the mark of a run whose reference a governor limited (``reference_limited``).
-LIMITED_WORDS = "reference limited to the certified envelope"
 #: Sourced: Table III measured steady input power at 0, 1, 2, 3, 4 deg [W].
 PAPER_TABLE3_W = (3.905, 5.278, 6.400, 5.637, 4.189)
 
@@ -48,10 +44,12 @@ def frames(res: SweepResult) -> SweepFrames:
     return fr
 
 
-def run_values(met: pd.DataFrame) -> pd.DataFrame:
+def run_values(met: pd.DataFrame, series: dict | None = None, durations: dict | None = None,
+               stop_rad: float | None = None, tolerance_deg: float = TOLERANCE_DEG
+               ) -> pd.DataFrame:
     """One row per run: the active joint's metrics, or their joint-aggregate when the
     scenario moves every joint (active joint 0; :func:`spinectl.metrics.aggregate_joints`),
-    plus what every joint says.
+    plus what every joint says and whether the run qualifies.
 
     * ``held_error_max_rad``: max |theta - ref| over the final part on the held joints
       (the joints other than the stepped one; every joint of an all-joint scenario),
@@ -62,12 +60,25 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
     * ``reference_limited``: a governor limited the reference of some joint to its
       certified envelope (False when the runs do not say), and ``limited``: those
       words with the joints (e.g. ``"reference limited to the certified envelope
-      (joint 5)"``, "" when not limited); a mark beside the flags, not one of them.
+      (joint 5)"``, "" when not limited); a mark beside the flags, not one of them;
+    * the qualification (:func:`spinectl.report._qualify.judge_run`): ``qualifies``,
+      ``why_not``, ``criterion`` (the most severe criterion it fails), ``settled``
+      (every joint), ``hold_p2p_max_rad`` and ``hold_dev_max_rad``, and ``reasons``
+      (a list; not a CSV column).
 
     Parameters
     ----------
     met : DataFrame
         One row per run and joint (``metrics`` of :func:`frames`).
+    series : dict, optional
+        run_id -> the run's time series (its min/max envelope): the settling of every
+        joint is judged from it; without it, from the per-joint metrics.
+    durations : dict, optional
+        run_id -> the run's length [s].
+    stop_rad : float, optional
+        The end stops' angle [rad].
+    tolerance_deg : float
+        The largest steady-state error on target [deg].
 
     Returns
     -------
@@ -76,63 +87,55 @@ def run_values(met: pd.DataFrame) -> pd.DataFrame:
     if not len(met):
         return met
     metric_cols = [c for c in met.columns if c not in RUN_COLS]
+    series, durations = series or {}, durations or {}
     out = []
-    for _rid, g in met.groupby("run_id", sort=False):
-        aj = int(g["active_joint"].iloc[0])
-        row = {c: g[c].iloc[0] for c in RUN_COLS if c in g.columns and c != "joint"}
-        if aj > 0 and (g["joint"] == aj).any():
-            sel = g[g["joint"] == aj].iloc[0]
-            row.update({c: sel[c] for c in metric_cols})
-            row["shown_joint"] = str(aj)
-            held = g[g["joint"] != aj]
-        else:
-            for c in metric_cols:
-                num = pd.api.types.is_numeric_dtype(g[c]) or g[c].dtype == bool
-                row[c] = aggregate_joints(c, g[c]) if num else g[c].iloc[0]
-            row["shown_joint"] = "all"
-            held = g
-        if "held_error_max_rad" in g and len(held):
-            he = held["held_error_max_rad"].to_numpy(dtype=float)
-            ok = np.isfinite(he)
-            row["held_error_max_rad"] = float(he[ok].max()) if ok.any() else np.nan
-            row["worst_joint"] = int(held["joint"].to_numpy()[np.nanargmax(np.where(ok, he,
-                                                                                    -1))])
-        flags = []
-        for c, words in FLAG_COLS.items():
-            if c in g:
-                js = [int(j) for j in g.loc[g[c].astype(bool), "joint"]]
-                row[c] = bool(js)
-                if js:
-                    flags.append(f"{words} (joint{'s' if len(js) > 1 else ''} "
-                                 f"{', '.join(map(str, js))})")
-        row["flags"] = "; ".join(flags)
-        row["reference_limited"], row["limited"] = _limited_mark(g)
-        if "steady_state_error_rad" in g:
-            e = np.abs(g["steady_state_error_rad"].to_numpy(dtype=float))
-            row["off_target_rad"] = float(np.nanmax(e)) if np.isfinite(e).any() else np.nan
+    for rid, g in met.groupby("run_id", sort=False):
+        row = _shown_values(g, metric_cols)
+        row.update(_joint_marks(g))
+        row.update(judge_run(g, series.get(rid), durations.get(rid), stop_rad, tolerance_deg))
         out.append(row)
     return pd.DataFrame(out)
 
 
-def _truthy(values: pd.Series) -> np.ndarray:
-    """Booleans of a column that may hold NaN (a run from before the column): NaN is
-    false."""
-    return pd.to_numeric(values, errors="coerce").fillna(0).to_numpy(dtype=float) > 0.5
-
-
-def _limited_mark(g: pd.DataFrame) -> tuple[bool, str]:
-    """(limited, words with the joints) of one run's rows (one per joint)."""
-    if "reference_limited_frac" in g:
-        frac = pd.to_numeric(g["reference_limited_frac"], errors="coerce").fillna(0.0)
-        js = [int(j) for j in g.loc[frac.to_numpy() > 0, "joint"]]
+def _shown_values(g: pd.DataFrame, metric_cols: list) -> dict:
+    """A run's labels and the shown joint's metrics (or every joint's aggregate)."""
+    aj = int(g["active_joint"].iloc[0])
+    row = {c: g[c].iloc[0] for c in RUN_COLS if c in g.columns and c != "joint"}
+    if aj > 0 and (g["joint"] == aj).any():
+        sel = g[g["joint"] == aj].iloc[0]
+        row.update({c: sel[c] for c in metric_cols})
+        row["shown_joint"] = str(aj)
+        held = g[g["joint"] != aj]
     else:
-        js = []
-    limited = bool(js) or ("reference_limited" in g and bool(_truthy(g["reference_limited"])
-                                                               .any()))
-    if not limited:
-        return False, ""
-    where = f" (joint{'s' if len(js) > 1 else ''} {', '.join(map(str, js))})" if js else ""
-    return True, LIMITED_WORDS + where
+        for c in metric_cols:
+            num = pd.api.types.is_numeric_dtype(g[c]) or g[c].dtype == bool
+            row[c] = aggregate_joints(c, g[c]) if num else g[c].iloc[0]
+        row["shown_joint"] = "all"
+        held = g
+    if "held_error_max_rad" in g and len(held):
+        he = held["held_error_max_rad"].to_numpy(dtype=float)
+        ok = np.isfinite(he)
+        row["held_error_max_rad"] = float(he[ok].max()) if ok.any() else np.nan
+        row["worst_joint"] = int(held["joint"].to_numpy()[np.nanargmax(np.where(ok, he, -1))])
+    return row
+
+
+def _joint_marks(g: pd.DataFrame) -> dict:
+    """The flags of every joint (with the joints), the limited mark and the largest
+    steady-state error of a run's rows."""
+    row, flags = {}, []
+    for c, words in FLAG_COLS.items():
+        if c in g:
+            js = [int(j) for j in g.loc[g[c].astype(bool), "joint"]]
+            row[c] = bool(js)
+            if js:
+                flags.append(f"{words} ({joints_text(js)})")
+    row["flags"] = "; ".join(flags)
+    row["reference_limited"], row["limited"] = limited_mark(g)
+    if "steady_state_error_rad" in g:
+        e = np.abs(g["steady_state_error_rad"].to_numpy(dtype=float))
+        row["off_target_rad"] = float(np.nanmax(e)) if np.isfinite(e).any() else np.nan
+    return row
 
 
 @dataclass
@@ -148,14 +151,16 @@ class Summary:
         ``(controller, scenario)`` -> the rank metric (mean over seeds; NaN when
         undefined).
     flags : dict
-        ``(controller, scenario)`` -> "" or one of: "not run" (with ``notes`` saying
-        why), "failed", "flagged" (a joint chatters, has a limit cycle or a growing
-        envelope), "did not settle", "off target", "limited" (none of those, but a
-        governor limited the reference to its certified envelope).
+        ``(controller, scenario)`` -> "" (it qualifies) or the most severe criterion it
+        fails (:data:`~spinectl.report._qualify.CRITERIA`): "not run" (with ``notes``
+        saying why), "failed", "flagged" (a joint chatters, has a limit cycle or a
+        growing envelope), "stop contact", "did not settle", "off target", "limited"
+        (a governor limited the reference to its certified envelope).
     best : dict
         Scenario -> the best controllers (empty: none qualifies).
     notes : dict
-        ``(controller, scenario)`` -> detail text.
+        ``(controller, scenario)`` -> detail text: every reason it does not qualify
+        (the error of a run that failed or was not run).
     held : dict
         ``(controller, scenario)`` -> largest held-joint error [rad].
     unsettled : set
@@ -164,8 +169,15 @@ class Summary:
         ``(controller, scenario)`` -> the words of the limited mark (e.g. "reference
         limited to the certified envelope (joint 5)"), for every cell with a limited
         run, whatever its flag.
+    hidden : set
+        ``(controller, scenario)`` pairs whose rank metric is a steady quantity of a run
+        that did not settle: shown as "did not settle", NaN in ``summary.csv``.
+    reasons : dict
+        ``(controller, scenario)`` -> every reason it does not qualify, ``(criterion,
+        words)`` (empty when it qualifies).
     frame : DataFrame
-        The summary as a table (``summary.csv``).
+        The summary as a table (``summary.csv``: the rank metric, flag, detail, best,
+        ``qualifies`` and ``why_not``).
     """
 
     controllers: list
@@ -177,6 +189,8 @@ class Summary:
     held: dict = field(default_factory=dict)  # (controller, scenario) -> held error [rad]
     unsettled: set = field(default_factory=set)  # (controller, scenario): did not settle
     limited: dict = field(default_factory=dict)  # (controller, scenario) -> limited mark
+    hidden: set = field(default_factory=set)  # (controller, scenario): steady value held back
+    reasons: dict = field(default_factory=dict)  # (controller, scenario) -> [(criterion, words)]
     frame: pd.DataFrame = field(default=None, repr=False)
 
     def groups(self) -> list[str]:
@@ -238,16 +252,18 @@ def best_of(values: dict, flags: dict, controllers, scenario, rtol: float = 1e-9
 
 def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
             tolerance_deg: float = TOLERANCE_DEG) -> Summary:
-    """The summary of the nominal runs (mean over seeds, a flag of any seed counts).
+    """The summary of the nominal runs (mean over seeds; a reason of any seed counts).
 
-    A cell is flagged (and cannot be "best") when the run did not run or failed, when
-    any joint chatters, has a limit cycle or a growing envelope, when the rank metric
-    is a settling time and the stepped joint did not settle, or when the steady-state
-    error of any joint exceeds ``tolerance_deg``; a run with none of those whose
-    reference a governor limited to the certified envelope (``reference_limited``) is
-    flagged "limited": it did not make the requested move (its errors are against the
-    reference it could reach), so it is never the best. Every cell with a limited run
-    is in :attr:`Summary.limited` whatever its flag.
+    One rule for every group and rank metric (:mod:`spinectl.report._qualify`): a cell
+    qualifies (and may be "best") only when every seed's run ran to its end, no joint
+    raised a flag, it touched no end stop (unless meant to), every joint settled (from
+    the run's series: in the band over the final dwell, at most 0.1 deg peak-to-peak
+    over the last second, not growing), every joint's steady-state error is within
+    ``tolerance_deg`` and no governor limited its reference. The cell's flag is the most
+    severe criterion that fails (:data:`~spinectl.report._qualify.CRITERIA`), its note
+    every reason. A steady rank metric (steady power, steady error) of a cell that did
+    not settle is held back (:attr:`Summary.hidden`; NaN in ``summary.csv``). Every
+    cell with a limited run is in :attr:`Summary.limited` whatever its flag.
 
     Parameters
     ----------
@@ -265,59 +281,90 @@ def summary(runs: pd.DataFrame, per_run: pd.DataFrame,
     nom = runs[runs["perturbation"] == "nominal"]
     controllers = list(dict.fromkeys(nom["controller"]))
     scen = list(dict.fromkeys(zip(nom["scenario"], nom["rank_by"], nom["group"], strict=True)))
-    values, flags, notes, held, rows = {}, {}, {}, {}, []
-    unsettled_set: set = set()
-    limited: dict = {}
+    summ = Summary(controllers, scen, {}, {}, {})
     pr = per_run.set_index("run_id") if len(per_run) else None
-    tol = np.deg2rad(tolerance_deg)
     for (c, s), g in nom.groupby(["controller", "scenario"], sort=False):
-        rank = g["rank_by"].iloc[0]
-        if (g["status"] == NOT_RUN).any():
-            flags[(c, s)], values[(c, s)] = NOT_RUN, np.nan
-            notes[(c, s)] = g.loc[g["status"] == NOT_RUN, "error"].iloc[0]
-            continue
-        if (g["status"] != "ok").any() or pr is None:
-            flags[(c, s)], values[(c, s)] = FAILED, np.nan
-            notes[(c, s)] = g.loc[g["status"] != "ok", "error"].iloc[0] if len(g) else ""
-            continue
-        sel = pr.loc[g["run_id"]]
-        v = float(pd.to_numeric(sel[rank], errors="coerce").mean()) if rank in sel else np.nan
-        values[(c, s)] = v
-        if "held_error_max_rad" in sel:
-            held[(c, s)] = float(pd.to_numeric(sel["held_error_max_rad"]).max())
-        joint_flags = [f for f in sel.get("flags", pd.Series(dtype=str)) if f]
-        err = float(pd.to_numeric(sel["off_target_rad"]).max()) if "off_target_rad" in sel \
-            else 0.0
-        unsettled = ("did_not_settle" in sel and rank == "settling_time_s"
-                     and sel["did_not_settle"].astype(bool).any())
-        if unsettled:
-            unsettled_set.add((c, s))
-        marks = [m for m in sel.get("limited", pd.Series(dtype=str)) if isinstance(m, str) and m]
-        if marks:
-            limited[(c, s)] = "; ".join(dict.fromkeys(marks))
-        if joint_flags:
-            flags[(c, s)] = "flagged"
-            notes[(c, s)] = "; ".join(dict.fromkeys(joint_flags))
-        elif unsettled:
-            flags[(c, s)] = "did not settle"
-        elif np.isfinite(err) and err > tol:
-            flags[(c, s)] = "off target"
-            notes[(c, s)] = f"steady-state error {np.rad2deg(err):.3g} deg"
-        elif marks:
-            flags[(c, s)] = "limited"
-        else:
-            flags[(c, s)] = ""
-    best = {s: best_of(values, flags, controllers, s) for s, _, _ in scen}
+        _fill_cell(summ, (c, s), g, pr, tolerance_deg)
+    summ.best = {s: best_of(summ.values, summ.flags, controllers, s) for s, _, _ in scen}
+    rows = []
     for c in controllers:
         for s, rank, grp in scen:
-            if (c, s) in values:
+            k = (c, s)
+            if k in summ.values:
                 rows.append({"controller": c, "scenario": s, "group": grp, "rank_by": rank,
-                             "value": values[(c, s)], "flag": flags[(c, s)],
-                             "detail": notes.get((c, s), ""),
-                             "held_error_max_rad": held.get((c, s), np.nan),
-                             "limited": limited.get((c, s), ""), "best": c in best[s]})
-    return Summary(controllers, scen, values, flags, best, notes, held, unsettled_set,
-                   limited, pd.DataFrame(rows))
+                             "value": np.nan if k in summ.hidden else summ.values[k],
+                             "flag": summ.flags[k], "detail": summ.notes.get(k, ""),
+                             "held_error_max_rad": summ.held.get(k, np.nan),
+                             "limited": summ.limited.get(k, ""), "best": c in summ.best[s],
+                             "qualifies": not summ.flags[k],
+                             "why_not": summ.notes.get(k, "") if summ.flags[k] else ""})
+    summ.frame = pd.DataFrame(rows)
+    return summ
+
+
+def _fill_cell(summ: Summary, key: tuple, g: pd.DataFrame, pr, tolerance_deg: float) -> None:
+    """One cell of the summary from its runs (one per seed)."""
+    rank = g["rank_by"].iloc[0]
+    bad = g[g["status"] != "ok"]
+    if len(bad) or pr is None:
+        status = NOT_RUN if (g["status"] == NOT_RUN).any() else FAILED
+        err = bad.loc[bad["status"] == status, "error"]
+        note = str(err.iloc[0]) if len(err) else ""
+        summ.flags[key], summ.values[key], summ.notes[key] = status, np.nan, note
+        summ.reasons[key] = [(status, note or status)]
+        return
+    sel = pr.loc[g["run_id"]]
+    summ.values[key] = (float(pd.to_numeric(sel[rank], errors="coerce").mean())
+                        if rank in sel else np.nan)
+    if "held_error_max_rad" in sel:
+        summ.held[key] = float(pd.to_numeric(sel["held_error_max_rad"]).max())
+    reasons = _over_seeds([_reasons_of(row, tolerance_deg) for _, row in sel.iterrows()])
+    out = outcome(reasons)
+    summ.flags[key], summ.notes[key] = out["criterion"], out["why_not"]
+    summ.reasons[key] = out["reasons"]
+    if any(c == "did not settle" for c, _ in out["reasons"]):
+        summ.unsettled.add(key)
+        if rank in STEADY:
+            summ.hidden.add(key)
+    marks = [m for m in sel.get("limited", pd.Series(dtype=str)) if isinstance(m, str) and m]
+    if marks:
+        summ.limited[key] = "; ".join(dict.fromkeys(marks))
+
+
+def _reasons_of(row: pd.Series, tolerance_deg: float) -> list:
+    """A run's reasons (:func:`run_values`' ``reasons``, off target judged at
+    ``tolerance_deg``); from its flags and settling alone for a row without them."""
+    have = row.get("reasons")
+    if isinstance(have, list | tuple):
+        out = list(have)
+    else:
+        out = [("flagged", f) for f in str(row.get("flags") or "").split("; ") if f]
+        if bool(row.get("did_not_settle", False)):
+            out.append(("did not settle", "did not settle"))
+        if isinstance(row.get("limited"), str) and row["limited"]:
+            out.append(("limited", row["limited"]))
+    err = row.get("off_target_rad", np.nan)
+    off = err is not None and np.isfinite(err) and err > np.deg2rad(tolerance_deg)
+    if not off:
+        out = [r for r in out if r[0] != "off target"]
+    elif not any(r[0] == "off target" for r in out):
+        out.append(("off target", f"off target ({np.rad2deg(err):.2g}° steady-state error)"))
+    return sorted(out, key=lambda r: CRITERIA.index(r[0]))
+
+
+def _over_seeds(per_seed: list[list]) -> list:
+    """The reasons of a cell from those of its seeds: one per criterion and kind (the
+    words before their numbers), the first seed's words, with how many seeds it holds
+    in when that is not every one (or more than one)."""
+    seen: dict = {}
+    for rs in per_seed:
+        for crit, words in rs:
+            key = (crit, words.split(" (")[0])
+            if key not in seen:
+                seen[key] = [crit, words, 0]
+            seen[key][2] += 1
+    n = len(per_seed)
+    return [(c, w if n == 1 else f"{w} [{k} of {n} seeds]") for c, w, k in seen.values()]
 
 
 def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
@@ -333,9 +380,11 @@ def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
     Returns
     -------
     tuple or None
-        ``(table, power column, flags, lengths)``: the power [W] per controller (rows)
-        and angle [deg] (columns), the column it was read from, ``(controller, angle)``
-        -> flags and -> run length [s]; None without such runs.
+        ``(table, power column, reasons, lengths, settled)``: the power [W] per
+        controller (rows) and angle [deg] (columns), the column it was read from,
+        ``(controller, angle)`` -> why the run does not qualify ("" or absent when it
+        does), -> run length [s] and -> whether every joint settled (a power that is
+        not steady is not a Table III figure); None without such runs.
     """
     nom = runs[(runs["perturbation"] == "nominal") & (runs["kind"] == "table3")
                & (runs["status"] == "ok")]
@@ -346,17 +395,26 @@ def table3(runs: pd.DataFrame, per_run: pd.DataFrame):
         return None
     pr = per_run.set_index("run_id")
     df = nom.assign(power_W=[float(pr.loc[r, col]) for r in nom["run_id"]],
-                    flags=[_with_limited(pr.loc[r]) for r in nom["run_id"]])
+                    why=[_why_not(pr.loc[r]) for r in nom["run_id"]],
+                    settled=[bool(pr.loc[r].get("settled", True)) for r in nom["run_id"]])
     tab = df.pivot_table(index="controller", columns="angle_deg", values="power_W",
                          aggfunc="mean", sort=False)
     tab = tab.reindex(columns=sorted(tab.columns))
-    flags = {(r.controller, r.angle_deg): r.flags for r in df.itertuples() if r.flags}
+    why = {(r.controller, r.angle_deg): r.why for r in df.itertuples() if r.why}
     length = {(r.controller, r.angle_deg): r.duration_s for r in df.itertuples()}
-    return tab, col, flags, length
+    settled: dict = {}
+    for r in df.itertuples():
+        key = (r.controller, r.angle_deg)
+        settled[key] = settled.get(key, True) and r.settled
+    return tab, col, why, length, settled
 
 
-def _with_limited(row: pd.Series) -> str:
-    """A run's flags and its limited mark, in one text ("" when neither)."""
+def _why_not(row: pd.Series) -> str:
+    """Why a run does not qualify ("" when it does): its ``why_not``, else its flags and
+    limited mark."""
+    w = row.get("why_not")
+    if isinstance(w, str):
+        return w
     parts = [row.get("flags", ""), row.get("limited", "")]
     return "; ".join(p for p in parts if isinstance(p, str) and p)
 
