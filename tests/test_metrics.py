@@ -247,3 +247,51 @@ def test_joint_aggregates_are_the_run_totals_and_the_worst_joint():
     flags = pd.Series([False, True])
     assert metrics.aggregate_joints("limit_cycle", flags) is True
     assert np.isnan(metrics.aggregate_joints("settling_time_s", pd.Series([np.nan, np.nan])))
+
+
+# ------------------------------------------------------------------ hold check
+
+def _hold_series(t, th2, step=0.069813170079773):  # 4 deg
+    """Joint 1 steps by ``step`` at 0.2 s and settles at once; joint 2 is held at 0 and
+    follows ``th2``."""
+    ref = np.column_stack([np.where(t >= 0.2, step, 0.0), 0 * t])
+    theta = np.column_stack([np.where(t >= 0.2, step * (1 - np.exp(-(t - 0.2) / 0.05)), 0.0),
+                             th2])
+    return make_run(t, theta, ref).data
+
+
+def test_hold_check_judges_every_joint_from_the_series():
+    t = np.arange(0, 4.0, DT)
+    still = metrics.hold_check(_hold_series(t, 0 * t))
+    assert still["settled"].all() and still["still"].all() and not still["growing"].any()
+    assert still.loc[0, "band_rad"] == pytest.approx(0.02 * np.deg2rad(4.0))
+    assert still.loc[1, "band_rad"] == pytest.approx(metrics.SETTLE_ABS_RAD)
+    assert still.loc[0, "dwell_s"] == pytest.approx(0.5)
+    # the held joint swings 0.15 deg p2p: inside neither the band nor the stillness bound
+    swing = np.deg2rad(0.075) * np.sin(2 * np.pi * t)
+    hc = metrics.hold_check(_hold_series(t, swing)).set_index("joint")
+    assert hc.loc[1, "settled"] and hc.loc[1, "still"]
+    assert not hc.loc[2, "settled"] and not hc.loc[2, "still"]
+    assert np.rad2deg(hc.loc[2, "last_p2p_rad"]) == pytest.approx(0.15, rel=1e-3)
+    assert np.rad2deg(hc.loc[2, "final_dev_rad"]) == pytest.approx(0.075, rel=1e-3)
+    # 0.08 deg p2p offset by 0.04 deg: still, but outside the 0.05 deg band
+    off = np.deg2rad(0.04) + np.deg2rad(0.04) * np.cos(2 * np.pi * t)
+    hc = metrics.hold_check(_hold_series(t, off)).set_index("joint")
+    assert hc.loc[2, "still"] and not hc.loc[2, "settled"]
+
+
+def test_hold_check_sees_a_growing_swing_and_a_run_too_short_to_settle():
+    t = np.arange(0, 4.0, DT)
+    grow = np.deg2rad(0.05) * np.exp(1.5 * t) / np.exp(6.0) * np.sin(2 * np.pi * 5 * t)
+    hc = metrics.hold_check(_hold_series(t, grow)).set_index("joint")
+    assert hc.loc[2, "growing"] and hc.loc[2, "last_p2p_rad"] > 3 * hc.loc[2, "prev_p2p_rad"]
+    short = np.arange(0, 0.1, DT)
+    hc = metrics.hold_check(_hold_series(short, 0 * short, step=0.0), duration_s=0.1)
+    assert not hc["settled"].any() and hc["final_dev_rad"].isna().all()
+    # the envelope the sweep keeps (min/max per bin) gives the same answer as the series
+    full = _hold_series(t, np.deg2rad(0.075) * np.sin(2 * np.pi * 7 * t))
+    from spinectl.sweep import envelope
+    a = metrics.hold_check(full, 4.0)
+    b = metrics.hold_check(envelope(full, 500), 4.0)
+    np.testing.assert_allclose(b["last_p2p_rad"], a["last_p2p_rad"], rtol=0.02)
+    assert list(a["settled"]) == list(b["settled"])

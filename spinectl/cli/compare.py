@@ -34,6 +34,13 @@ at once: exit 130 / 143, nothing half-written left). Before it starts, compare p
 its estimated run time; run from a terminal, a sweep estimated over 30 min asks for
 confirmation first (--yes: do not ask).
 
+The summary line counts the runs in the report's words: ok (ran to its end; of
+those, how many qualify and how many are flagged: a joint chatters, has a limit
+cycle or a growing envelope), failed (stopped with an error) and not run (left out
+before it started, e.g. estimated too slow). The report folder holds index.html
+(self-contained: every figure embedded) and its CSVs; --figure-files also writes the
+figures to png/.
+
 exit status: 0 every run ok; 1 a run failed or a controller could not be built (how
 many, and the first failure's message, on stderr); 2 bad input. By default compare
 stops at the first failure and writes no report; --keep-going runs everything, writes
@@ -72,6 +79,9 @@ def add_cli(subparsers) -> None:
     p.add_argument("--allow-plugins", action="store_true", help="allow controllers named "
                    "module:Class in the spec's controllers.include (the module is imported: "
                    "its code runs)")
+    p.add_argument("--figure-files", action="store_true", help="also write every figure to "
+                   "DIR/png/ (each figure of the page then links to its file); by default the "
+                   "figures are only embedded in index.html")
     p.add_argument("--keep-going", action="store_true", help="do not stop at the first "
                    "failed run or controller that cannot be built: run everything and write "
                    "the report (the exit status is still 1 when anything failed)")
@@ -183,14 +193,16 @@ def _compare(a) -> int:
             return 1
         # the local workers, once started, also draw the report's figures
         plots = ex if isinstance(ex, sweep.ProcessExecutor) and res.computed else None
-        rep = report.write(res, a.out, force=a.force, executor=plots)
+        rep = report.write(res, a.out, force=a.force, executor=plots,
+                           figure_files=a.figure_files)
     except BaseException:
         ex.close(wait=False)
         raise
     else:
         ex.close()
-    print(res)
-    print(rep)
+    print(f"sweep {res.spec.name}: {len(res.computed)} runs computed, {len(res.cached)} from "
+          f"the cache, on {res.executor} in {res.wall_s:.1f} s")
+    print(f"{rep.counts()}; {rep.figures} figures")
     print(f"wrote {a.out / 'index.html'} in {time.perf_counter() - t0:.1f} s")
     failed = res.failure_summary()
     if failed:

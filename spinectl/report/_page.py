@@ -266,7 +266,9 @@ def _context(res: SweepResult, d: dict, figures: Figures) -> dict:
     ctx["verdict"] = vd.verdict_rows(summ, runs, per_run, anchors,
                                      ctx["solve"]["verdict"] if ctx["solve"] else [],
                                      fnd.short_name)
-    ctx["caveats"] = vd.caveats(res.params, desc, runs, per_run, spec) if len(runs) else []
+    present = {k for k in ("table3", "sensitivity", "failures") if ctx[k]}
+    ctx["caveats"] = (vd.caveats(res.params, desc, runs, per_run, spec, present)
+                      if len(runs) else [])
     ctx.update(notes=res.notes, warnings=_warnings(res, runs, d["results"]),
                versions=versions(), params=res.params, params_text=_params_text(res.params),
                coil_model=coil_model(res.params), seeds=list(spec.seeds),

@@ -222,7 +222,8 @@ def _assumed(params, key: str) -> str:
     return m.group(1).strip() if m else ""
 
 
-def caveats(params, desc: dict, runs: pd.DataFrame, per_run: pd.DataFrame, spec) -> list[dict]:
+def caveats(params, desc: dict, runs: pd.DataFrame, per_run: pd.DataFrame, spec,
+            sections: set | None = None) -> list[dict]:
     """The caveats of the model and of the schedules' certificates, each with the anchor
     of its evidence on the page.
 
@@ -235,21 +236,29 @@ def caveats(params, desc: dict, runs: pd.DataFrame, per_run: pd.DataFrame, spec)
     runs, per_run : DataFrame
         The runs and per-run values (with the qualification).
     spec : SweepSpec
+    sections : set, optional
+        The anchors of the optional sections the page has (``table3``, ``sensitivity``,
+        ``failures``): a caveat links to its evidence there, else to the configuration.
 
     Returns
     -------
     list of dict
         ``id``, ``text`` and ``href``.
     """
+    have = {"table3", "sensitivity", "failures"} if sections is None else set(sections)
+
+    def to(anchor):
+        return f"#{anchor}" if anchor in have else "#config"
+
     out = []
     springs = _assumed(params, "springs_Nm_per_rad")
     if springs:
-        out.append({"id": "cav-springs", "href": "#table3", "text":
+        out.append({"id": "cav-springs", "href": to("table3"), "text":
                     f"Springs {springs} (the parameter file): the Table III comparison with "
                     "the paper is partly circular; compare the increments, not the match."})
     if params.flux_map is None:
         e = EQ16_FEA
-        out.append({"id": "cav-eq16", "href": "#sensitivity", "text":
+        out.append({"id": "cav-eq16", "href": to("sensitivity"), "text":
                     f"Coils are eq 16 (the Fröhlich fit). Against the P1 FEA map its held-out "
                     f"flux error reaches {e['flux_max_pct']} % near the stop (rms "
                     f"{e['flux_rms_pct']} %) and its torque at 1 A {e['torque_peak_pct']} % of "
@@ -263,8 +272,7 @@ def caveats(params, desc: dict, runs: pd.DataFrame, per_run: pd.DataFrame, spec)
     cert = _certificates(desc, runs, per_run)
     if cert:
         out.append({"id": "cav-cert", "href": "#controllers", "text": cert})
-    out.append({"id": "cav-runs", "href": "#failures" if (runs["status"] != "ok").any()
-                else "#config", "text": _limits(runs, spec)})
+    out.append({"id": "cav-runs", "href": to("failures"), "text": _limits(runs, spec)})
     return out
 
 
