@@ -11,8 +11,9 @@ and :func:`run_sweep` runs them; :meth:`SweepResult.to_frames` hands over the ta
 
 One concern a module: ``_spec`` (reading and validating the spec), ``_plan`` (tasks
 and their keys), ``_worker`` (building a controller, running a task), ``_executors``
-(in-process, local processes, Dask), ``_cache`` (results on disk) and ``_run`` (the
-orchestration and :class:`SweepResult`). The scenarios a spec names come from
+(in-process, local processes, Dask), ``_cache`` (results on disk), ``_estimate`` (what
+a run will cost before it starts), ``_run`` (the orchestration) and ``_result``
+(:class:`SweepResult` and its tables). The scenarios a spec names come from
 :data:`spinectl.scenarios.CLOSED_LOOP`.
 
 Execution
@@ -63,6 +64,7 @@ from ._worker import (
     envelope,
     prepare_controller,
     run_task,
+    steady_call_cost,
 )
 
 __all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo", "ControllerRequest",
@@ -71,4 +73,4 @@ __all__ = ["DEFAULT_SPEC", "FAILED", "NOT_RUN", "RUN_COLS", "ControllerInfo", "C
            "SweepSpec", "Task", "TaskResult", "TimeLimitExceeded", "code_fingerprint",
            "compute_metrics", "csv_bytes", "envelope", "estimate", "expand", "fingerprint_files",
            "hash_files", "load_spec", "make_executor", "parse_spec", "prepare_controller",
-           "request_key", "run_sweep", "run_task", "task_key"]
+           "request_key", "run_sweep", "run_task", "steady_call_cost", "task_key"]

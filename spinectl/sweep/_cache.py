@@ -200,6 +200,9 @@ def _check_result(r: TaskResult) -> None:
     for k in ("wall_s", "sim_wall_s", "dt_s", "started"):
         if not isinstance(getattr(r, k), (int, float)) or not math.isfinite(getattr(r, k)):
             raise ValueError(f"{k}: not a finite number")
+    if r.estimated_s is not None and not (isinstance(r.estimated_s, (int, float))
+                                          and math.isfinite(r.estimated_s)):
+        raise ValueError("estimated_s: not a finite number")
     if not isinstance(r.samples, int) or not isinstance(r.events, list) or \
             not isinstance(r.warnings, list):
         raise ValueError("samples, events or warnings: wrong type")
@@ -212,7 +215,8 @@ def _decode_info(doc: dict) -> ControllerInfo:
     info = ControllerInfo(**doc)
     if not isinstance(info.name, str) or not isinstance(info.kind, str) or \
             not all(isinstance(getattr(info, k), (int, float))
-                    for k in ("wall_s", "started", "dt_s", "step_s")) or \
+                    for k in ("wall_s", "started", "dt_s", "step_s", "timed_calls",
+                              "warmup_calls")) or \
             not isinstance(info.details, dict):
         raise ValueError("wrong types")
     return info

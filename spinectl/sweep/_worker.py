@@ -57,7 +57,13 @@ class ControllerInfo:
     dt_s : float
         Python-side controllers: sample time [s].
     step_s : float
-        And the measured CPU time of one call [s] (to schedule the runs).
+        And their steady CPU time per sample [s], the call and the plant after it,
+        from a short closed loop at build time with its first ``warmup_calls`` calls
+        left out (:func:`steady_call_cost`): the run-time estimate of every run.
+    timed_calls : int
+        The calls ``step_s`` is the mean of.
+    warmup_calls : int
+        The first calls of the timing run left out (loading compiled code, first solves).
     details : dict
         What the controller is, in words (:func:`spinectl.sweep._describe.describe`),
         for the report; kept in the cache with the rest (the prototype is not).
@@ -73,7 +79,9 @@ class ControllerInfo:
     warnings: list = field(default_factory=list)  # warnings raised while building it
     started: float = 0.0  # epoch time the build started [s]
     dt_s: float = 0.0  # Python-side controllers: sample time [s]
-    step_s: float = 0.0  # and the measured time of one call [s] (to schedule the runs)
+    step_s: float = 0.0  # and the steady CPU time per sample [s] (to schedule the runs)
+    timed_calls: int = 0  # the calls step_s is the mean of
+    warmup_calls: int = 0  # the first calls of the timing run left out
     details: dict = field(default_factory=dict)  # what it is, in words (for the report)
 
     def __repr__(self):
@@ -109,6 +117,10 @@ class TaskResult:
         Plant samples simulated.
     dt_s : float
         Plant sample time [s].
+    estimated_s : float, optional
+        A Python-side controller's run: its run-time estimate before it started (steady
+        CPU time per sample x samples, :attr:`ControllerInfo.step_s`) [s], the figure
+        the sweep's limits were checked against; None for rolled controllers.
     error : str, optional
         One line when it failed.
     error_kind : str
@@ -137,6 +149,7 @@ class TaskResult:
     sim_wall_s: float = 0.0
     samples: int = 0
     dt_s: float = 0.0
+    estimated_s: float | None = None  # Python-side runs: the estimate before the run [s]
     error: str | None = None
     error_kind: str = ""  # "simulation" (deterministic, cached) or "build"/"internal"
     worker: str = ""
@@ -273,7 +286,9 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
             # reset builds (and compiles, cached on disk) what the controller's steps call
             x0 = model.x0()
             c.reset(model, x0, model.pvec(req.design))
-            info.dt_s, info.step_s = c.dt_s, _time_steps(model, c, req.design, req.native)
+            info.dt_s = c.dt_s
+            info.step_s, info.timed_calls, info.warmup_calls = _time_steps(
+                model, c, req.design, req.native)
         else:
             raise SpinectlError(f"controllers.make returned a {type(c).__name__}, not a "
                                 "Controller or PyController")
@@ -283,17 +298,83 @@ def _prepare(req: ControllerRequest, info: ControllerInfo) -> ControllerInfo:
     return info
 
 
-def _time_steps(model, c, params, native: bool, samples: int = 25) -> float:
-    """CPU time per controller sample [s] of a Python-side controller in closed loop:
-    a short run (``samples`` controller samples of a 2 deg step of the top joint from
-    rest), plant stepping included, as its runs will pay it (to schedule them and to
-    estimate their length). CPU time, not wall time: the estimate does not depend on
+#: Calls of a Python-side controller's timing run at build time, and the first of them
+#: left out as warm-up (first loads of its compiled code, the first solves of the step).
+TIMING_CALLS, WARMUP_CALLS = 40, 10
+
+
+def steady_call_cost(starts, warmup: int = WARMUP_CALLS) -> float:
+    """Steady cost of one controller sample from the CPU clock read at the start of
+    every call.
+
+    The interval from one call's start to the next is one whole sample as a run pays
+    it (the call, then the plant stepped over its hold). The first ``warmup`` intervals
+    are left out (loading compiled code, the first solves); the rest are averaged.
+
+    Parameters
+    ----------
+    starts : sequence of float
+        Process CPU time at the start of every call [s], in call order.
+    warmup : int
+        Intervals left out at the start (all are kept when there are no more than
+        ``warmup`` of them).
+
+    Returns
+    -------
+    float
+        Mean CPU time per sample after the warm-up [s].
+
+    Raises
+    ------
+    ValueError
+        Fewer than two calls (no whole sample), or ``warmup`` negative.
+    """
+    if warmup < 0:
+        raise ValueError(f"warmup: expected an integer >= 0, got {warmup}")
+    steps = np.diff(np.asarray(starts, dtype=float))
+    if steps.size == 0:
+        raise ValueError(f"timing a controller needs at least 2 calls, got {len(starts)}")
+    kept = steps[warmup:] if steps.size > warmup else steps
+    return float(kept.mean())
+
+
+class _CallClock(sim.PyController):
+    """Wraps a Python-side controller and reads the process CPU clock at the start of
+    every call (``starts``)."""
+
+    def __init__(self, inner: sim.PyController):
+        self.inner, self.starts = inner, []
+        self.name, self.dt_s, self.preview = inner.name, inner.dt_s, inner.preview
+
+    @property
+    def events(self):
+        return getattr(self.inner, "events", [])
+
+    def reset(self, model, x0, p):
+        self.inner.reset(model, x0, p)
+        self.starts = []
+
+    def step(self, t, meas, ref):
+        self.starts.append(time.process_time())
+        return self.inner.step(t, meas, ref)
+
+
+def _time_steps(model, c, params, native: bool, calls: int = TIMING_CALLS,
+                warmup: int = WARMUP_CALLS) -> tuple[float, int, int]:
+    """Steady CPU time per controller sample [s] of a Python-side controller in closed
+    loop, the calls it averages and those left out first.
+
+    A short run (``calls`` + 1 controller samples of a 2 deg step of the top joint from
+    rest), plant included, timed call by call with the first ``warmup`` left out
+    (:func:`steady_call_cost`). CPU time, not wall time: the estimate does not depend on
     what else the machine is doing."""
-    sc = scn.fig16(model.n, step_deg=2.0, t_step_s=2 * c.dt_s, duration_s=samples * c.dt_s)
-    c0 = time.process_time()
-    r = sim.run_python(model, sc, c, params, sim.Sensors(), native)
-    calls = len(r.stats) if r.stats is not None else 0
-    return float((time.process_time() - c0) / max(calls, 1))
+    sc = scn.fig16(model.n, step_deg=2.0, t_step_s=2 * c.dt_s,
+                   duration_s=(calls + 1) * c.dt_s)
+    clock = _CallClock(c)
+    sim.run_python(model, sc, clock, params, sim.Sensors(), native)
+    n = len(clock.starts) - 1
+    left = warmup if n > warmup else 0
+    return steady_call_cost(clock.starts, warmup), n - left, left
 
 
 def _decimate(df, max_points: int):
