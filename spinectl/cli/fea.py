@@ -49,6 +49,7 @@ def add_cli(sub) -> None:
     p.add_argument("--refine", type=float, default=1.0,
                    help="divide every mesh size by this factor (default 1)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_fea)
 
 
@@ -92,7 +93,8 @@ def cmd_fea(a) -> int:
     thetas = np.linspace(-tmax, tmax, a.angles) if a.angles > 1 else np.array([0.0])
     currents = np.linspace(a.current_max / a.currents, a.current_max, a.currents)
     t0 = time.perf_counter()
-    df = run_map(g, thetas, currents, a.out, force=a.force, jobs=a.jobs, refine=a.refine)
+    df = run_map(g, thetas, currents, a.out, force=a.force, jobs=a.jobs, refine=a.refine,
+                 progress=not getattr(a, "quiet", False))
     print(f"wrote {a.out}: {len(df)} points, {a.angles} angles x {a.currents} currents in "
           f"{time.perf_counter() - t0:.1f} s (Newton iterations <= "
           f"{int(df['newton_iterations'].max())}, elements {int(df['elements'].min())}-"

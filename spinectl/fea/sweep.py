@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from spinectl import io
+from spinectl import _signals, io
 from spinectl.errors import DataError, option
 
 from .geometry import Geometry, check_angles
@@ -142,17 +142,25 @@ def run_map(g: Geometry, thetas, currents, out: str | Path, force: bool = False,
     ctx = mp.get_context("spawn")
     bar = tqdm(total=len(thetas), initial=len(thetas) - len(todo), unit="angle",
                disable=not progress, desc="fea")
-    with cf.ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx) as pool:
-        futs = [pool.submit(_worker, gdict, t, currents, refine) for t in todo]
-        for f in cf.as_completed(futs):
-            _, rows = f.result()
-            df = pd.DataFrame(rows)[COLUMNS]
-            with partial.open("a") as fh:
-                df.to_csv(fh, header=False, index=False, float_format="%.15g")
-                fh.flush()
-                os.fsync(fh.fileno())
-            bar.update(1)
-    bar.close()
+    kept = len(thetas) - len(todo)
+    try:
+        with cf.ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx) as pool:
+            futs = [pool.submit(_worker, gdict, t, currents, refine) for t in todo]
+            for f in cf.as_completed(futs):
+                _, rows = f.result()
+                df = pd.DataFrame(rows)[COLUMNS]
+                with partial.open("a") as fh:
+                    df.to_csv(fh, header=False, index=False, float_format="%.15g")
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                kept += 1
+                bar.update(1)
+    except (KeyboardInterrupt, _signals.Stopped):
+        _signals.note(f"{kept} of {len(thetas)} angles finished are kept in {partial}; run "
+                      "the same command again (without --force) to resume")
+        raise
+    finally:
+        bar.close()
     df = io.read_table(partial, COLUMNS, finite=False).frame()
     df = df.sort_values(["theta_rad", "current_A"])
     text = head + df.to_csv(index=False, float_format="%.15g")
