@@ -251,7 +251,9 @@ def test_joint_aggregates_are_the_run_totals_and_the_worst_joint():
 
 # ------------------------------------------------------------------ hold check
 
-def _hold_series(t, th2, step=0.069813170079773):  # 4 deg
+STEP4 = float(np.deg2rad(4.0))
+
+def _hold_series(t, th2, step=STEP4):
     """Joint 1 steps by ``step`` at 0.2 s and settles at once; joint 2 is held at 0 and
     follows ``th2``."""
     ref = np.column_stack([np.where(t >= 0.2, step, 0.0), 0 * t])

@@ -280,7 +280,8 @@ def _sensitivity_missing(g: pd.DataFrame, skipped: pd.DataFrame, metrics: list) 
     failed (no value at all), or asked and run but without a value of a metric."""
     out = [{"controller": k["controller"], "perturbation": k["perturbation"],
             "value": fmt(k["pert_value"]) if k["perturbation"] != "nominal" else "nominal",
-            "what": "every metric", "why": f"{k['status']}: {k['error']}"}
+            "what": "every metric", "why": k["error"] if str(k["error"]).startswith(k["status"])
+            else f"{k['status']}: {k['error']}"}
            for _, k in skipped.iterrows()]
     for _, r in g.iterrows():
         gone = [m for m in metrics if not np.isfinite(pd.to_numeric(r[m], errors="coerce"))]
