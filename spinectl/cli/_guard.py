@@ -92,6 +92,20 @@ def _check_float(flag: str, v: float, bounds) -> None:
                           + f", got {_show(v)}")
 
 
+def _check_sizes(a) -> None:
+    """A grid or table over :data:`MAX_POINTS` points, refused with what it would need."""
+    if a.command == "fea" and isinstance(a.angles, int) and isinstance(a.currents, int):
+        n = a.angles * a.currents
+        if n > MAX_POINTS:
+            raise ConfigError(f"--angles x --currents: {n} solves, over the most of "
+                              f"{MAX_POINTS} (at about a second each, "
+                              f"{n / 3.15e7:.3g} years)")
+    if a.command == "table" and isinstance(a.points, int) and a.points > MAX_POINTS:
+        gib = a.points * 8 * 6 / 2 ** 30  # angles, torques and their working copies
+        raise ConfigError(f"--points: {a.points} angles would need about {gib:.3g} GiB of "
+                          f"memory; expected at most {MAX_POINTS}")
+
+
 def check_numbers(a, parser) -> None:
     """Every number of the command line within its range (:data:`INTS`,
     :data:`FLOATS`), a grid within :data:`MAX_POINTS`, no load given twice.
@@ -108,6 +122,7 @@ def check_numbers(a, parser) -> None:
     ConfigError
         Naming the option, its range and the value.
     """
+    _check_sizes(a)
     flags = _flags(parser, a.command)
     for dest, v in vars(a).items():
         flag = flags.get(dest, "--" + dest.replace("_", "-"))
@@ -124,15 +139,6 @@ def check_numbers(a, parser) -> None:
             if twice:
                 raise ConfigError(f"{flag}: {twice[0]:g} is given twice (expected each value "
                                   "once)")
-    if a.command == "fea":
-        n = a.angles * a.currents
-        if n > MAX_POINTS:
-            raise ConfigError(f"--angles x --currents: {n} solves, over the most of "
-                              f"{MAX_POINTS} (a run of them would take years)")
-    if a.command == "table" and getattr(a, "points", 0) > 10 ** 6:
-        gib = a.points * 8 * 6 / 2 ** 30  # angles and torques, and their working copies
-        raise ConfigError(f"--points: {a.points} angles would need about {gib:.3g} GiB; "
-                          "expected at most 1000000")
 
 
 def _inputs(a) -> list:

@@ -207,6 +207,48 @@ def _fit_kw(a) -> dict:
             "weighting": "relative" if a.relative else "uniform"}
 
 
+#: Flux data whose lambda / i lies this far outside the shipped spine's range are warned
+#: about as a possible unit error (mWb under a flux_Wb header).
+UNIT_FACTOR = 100.0
+
+
+def _inductance_range() -> tuple[float, float]:
+    """The shipped spine's range of lambda / i = alpha / (beta + i) [H] over its joint
+    range and currents up to its current limit."""
+    import numpy as np
+
+    from ..params import load_params
+
+    p = load_params()
+    th = np.linspace(-p.mechanics.joint_limit_rad, p.mechanics.joint_limit_rad, 41)[:, None]
+    cur = np.linspace(0.0, p.electrical.current_limit_A, 21)[None, :]
+    ratio = np.polyval(p.flux.alpha, th) / (np.polyval(p.flux.beta, th) + cur)
+    return float(ratio.min()), float(ratio.max())
+
+
+def _unit_warning(csv) -> None:
+    """Warn when the data's median lambda / i is over :data:`UNIT_FACTOR` times outside
+    the shipped spine's inductance range (a flux in mWb or uWb, a current in mA)."""
+    import numpy as np
+
+    from .. import io
+
+    try:
+        t = io.read_table(csv, numeric=["current_A", "flux_Wb"])
+    except DataError:
+        return  # the fit names what is wrong with the file
+    i, lam = t.numbers["current_A"], t.numbers["flux_Wb"]
+    use = np.abs(i) > 1e-9
+    if not use.any():
+        return
+    med = float(np.median(np.abs(lam[use] / i[use])))
+    lo, hi = _inductance_range()
+    if med > UNIT_FACTOR * hi or med < lo / UNIT_FACTOR:
+        print(f"warning: {csv}: column 'flux_Wb': the median flux linkage per ampere is "
+              f"{med:.4g} H, over {UNIT_FACTOR:g}x outside the shipped spine's "
+              f"{lo * 1e3:.3g}-{hi * 1e3:.3g} mH; a unit error (mWb, mA)?", file=sys.stderr)
+
+
 def _domain_warning(fit) -> None:
     if not fit.positive:
         print("warning: alpha(theta) > 0 and beta(theta) > 0 do not hold on the whole data "
@@ -232,6 +274,7 @@ def cmd_fit(a) -> int:
     from identification.fit import fit_flux
 
     _check_outputs([a.out, a.plot], a.force, inputs=[a.csv])
+    _unit_warning(a.csv)
     comparison = _compare(a.csv, a.degree, required=a.model == "fluxmap")
     if a.model == "fluxmap":
         if a.plot:

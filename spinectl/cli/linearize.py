@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,6 +23,9 @@ def _numbers(text: str, n: int, what: str) -> np.ndarray:
         vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
     except ValueError:
         raise DomainError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    bad = [v for v in vals if not (math.isfinite(v) and abs(v) <= 1e6)]
+    if bad:
+        raise DomainError(f"{what}: expected finite angles, got {bad[0]:g}")
     if len(vals) == 1:
         vals = vals * n
     if len(vals) != n:

@@ -89,6 +89,37 @@ def _names(names: Sequence[str] | None, count: int) -> list[str] | None:
     return None
 
 
+def c_comment(text: str) -> str:
+    """``text`` made safe inside a C block comment: a ``*/`` or ``/*`` in it (an output
+    path, a file name) can neither end the comment nor open a nested one, and control
+    characters, non-ASCII characters and line breaks are shown as escapes.
+
+    Parameters
+    ----------
+    text : str
+
+    Returns
+    -------
+    str
+        Printable ASCII without ``*/`` or ``/*``.
+
+    Examples
+    --------
+    >>> c_comment("--out a*/b")
+    '--out a* /b'
+    """
+    out = []
+    for ch in str(text):
+        if " " <= ch <= "~":
+            out.append(ch)
+        else:
+            out.append(ch.encode("unicode_escape").decode("ascii"))
+    s = "".join(out)
+    while "*/" in s or "/*" in s:
+        s = s.replace("*/", "* /").replace("/*", "/ *")
+    return s
+
+
 def generate_sources(controller: ExportableController, model: Spine, folder: str | Path, *,
                      precision: str = "double", name: str = "spine_ctrl",
                      title: str | None = None, command: str = "") -> dict:
@@ -159,8 +190,10 @@ def generate_sources(controller: ExportableController, model: Spine, folder: str
         pc_values=_c_array(pc, suffix=fsuf), xc0_values=_c_array(xc0, suffix=fsuf),
         math_include="#include <math.h>\n" if not np.all(np.isfinite(np.r_[pc, xc0])) else "",
     )
-    (folder / f"{name}.h").write_text(render("header.h.j2", **fields))
-    (folder / f"{name}.c").write_text(render("wrapper.c.j2", **fields))
+    in_c = {**fields, "title": c_comment(fields["title"]),
+            "command": c_comment(fields["command"])}  # user text: paths, names
+    (folder / f"{name}.h").write_text(render("header.h.j2", **in_c))
+    (folder / f"{name}.c").write_text(render("wrapper.c.j2", **in_c))
     xc_names, pc_names = layout_names(controller)
     return {
         "name": name, "title": fields["title"], "controller": controller.name,

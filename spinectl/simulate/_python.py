@@ -12,6 +12,7 @@ from ..model import Spine
 from ..params import SpineParams
 from ..scenarios import Scenario
 from ._controllers import OpenLoop, PyController
+from ._guards import check_currents, check_sample_time
 from ._rolled import chunk_function
 from ._signals import (
     _IDEAL,
@@ -61,6 +62,7 @@ def run_python(model: Spine, scenario: Scenario, controller: PyController,
     """
     par = params or model.params
     dt = dt_s or par.timing.plant_dt_s
+    check_sample_time(par, dt)
     ratio = int(round(controller.dt_s / dt))
     if ratio < 1 or abs(ratio * dt - controller.dt_s) > 1e-12:
         raise SimulationError(f"controller {controller.name}: dt_s = {controller.dt_s} s is not a "
@@ -105,6 +107,7 @@ def run_python(model: Spine, scenario: Scenario, controller: PyController,
         zk, lk = f(z, np.broadcast_to(u, (ratio, u.size)), w[sl], noise[sl], p, [], sens, dt)
         zs.append(np.vstack([z[None, :], zk[:-1]]))
         logs.append(lk)
+        check_currents(par, np.asarray(lk)[:, :2 * n], t[k0], dt)
         z = zk[-1]
         if not np.isfinite(z).all():
             break

@@ -13,6 +13,7 @@ from ..model import Spine
 from ..params import SpineParams
 from ..scenarios import Scenario
 from ._controllers import RolledController
+from ._guards import check_currents, check_sample_time
 from ._signals import (
     _IDEAL,
     Sensors,
@@ -175,6 +176,7 @@ def run_rolled(model: Spine, scenario: Scenario, controller: RolledController,
     ctrl = controller
     par = params or model.params
     dt = dt_s or par.timing.plant_dt_s
+    check_sample_time(par, dt)
     steps = int(round(scenario.duration_s / dt))
     t = np.arange(steps) * dt
     cmd, w = _signals(model, scenario, t, ctrl.command)
@@ -200,6 +202,7 @@ def run_rolled(model: Spine, scenario: Scenario, controller: RolledController,
         f(zs[b * CHUNK], cmd_p[sl], w_p[sl], noise_p[sl], p, pc, sens, dt,
           out=(zs[b * CHUNK + 1:(b + 1) * CHUNK + 1], logs[sl]))
         done = min((b + 1) * CHUNK, steps)
+        check_currents(par, logs[b * CHUNK:done, :2 * model.n], b * CHUNK * dt, dt)
         if not np.isfinite(zs[(b + 1) * CHUNK]).all():
             break
     wall = time.perf_counter() - t0
