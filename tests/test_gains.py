@@ -310,32 +310,6 @@ def test_schedule_removes_the_chattering_of_architecture_1():
         assert ms.settling_time_s < 2.8  # settles within the run (2 % band)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("arch", ["current", "torque"])
-def test_scheduled_pi_ends_the_fig16_steps_on_target_on_every_joint(arch):
-    """The paper's PI position loop, scheduled, with the share of the holding torque fed
-    forward: every Fig 16 step of joint 5 ends within 0.1 deg of its (limited) reference,
-    the held joints within 0.02 deg, still (last second), and nothing touches a stop.
-    Without the feedforward the slowest pole (about 0.3 1/s) leaves joint 5 up to
-    0.2 deg short after 4 s."""
-    from spinectl import controllers as ct
-    from spinectl.scenarios import fig16
-
-    model = lz.model_for(P)
-    c = ct.make(f"pi-{arch}-sched", P, load_kg=0.0)
-    env = np.asarray(c.governor.envelope_rad)
-    for step in (1.0, 2.0, 3.0, 4.0):
-        d = ct.run(model, fig16(N, step_deg=step), c).data
-        th = d[[f"theta{j}_rad" for j in range(1, N + 1)]].to_numpy()
-        last = d["t_s"].to_numpy() >= d["t_s"].iloc[-1] - 1.0
-        target = min(step * DEG, env[4])
-        assert abs(th[-1, 4] - target) < 0.1 * DEG, (step, np.rad2deg(th[-1]))
-        assert np.max(np.abs(th[-1, :4])) < 0.02 * DEG, (step, np.rad2deg(th[-1]))
-        assert np.ptp(th[last, :4], axis=0).max() < 0.02 * DEG, step
-        contact = d[[f"contact{j}" for j in range(1, N + 1)]].to_numpy()
-        assert not contact.any(), step
-
-
 def test_design_key_refuses_a_listed_source_that_is_missing(monkeypatch):
     """A module moved or split must not silently drop out of the schedules' key."""
     from spinectl.gains import _files as sc

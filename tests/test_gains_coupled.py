@@ -273,8 +273,9 @@ def test_scheduled_controllers_hold_the_loaded_table3_poses(arch):
     to the envelope where it lies outside (and the run says so). The PIDF schedules: every
     joint within 0.05 deg of it from 6 s on, still over the last second (<= 0.02 deg), no
     stop contact after 2 s, steady power <= 1.5x the paper's + 0.3 W. The PI schedules keep
-    integral action but cannot damp the loaded sway mode, so they are slow (slowest
-    closed-loop poles about 0.2 1/s): the same but within 0.1 deg at 12 s."""
+    integral action but cannot damp the loaded sway mode (slowest closed-loop poles about
+    0.1 1/s), so their controllers feed forward most of the holding torque: the same but
+    within 0.1 deg from 6 s on (without the feedforward they reach 0.1 deg only at 12 s)."""
     from spinectl import metrics as mt
     from spinectl import scenarios as scn
 
@@ -284,7 +285,7 @@ def test_scheduled_controllers_hold_the_loaded_table3_poses(arch):
         r = ct.run(MODEL, scn.table3(N, angle_deg=deg, duration_s=12.0), c)
         ref, limited = _limited_ref(c, np.full(N, float(deg)))
         what = f"{arch} table3 {deg} deg"
-        _judge_holds(r, ref, 6.0 if pid else 11.95, 0.05 if pid else 0.1, what)
+        _judge_holds(r, ref, 6.0, 0.05 if pid else 0.1, what)
         m = mt.compute(r, P)
         assert all(x.reference_limited == limited for x in m), what
         if not limited:
@@ -297,9 +298,10 @@ def test_scheduled_controllers_hold_the_loaded_table3_poses(arch):
 def test_scheduled_controllers_track_the_fig16_steps_on_every_joint(arch):
     """Joint 5 steps to 1-4 deg, unloaded (4 s), the step limited to the envelope: with a
     PIDF schedule every joint is within 0.1 deg of its reference from 2.5 s after the step
-    on; with a PI schedule (slow, see above) the held joints are within 0.1 deg of 0 and
-    joint 5 has covered at least 70 % of its step at 4 s. The held joints still over the
-    last second, and no joint ever at a stop, either way."""
+    on; with a PI schedule (slow, see above, but with the holding-torque feedforward) the
+    held joints are within 0.1 deg of 0 from 2.7 s on and joint 5 ends within 0.1 deg of
+    its reference (without the feedforward it ends up to 0.24 deg short). The held joints
+    still over the last second, and no joint ever at a stop, either way."""
     from spinectl import scenarios as scn
 
     c = ct.make(f"{arch}-sched", P, load_kg=0.0)
@@ -314,6 +316,6 @@ def test_scheduled_controllers_track_the_fig16_steps_on_every_joint(arch):
             _judge_holds(r, ref, 0.2 + 2.5, 0.1, what, held=range(1, N))
         else:
             _judge_holds(r, ref, 2.7, 0.1, what, held=range(1, N), tracked=range(1, N))
-            assert np.rad2deg(r.data.theta5_rad.iloc[-1]) >= 0.7 * ref[4], what
+            assert abs(np.rad2deg(r.data.theta5_rad.iloc[-1]) - ref[4]) <= 0.1, what
         contacts = r.data[[f"contact{j}" for j in range(1, N + 1)]].to_numpy()
         assert not np.any(contacts != 0), what
