@@ -310,24 +310,27 @@ def test_rti_closed_loop_cost_within_5_percent_of_converged_other_steps(step_deg
 @pytest.mark.parametrize("mode, target_deg", [("rti", 6.0), ("rti", -6.0),
                                                pytest.param("converged", 6.0,
                                                             marks=pytest.mark.slow)])
-def test_reference_beyond_the_range_is_held_at_the_stop(mode, target_deg):
+def test_reference_beyond_the_range_is_held_at_the_soft_bound(mode, target_deg):
+    """A reference past the stop is clipped to the soft angle bound inside it: the joint
+    holds there, off the stop, with the coil on the stop's side only."""
     ctrl = NMPC(P, mode, preview=True)
     dur = 0.15 if mode == "rti" else 0.08
     res = sim.run_python(MODEL, fig16(target_deg, dur), ctrl)
     d = res.data
     th = d[[f"theta{j}_rad" for j in range(1, N + 1)]].to_numpy()
-    assert np.abs(th).max() <= LIM + 1e-12
+    soft = LIM - ctrl.settings.angle_margin_rad
+    assert 0 < ctrl.settings.angle_margin_rad and ctrl.theta_soft == pytest.approx(soft)
+    assert np.abs(th).max() <= soft + 0.02 * DEG
+    assert (d[[f"contact{j}" for j in range(1, N + 1)]].to_numpy() == 0).all()
     assert currents(res).to_numpy().max() <= IMAX
-    late = d["t_s"].to_numpy() > 0.05
+    late = d["t_s"].to_numpy() > 0.06
     th5 = th[late, 4]
     sign = np.sign(target_deg)
-    assert np.all(sign * th5 > LIM - 0.05 * DEG)  # held at the stop
+    assert np.all(np.abs(sign * th5 - soft) < 0.02 * DEG)  # held at the soft bound
     # held with the coil on the stop's side only: no antagonistic pair
     far = d["i_right5_A" if sign > 0 else "i_left5_A"].to_numpy()[late]
     assert far.mean() < 0.1
-    # no fallback (a sample whose angle bounds had to be relaxed is recorded, not failed)
-    assert (res.stats["fallback"] == 0).all()
-    assert all(e["status"] == 6 for e in res.events)
+    assert (res.stats["fallback"] == 0).all() and (res.stats["success"] == 1).all()
 
 
 def test_perturbed_parameters_reuse_the_compiled_problem():

@@ -23,9 +23,12 @@ Two modes share one formulation:
 
 Reference preview (``preview``, default False): without it the controller takes only
 the current reference and holds it over the horizon; with it, row k of the reference
-is the reference k samples ahead (the plan sees a step coming). Caution: with the
-default tuning the RTI without preview loses the 3 deg Fig 16 step (its QPs at the
-step do not converge; fallbacks); the converged mode does not.
+is the reference k samples ahead (the plan sees a step coming). Either way the plan
+tracks the controller's internal reference (:mod:`spinectl.mpc._reference`,
+``shape_reference``): the given one, clipped to the soft angle bounds, followed at no
+more than ``reference_rate_radps`` and ``reference_accel_radps2`` and predicted over the
+horizon by the same law, so that a step without preview is a reference the prediction
+can reach (the same in both modes).
 
 Formulation (both modes)
 ------------------------
@@ -46,16 +49,24 @@ optional); :meth:`NMPC.reset` checks that the steps are stable for every mode of
 model's Jacobian (the fastest, an overdamped alternating-velocity mode of the chain,
 is near 1500 1/s) and names ``mpc.substeps`` otherwise. The
 plant's contact model (Fig 8) is not smooth; as DESIGN.md 2.6 says, the
-optimisation replaces it with the box constraint ``|theta| <= theta_max`` on every
-node. Two guards keep trial points inside the flux model's domain: the model is
+optimisation replaces it with a bound on every node's angles, here soft and
+``angle_margin_rad`` inside the stops: ``|theta| <= theta_max - margin + s`` with a
+slack s >= 0 priced ``soft_l1_weight s + soft_l2_weight s^2 / 2`` per node (an exact
+penalty: the bound holds wherever it can, and no QP is infeasible on its account).
+The hard bounds are where physics puts them: the duty in [0, 1] and the current
+limit. Two guards keep trial points inside the flux model's domain: the model is
 evaluated at ``min(lam, FLUX_CAP alpha(theta))`` (the plant's own guard, inactive
 below about 5 A), and the plan's flux is bounded by ``flux_cap_fraction`` times the
 smallest alpha over the joint range.
 
-Constraints: ``|theta_k| <= theta_max``, ``0 <= i_k <= current_limit_A -
-current_margin_A`` at the nodes k = 1..N (lam >= 0 is i >= 0), ``0 <= d <= 1``.
-References beyond the joint range are clipped to it (the plan then holds the stop
-instead of pressing against a constraint it cannot meet).
+Constraints: ``|theta_k| <= theta_max - angle_margin_rad`` (soft), ``0 <= i_k <=
+current_limit_A - current_margin_A`` at the nodes k = 1..N (lam >= 0 is i >= 0),
+``0 <= d <= 1``. References beyond the soft bounds are clipped to them (the plan then
+holds the bound instead of pressing against it). The RTI's direct QP path solves each
+QP with the angle bounds hard first (the same QP wherever that is feasible and the
+penalty exact, in a third of HPIPM's iterations) and with HPIPM's slacks where that
+fails; CasADi's ``conic`` paths have no slacks and keep the angle bounds hard, at the
+stops.
 
 Cost (least squares, per sample of ``dt_s``)::
 
@@ -92,12 +103,12 @@ acceleration); a predicted angle past a stop is put at the stop, at rest, as the
 plant's inelastic contact does.
 
 Robustness: a solver failure (not converged, infeasible, NaN, an exception) never
-stops the loop. A problem the solver cannot solve is first solved again with the
-angle bounds relaxed halfway to the edge of the flux model's domain (typically the
-spine heading into a stop faster than the coils can brake it; status 6, recorded as
-an event). If that fails too, the controller applies the previous successful plan
-shifted by the samples since it was computed; once that is used up, the safe duty
-0 (coils off).
+stops the loop. A problem the solver cannot solve is solved again with the soft angle
+bounds, then with the current limit dropped (status 6, :class:`Status`, recorded as
+an event; the conic paths and IPOPT relax the angle bounds halfway to the edge of the
+flux model's domain instead of softening them). If that fails too, the controller
+applies the previous successful plan shifted by the samples since it was computed;
+once that is used up, the safe duty 0 (coils off).
 Every failure is appended to :attr:`NMPC.events`; every call returns statistics
 (``solve_time_s``: wall time of the whole call; ``feedback_time_s``: from the
 measurement to the duty cycles; ``prep_time_s``: the RTI preparation;
@@ -116,7 +127,18 @@ QP's time per iteration, retries, failures and fallbacks (:func:`latency_summary
 from ._controller import NMPC, Preview
 from ._ocp import _OCP
 from ._results import LOG_FIELDS, SolveStats, closed_loop_cost, latency_summary
-from ._settings import FALLBACK, INTEGRATORS, MODES, QP_SOLVERS, STATUS, MPCSettings
+from ._settings import (
+    FALLBACK,
+    INTEGRATORS,
+    MODES,
+    QP_SOLVERS,
+    STATUS,
+    Bounds,
+    Fallback,
+    MPCSettings,
+    Status,
+)
 
 __all__ = ["FALLBACK", "INTEGRATORS", "LOG_FIELDS", "MODES", "NMPC", "QP_SOLVERS", "STATUS",
-           "MPCSettings", "Preview", "SolveStats", "closed_loop_cost", "latency_summary", "_OCP"]
+           "Bounds", "Fallback", "MPCSettings", "Preview", "SolveStats", "Status",
+           "closed_loop_cost", "latency_summary", "_OCP"]

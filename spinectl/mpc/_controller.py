@@ -12,6 +12,7 @@ from ..params import SpineParams
 from ..simulate import PyController
 from ._converged import _Converged
 from ._ocp import _OCP, _ocp
+from ._reference import ReferenceShaper
 from ._results import LOG_FIELDS, latency_summary
 from ._rti import _RTI
 from ._settings import _OK, MODES, STATUS, MPCSettings
@@ -111,6 +112,11 @@ class NMPC(_Converged, _RTI, PyController):
         n, N = ocp.n, ocp.N
         lim = float(self.p[ocp.i_lim])
         self.theta_max = lim
+        self.theta_soft = lim - s.angle_margin_rad
+        if not self.theta_soft > 0:
+            raise ConfigError(f"{self.params.source or 'parameters'}: field "
+                              f"'mpc.angle_margin_rad': {s.angle_margin_rad} leaves no joint "
+                              f"range inside the stops at {lim} rad")
         self._check_stability(model, x0)
         c, fmap = self.params.flux, self.params.flux_map
         grid = np.linspace(-lim, lim, 201)
@@ -131,6 +137,11 @@ class NMPC(_Converged, _RTI, PyController):
         lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -lim, lim
         lbw[ocp.ix[:, 2 * n:]], ubw[ocp.ix[:, 2 * n:]] = 0.0, cap
         self._lbw, self._ubw = lbw, ubw
+        self._shaper = None
+        if s.shape_reference:
+            self._shaper = ReferenceShaper(n, N + 2, s.reference_rate_radps,
+                                           s.reference_accel_radps2, s.dt_s)
+            self._shaper.reset(np.asarray(x0, dtype=float).ravel()[:n])
         self._estimate = ocp.function("estimate", native)
         self._warm = ocp.function("warm", native)
         x0 = np.asarray(x0, dtype=float).ravel()
@@ -207,7 +218,9 @@ class NMPC(_Converged, _RTI, PyController):
         rows = ocp.N + 2  # this sample's QP and the next one's (prepared after the duty)
         if ref.shape[0] < rows:  # past the end of a scenario (or no preview): hold the last
             ref = np.vstack([ref, np.repeat(ref[-1:], rows - ref.shape[0], axis=0)])
-        ref = np.minimum(np.maximum(ref[:rows], -self.theta_max), self.theta_max)
+        ref = np.minimum(np.maximum(ref[:rows], -self.theta_soft), self.theta_soft)
+        if self._shaper is not None:  # the reference the prediction can reach
+            ref = self._shaper(ref)
         ref_next = ref[1:]
         ref = ref[:-1]
         meas = np.asarray(meas, dtype=float)
@@ -337,8 +350,8 @@ class NMPC(_Converged, _RTI, PyController):
             Gauss-Newton SQP steps in RTI mode (default 1).
         """
         x_hat = np.asarray(x_hat, dtype=float).ravel()
-        ref = np.clip(np.atleast_2d(np.asarray(ref, dtype=float)), -self.theta_max,
-                      self.theta_max)
+        ref = np.clip(np.atleast_2d(np.asarray(ref, dtype=float)), -self.theta_soft,
+                      self.theta_soft)
         self.x_hat = x_hat
         if self.mode == "converged":
             _, info = self._feedback_ipopt(x_hat, ref)

@@ -26,6 +26,8 @@ class _Converged:
                 "no_nlp_grad": True, "grad_f": ocp.function("grad_f", native),
                 "jac_g": ocp.function("jac_g", native), "hess_lag": ocp.function("hess_l", native)}
         self._solver = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        n = ocp.n  # the angle bounds at the soft bounds inside the stops
+        self._lbw[ocp.ix[:, :n]], self._ubw[ocp.ix[:, :n]] = -self.theta_soft, self.theta_soft
         self._lbg = np.zeros(ocp.ng)
         self._ubg = np.zeros(ocp.ng)
         self._lbg[ocp.N * ocp.nx:] = -np.inf
@@ -57,18 +59,21 @@ class _Converged:
         info = {"iterations": st.get("iter_count", 0), "status": status,
                 "solver_status": st.get("return_status", ""), "cost": float(sol["f"])}
         if status not in (0, 1):
-            # infeasible angle bounds (e.g. heading into a stop too fast): relax them
+            # infeasible bounds (e.g. heading into a stop too fast): relax the angle bounds
+            # and the current limit
             n = ocp.n
             lbw, ubw = self._lbw.copy(), self._ubw.copy()
             lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
-            sol2 = self._solver(**dict(args, lbx=lbw, ubx=ubw))
+            ubg = self._ubg.copy()
+            ubg[ocp.N * ocp.nx:] = np.inf
+            sol2 = self._solver(**dict(args, lbx=lbw, ubx=ubw, ubg=ubg))
             st2 = self._solver.stats()
             info["iterations"] += st2.get("iter_count", 0)
             if _IPOPT_STATUS.get(st2.get("return_status", ""), 4) in (0, 1):
                 sol = sol2
                 info.update(status=6, cost=float(sol["f"]),
-                            message=f"IPOPT: {st.get('return_status')} with the angle bounds; "
-                            "solved with them relaxed")
+                            message=f"IPOPT: {st.get('return_status')}; solved with the angle "
+                            "bounds and the current limit relaxed")
         w = np.asarray(sol["x"]).ravel()
         if info["status"] in _OK and np.all(np.isfinite(w)):
             self.w = w

@@ -56,8 +56,9 @@ def _library() -> ctypes.CDLL | None:
     lib = ctypes.CDLL(str(path))
     lib.spc_qp_new.restype = _PTR
     lib.spc_qp_new.argtypes = [_I, _I, _I, _I, _I, _PTR, _PTR, _PTR, _PTR, _I, _I,
-                               _D, _D, _D, _D, _D, _I, _I]
+                               _D, _D, _D, _D, _D, _I, _I, _I, _PTR, _PTR]
     lib.spc_qp_gain.argtypes = [_PTR, _PTR]
+    lib.spc_qp_pi.argtypes = [_PTR, _PTR]
     lib.spc_qp_free.argtypes = [_PTR]
     lib.spc_qp_solve.restype = _I
     lib.spc_qp_solve.argtypes = [_PTR] * 10
@@ -171,12 +172,18 @@ class OcpQP:
     gain : bool
         Keep HPIPM's factorisation at the solution for :meth:`gain` (it costs one more
         factorisation per solve).
+    soft : tuple of (numpy.ndarray, numpy.ndarray), optional
+        Soft bounds on the first ``len(Z)`` states of every stage (the joint angles):
+        ``(Z, z)``, the slacks' quadratic and linear weights in the QP's (scaled)
+        variables, the same on both sides; a bound is then ``lbx - s_l <= z``, ``z <=
+        ubx + s_u`` with ``s >= 0`` at the cost ``1/2 Z s^2 + z s``. None: every bound
+        hard.
     """
 
     def __init__(self, N: int, nx: int, nu: int, maps, mode: str = "speed_abs",
                  iter_max: int = 30, mu0: float = 5e-7, tol_comp: float = 1e-9,
                  tol_stat: float = 1e-6, tol_eq: float = 1e-8, tol_ineq: float = 1e-8,
-                 warm_start: int = 0, gain: bool = False):
+                 warm_start: int = 0, gain: bool = False, soft=None):
         lib = _library()
         if lib is None:
             raise RuntimeError("the HPIPM OCP-QP library cannot be built here")
@@ -184,11 +191,18 @@ class OcpQP:
         h_dst, a_dst, a_mul, b_mul = (np.ascontiguousarray(m) for m in maps)
         self.nw = N * (nx + nu)
         self.nh, self.na = h_dst.size, a_dst.size
+        z_q, z_l = (np.zeros(0), np.zeros(0)) if soft is None else (
+            np.ascontiguousarray(soft[0], dtype=float), np.ascontiguousarray(soft[1], dtype=float))
+        if z_q.size != z_l.size or z_q.size > nx:
+            raise ValueError("OcpQP: soft weights Z and z must have one value per soft state")
+        self.soft = None if soft is None else (z_q.copy(), z_l.copy())
         self._h = lib.spc_qp_new(N, nx, nu, self.nh, self.na, h_dst.ctypes.data,
                                  a_dst.ctypes.data, a_mul.ctypes.data, b_mul.ctypes.data,
                                  _MODES[mode], int(iter_max), float(mu0), float(tol_stat),
                                  float(tol_eq), float(tol_ineq), float(tol_comp),
-                                 int(warm_start), int(bool(gain)))
+                                 int(warm_start), int(bool(gain)), int(z_q.size),
+                                 z_q.ctypes.data, z_l.ctypes.data)
+        self.N = N
         self.nx, self.nu = nx, nu
         self._gain = np.zeros((nx, nu)) if gain else None  # column major G: (nu, nx) = G.T
         self.dz = np.zeros(self.nw)
@@ -223,6 +237,19 @@ class OcpQP:
         self._lib.spc_qp_solve(self._h, h.ctypes.data, g.ctypes.data, a.ctypes.data,
                                ba.ctypes.data, lbx.ctypes.data, ubx.ctypes.data, *self._out)
         return self.dz, int(self.info[0]), int(self.info[1])
+
+    def multipliers(self) -> np.ndarray:
+        """After a solve: the multipliers of the dynamics rows, stage after stage (N nx),
+        in the rows as HPIPM has them (x_k+1 = A x_k + B u_k + b in scaled variables).
+
+        Returns
+        -------
+        numpy.ndarray
+            A new array of N nx values.
+        """
+        pi = np.zeros(self.N * self.nx)
+        self._lib.spc_qp_pi(self._h, pi.ctypes.data)
+        return pi
 
     def gain(self) -> np.ndarray:
         """After a solve: the sensitivity ``d dz_u0 / d b_0`` of the first input's step to

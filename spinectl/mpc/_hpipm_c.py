@@ -39,6 +39,10 @@ typedef struct {
     double *a_mul, *b_mul;
     /* scratch of spc_qp_gain: Lr_0 (nu x nu), P_1 (nx x nx), B_0' P_1 (nu x nx) */
     double *lr, *p1, *bp;
+    /* soft bounds: the first nsx states of stages 1..N, slack weights Z (quadratic) and
+       z (linear), the same on both sides; slacks >= 0 */
+    int nsx, **idxs, **idxs_rev, *sidx, *srev;
+    double **Zl, **zl, **ls, *szz;
 } spc_qp;
 
 static void *zalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
@@ -47,7 +51,8 @@ static void *zalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
 spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, const int *a_dst,
                    const double *a_mul, const double *b_mul, int mode, int iter_max,
                    double mu0, double tol_stat, double tol_eq, double tol_ineq,
-                   double tol_comp, int warm_start, int gain)
+                   double tol_comp, int warm_start, int gain, int nsx, const double *Zs,
+                   const double *zs)
 {
     spc_qp *m = zalloc(sizeof(spc_qp));
     int k, i;
@@ -61,7 +66,9 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
         m->nus[k] = k == N ? 0 : nu;
         m->nbx[k] = m->nxs[k];
         m->nbu[k] = m->nus[k];
+        m->ns[k] = k == 0 ? 0 : nsx;
     }
+    m->nsx = nsx;
     m->mem[0] = zalloc(d_ocp_qp_dim_memsize(N));
     d_ocp_qp_dim_create(N, &m->dim, m->mem[0]);
     d_ocp_qp_dim_set_all(m->nxs, m->nus, m->nbx, m->nbu, m->ng, m->ns, &m->dim);
@@ -127,6 +134,23 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
     m->a_dst = zalloc(na * sizeof(int)); memcpy(m->a_dst, a_dst, na * sizeof(int));
     m->a_mul = zalloc(na * sizeof(double)); memcpy(m->a_mul, a_mul, na * sizeof(double));
     m->b_mul = zalloc(N * nx * sizeof(double)); memcpy(m->b_mul, b_mul, N * nx * sizeof(double));
+    /* soft bounds: slack i of stage k >= 1 softens box constraint nbu[k] + i (state i) */
+    m->idxs = zalloc((N + 1) * sizeof(int *)); m->idxs_rev = zalloc((N + 1) * sizeof(int *));
+    m->Zl = zalloc((N + 1) * sizeof(double *)); m->zl = zalloc((N + 1) * sizeof(double *));
+    m->ls = zalloc((N + 1) * sizeof(double *));
+    m->sidx = zalloc((N + 1) * (nsx + 1) * sizeof(int));
+    m->srev = zalloc((N + 1) * (nx + nu) * sizeof(int));
+    m->szz = zalloc(3 * (nsx + 1) * sizeof(double));
+    for (i = 0; i < nsx; i++) {
+        m->szz[i] = Zs[i]; m->szz[nsx + i] = zs[i]; m->szz[2 * nsx + i] = 0.0;
+    }
+    for (k = 0; k <= N; k++) {
+        int *ix = m->sidx + k * (nsx + 1), *rv = m->srev + k * (nx + nu);
+        for (i = 0; i < nx + nu; i++) rv[i] = -1;
+        for (i = 0; i < m->ns[k]; i++) { ix[i] = m->nbu[k] + i; rv[m->nbu[k] + i] = i; }
+        m->idxs[k] = ix; m->idxs_rev[k] = rv;
+        m->Zl[k] = m->szz; m->zl[k] = m->szz + nsx; m->ls[k] = m->szz + 2 * nsx;
+    }
     m->lr = zalloc(nu * nu * sizeof(double));
     m->p1 = zalloc(nx * nx * sizeof(double));
     m->bp = zalloc(nu * nx * sizeof(double));
@@ -145,10 +169,14 @@ void spc_qp_free(spc_qp *m)
     free(m->nxs); free(m->nus); free(m->nbx); free(m->nbu); free(m->ng); free(m->ns);
     free(m->h_dst); free(m->a_dst); free(m->a_mul); free(m->b_mul);
     free(m->lr); free(m->p1); free(m->bp);
+    free(m->idxs); free(m->idxs_rev); free(m->Zl); free(m->zl); free(m->ls);
+    free(m->sidx); free(m->srev); free(m->szz);
     free(m);
 }
 
-/* Solve min 1/2 z'Hz + g'z s.t. A z = ba, lbx <= z <= ubx (CasADi's conic data).
+/* Solve min 1/2 z'Hz + g'z s.t. A z = ba, lbx <= z <= ubx (CasADi's conic data), the
+   first nsx states' bounds softened (lbx - s_l <= z <= ubx + s_u, s >= 0, cost
+   1/2 Z s^2 + z s on each side).
    out: dz (nw); info: [status, iterations]; res: [stat, eq, ineq, comp] residuals. */
 int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *anz,
                  const double *ba, const double *lbx, const double *ubx, double *dz,
@@ -162,8 +190,8 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
     memcpy(m->vec + nb + nw, lbx, nw * sizeof(double));
     memcpy(m->vec + nb + 2 * nw, ubx, nw * sizeof(double));
     d_ocp_qp_set_all(m->A, m->B, m->b, m->Q, m->S, m->R, m->q, m->r, m->idxbx, m->lbx,
-                     m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, NULL, NULL,
-                     NULL, NULL, NULL, NULL, NULL, NULL, &m->qp);
+                     m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, m->Zl, m->Zl,
+                     m->zl, m->zl, m->idxs, m->idxs_rev, m->ls, m->ls, &m->qp);
     d_ocp_qp_ipm_solve(&m->qp, &m->sol, &m->arg, &m->ws);
     int status, iter;
     d_ocp_qp_ipm_get_status(&m->ws, &status);
@@ -180,6 +208,14 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
     info[0] = status;
     info[1] = iter;
     return status;
+}
+
+/* After a solve: the multipliers of the dynamics x_k+1 = A x_k + B u_k + b, stage after
+   stage (N nx), in HPIPM's scaling of the rows (divided by the next state's scale). */
+void spc_qp_pi(spc_qp *m, double *pi)
+{
+    int k;
+    for (k = 0; k < m->N; k++) d_ocp_qp_sol_get_pi(k, &m->sol, pi + k * m->nx);
 }
 
 /* After a solve: the sensitivity of the first input to the first stage's gap,

@@ -364,7 +364,7 @@ class _OCP:
         th[self.ix[:, :n]] = 1.0
         th = ca.DM(th)
         lb_r = lbw * (1 - th) - relaxed * th
-        ub_r = ub * (1 - th) + relaxed * th
+        ub_r = ubw * (1 - th) + relaxed * th  # and the current limit dropped (flux cap only)
         self.feedback = ca.Function(
             "mpc_feedback", [num, x_prev, x0q, wq, gq, bq, a0, fmax, const],
             [x_hat, g, ba, (lbw - wq) / sc, (ub - wq) / sc, (lb_r - wq) / sc, (ub_r - wq) / sc],

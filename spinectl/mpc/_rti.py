@@ -26,8 +26,12 @@ class _RTI:
         ubx = self._ubw.copy()
         lbx[ocp.ix[:, n:2 * n]] = -s.omega_bound_radps
         ubx[ocp.ix[:, n:2 * n]] = s.omega_bound_radps
-        const = np.concatenate([lbx, ubx, [self.theta_relaxed], self.p,
-                                [self.dt_s, s.observer_gain], self.wts])
+
+        def const(angle, relaxed):
+            lbx[ocp.ix[:, :n]], ubx[ocp.ix[:, :n]] = -angle, angle
+            return np.concatenate([lbx, ubx, [relaxed], self.p,
+                                   [self.dt_s, s.observer_gain], self.wts])
+
         self._prep = None
         self._direct = None
         self.qp_path = s.qp_solver
@@ -36,7 +40,9 @@ class _RTI:
             if native and _hpipm.available():
                 from ._rti_direct import DirectRTI
 
-                self._direct = DirectRTI(ocp, s, const)
+                # the angle bounds soft, inside the stops (the retry relaxes only the
+                # current limit)
+                self._direct = DirectRTI(ocp, s, const(self.theta_soft, self.theta_soft))
                 self.feedback_path = s.feedback
                 return
             warnings.warn("NMPC: qp_solver 'hpipm-ocp' needs a C compiler and the CasADi "
@@ -56,7 +62,9 @@ class _RTI:
                     "print_header": False, "print_info": False}
         self._qp = ca.conic("nmpc_qp", self.qp_path, {"h": ocp.H_sp, "a": ocp.A_sp},
                             dict(opts, error_on_fail=False))
-        self._fb_const = ca.DM(const)
+        # CasADi's conic has no soft bounds: the angle bounds hard, at the stops (the retry
+        # relaxes them halfway to the edge of the flux model's domain, and the current limit)
+        self._fb_const = ca.DM(const(self.theta_max, self.theta_relaxed))
         self._dz0 = ca.DM.zeros(ocp.nw)
         self._fb = ocp.function("feedback", native)
 
@@ -70,7 +78,7 @@ class _RTI:
             self._prep = ref_next.ravel()
             if self.settings.feedback == "sensitivity":  # the QP now, at the prediction
                 info, dz = d.solve_ahead(self._feedback_input(
-                    np.zeros(3 * self._ocp.n), u_now, False, d.prep.outputs[0], self._prep,
+                    np.zeros(3 * self._ocp.n), u_now, False, d.x0, self._prep,
                     self._prep))
                 info.update(cost=d.cost, qp_in_feedback=0)
                 self._ahead = info, dz, d.w_lin.copy()

@@ -3,9 +3,15 @@ the QP solved by HPIPM's OCP-QP interface (``qp_solver = "hpipm-ocp"``).
 
 Same algorithm and numbers as the CasADi path of :mod:`spinectl.mpc._rti` (the same
 compiled Functions, the same QP); what changes is the glue: the preparation's outputs
-are the feedback's inputs in place (no copies, no CasADi matrices), the QP's data are
-scattered into HPIPM's stage-wise blocks in C, and a sample is three C calls
-(feedback, QP, preparation) and a few numpy operations.
+are the feedback's inputs in place (linked by name, :mod:`spinectl.mpc._calls`), the
+QP's data are scattered into HPIPM's stage-wise blocks in C, and a sample is three C
+calls (feedback, QP, preparation) and a few numpy operations.
+
+The angle bounds are soft (an exact L1 penalty): a QP is solved first with them hard,
+which is the same QP wherever it is feasible and the penalty exact, and HPIPM's
+slacks cost it three to five times the iterations; only where that fails is it solved
+with the slacks (:attr:`Bounds.SOFT`), and then with the current limit dropped too
+(:attr:`Bounds.RELAXED`).
 """
 
 from __future__ import annotations
@@ -15,66 +21,84 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..codegen import CCall
 from . import _hpipm
+from ._calls import NamedCall, link, projector
+from ._settings import Bounds, Status
 
-# the preparation's outputs read by the feedback: (prepare output, feedback input)
-_LINKS = ((0, 2), (1, 3), (3, 4), (5, 5), (6, 6), (7, 7))
+#: The preparation's outputs that the feedback reads, by name (output = input).
+LINKS = ("x0", "w_lin", "grad", "gaps", "A0", "flux_max")
+#: The feedback's outputs that are the QP's bounds, per kind of bounds.
+_BOUNDS = {Bounds.HARD: ("lbx", "ubx"), Bounds.SOFT: ("lbx", "ubx"),
+           Bounds.RELAXED: ("lbx_relaxed", "ubx_relaxed")}
 
 
-def _projector(out_sp, in_sp):
-    """Indices ``j`` such that ``dense_in[j] = out_nz`` maps an output's nonzeros onto an
-    input's (None when the patterns are equal: the buffer is shared)."""
-    if out_sp == in_sp:
-        return None
-    rows, cols = out_sp.get_triplet()
-    lin = in_sp.get_nz(list(rows), list(cols))
-    lin = np.asarray(lin, dtype=int)
-    if np.any(lin < 0):
-        raise ValueError("a prepared output has entries outside the feedback's input")
-    return lin
+def soft_weights(ocp, settings) -> tuple[np.ndarray, np.ndarray]:
+    """The soft angle bounds' slack weights (quadratic Z, linear z) in the QP's scaled
+    variables, one per joint: ``1/2 Z s^2 + z s`` with s in units of the angle's scale.
+
+    Parameters
+    ----------
+    ocp : _OCP
+        The problem (its variable scaling).
+    settings : MPCSettings
+        ``soft_l1_weight`` [1/rad] and ``soft_l2_weight`` [1/rad^2].
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+    """
+    sc = ocp.scale[ocp.ix[0, :ocp.n]]
+    return settings.soft_l2_weight * sc**2, settings.soft_l1_weight * sc
 
 
 class DirectRTI:
-    """The compiled calls and the QP of one controller (created at :meth:`NMPC.reset`)."""
+    """The compiled calls and the QPs of one controller (created at :meth:`NMPC.reset`).
+
+    Parameters
+    ----------
+    ocp : _OCP
+    settings : MPCSettings
+    const : numpy.ndarray
+        The feedback's ``const`` input (bounds, model numbers, weights).
+    """
 
     def __init__(self, ocp, settings, const: np.ndarray):
         s = settings
         self.ocp = ocp
-        self.prep = CCall(ocp.prepare, threads=ocp.threads)
-        self.fb = CCall(ocp.feedback)
-        self._copies = []
-        for o, i in _LINKS:
-            proj = _projector(ocp.prepare.sparsity_out(o), ocp.feedback.sparsity_in(i))
-            if proj is None:
-                self.fb.bind(i, self.prep.outputs[o])
-            else:
-                self._copies.append((self.prep.outputs[o], self.fb.inputs[i], proj))
-        self.fb.inputs[8][:] = const
+        self.prep = NamedCall(ocp.prepare, threads=ocp.threads)
+        self.fb = NamedCall(ocp.feedback)
+        self._copies = link(self.prep, self.fb, LINKS)
+        self.fb.inp("const")[:] = const
         # the QP's data as HPIPM reads them: dense g, ba and bounds, H and A nonzeros
-        self._dense = []
-        for k in range(1, 7):
-            sp = ocp.feedback.sparsity_out(k)
+        self._dense = {}
+        for name in ("g", "ba", "lbx", "ubx", "lbx_relaxed", "ubx_relaxed"):
+            sp = ocp.feedback.sparsity_out(name)
             if not sp.is_dense():
-                dense = ca.Sparsity.dense(sp.size1(), sp.size2())
-                self._dense.append((k, np.zeros(sp.numel()), _projector(sp, dense)))
+                proj = projector(sp, ca.Sparsity.dense(sp.size1(), sp.size2()))
+                self._dense[name] = (np.zeros(sp.numel()), proj)
         maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale,
-                                 ocp.prepare.sparsity_out(2), ocp.prepare.sparsity_out(4))
+                                 ocp.prepare.sparsity_out("H"), ocp.prepare.sparsity_out("A"))
         ahead = s.feedback == "sensitivity"
-        self.qp = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, mode=s.qp_mode,
-                               iter_max=s.qp_max_iter, mu0=s.qp_mu0, tol_comp=s.qp_comp_tol,
-                               gain=ahead)
+        opts = dict(mode=s.qp_mode, iter_max=s.qp_max_iter, mu0=s.qp_mu0,
+                    tol_comp=s.qp_comp_tol, gain=ahead)
+        hard = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, **opts)
+        soft = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps,
+                            **dict(opts, iter_max=s.qp_soft_max_iter),
+                            soft=soft_weights(ocp, s))
+        self.qps = {Bounds.HARD: hard, Bounds.SOFT: soft, Bounds.RELAXED: soft}
+        self.qp = hard  # the solver of the last successful solve
         self.nu = ocp.nu
         self.scale_u = ocp.scale[:ocp.nu]
         self._b_mul0 = maps[3][:ocp.nx]
         self.ahead = False  # a QP solved ahead at the predicted state (see solve_ahead)
         if ahead:  # the state estimate and the duty, for the sensitivity feedback
             n_p = ocp.npar
-            self.aff = CCall(ocp.affine)
-            p, dt, gain = np.split(const[2 * ocp.nw + 1:2 * ocp.nw + 1 + n_p + 2], [n_p, n_p + 1])
-            self.aff.inputs[2][:], self.aff.inputs[3][:], self.aff.inputs[4][:] = p, dt, gain
+            self.aff = NamedCall(ocp.affine)
+            p, dt, gain = np.split(const[2 * ocp.nw + 1:2 * ocp.nw + 1 + n_p + 2],
+                                   [n_p, n_p + 1])
+            self.aff.inp("p")[:], self.aff.inp("dt")[:], self.aff.inp("gain")[:] = p, dt, gain
             # the prediction is the preparation's x0: F(last estimate, duty applied since)
-            self.aff.bind(1, self.prep.outputs[0])
+            self.aff.bind("x_pred", self.prep.out("x0"))
 
     def prepare(self, w, dz, x_hat, num) -> None:
         """The preparation: ``w`` the linearisation point, ``dz`` the scaled step (or
@@ -93,18 +117,16 @@ class DirectRTI:
             ...) followed by the shift flag (1.0 to shift the plan by one sample).
         """
         self.ahead = False
-        ins = self.prep.inputs
-        ins[0][:] = w
+        self.prep.inp("w")[:] = w
         if dz is None:
-            ins[1].fill(0.0)
+            self.prep.inp("dz").fill(0.0)
         else:
-            ins[1][:] = dz
-        ins[2][:] = x_hat
-        ins[3][:] = num
+            self.prep.inp("dz")[:] = dz
+        self.prep.inp("x_hat")[:] = x_hat
+        self.prep.inp("num")[:] = num
         self.prep()
-        for src, dst, proj in self._copies:
-            dst.fill(0.0)
-            dst[proj] = src
+        for copy in self._copies:
+            copy()
 
     def feedback(self, num, x_prev) -> None:
         """The feedback's compiled part (state estimate, QP corrections, bounds).
@@ -113,69 +135,79 @@ class DirectRTI:
         ----------
         num : numpy.ndarray
             The feedback's numeric input [meas, u_prev, first, use_given, x_given, ref,
-            prep_ref] (see the feedback Function of
-            :mod:`spinectl.mpc._ocp`).
+            prep_ref] (see the feedback Function of :mod:`spinectl.mpc._ocp`).
         x_prev : numpy.ndarray
             The previous state estimate.
         """
-        self.fb.inputs[0][:] = num
-        self.fb.inputs[1][:] = x_prev
+        self.fb.inp("num")[:] = num
+        self.fb.inp("x_prev")[:] = x_prev
         self.fb()
 
-    def _out(self, k):
-        for kk, buf, proj in self._dense:
-            if kk == k:
-                buf.fill(0.0)
-                buf[proj] = self.fb.outputs[k]
-                return buf
-        return self.fb.outputs[k]
+    def _out(self, name: str) -> np.ndarray:
+        """The feedback's output ``name`` as a dense vector."""
+        if name in self._dense:
+            buf, proj = self._dense[name]
+            buf.fill(0.0)
+            buf[proj] = self.fb.out(name)
+            return buf
+        return self.fb.out(name)
 
-    def solve(self, relaxed: bool = False) -> tuple[np.ndarray, int, int]:
+    def solve(self, bounds: Bounds = Bounds.HARD) -> tuple[np.ndarray, int, int]:
         """The QP on the prepared and fed-back data: (dz, HPIPM status, iterations).
 
         Parameters
         ----------
-        relaxed : bool
-            Use the bounds with the joint-angle bounds relaxed (after an infeasible QP).
+        bounds : Bounds
+            Which bounds: hard, the angles soft, or soft with the current limit dropped.
 
         Returns
         -------
         tuple of (numpy.ndarray, int, int)
             The scaled step ``dz``, HPIPM's status and its number of iterations.
         """
-        lo, hi = (5, 6) if relaxed else (3, 4)
-        po = self.prep.outputs
-        return self.qp.solve(po[2], self._out(1), po[4], self._out(2), self._out(lo),
-                             self._out(hi))
+        lo, hi = _BOUNDS[bounds]
+        qp = self.qps[bounds]
+        out = qp.solve(self.prep.out("H"), self._out("g"), self.prep.out("A"), self._out("ba"),
+                       self._out(lo), self._out(hi))
+        if out[1] == 0:
+            self.qp = qp
+        return out
 
     def solve_or_relax(self) -> tuple[np.ndarray | None, dict]:
-        """:meth:`solve`, and where it fails (infeasible angle bounds, e.g. heading into a
-        stop too fast) again with the angle bounds relaxed.
+        """:meth:`solve` with the bounds of :class:`Bounds` in turn until one is solved.
 
         Returns
         -------
         tuple of (numpy.ndarray or None, dict)
-            The scaled step ``dz`` (a copy; None when both QPs failed) and the QP's
-            statistics: ``iterations`` (both solves), ``qp_status`` and ``solver_status``
-            (the first solve's), ``qp_retry`` (1: solved again relaxed), ``qp_time_s``
-            [s], ``status`` (0 solved, 6 solved relaxed, 2 out of iterations, 4 failed)
-            and, unless solved at once, ``message``.
+            The scaled step ``dz`` (a copy; None when every QP failed) and the QP's
+            statistics: ``iterations`` (every solve), ``qp_status`` and ``solver_status``
+            (the first solve's), ``qp_retry`` (1: solved again, soft or relaxed),
+            ``qp_bounds`` (the :class:`Bounds` of the last solve), ``qp_time_s`` [s],
+            ``status`` (a :class:`Status`) and, unless solved at once, ``message``.
         """
         t0 = time.perf_counter()
-        dz, rs, iters = self.solve()
-        ok = rs == 0 and bool(np.isfinite(dz).all())
-        st = _hpipm.HPIPM_STATUS.get(rs, str(rs))
-        info = {"iterations": iters, "status": 0 if ok else (2 if rs == 1 else 4),
-                "solver_status": st, "qp_status": rs, "qp_retry": 0}
-        if not ok:
-            dz, rs2, it2 = self.solve(relaxed=True)
-            info["iterations"] += it2
-            info["qp_retry"] = 1
-            ok = rs2 == 0 and bool(np.isfinite(dz).all())
-            info["message"] = f"hpipm-ocp: return status {st}" + (
-                " with the angle bounds; solved with them relaxed" if ok else "")
+        info = {"iterations": 0, "qp_retry": 0}
+        dz = None
+        for bounds in Bounds:
+            dz, rs, iters = self.solve(bounds)
+            info["iterations"] += iters
+            if bounds == Bounds.HARD:
+                info.update(qp_status=rs, solver_status=_hpipm.HPIPM_STATUS.get(rs, str(rs)))
+            ok = rs == 0 and bool(np.isfinite(dz).all())
+            info["qp_bounds"] = int(bounds)
             if ok:
-                info["status"] = 6
+                break
+            info["qp_retry"] = 1
+        if not ok:
+            info["status"] = Status.ITERATION_LIMIT if rs == 1 else Status.FAILURE
+            info["message"] = f"hpipm-ocp: return status {info['solver_status']}; the QP " \
+                "with soft angle bounds and without the current limit failed too"
+        elif bounds == Bounds.RELAXED:
+            info["status"] = Status.RELAXED
+            info["message"] = (f"hpipm-ocp: return status {info['solver_status']}; solved "
+                               "with the current limit relaxed")
+        else:
+            info["status"] = Status.SOLVED
         info["qp_time_s"] = time.perf_counter() - t0
         return (dz.copy() if ok else None), info
 
@@ -198,15 +230,14 @@ class DirectRTI:
             The QP's statistics and its scaled step ``dz``, as :meth:`solve_or_relax`
             gives them (the step last).
         """
-        self.feedback(num, self.prep.outputs[0])
+        self.feedback(num, self.prep.out("x0"))
         dz, info = self.solve_or_relax()
         if dz is not None:
-            nx, nu = self.ocp.nx, self.nu
-            a0 = self.fb.inputs[6].reshape(nx, nx, order="F")
+            nx = self.ocp.nx
+            a0 = self.fb.inp("A0").reshape(nx, nx, order="F")
             gain = (self.scale_u[:, None] * self.qp.gain() * self._b_mul0) @ a0
-            ins = self.aff.inputs
-            ins[5][:] = self.w_lin[:nu] + self.scale_u * dz[:nu]
-            ins[6][:] = gain.ravel(order="F")
+            self.aff.inp("u0")[:] = self.w_lin[:self.nu] + self.scale_u * dz[:self.nu]
+            self.aff.inp("gain_u")[:] = gain.ravel(order="F")
         self.ahead = dz is not None
         return info, dz
 
@@ -226,19 +257,26 @@ class DirectRTI:
         tuple of numpy.ndarray
             The duty cycles and the state estimate (new arrays).
         """
-        self.aff.inputs[0][:] = meas
+        self.aff.inp("meas")[:] = meas
         self.aff()
-        return self.aff.outputs[0].copy(), self.aff.outputs[1].copy()
+        return self.aff.out("u").copy(), self.aff.out("x_hat").copy()
 
     @property
     def x_hat(self) -> np.ndarray:
-        return self.fb.outputs[0]
+        """The feedback's state estimate."""
+        return self.fb.out("x_hat")
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The preparation's initial state (the prediction of the next state)."""
+        return self.prep.out("x0")
 
     @property
     def w_lin(self) -> np.ndarray:
-        return self.prep.outputs[1]
+        """The preparation's linearisation point (the shifted, lifted plan)."""
+        return self.prep.out("w_lin")
 
     @property
     def cost(self) -> float:
-        return float(self.prep.outputs[8][0])
-
+        """The objective at the linearisation point."""
+        return float(self.prep.out("f")[0])

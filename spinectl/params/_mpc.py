@@ -67,6 +67,24 @@ class MPCSettings:
     flux_cap_fraction : float
         Bound on the planned coil flux as a fraction of the smallest alpha(theta) over
         the joint range (keeps trial points inside the flux model's domain).
+    angle_margin_rad : float
+        The plan's angle bounds lie this far inside the stops [rad]; they are soft (an
+        exact L1 penalty with slack variables), so that no QP is infeasible on their
+        account; references are clipped to them.
+    soft_l1_weight : float
+        Linear penalty per node on an angle past its soft bound [1/rad]: far above the
+        bound's multipliers, so the penalty is exact (the bound holds wherever it can).
+    soft_l2_weight : float
+        Curvature of the quadratic penalty per node, ``1/2 soft_l2_weight s^2`` [1/rad^2].
+    shape_reference : bool
+        Track an internal reference moved towards the given one at no more than
+        ``reference_rate_radps`` and ``reference_accel_radps2`` (and predicted over the
+        horizon by the same law): a reference the prediction can reach. False: the given
+        reference as it is.
+    reference_rate_radps : float
+        Rate limit of the internal reference [rad/s].
+    reference_accel_radps2 : float
+        Acceleration limit of the internal reference [rad/s^2].
     ipopt_max_iter, ipopt_tol, ipopt_mu_init : int, float, float
         IPOPT options (converged mode).
     ipopt_acceptable_tol : float
@@ -97,6 +115,10 @@ class MPCSettings:
         HPIPM mode: ``speed_abs``, ``speed``, ``balance`` or ``robust``.
     qp_max_iter : int
         QP iteration limit.
+    qp_soft_max_iter : int
+        Iteration limit of a QP solved with the soft angle bounds (HPIPM's slacks take
+        three to five times the iterations; it is solved only where the QP with them hard
+        failed).
     qp_comp_tol : float
         HPIPM's complementarity tolerance (``res_m_max``): tight, so that coils that
         should be off are off (an interior-point duty of 1e-3 would hold 20 mA).
@@ -128,6 +150,12 @@ class MPCSettings:
     linearization_current_A: float = setting(0.01, unit="A", ge=0)
     omega_bound_radps: float = setting(50.0, unit="rad/s", gt=0)
     flux_cap_fraction: float = setting(0.9, gt=0, lt=1)
+    angle_margin_rad: float = setting(0.25 * np.pi / 180, unit="rad", ge=0)
+    soft_l1_weight: float = setting(1e3, unit="1/rad", gt=0)
+    soft_l2_weight: float = setting(1e5, unit="1/rad^2", ge=0)
+    shape_reference: bool = setting(True)
+    reference_rate_radps: float = setting(3.0, unit="rad/s", gt=0)
+    reference_accel_radps2: float = setting(200.0, unit="rad/s^2", gt=0)
     ipopt_max_iter: int = setting(600, ge=0)
     ipopt_tol: float = setting(1e-6, gt=0)
     ipopt_mu_init: float = setting(1e-5, gt=0)
@@ -137,6 +165,7 @@ class MPCSettings:
     feedback: str = setting("sensitivity", choices=FEEDBACKS)
     qp_mode: str = setting("speed_abs", choices=QP_MODES)
     qp_max_iter: int = setting(30, ge=0)
+    qp_soft_max_iter: int = setting(80, ge=0)
     qp_comp_tol: float = setting(1e-9, gt=0)
     qp_mu0: float = setting(5e-7, gt=0)
     compile: bool = setting(True)
