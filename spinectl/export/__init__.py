@@ -42,6 +42,11 @@ Modules: ``_contract`` (the controller protocols), ``_generate`` (the sources),
 ``_result``, ``_export`` (the whole export), ``_controller`` (the cascaded PI or PIDF
 from schedule and table files), ``_layout`` (the state and parameter names of a cascaded
 controller).
+
+Processor in the loop (:func:`pil`, :func:`run_pil`): the exported C cross-compiled for a
+Cortex-M4F (``_pil_build``, firmware templates in ``spinectl/templates/pil``), run under
+QEMU (``_pil_session``, frames in ``_pil_protocol``) against the plant on the host
+(``_pil``), with its flash, RAM and instructions per step reported (``_pil_report``).
 """
 
 from ._ccode import PRECISIONS
@@ -67,6 +72,22 @@ from ._host import (
     undefined_symbols,
 )
 from ._markdown import describe
+from ._pil import CLOCK_MHZ, PILController, PILRun, run_pil
+from ._pil_build import (
+    DEBIAN_PACKAGES,
+    MPS2_AN386,
+    Board,
+    PILBuildError,
+    PILImage,
+    PILToolsMissing,
+    Toolchain,
+    build_image,
+)
+from ._pil_build import find_tools as find_pil_tools
+from ._pil_build import require_tools as require_pil_tools
+from ._pil_report import pil, write_pil
+from ._pil_report import summary as pil_summary
+from ._pil_session import ICOUNT_SHIFT, Hello, PILError, PILSession
 from ._reference import casadi_reference, synthetic_inputs
 from ._result import ExportResult
 
@@ -75,4 +96,9 @@ __all__ = ["ARCHS", "PRECISIONS", "STRICT_FLAGS", "CascadedPIController", "Compi
            "NamedLayout", "build_controller", "casadi_reference", "compile_host",
            "controller_function", "describe", "export_c", "exportable", "generate_sources",
            "harness_source", "load_schedule", "loop_every", "object_size", "require_compiler",
-           "synthetic_inputs", "undefined_symbols"]
+           "synthetic_inputs", "undefined_symbols",
+           # processor in the loop
+           "CLOCK_MHZ", "DEBIAN_PACKAGES", "ICOUNT_SHIFT", "MPS2_AN386", "Board", "Hello",
+           "PILBuildError", "PILController", "PILError", "PILImage", "PILRun", "PILSession",
+           "PILToolsMissing", "Toolchain", "build_image", "find_pil_tools", "pil",
+           "pil_summary", "require_pil_tools", "run_pil", "write_pil"]

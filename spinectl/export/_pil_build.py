@@ -192,7 +192,8 @@ def _run(cmd, what: str) -> subprocess.CompletedProcess:
     r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
     if r.returncode != 0:
         msg = (r.stderr or r.stdout or "").strip().splitlines()
-        first = next((m for m in msg if "error" in m), msg[0] if msg else f"exit {r.returncode}")
+        first = next((m for m in msg if "error" in m.lower() and not m.endswith(":")),
+                     msg[0] if msg else f"exit {r.returncode}")
         raise PILBuildError(f"{what}: {first.strip()}")
     return r
 
