@@ -162,11 +162,12 @@ def test_the_log_scale_tradeoff_spreads_its_markers_over_the_axes():
     assert len(labels) >= 2 and len(set(labels)) == len(labels)
 
 
-def _marker_at(ax, x: float, y: float | None = None) -> list:
+def _marker_at(ax, x: float, y: float | None = None, atol: float = 1e-8) -> list:
     out = []
     for c in ax.collections:
         xy = np.asarray(c.get_offsets(), dtype=float).reshape(-1, 2)
-        hit = np.isclose(xy[:, 0], x) & (True if y is None else np.isclose(xy[:, 1], y))
+        hit = np.isclose(xy[:, 0], x, atol=atol) & (True if y is None
+                                                    else np.isclose(xy[:, 1], y))
         if hit.any():
             out.append((c, xy[hit]))
     return out
@@ -211,10 +212,12 @@ def test_a_sensitivity_run_that_did_not_settle_is_shown_at_the_top_edge():
     # unsettled controller is an open triangle above every value of the panel
     ax = next(a for a in fig.axes if a.get_title() == "flux coefficients")
     (hi,) = {a.get_ylim()[1] for a in [ax]}
-    hits = _marker_at(ax, -1.96)
+    hits = _marker_at(ax, -1.96, atol=0.05 * np.ptp(ax.get_xlim()))  # side by side
     top = [(c, xy) for c, xy in hits if np.all(xy[:, 1] > data["settling_time_s"].max())]
     assert top and sum(len(xy) for _, xy in top) == len(miss)
     assert all(_hollow(c) for c, _ in top) and all(xy[:, 1].max() < hi for _, xy in top)
+    xs = np.concatenate([xy[:, 0] for _, xy in top])
+    assert np.unique(xs).size == xs.size  # apart, not on top of each other
     assert F._EDGE in [t.get_text() for t in fig.legends[0].get_texts()]
     # a flagged run is hollow
     ax_r = next(a for a in fig.axes if a.get_title() == "coil resistance")

@@ -17,12 +17,7 @@ from __future__ import annotations
 
 import base64
 import functools
-import hashlib
 import io as _io
-import os
-import pickle
-import tempfile
-from pathlib import Path
 from urllib.parse import quote
 
 import matplotlib
@@ -408,9 +403,14 @@ def _sensitivity_panel(a, sub: pd.DataFrame, m: str, nominal: float, sty: dict) 
         lo, hi = a.get_ylim() if seen else (0.0, 1.0)
         bottom, at, top = _edge_limits(lo, hi, False)
         a.axhline(at, color="0.6", lw=0.6, ls=":")
-        xs, cs = zip(*edge, strict=True)
-        a.scatter(xs, [at] * len(xs), marker="^", facecolors="none", edgecolors=list(cs), s=30,
-                  zorder=3)
+        x0, x1 = a.get_xlim()
+        xs = np.array([e[0] for e in edge], dtype=float)
+        for xv in np.unique(xs):  # runs at the same value side by side
+            k = np.flatnonzero(xs == xv)
+            xs[k] += 0.025 * (x1 - x0) * (np.arange(k.size) - (k.size - 1) / 2)
+        a.scatter(xs, [at] * len(xs), marker="^", facecolors="none",
+                  edgecolors=[e[1] for e in edge], s=30, zorder=3)
+        a.set_xlim(x0, x1)
         a.set_ylim(bottom, top)
     return bool(edge)
 
@@ -446,7 +446,7 @@ def draw_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: li
     """
     nr, nc = len(metrics), len(perts)
     br = -(-nc // min(nc, 2))
-    h = 1.15 * nr * br + 0.7 * (br - 1) + 1.75
+    h = 1.15 * nr * br + 0.7 * (br - 1) + 2.0
     fig = _figure(WIDTH_IN, h)
     missing = False
     for k, ((pname, nominal, unit), axs) in enumerate(zip(perts, _sensitivity_axes(fig, nr, nc),
@@ -467,7 +467,7 @@ def draw_sensitivity(scenario: str, data: pd.DataFrame, metrics: list, perts: li
     fig.suptitle(f"parameter sensitivity: {scenario}\n(plant perturbed, controller designed on "
                  "the nominal parameters)", y=1 - 0.05 / h, va="top")
     rows = -(-(len(labels) + len(ph)) // 3)
-    fig.subplots_adjust(left=0.12, right=0.98, top=1 - (0.6 + 0.16 * rows) / h,
+    fig.subplots_adjust(left=0.12, right=0.98, top=1 - (0.85 + 0.2 * rows) / h,
                         bottom=0.45 / h)
     return fig
 
@@ -629,140 +629,5 @@ def render_figure(job) -> bytes:
     return save(DRAW[fn](*args), *fmt)
 
 
-def _canonical(obj):
-    """What a figure's argument holds, independent of how it sits in memory: a table as
-    its columns, dtypes and values (a table read back from the sweep's cache and the
-    same table just computed pickle differently, their blocks laid out apart)."""
-    if isinstance(obj, pd.DataFrame):
-        return ("frame", tuple(map(str, obj.columns)), tuple(map(str, obj.dtypes)),
-                tuple(_canonical(obj[c].to_numpy()) for c in obj.columns),
-                _canonical(obj.index.to_numpy()))
-    if isinstance(obj, pd.Series):
-        return ("series", str(obj.name), _canonical(obj.to_numpy()),
-                _canonical(obj.index.to_numpy()))
-    if isinstance(obj, np.ndarray):
-        if obj.dtype == object:
-            return ("objects", obj.shape, tuple(map(repr, obj.ravel().tolist())))
-        return ("array", str(obj.dtype), obj.shape, np.ascontiguousarray(obj).tobytes())
-    if isinstance(obj, dict):
-        return ("dict", tuple((repr(k), _canonical(v)) for k, v in obj.items()))
-    if isinstance(obj, list | tuple):
-        return (type(obj).__name__, tuple(_canonical(v) for v in obj))
-    return obj
-
-
-def _job_key(job) -> str:
-    """Hash of a figure job (function, arguments by value, format) and of this module's
-    source."""
-    h = hashlib.sha256(Path(__file__).read_bytes())
-    h.update(pickle.dumps(_canonical(job), protocol=pickle.HIGHEST_PROTOCOL))
-    return h.hexdigest()[:32]
-
-
-def _store(path: Path, data: bytes) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".fig.", dir=path.parent)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except OSError:  # a read-only cache: the figure is simply drawn again next time
-        pass
-
-
-def _render_item(item) -> bytes:
-    return render_figure(item[1])
-
-
-class Figures:
-    """Figures of the page: collected first (a placeholder goes into the page), then
-    rendered, in parallel when an executor is given, and put in as data URIs
-    (:func:`data_uri`).
-
-    Parameters
-    ----------
-    fmt : {"png", "svg"}
-        The figures' format (:func:`save`); an SVG figure's file name ends in ``.svg``.
-    """
-
-    def __init__(self, fmt: str = "png"):
-        if fmt not in FORMATS:
-            raise ValueError(f"figure format {fmt!r}: one of {FORMATS}")
-        self.fmt = fmt
-        self.jobs: dict[str, tuple] = {}
-
-    @staticmethod
-    def token(fname: str) -> str:
-        """The placeholder of a figure in the page until it is drawn.
-
-        Parameters
-        ----------
-        fname : str
-            The figure's file name (a key of :meth:`render`'s answer).
-
-        Returns
-        -------
-        str
-        """
-        return f"@@figure:{fname}@@"
-
-    def add(self, fname: str, fn: str, *args) -> dict:
-        """Queue a figure.
-
-        Parameters
-        ----------
-        fname : str
-            Its file name in ``png/`` (its suffix becomes the format's).
-        fn : str
-            The plot function (a key of ``PLOTS``).
-        *args
-            Its arguments (picklable).
-
-        Returns
-        -------
-        dict
-            ``{"src": placeholder, "href": "png/<file name>"}``.
-        """
-        fname = str(Path(fname).with_suffix("." + self.fmt))
-        self.jobs[fname] = (fn, args) if self.fmt == "png" else (fn, args, self.fmt)
-        return {"src": self.token(fname), "href": f"png/{fname}"}
-
-    def render(self, executor=None, cache: Path | None = None) -> dict[str, bytes]:
-        """Draw every queued figure.
-
-        Parameters
-        ----------
-        executor : optional
-            A local :mod:`spinectl.sweep` executor whose workers draw them (default: in
-            this process).
-        cache : Path, optional
-            A folder of figures keyed by a hash of the figure's inputs, its format and
-            this module's source (a figure drawn before is read back, not drawn again).
-
-        Returns
-        -------
-        dict
-            File name -> PNG or SVG bytes.
-        """
-        out, keys = {}, {}
-        items = list(self.jobs.items())
-        if cache is not None:
-            for f, job in items:
-                keys[f] = _job_key(job)
-                p = cache / f"{keys[f]}.{self.fmt}"
-                if p.is_file():
-                    out[f] = p.read_bytes()
-            items = [(f, job) for f, job in items if f not in out]
-        if executor is None or getattr(executor, "workers", 1) < 2 or len(items) < 2:
-            drawn = {f: render_figure(job) for f, job in items}
-        else:
-            drawn = {}
-            for (f, job), data, exc in executor.map(_render_item, items):
-                drawn[f] = data if exc is None else render_figure(job)
-        for f, data in drawn.items():
-            if f in keys:
-                _store(cache / f"{keys[f]}.{self.fmt}", data)
-        return {**out, **drawn}
-
-    def __len__(self):
-        return len(self.jobs)
+# the page's queue of figures (re-exported: the page imports it from here)
+from ._figqueue import Figures, _job_key  # noqa: E402, F401
