@@ -23,6 +23,7 @@ from spinectl.controllers import CascadedPI, PIGains
 from spinectl.errors import ConfigError, SpinectlError
 from spinectl.model import Spine
 from spinectl.params import load_params
+from spinectl.sweep import _estimate as sweep_estimate
 from spinectl.sweep import _worker as sweep_worker
 
 P = load_params()
@@ -507,6 +508,13 @@ def test_solve_time_statistics_of_python_side_controllers(tmp_path):
     assert set(st["controller"]) == {"test_compare:py_p"}
     runs = pd.read_csv(path / "runs.csv")
     mine = runs[(runs.controller == "test_compare:py_p") & (runs.perturbation == "nominal")]
+    # every run carries its estimate beside its wall time: samples x steady cost per sample
+    info = res.controllers["test_compare:py_p"]
+    assert info.step_s > 0 and info.warmup_calls == sweep_worker.WARMUP_CALLS
+    py = runs[runs.controller == "test_compare:py_p"]
+    assert np.allclose(py["estimated_s"], py["duration_s"] / 1e-3 * info.step_s)
+    assert (py["wall_s"] > 0).all()
+    assert runs.loc[runs.controller == "pi-current", "estimated_s"].isna().all()
     # one statistics row per controller call: duration / 1 ms per run
     assert len(st) == sum(int(round(d / 1e-3)) for d in mine["duration_s"])
     html = (path / "index.html").read_text()
@@ -555,6 +563,12 @@ def test_python_side_runs_estimated_too_slow_are_not_run_nor_cached(tmp_path):
     path = report.write(again, tmp_path / "r").path
     runs = pd.read_csv(path / "runs.csv")
     assert set(runs.loc[runs.controller == "test_compare:py_p", "status"]) == {"not run"}
+    # the estimate that left each run out is recorded with it
+    py = runs[runs.controller == "test_compare:py_p"]
+    step = again.controllers["test_compare:py_p"].step_s
+    assert step > 0 and np.allclose(py["estimated_s"], py["duration_s"] / 1e-3 * step)
+    assert all(f"estimated {e:.0f} s" in why for e, why in zip(py["estimated_s"], py["error"],
+                                                                strict=True))
     summ = pd.read_csv(path / "summary.csv")
     mine = summ[summ.controller == "test_compare:py_p"]
     assert len(mine) and not mine["best"].any() and set(mine["flag"]) == {"not run"}
@@ -579,17 +593,79 @@ def test_default_spec_is_valid_and_covers_the_paper_experiments():
     assert flux and all(t.plant.flux != P.flux for t in flux)
 
 
+# ------------------------------------------------------------------ the default comparison
+# (run once per session: the conftest fixture default_comparison)
+
+@pytest.fixture(scope="module")
+def default_runs(default_comparison):
+    """runs.csv of the default comparison's report."""
+    assert default_comparison.status == 0, default_comparison.stderr
+    return pd.read_csv(default_comparison.out / "runs.csv", keep_default_na=False,
+                       na_values=[""])
+
+
+def _nominal(runs, scenario):
+    return runs[(runs.scenario == scenario) & (runs.perturbation == "nominal")]
+
+
 @pytest.mark.slow
-def test_default_compare_reports_every_available_controller(tmp_path):
-    out = tmp_path / "report"
-    assert cli.main(["compare", "--out", str(out), "--cache", str(tmp_path / "c"),
-                     "--quiet"]) == 0
-    html = (out / "index.html").read_text()
-    runs = pd.read_csv(out / "runs.csv")
+def test_default_compare_reports_every_available_controller(default_comparison, default_runs):
+    html = (default_comparison.out / "index.html").read_text()
     for c in controllers.available():
         if c == "open-loop":
             continue
-        assert c in set(runs["controller"]) or f"{c}</b> was skipped" in html, c
+        assert c in set(default_runs["controller"]) or f"{c}</b> was skipped" in html, c
+
+
+FIG16 = [f"fig16-{s}deg-j5" for s in (1, 2, 3, 4)]
+TABLE3 = [f"table3-{a}deg" for a in (0, 1, 2, 3, 4)]
+
+
+@pytest.mark.slow
+def test_default_compare_runs_every_controller_in_every_step_and_hold(default_runs):
+    """Every controller ran every Fig 16 step (1-4 deg) and every Table III hold (0-4 deg)
+    to its end; the converged NMPC where the spec asks for it (the steps and the 2 deg
+    hold), and there it runs or is left out by the spec's run limit on its estimate."""
+    spec = sweep.load_spec()
+    assert "converged NMPC is not asked for the other Table III holds" in spec.text
+    for c in default_runs["controller"].unique():
+        for sc in FIG16 + TABLE3:
+            mine = _nominal(default_runs, sc)
+            mine = mine[mine.controller == c]
+            if c == "nmpc" and sc != "table3-2deg" and sc in TABLE3:
+                assert mine.empty, (c, sc)  # not asked (the spec says why)
+                continue
+            assert len(mine) == 1, (c, sc)
+            (st,) = mine["status"]
+            if c == "nmpc" and st == "not run":  # the reference optimum: too slow today
+                assert mine["error"].iloc[0].startswith("not run (too slow: estimated")
+                assert mine["estimated_s"].iloc[0] > spec.max_estimated_run_s
+                continue
+            assert st == "ok", (c, sc, mine["error"].iloc[0])
+
+
+@pytest.mark.slow
+def test_default_compare_runs_the_rti_nmpc_in_every_scenario(default_runs):
+    rti = default_runs[default_runs.controller == "nmpc-rti"]
+    assert set(rti["status"]) == {"ok"}, rti.loc[rti.status != "ok", "error"].tolist()
+    every = {tuple(r) for r in default_runs[["scenario", "perturbation", "pert_value",
+                                              "seed"]].astype(str).to_numpy()}
+    mine = {tuple(r) for r in rti[["scenario", "perturbation", "pert_value",
+                                   "seed"]].astype(str).to_numpy()}
+    assert mine == every and len(rti) == len(every)
+
+
+@pytest.mark.slow
+def test_default_compare_records_every_nmpc_estimate_beside_its_time(default_runs):
+    spec = sweep.load_spec()
+    py = default_runs.controller.isin(["nmpc", "nmpc-rti"])
+    nmpc = default_runs[py]
+    assert (nmpc["estimated_s"] > 0).all()
+    assert (nmpc.loc[nmpc.status == "ok", "wall_s"] > 0).all()
+    assert default_runs.loc[~py, "estimated_s"].isna().all()  # rolled: never left out
+    left = default_runs[default_runs.status != "ok"]
+    assert set(left["status"]) <= {"not run"} and set(left["controller"]) <= {"nmpc"}
+    assert (left["estimated_s"] > spec.max_estimated_run_s).all()
 
 
 def test_the_sweep_library_does_not_import_the_report_nor_the_cli():
@@ -794,6 +870,46 @@ def test_estimate_follows_the_runs_to_compute(tmp_path):
     sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
     done = sweep.estimate(spec, cache=tmp_path / "c")
     assert (done.runs, done.cached, done.seconds) == (0, 1, 0.0)
+
+
+def test_steady_call_cost_leaves_out_the_warm_up_calls():
+    # CPU clock at the start of every call: two slow first samples, then 1 ms each
+    starts = np.cumsum([0.0, 0.8, 0.3] + [1e-3] * 5)
+    assert sweep.steady_call_cost(starts, warmup=2) == pytest.approx(1e-3)
+    assert sweep.steady_call_cost(starts, warmup=0) == pytest.approx(1.105 / 7)
+    assert sweep.steady_call_cost([0.0, 0.5, 1.5], warmup=5) == pytest.approx(0.75)  # all
+    with pytest.raises(ValueError, match="at least 2 calls"):
+        sweep.steady_call_cost([1.0])
+    with pytest.raises(ValueError, match="warmup"):
+        sweep.steady_call_cost(starts, warmup=-1)
+
+
+def test_a_python_side_controller_is_timed_after_its_warm_up(tmp_path, monkeypatch):
+    """The build-time timing run leaves out the first calls (compilation, first solves):
+    on a CPU clock that the controller advances by 1 s in each of its first 3 calls and
+    by 2 ms in every later one, the steady cost is 2 ms per sample."""
+    clock = [0.0]
+    monkeypatch.setattr(sweep_worker.time, "process_time", lambda: clock[0])
+
+    class WarmingUp(PyP):
+        def step(self, t, meas, ref):
+            clock[0] += 1.0 if self.calls < 3 else 2e-3
+            return super().step(t, meas, ref)
+
+    step, timed, warm = sweep_worker._time_steps(Spine(P), WarmingUp(P), P, native=False)
+    assert step == pytest.approx(2e-3)
+    assert (timed, warm) == (sweep_worker.TIMING_CALLS - sweep_worker.WARMUP_CALLS,
+                             sweep_worker.WARMUP_CALLS)
+    clock[0] = 0.0
+    step, timed, warm = sweep_worker._time_steps(Spine(P), WarmingUp(P), P, native=False,
+                                                 calls=4, warmup=0)
+    assert step == pytest.approx((3 + 2e-3) / 4) and (timed, warm) == (4, 0)
+    # a run's estimate: its controller samples x that steady cost
+    info = sweep.ControllerInfo("x", kind="python", dt_s=1e-3, step_s=2e-3)
+    task = sweep.expand(sweep.load_spec(write_spec(tmp_path, SMALL))).tasks[0]
+    assert sweep_estimate.run_estimate(task, info) == pytest.approx(
+        task.scenario.duration_s / 1e-3 * 2e-3)
+    assert sweep_estimate.run_estimate(task, sweep.ControllerInfo("x", kind="rolled")) is None
 
 
 def test_compare_prints_its_estimate_and_asks_before_a_long_sweep(tmp_path, capsys,
