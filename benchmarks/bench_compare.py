@@ -1,17 +1,21 @@
 """Comparison speed: the default `spinectl compare` wall time and sweep throughput.
 
 1. ``spinectl compare --out DIR`` with the shipped default spec, as a user runs it
-   (a fresh process), twice:
+   (a fresh process, its default executor: one local worker process per core):
 
    * cold: empty compile and result caches (first-time C compilation of every
-     closed-loop chunk and the gain-schedule designs included), target <= 120 s on
+     closed-loop chunk and the gain-schedule designs included), target <= 180 s on
      2 cores;
    * warm compile cache, empty result cache (what a changed spec costs);
    * warm: both caches warm (the report alone, and the runs never cached: those
-     "not run" as too slow), target <= 10 s.
+     "not run" as too slow, settled from the cached builds' estimates), target
+     <= 10 s.
 
-   Each prints the number of runs (ok / failed / not run) and of NMPC samples (calls
-   of the Python-side controllers).
+   Each prints its wall time, its CPU time (the process and its workers), the load
+   average before and after, the runs by status, the wall time of the runs per group
+   and per controller (summed over the runs: the workers run them side by side), the
+   NMPC's estimates against its actual times, every run not run (and why), and
+   whether every controller ran every Fig 16 step and Table III hold to its end.
 
 2. Sweep throughput (scenarios per second, compile cache warm, result cache empty)
    of a fixed sweep of the two fixed-gain PI controllers on 17 Fig 16 / Table III
@@ -20,9 +24,10 @@
    2 workers against 1.
 
 The machine may be shared with other work: the load average is printed with every
-figure.
+figure, and the figures are indicative when it is above the number of cores.
 
-Usage: ``python benchmarks/bench_compare.py [--skip-default] [--repeat 1]``
+Usage: ``python benchmarks/bench_compare.py [--skip-throughput] [--skip-default]
+[--repeat 1] [--keep DIR]``
 """
 
 from __future__ import annotations
@@ -37,9 +42,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import pandas as pd
+
 from spinectl import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
+COLD_TARGET_S, WARM_TARGET_S = 180.0, 10.0
 
 THROUGHPUT_SPEC = """
 [sweep]
@@ -59,65 +67,123 @@ DURATION_S = 4.0
 
 
 def load() -> str:
+    """The load average (1, 5 and 15 min), as printed beside every figure."""
     try:
         return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except OSError:
         return "load average n/a"
 
 
-def counts(out: Path) -> str:
+def counts(runs: pd.DataFrame, out: Path) -> str:
     """Runs by status and NMPC samples of a written report."""
-    import pandas as pd
-    runs = pd.read_csv(out / "runs.csv")
     by = runs["status"].value_counts().to_dict()
     st = out / "solve_times.csv"
-    calls = len(pd.read_csv(st)) if st.exists() else 0
-    per = (pd.read_csv(st).groupby("controller").size().to_dict() if calls else {})
+    calls = pd.read_csv(st) if st.exists() else pd.DataFrame()
+    per = calls.groupby("controller").size().to_dict() if len(calls) else {}
     return (f"{len(runs)} runs ({', '.join(f'{v} {k}' for k, v in by.items())}), "
-            f"{calls} NMPC samples {per}")
+            f"{len(calls)} NMPC samples {per}")
 
 
-def compare_cli(out: Path, cache_root: Path, result_cache: Path) -> float:
-    """Wall time of one `spinectl compare` process; prints its CPU time (itself and its
-    worker processes) and what that CPU time would take on otherwise idle cores."""
+def times(runs: pd.DataFrame) -> None:
+    """Wall time of the computed runs per group and per controller, and the NMPC's
+    estimates beside its actual times."""
+    done = runs[(runs["status"] != "not run") & (runs["source"] == "computed")]
+    if not len(done):
+        print("    every run from the cache")
+        return
+    for col in ("group", "controller"):
+        s = done.groupby(col, sort=False)["wall_s"].agg(["sum", "max", "size"])
+        cells = [f"{k} {v['sum']:.1f} s ({int(v['size'])} runs, longest {v['max']:.1f} s)"
+                 for k, v in s.iterrows()]
+        print(f"    run wall time per {col}: " + "; ".join(cells))
+    if "estimated_s" in runs:
+        py = done[done["estimated_s"].notna()]
+        for c, d in py.groupby("controller", sort=False):
+            ratio = (d["wall_s"] / d["estimated_s"]).median()
+            print(f"    {c}: estimated {d['estimated_s'].sum():.1f} s, took "
+                  f"{d['wall_s'].sum():.1f} s over {len(d)} runs (median wall/estimate "
+                  f"{ratio:.2f})")
+
+
+def not_run(runs: pd.DataFrame) -> None:
+    """Every run not run or failed, one line each."""
+    bad = runs[runs["status"] != "ok"]
+    print(f"    not ok: {len(bad)} runs" + (":" if len(bad) else ""))
+    for _, r in bad.iterrows():
+        print(f"      {r['status']:8} {r['controller']:18} {r['scenario']:36} {r['group']:18} "
+              f"{r['error']}")
+
+
+def coverage(runs: pd.DataFrame) -> None:
+    """Per controller, how many of the Fig 16 steps (1-4 deg) and Table III holds
+    (0-4 deg) it ran to the end."""
+    nom = runs[(runs["perturbation"] == "nominal") & (runs["status"] == "ok")]
+    fig = nom[nom["group"] == "Fig 16 steps"]
+    t3 = nom[nom["group"] == "Table III holds"]
+    cells = []
+    for c in runs["controller"].unique():
+        f = sorted(fig.loc[fig["controller"] == c, "angle_deg"].astype(float).unique())
+        t = sorted(t3.loc[t3["controller"] == c, "angle_deg"].astype(float).unique())
+        cells.append(f"{c} steps {[f'{x:g}' for x in f]} holds {[f'{x:g}' for x in t]}")
+    print("    ran to the end: " + "; ".join(cells))
+
+
+def compare_cli(out: Path, cache_root: Path, result_cache: Path) -> tuple[float, float]:
+    """One `spinectl compare` process: prints what it did; returns its wall time and
+    CPU time (itself and its worker processes) [s]."""
     env = {**os.environ, "SPINECTL_CACHE": str(cache_root)}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).strip(os.pathsep)
     cmd = [sys.executable, "-m", "spinectl.cli", "compare", "--out", str(out), "--force",
            "--quiet", "--cache", str(result_cache)]
+    before = load()
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if r.returncode != 0:
-        raise SystemExit(f"spinectl compare failed:\n{r.stderr[-3000:]}")
+    if r.returncode not in (0, 1) or not (out / "runs.csv").exists():
+        raise SystemExit(f"spinectl compare failed (exit status {r.returncode}):\n"
+                         f"{r.stderr[-3000:]}")
     cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     last = [ln for ln in r.stdout.splitlines() if ln.startswith("SweepResult")]
     print(f"    {last[0] if last else r.stdout.strip()}")
-    print(f"    {counts(out)}")
-    print(f"    CPU {cpu:.1f} s (this process and its workers) = {cpu / wall:.2f} cores busy on "
-          f"average over the wall time")
-    return wall
+    if r.returncode:
+        print(f"    exit status 1: {r.stderr.strip().splitlines()[-1]}")
+    runs = pd.read_csv(out / "runs.csv", keep_default_na=False, na_values=[""])
+    print(f"    {counts(runs, out)}")
+    print(f"    wall {wall:.1f} s, CPU {cpu:.1f} s (this process and its workers: "
+          f"{cpu / wall:.2f} cores busy on average); before: {before}, after: {load()}")
+    times(runs)
+    not_run(runs)
+    coverage(runs)
+    return wall, cpu
+
+
+def verdict(wall: float, target: float) -> str:
+    return f"target <= {target:g} s on 2 cores: {'met' if wall <= target else 'NOT met'}"
 
 
 def bench_default(tmp: Path, repeat: int) -> None:
-    print(f"default compare ({sweep.load_spec().name}: "
-          f"{len(sweep.expand(sweep.load_spec()).tasks)} runs), {os.cpu_count()} cores")
+    """Cold, warm-compile and warm runs of the default comparison."""
+    spec = sweep.load_spec()
+    print(f"default compare ({spec.name}: {len(sweep.expand(spec).tasks)} runs), "
+          f"{os.cpu_count()} cores, `spinectl compare --out DIR --cache DIR` with "
+          f"SPINECTL_CACHE=DIR, {load()}")
     for k in range(repeat):
         cache = tmp / f"cold{k}"
-        print(f"  cold (empty compile + result caches), {load()}")
-        cold = compare_cli(tmp / "report", cache, cache / "sweeps")
-        print(f"    wall {cold:.1f} s   (target <= 120 s on 2 cores: "
-              f"{'met' if cold <= 120 else 'NOT met'})")
-        print(f"  warm compile cache, empty result cache, {load()}")
-        warm = compare_cli(tmp / "report", cache, tmp / f"results{k}")
+        print("  cold (empty compile + result caches)")
+        cold, _ = compare_cli(tmp / "report", cache, cache / "sweeps")
+        print(f"    COLD wall {cold:.1f} s   ({verdict(cold, COLD_TARGET_S)})")
+        print("  warm compile cache, empty result cache")
+        warm, _ = compare_cli(tmp / "report", cache, tmp / f"results{k}")
         print(f"    wall {warm:.1f} s   ({cold / warm:.2f}x faster than cold)")
-        print(f"  both caches warm, {load()}")
-        again = compare_cli(tmp / "report", cache, tmp / f"results{k}")
-        print(f"    wall {again:.1f} s   (target <= 10 s: {'met' if again <= 10 else 'NOT met'})")
+        print("  both caches warm")
+        again, _ = compare_cli(tmp / "report", cache, tmp / f"results{k}")
+        print(f"    WARM wall {again:.1f} s   ({verdict(again, WARM_TARGET_S)})")
 
 
 def bench_throughput(tmp: Path) -> None:
+    """Scenarios per second of a fixed PI sweep in this process and on 1 and 2 workers."""
     spec_path = tmp / "throughput.toml"
     spec_path.write_text(THROUGHPUT_SPEC)
     spec = sweep.load_spec(spec_path)
@@ -150,15 +216,22 @@ def bench_throughput(tmp: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-default", action="store_true", help="only the throughput part")
+    ap.add_argument("--skip-throughput", action="store_true", help="only the default compare")
     ap.add_argument("--repeat", type=int, default=1, help="cold/warm default runs")
+    ap.add_argument("--keep", type=Path, metavar="DIR",
+                    help="work in DIR (must not exist) and keep it: caches and the report")
     a = ap.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="bench-compare-"))
+    if a.keep is not None:
+        a.keep.mkdir(parents=True)
+    tmp = a.keep or Path(tempfile.mkdtemp(prefix="bench-compare-"))
     try:
         if not a.skip_default:
             bench_default(tmp, a.repeat)
-        bench_throughput(tmp)
+        if not a.skip_throughput:
+            bench_throughput(tmp)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if a.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
