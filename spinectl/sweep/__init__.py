@@ -28,6 +28,12 @@ Execution
   shared libraries. The cache holds data only (results as ``.npz``, build
   outcomes as JSON; nothing is unpickled from it, a damaged entry is a miss): a later
   sweep with runs left to do builds their controllers again (compiled code is reused).
+* A Python-side controller (NMPC) is timed when it is built: a short closed loop,
+  call by call on the CPU clock, whose first calls are left out as warm-up
+  (:func:`steady_call_cost`). Its steady CPU time per sample x a run's samples is the
+  run's estimate (``estimated_s`` beside ``wall_s`` in the run table): the scheduler
+  starts the dearest runs first, and the spec's ``max_estimated_run_s`` /
+  ``max_estimated_controller_s`` leave out runs that would take too long ("not run").
 * A controller named ``module:Class`` is imported only with ``allow_plugins=True``.
 * Default executor: local worker processes (``spawn`` start method, all cores);
   ``workers=1`` runs in this process. With ``scheduler="tcp://HOST:PORT"`` (or a
