@@ -4,7 +4,10 @@ Two modes share one formulation:
 
 * ``mode="converged"`` (controller name ``nmpc``): every sample, IPOPT solves the
   optimal control problem to its tolerance, warm started from the previous
-  solution shifted by one sample (primal and dual variables).
+  solution shifted by one sample (primal and dual variables). ``converged_solver =
+  "sqp"`` (experimental, :mod:`spinectl.mpc._sqp`) iterates the RTI's own compiled
+  calls and HPIPM instead: Gauss-Newton SQP with a line search on the L1 merit
+  function, to a KKT tolerance.
 * ``mode="rti"`` (controller name ``nmpc-rti``): the real-time iteration. Every
   sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM) built
   around the shifted previous plan. The work is

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
@@ -10,15 +11,17 @@ from ..errors import ConfigError
 from ..model import Spine
 from ..params import SpineParams
 from ..simulate import PyController
+from . import _hpipm
 from ._converged import _Converged
 from ._ocp import _OCP, _ocp
 from ._reference import ReferenceShaper
 from ._results import LOG_FIELDS, latency_summary
 from ._rti import _RTI
 from ._settings import _OK, MODES, STATUS, MPCSettings
+from ._sqp import _SQP
 
 
-class NMPC(_Converged, _RTI, PyController):
+class NMPC(_Converged, _SQP, _RTI, PyController):
     """Nonlinear MPC of the full electromechanical spine (see the module docstring).
 
     Parameters
@@ -71,8 +74,9 @@ class NMPC(_Converged, _RTI, PyController):
         self.dt_s = self.settings.dt_s
         self.preview = Preview(self.settings.horizon + 2 if self.settings.preview else 1,
                                self.settings.preview)
-        self.qp_path = "ipopt" if mode == "converged" else self.settings.qp_solver
-        self.feedback_path = "ipopt" if mode == "converged" else self.settings.feedback
+        conv = self.settings.converged_solver
+        self.qp_path = conv if mode == "converged" else self.settings.qp_solver
+        self.feedback_path = conv if mode == "converged" else self.settings.feedback
         self._log: dict[str, list] = {k: [] for k in LOG_FIELDS}
         self.events: list[dict] = []
         self._ocp: _OCP | None = None
@@ -156,10 +160,15 @@ class NMPC(_Converged, _RTI, PyController):
         self.events = []
         self._log = {k: [] for k in LOG_FIELDS}
         self.cost = np.nan
-        if self.mode == "converged":
-            self._setup_ipopt(native)
-        else:
+        if self.mode == "rti":
             self._setup_rti(native)
+        elif s.converged_solver == "sqp" and native and _hpipm.available():
+            self._setup_sqp(native)
+        else:
+            if s.converged_solver == "sqp":
+                warnings.warn("NMPC: converged_solver 'sqp' needs a C compiler and the CasADi "
+                              "wheel's HPIPM; using IPOPT", stacklevel=2)
+            self._setup_ipopt(native)
 
     def _check_stability(self, model: Spine, x0: np.ndarray):
         """The shooting integrator must be stable for every mode of the model at ``x0``
@@ -181,6 +190,12 @@ class NMPC(_Converged, _RTI, PyController):
                 f"{s.integrator} steps per {s.dt_s * 1e3:g} ms sample are unstable for the "
                 f"model's fastest mode ({abs(fast):.0f} 1/s); use at least {need}")
 
+
+    def _feedback_converged(self, x_hat, ref):
+        """The converged mode's solve: the SQP or IPOPT (``self.qp_path``)."""
+        if self.qp_path == "sqp":
+            return self._feedback_sqp(x_hat, ref)
+        return self._feedback_ipopt(x_hat, ref)
 
     def _prm(self, x0, u_prev, ref) -> np.ndarray:
         return np.concatenate([x0, u_prev, self.p, [self.dt_s], self.wts, ref.ravel(),
@@ -229,7 +244,7 @@ class NMPC(_Converged, _RTI, PyController):
         try:
             if self.mode == "converged":
                 x_hat = np.array(self._estimate_from(meas).nonzeros())
-                u, info = self._feedback_ipopt(x_hat, ref)
+                u, info = self._feedback_converged(x_hat, ref)
             else:
                 u, info, x_hat = self._feedback_rti(meas, ref)
         except Exception as e:  # a solver crash must not stop the loop
@@ -354,7 +369,7 @@ class NMPC(_Converged, _RTI, PyController):
                       self.theta_soft)
         self.x_hat = x_hat
         if self.mode == "converged":
-            _, info = self._feedback_ipopt(x_hat, ref)
+            _, info = self._feedback_converged(x_hat, ref)
         else:
             meas = np.zeros(3 * self._ocp.n)
             for _ in range(max(1, sqp_iterations)):

@@ -34,6 +34,7 @@ class _Converged:
         self._ubg[ocp.N * ocp.nx:] = self.i_max
         self._lam_g = np.zeros(ocp.ng)
         self._lam_x = np.zeros(ocp.nw)
+        self.qp_path = self.feedback_path = "ipopt"
 
 
     # converged: IPOPT --------------------------------------------------

@@ -56,7 +56,7 @@ def _library() -> ctypes.CDLL | None:
     lib = ctypes.CDLL(str(path))
     lib.spc_qp_new.restype = _PTR
     lib.spc_qp_new.argtypes = [_I, _I, _I, _I, _I, _PTR, _PTR, _PTR, _PTR, _I, _I,
-                               _D, _D, _D, _D, _D, _I, _I, _I, _PTR, _PTR]
+                               _D, _D, _D, _D, _D, _I, _I, _I, _PTR, _PTR, _I]
     lib.spc_qp_gain.argtypes = [_PTR, _PTR]
     lib.spc_qp_pi.argtypes = [_PTR, _PTR]
     lib.spc_qp_free.argtypes = [_PTR]
@@ -178,12 +178,15 @@ class OcpQP:
         variables, the same on both sides; a bound is then ``lbx - s_l <= z``, ``z <=
         ubx + s_u`` with ``s >= 0`` at the cost ``1/2 Z s^2 + z s``. None: every bound
         hard.
+    dual : bool
+        Compute the multipliers of the dynamics (:meth:`multipliers`; HPIPM's
+        ``speed_abs`` mode skips them otherwise).
     """
 
     def __init__(self, N: int, nx: int, nu: int, maps, mode: str = "speed_abs",
                  iter_max: int = 30, mu0: float = 5e-7, tol_comp: float = 1e-9,
                  tol_stat: float = 1e-6, tol_eq: float = 1e-8, tol_ineq: float = 1e-8,
-                 warm_start: int = 0, gain: bool = False, soft=None):
+                 warm_start: int = 0, gain: bool = False, soft=None, dual: bool = False):
         lib = _library()
         if lib is None:
             raise RuntimeError("the HPIPM OCP-QP library cannot be built here")
@@ -201,7 +204,7 @@ class OcpQP:
                                  _MODES[mode], int(iter_max), float(mu0), float(tol_stat),
                                  float(tol_eq), float(tol_ineq), float(tol_comp),
                                  int(warm_start), int(bool(gain)), int(z_q.size),
-                                 z_q.ctypes.data, z_l.ctypes.data)
+                                 z_q.ctypes.data, z_l.ctypes.data, int(bool(dual)))
         self.N = N
         self.nx, self.nu = nx, nu
         self._gain = np.zeros((nx, nu)) if gain else None  # column major G: (nu, nx) = G.T
@@ -241,6 +244,7 @@ class OcpQP:
     def multipliers(self) -> np.ndarray:
         """After a solve: the multipliers of the dynamics rows, stage after stage (N nx),
         in the rows as HPIPM has them (x_k+1 = A x_k + B u_k + b in scaled variables).
+        Needs ``dual=True`` (zeros otherwise).
 
         Returns
         -------

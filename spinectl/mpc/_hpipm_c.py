@@ -52,7 +52,7 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
                    const double *a_mul, const double *b_mul, int mode, int iter_max,
                    double mu0, double tol_stat, double tol_eq, double tol_ineq,
                    double tol_comp, int warm_start, int gain, int nsx, const double *Zs,
-                   const double *zs)
+                   const double *zs, int dual)
 {
     spc_qp *m = zalloc(sizeof(spc_qp));
     int k, i;
@@ -88,6 +88,8 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
     d_ocp_qp_ipm_arg_set_warm_start(&warm_start, &m->arg);
     /* gain: the factorisation at the solution, not at the last iterate (spc_qp_gain) */
     d_ocp_qp_ipm_arg_set_update_fact_exit(&gain, &m->arg);
+    /* dual: the multipliers of the dynamics (spc_qp_pi; speed_abs skips them) */
+    if (dual) d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&dual, &m->arg);
     m->mem[4] = zalloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->arg));
     d_ocp_qp_ipm_ws_create(&m->dim, &m->arg, &m->ws, m->mem[4]);
     /* block buffer: per stage A (nx x nx_k), B (nx x nu_k), Q, S (nu x nx), R */

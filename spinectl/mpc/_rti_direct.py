@@ -60,9 +60,15 @@ class DirectRTI:
     settings : MPCSettings
     const : numpy.ndarray
         The feedback's ``const`` input (bounds, model numbers, weights).
+    ahead : bool, optional
+        Build the advanced-step feedback (the QP's gain, the affine feedback call);
+        default: ``settings.feedback == "sensitivity"``.
+    dual : bool
+        Have HPIPM compute the multipliers of the dynamics (the SQP's merit function).
     """
 
-    def __init__(self, ocp, settings, const: np.ndarray):
+    def __init__(self, ocp, settings, const: np.ndarray, ahead: bool | None = None,
+                 dual: bool = False):
         s = settings
         self.ocp = ocp
         self.prep = NamedCall(ocp.prepare, threads=ocp.threads)
@@ -78,9 +84,9 @@ class DirectRTI:
                 self._dense[name] = (np.zeros(sp.numel()), proj)
         maps = _hpipm.block_maps(ocp.N, ocp.nx, ocp.nu, ocp.iu, ocp.ix, ocp.scale,
                                  ocp.prepare.sparsity_out("H"), ocp.prepare.sparsity_out("A"))
-        ahead = s.feedback == "sensitivity"
+        ahead = s.feedback == "sensitivity" if ahead is None else ahead
         opts = dict(mode=s.qp_mode, iter_max=s.qp_max_iter, mu0=s.qp_mu0,
-                    tol_comp=s.qp_comp_tol, gain=ahead)
+                    tol_comp=s.qp_comp_tol, gain=ahead, dual=dual)
         hard = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps, **opts)
         soft = _hpipm.OcpQP(ocp.N, ocp.nx, ocp.nu, maps,
                             **dict(opts, iter_max=s.qp_soft_max_iter),

@@ -21,6 +21,8 @@ INTEGRATORS = ("heun", "rk4")
 QP_SOLVERS = ("hpipm-ocp", "hpipm", "osqp", "qrqp")
 #: HPIPM modes.
 QP_MODES = ("speed_abs", "speed", "balance", "robust")
+#: Solvers of the converged mode.
+CONVERGED_SOLVERS = ("sqp", "ipopt")
 #: What the RTI's feedback phase does between the measurement and the duty.
 FEEDBACKS = ("qp", "sensitivity")
 
@@ -85,6 +87,20 @@ class MPCSettings:
         Rate limit of the internal reference [rad/s].
     reference_accel_radps2 : float
         Acceleration limit of the internal reference [rad/s^2].
+    converged_solver : str
+        Solver of the converged mode: ``sqp`` (default; Gauss-Newton SQP with HPIPM to
+        ``sqp_tol`` on the RTI's compiled calls, a line search on the L1 merit function;
+        needs the ``hpipm-ocp`` path, else IPOPT) or ``ipopt``.
+    sqp_max_iter : int
+        SQP iterations per sample at most (a sample that stops there applies its plan,
+        status 1).
+    sqp_tol : float
+        The SQP stops when the NLP's KKT (stationarity) residual, in the QP's scaled
+        variables (1 deg, 0.1 rad/s, 10 mWb, 0.1 duty), is below this ...
+    sqp_gap_tol : float
+        ... and the shooting gaps, in the same scaled variables, below this.
+    sqp_line_search_steps : int
+        Halvings of the step the line search tries at most.
     ipopt_max_iter, ipopt_tol, ipopt_mu_init : int, float, float
         IPOPT options (converged mode).
     ipopt_acceptable_tol : float
@@ -156,6 +172,11 @@ class MPCSettings:
     shape_reference: bool = setting(True)
     reference_rate_radps: float = setting(3.0, unit="rad/s", gt=0)
     reference_accel_radps2: float = setting(200.0, unit="rad/s^2", gt=0)
+    converged_solver: str = setting("ipopt", choices=CONVERGED_SOLVERS)
+    sqp_max_iter: int = setting(10, ge=1)
+    sqp_tol: float = setting(1e-5, gt=0)
+    sqp_gap_tol: float = setting(1e-4, gt=0)
+    sqp_line_search_steps: int = setting(8, ge=0)
     ipopt_max_iter: int = setting(600, ge=0)
     ipopt_tol: float = setting(1e-6, gt=0)
     ipopt_mu_init: float = setting(1e-5, gt=0)

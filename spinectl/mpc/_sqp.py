@@ -1,0 +1,140 @@
+"""Converged NMPC on the RTI's machinery: Gauss-Newton SQP with HPIPM to convergence
+(``mode = "converged"``, ``converged_solver = "sqp"``, the default).
+
+Every sample starts from the previous plan shifted by one sample (and lifted, as the
+RTI's preparation does) and iterates, from the measured state: the RTI's compiled
+preparation linearises the plan (no shift, no lift), its feedback builds the QP's
+vectors and bounds, HPIPM solves the QP (:class:`spinectl.mpc._rti_direct.DirectRTI`:
+the angle bounds hard, then soft, then the current limit dropped), and a
+backtracking line search on the exact L1 merit function
+
+    phi(w) = f(w) + P(w) + mu sum_i |c_i(w)| / s_i
+
+(``f`` the least-squares cost, ``P`` the soft angle bounds' penalty, ``c`` the
+shooting gaps, ``s`` their scales; ``mu`` above the largest of the QP's scaled
+multipliers of the gaps) takes a step along it. It stops when the NLP's KKT residual
+is below ``sqp_tol`` and the scaled gaps below ``sqp_gap_tol``: the Gauss-Newton QP's
+KKT conditions at a zero step are the NLP's (the Hessian approximation only changes
+the path), so the residual at the iterate is the QP's stationarity residual at zero,
+``H dz`` at the QP's solution (in the QP's scaled variables; the step itself is no
+measure: the duties, weighted by the rate weight alone, are ill-determined to the
+QP's tolerance). The fixed point is the NLP's optimum where the current limit is
+inactive; where it is active the QP bounds the flux at the current limit and the
+planned angle, which drops the limit's angle dependence from its multiplier.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.sparse import csc_matrix
+
+from ._calls import NamedCall
+from ._settings import Status
+
+
+class _SQP:
+    """The SQP's part of :class:`NMPC` (``mode="converged"``, ``converged_solver="sqp"``)."""
+
+    def _setup_sqp(self, native: bool):
+        from ._rti_direct import DirectRTI
+
+        ocp, s = self._ocp, self.settings
+        n = ocp.n
+        lbx, ubx = self._lbw.copy(), self._ubw.copy()
+        lbx[ocp.ix[:, n:2 * n]], ubx[ocp.ix[:, n:2 * n]] = (-s.omega_bound_radps,
+                                                            s.omega_bound_radps)
+        lbx[ocp.ix[:, :n]], ubx[ocp.ix[:, :n]] = -self.theta_soft, self.theta_soft
+        const = np.concatenate([lbx, ubx, [self.theta_soft], self.p,
+                                [self.dt_s, s.observer_gain], self.wts])
+        self._sqp = DirectRTI(ocp, s, const, ahead=False, dual=True)
+        self._fg = NamedCall(ocp.fg)
+        self._gap_scale = ocp.scale[ocp.ix].ravel()
+        self._i_theta = ocp.ix[:, :n].ravel()
+        sp = ocp.prepare.sparsity_out("H")
+        self._hess = csc_matrix((np.zeros(sp.nnz()), np.array(sp.row()), np.array(sp.colind())),
+                                shape=sp.shape)
+        self.qp_path = self.feedback_path = "sqp"
+
+    def _penalty(self, w) -> float:
+        """The soft angle bounds' penalty of a plan."""
+        s = self.settings
+        v = np.maximum(np.abs(w[self._i_theta]) - self.theta_soft, 0.0)
+        return float(s.soft_l1_weight * v.sum() + 0.5 * s.soft_l2_weight * (v @ v))
+
+    def _merit(self, f, gaps, w, mu) -> float:
+        return f + self._penalty(w) + mu * float(np.abs(gaps / self._gap_scale).sum())
+
+    def _feedback_sqp(self, x_hat, ref):
+        """The SQP to convergence from ``x_hat`` for the reference rows ``ref`` (N+1):
+        (duty or None, statistics)."""
+        ocp, s, d = self._ocp, self.settings, self._sqp
+        t_qp, iters, qp_its, retry = 0.0, 0, 0, 0
+        prm = self._prm(x_hat, self.u_prev, ref)
+        w = np.asarray(self._warm(self.w, prm, 0.0 if self._first else 1.0)).ravel()
+        prm[-1] = 0.0  # iterates are not lifted again (the lift only seeds the warm start)
+        num = np.concatenate([prm, [0.0]])
+        fb = self._feedback_input(np.zeros(3 * ocp.n), self.u_prev, False, x_hat, ref,
+                                  ref.ravel())
+        self._fg.inp("p")[:] = prm
+        mu, converged, info = 0.0, False, {}
+        for _ in range(max(1, s.sqp_max_iter)):
+            d.prepare(w, None, x_hat, num)
+            d.feedback(fb, x_hat)
+            t0 = time.perf_counter()
+            dz, info = d.solve_or_relax()
+            t_qp += time.perf_counter() - t0
+            iters += 1
+            qp_its += info["iterations"]
+            retry |= info["qp_retry"]
+            if dz is None:
+                break
+            w = d.w_lin.copy()
+            gaps = d.prep.out("gaps")
+            # the NLP's KKT residual: the QP's stationarity at a zero step (H dz, scaled)
+            self._hess.data[:] = d.prep.out("H")
+            kkt = float(np.abs(self._hess @ dz).max())
+            gap_norm = float(np.abs(gaps / self._gap_scale).max())
+            if kkt <= s.sqp_tol and gap_norm <= s.sqp_gap_tol:
+                converged = True
+                w = w + ocp.scale * dz  # the last (full, tiny) step
+                break
+            mu = max(mu, 1.1 * float(np.abs(d.qp.multipliers()).max()))
+            w = self._line_search(w, dz, d.cost, gaps, d.prep.out("grad"), mu)
+        if dz is None:
+            info.update(iterations=qp_its, qp_time_s=t_qp, sqp_iterations=iters)
+            return None, info
+        self.w = self._plan_w = w
+        f = (d.cost if converged else self._fg_eval(w)[0]) + self._penalty(w)
+        self.cost = f
+        status = Status.SOLVED if converged else Status.ACCEPTABLE
+        if info["status"] == Status.RELAXED:
+            status = Status.RELAXED
+        info.update(status=status, iterations=qp_its, qp_time_s=t_qp, sqp_iterations=iters,
+                    qp_retry=retry, cost=f, solver_status="converged" if converged else
+                    f"not converged in {iters} SQP iterations", qp_in_feedback=iters)
+        return w[ocp.iu[0]].copy(), info
+
+    def _fg_eval(self, w) -> tuple[float, np.ndarray]:
+        self._fg.inp("x")[:] = w
+        self._fg()
+        return float(self._fg.out("f")[0]), self._fg.out("g")[:self._gap_scale.size]
+
+    def _line_search(self, w, dz, f0, gaps0, grad, mu) -> np.ndarray:
+        """Backtracking on the L1 merit along the QP's step (Armijo, halving)."""
+        step = self._ocp.scale * dz
+        phi0 = self._merit(f0, gaps0, w, mu)
+        pen0 = self._penalty(w)
+        # directional derivative (an upper bound: the penalty is convex), the linearised
+        # gaps vanish at the full step
+        slope = (float(grad @ dz) + self._penalty(w + step) - pen0
+                 - mu * float(np.abs(gaps0 / self._gap_scale).sum()))
+        alpha = 1.0
+        for _ in range(self.settings.sqp_line_search_steps):
+            trial = w + alpha * step
+            f, gaps = self._fg_eval(trial)
+            if self._merit(f, gaps, trial, mu) <= phi0 + 1e-4 * alpha * min(slope, 0.0):
+                return trial
+            alpha *= 0.5
+        return w + alpha * step

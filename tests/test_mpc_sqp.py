@@ -1,0 +1,106 @@
+"""The converged NMPC's SQP (Gauss-Newton, HPIPM, L1-merit line search) against IPOPT on
+the same problems: the same optimum."""
+
+import numpy as np
+import pytest
+
+from spinectl import codegen
+from spinectl import scenarios as scn
+from spinectl import simulate as sim
+from spinectl.model import Spine
+from spinectl.mpc import NMPC, Status, _hpipm
+from spinectl.params import load_params
+
+P = load_params()
+N = P.n
+MODEL = Spine(P)
+DEG = np.pi / 180
+IMAX = P.electrical.current_limit_A
+
+needs_direct = pytest.mark.skipif(not (codegen.compile_enabled() and _hpipm.available()),
+                                  reason="no C compiler or no HPIPM in the CasADi wheel")
+
+
+def _random_problem():
+    rng = np.random.default_rng(4)
+    th = rng.uniform(-1, 1, N) * DEG
+    x0 = MODEL.x0(th)
+    x0[N:2 * N] = rng.uniform(-0.05, 0.05, N)
+    lam_l, lam_r = MODEL.flux_for_current(th, rng.uniform(0.2, 0.8, N), rng.uniform(0, 0.3, N))
+    x0[2 * N:3 * N], x0[3 * N:] = lam_l, lam_r
+    ref = np.zeros((21, N))
+    ref[5:, 4] = 1.0 * DEG
+    ref[:, 0] = 0.3 * DEG
+    return x0, np.zeros(2 * N), ref
+
+
+def _recorded_problem(k):
+    """The state, the duty applied and the internal reference rows of sample ``k`` of the
+    RTI's closed loop through the 3 deg Fig 16 step without preview (the step at 20 ms)."""
+    ctrl = NMPC(P, "rti")
+    seen = {}
+    orig = ctrl.step
+
+    def step(t, meas, ref):
+        u_prev = ctrl.u_prev.copy()
+        out = orig(t, meas, ref)
+        if ctrl._k == k + 1:
+            seen.update(x=ctrl.x_hat.copy(), u=u_prev)
+        return out
+
+    orig_shaper = None
+
+    def reset(model, x0, p):
+        nonlocal orig_shaper
+        NMPC.reset(ctrl, model, x0, p)
+        orig_shaper = ctrl._shaper
+
+        def shaper(targets):
+            rows = orig_shaper(targets)
+            if ctrl._k == k:
+                seen["ref"] = rows[:-1].copy()
+            return rows
+        ctrl._shaper = shaper
+
+    ctrl.step, ctrl.reset = step, reset
+    sim.run_python(MODEL, scn.fig16(N, 3.0, t_step_s=0.02, duration_s=(k + 2) * 2e-3), ctrl)
+    return seen["x"], seen["u"], seen["ref"]
+
+
+def _solve(solver, x0, u_prev, ref):
+    kw = ({"ipopt_tol": 1e-10, "ipopt_acceptable_tol": 1e-10, "ipopt_max_iter": 1000}
+          if solver == "ipopt" else {"sqp_max_iter": 40})
+    c = NMPC(P, "converged", converged_solver=solver, linearization_current_A=0.0, **kw)
+    c.reset(MODEL, MODEL.x0(), MODEL.pvec())  # the plan from rest
+    c.u_prev = np.asarray(u_prev, dtype=float)
+    u, info = c.solve(x0, ref)
+    assert c.qp_path == solver
+    return u, c.plan()[1], info
+
+
+_STALLS = pytest.mark.xfail(strict=True, reason="the SQP stops short of IPOPT's optimum on "
+                            "the recorded closed-loop problems (duties 7e-3, angles 4e-3 deg "
+                            "off; the line search stalls): converged_solver stays 'ipopt'")
+
+
+@needs_direct
+@pytest.mark.parametrize("problem", ["random", pytest.param("step", marks=_STALLS),
+                                     pytest.param("moving", marks=_STALLS)])
+def test_the_sqp_reaches_ipopts_optimum(problem):
+    """The same NLP (the same warm start from rest, no lift) solved by the SQP to its
+    default tolerance and by IPOPT to 1e-10: the same cost to 1e-3 relative, angles to
+    1e-3 deg, duties to 5e-3 (they are weighted by the rate
+    weight alone: ill-determined at the QP's tolerance). Where the current limit stays
+    inactive. (From a warm start far from the optimum, e.g. the plan at rest for a
+    state held at 3 deg, the line search stalls: not covered.)"""
+    x0, u_prev, ref = (_random_problem() if problem == "random" else
+                       _recorded_problem({"step": 11, "moving": 15}[problem]))
+    ui, xi, ii = _solve("ipopt", x0, u_prev, ref)
+    us, xs, si = _solve("sqp", x0, u_prev, ref)
+    assert ii["status"] == Status.SOLVED
+    assert si["status"] in (Status.SOLVED, Status.ACCEPTABLE)
+    assert abs(si["cost"] - ii["cost"]) <= 1e-3 * ii["cost"], (si["cost"], ii["cost"])
+    assert np.abs(xs[:, :N] - xi[:, :N]).max() < 1e-3 * DEG
+    assert np.abs(us - ui).max() < 5e-3
+    i_l, i_r, *_ = MODEL.outputs(xi.T, np.zeros(2 * N), MODEL.pvec())
+    assert max(np.asarray(i_l).max(), np.asarray(i_r).max()) < IMAX - 0.2  # limit inactive
