@@ -167,3 +167,29 @@ def test_a_reference_step_past_the_soft_bound_holds_at_it_without_preview():
     assert th5.max() <= ctrl.theta_soft + 0.01 * DEG
     assert abs(th5[-50:].mean() - ctrl.theta_soft) < 0.02 * DEG
     assert (res.data["contact5"] == 0).all() and (res.stats["success"] == 1).all()
+
+
+@needs_direct
+def test_the_compiled_calls_are_linked_by_name():
+    """The preparation's outputs are the feedback's inputs of the same names: a renamed
+    output breaks the build (KeyError naming it), never the numbers."""
+    import casadi as ca
+
+    from spinectl.mpc._calls import NamedCall, link
+    from spinectl.mpc._rti_direct import LINKS
+
+    c = NMPC(P, "rti")
+    c.reset(MODEL, MODEL.x0(), MODEL.pvec())
+    ocp, d = c._ocp, c._direct
+    assert set(LINKS) <= set(ocp.prepare.name_out()) & set(ocp.feedback.name_in())
+    for name in LINKS:  # shared buffers or copies, by name
+        shared = d.fb.inp(name) is d.prep.out(name)
+        assert shared or any(cp.name == name for cp in d._copies)
+    # the preparation with its "gaps" output renamed
+    names = list(ocp.prepare.name_out())
+    names[names.index("gaps")] = "gap"
+    ins = ocp.prepare.mx_in()
+    renamed = ca.Function(ocp.prepare.name(), ins, ocp.prepare(*ins),
+                          ocp.prepare.name_in(), names)
+    with pytest.raises(KeyError, match="gaps"):
+        link(NamedCall(renamed), d.fb, LINKS)
