@@ -6,9 +6,8 @@ the file system's limit, two writers of one output."""
 
 from __future__ import annotations
 
-import fcntl
-import os
 import shutil
+import socket
 from pathlib import Path
 
 import pytest
@@ -241,19 +240,39 @@ def test_an_output_name_over_the_name_limit_is_refused_up_front(argv, tmp_path, 
 def test_a_second_writer_of_one_output_is_refused(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "op.json"
-    lock = io._guard._lock_path(out)
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT)  # another command holds the output
-    fcntl.flock(fd, fcntl.LOCK_EX)
+    other = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)  # another command writes it
+    other.bind(io._guard.lock_address(out))
     try:
         assert main(["trim", "--at-deg", "1", "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip()
         assert "another spinectl command is writing" in err and str(out) in err
         assert len(err.splitlines()) == 1 and not out.exists()
     finally:
-        os.close(fd)
-        lock.unlink()
+        other.close()
     assert main(["trim", "--at-deg", "1", "--out", str(out)]) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["op.json"], "lock file left"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["op.json"], "a file left"
+
+
+def test_two_compares_on_one_output_cannot_both_run(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "spec.toml").write_text(SHORT.replace("duration_s = 0.05", "duration_s = 3"))
+    cmd = [sys.executable, "-m", "spinectl.cli", "compare", "--spec", "spec.toml",
+           "--workers", "1", "--quiet", "--cache", "c", "--out", "r"]
+    first = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(2.5)  # the first holds the lock
+        second = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True,
+                                timeout=60)
+        assert first.poll() is None, "the first ended too early to test the lock"
+        assert second.returncode == 2, second.stderr
+        assert "another spinectl command is writing" in second.stderr
+    finally:
+        first.kill()
+        first.wait()
 
 
 def test_a_cache_that_cannot_be_written_is_refused_up_front(tmp_path, capsys):

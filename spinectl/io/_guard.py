@@ -11,8 +11,8 @@ together, and its outputs locked.
   their real paths (symbolic links resolved). An output that is a dangling symbolic
   link is refused; one that points to a file or folder is written through.
 * An output's name and its temporary siblings fit the file system's name limit.
-* Two commands cannot write one output at once: each output is locked (``flock`` on a
-  small file beside it, removed at the end) for as long as the command runs.
+* Two commands cannot write one output at once: each output is locked for as long as
+  the command runs (:func:`lock`).
 
 During a :func:`session` (one command) every file read through :mod:`spinectl.io` is
 remembered, and no output may replace one of them (:func:`check_replace`): a last check
@@ -24,7 +24,9 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import os
+import socket
 import stat
+import sys
 import tomllib
 from contextlib import contextmanager
 from pathlib import Path
@@ -87,7 +89,7 @@ def check_regular(path: str | Path, what: str = "file") -> None:
 class _Session:
     def __init__(self):
         self.read: dict[Path, Path] = {}
-        self.locks: list[tuple[int, Path]] = []
+        self.locks: list = []  # (address or lock file, socket or descriptor)
 
 
 _SESSION: _Session | None = None
@@ -103,8 +105,8 @@ def session():
         yield _SESSION
     finally:
         s, _SESSION = _SESSION, outer
-        for fd, path in reversed(s.locks):
-            _unlock(fd, path)
+        for key, handle in reversed(s.locks):
+            _unlock(key, handle)
 
 
 def note_read(path: str | Path) -> None:
@@ -315,9 +317,31 @@ def _lock_path(out: Path) -> Path:
     return _existing_dir(r.parent) / f".spinectl-{tag}.lock"
 
 
+def lock_address(out: str | Path) -> str:
+    """The Linux abstract socket address that locks the output ``out`` (by its real
+    path): bound while a command writes ``out``, gone with the process however it ends.
+
+    Parameters
+    ----------
+    out : str or Path
+
+    Returns
+    -------
+    str
+    """
+    return "\0spinectl-output-" + hashlib.sha256(os.fsencode(str(real(out)))).hexdigest()[:40]
+
+
+def _busy(out) -> SpinectlError:
+    return SpinectlError(f"{out}: another spinectl command is writing this output now; wait "
+                         "for it to end or write elsewhere")
+
+
 def lock(out: str | Path) -> None:
-    """Lock the output ``out`` for the running session (no-op outside one, or where no
-    lock file can be made: the command's own checks then report the folder).
+    """Lock the output ``out`` for the running session (no-op outside one). On Linux the
+    lock is an abstract socket (nothing on disk, released when the process ends, even
+    by SIGKILL); elsewhere an ``flock`` on a small file beside the output, removed at
+    the end.
 
     Parameters
     ----------
@@ -330,39 +354,56 @@ def lock(out: str | Path) -> None:
     """
     if _SESSION is None:
         return
+    if sys.platform.startswith("linux"):
+        addr = lock_address(out)
+        if any(k == addr for k, _ in _SESSION.locks):
+            return
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            sock.bind(addr)
+        except OSError:
+            sock.close()
+            raise _busy(out) from None
+        _SESSION.locks.append((addr, sock))
+        return
+    _lock_file(out)
+
+
+def _lock_file(out) -> None:
     lp = _lock_path(Path(out))
-    if any(p == lp for _, p in _SESSION.locks):
+    if any(k == lp for k, _ in _SESSION.locks):
         return
     for _ in range(10):
         try:
             fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except OSError:
-            return
+            return  # no lock file can be made here: the command's checks name the folder
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise SpinectlError(f"{out}: another spinectl command is writing this output "
-                                f"now (lock {lp}); wait for it to end or write elsewhere"
-                                ) from None
+            raise _busy(out) from None
         try:  # the file may have been removed by the command that held it: lock anew
             same = os.fstat(fd).st_ino == os.stat(lp).st_ino
         except OSError:
             same = False
         if same:
-            _SESSION.locks.append((fd, lp))
+            _SESSION.locks.append((lp, fd))
             _signals.register(lp)
             return
         os.close(fd)
 
 
-def _unlock(fd: int, path: Path) -> None:
+def _unlock(key, handle) -> None:
+    if isinstance(handle, socket.socket):
+        handle.close()
+        return
     try:
-        path.unlink(missing_ok=True)
+        key.unlink(missing_ok=True)
     except OSError:
         pass
-    _signals.forget(path)
-    os.close(fd)
+    _signals.forget(key)
+    os.close(handle)
 
 
 def guard(outputs, inputs, protected=()) -> None:
