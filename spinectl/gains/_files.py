@@ -17,7 +17,7 @@ from ..codegen import cache_dir
 from ..errors import ConfigError, DataError
 from ..fingerprint import hash_code
 from ..io import read_table, read_toml
-from ..params import ControlSettings, MPCSettings, SpineParams, data_path
+from ..params import ControlSettings, SpineParams, data_path
 from ._check import ENVELOPE_COLUMNS, joint_envelope
 from ._governor import ReferenceGovernor
 from ._report import CERT_COLUMNS
@@ -152,6 +152,8 @@ _NOT_DESIGN = ("_files.py", "_ship.py", "_robust.py")
 #: linearisation it reads.
 _DESIGN_SOURCES = ("linearize", "model.py", "flux.py", "mechanics.py", "lookup.py", "params",
                    "config")
+#: Source files under :data:`_DESIGN_SOURCES` that no design reads: the NMPC's settings.
+_NOT_DESIGN_SOURCES = ("params/_mpc.py",)
 
 
 def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
@@ -168,11 +170,13 @@ def design_key(params: SpineParams, arch: str, targets: GainTargets) -> str:
         if not path.exists():  # a moved module must not drop out of the key silently
             raise FileNotFoundError(f"design source {path} is missing")
         files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    files = [f for f in files if str(f.relative_to(root)) not in _NOT_DESIGN_SOURCES]
     # the design reads the spine's numbers and the [gains] table, none of the other tables
     # nor where the files are (an installed package reads them from elsewhere)
     par = dataclasses.replace(params, source="", flux=dataclasses.replace(params.flux, source=""),
-                              control=ControlSettings(), mpc=MPCSettings())
-    doc = repr((par, arch, targets, hash_code(files, root)))
+                              control=ControlSettings())
+    read = {f.name: getattr(par, f.name) for f in dataclasses.fields(par) if f.name != "mpc"}
+    doc = repr((read, arch, targets, hash_code(files, root)))
     return hashlib.sha256(doc.encode()).hexdigest()[:24]
 
 
