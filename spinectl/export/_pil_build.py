@@ -3,7 +3,7 @@
 The export's ``NAME.c`` and ``NAME_core.c`` are compiled unchanged for a Cortex-M4F
 (``-mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -O2`` with the export's
 strict flags) and linked with the PIL firmware rendered from ``templates/pil``
-(``startup.c``, ``pil_main.c.j2``, ``pil_protocol.h.j2``, ``link.ld.j2``) for a board that
+(``startup.c.j2``, ``pil_main.c.j2``, ``pil_protocol.h.j2``, ``link.ld.j2``) for a board that
 QEMU emulates (:data:`MPS2_AN386`). The image has no heap (the linker script defines
 none, and no ``end`` symbol for ``_sbrk``) and no system calls besides semihosting.
 """
@@ -192,8 +192,12 @@ def _run(cmd, what: str) -> subprocess.CompletedProcess:
     r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
     if r.returncode != 0:
         msg = (r.stderr or r.stdout or "").strip().splitlines()
-        first = next((m for m in msg if "error" in m.lower() and not m.endswith(":")),
-                     msg[0] if msg else f"exit {r.returncode}")
+        useful = [m for m in msg if not m.rstrip().endswith(":") and "collect2" not in m]
+        first = next((m for m in useful if "undefined reference" in m or "overflowed" in m),
+                     next((m for m in useful if "error" in m.lower()),
+                          msg[0] if msg else f"exit {r.returncode}"))
+        if "undefined reference" in first:  # the symbol, not the library's source path
+            first = first[first.index("undefined reference"):]
         raise PILBuildError(f"{what}: {first.strip()}")
     return r
 
@@ -254,10 +258,8 @@ def firmware_sources(meta: dict, board: Board, build_dir: Path) -> list[Path]:
                   fifo_in=FIFO_IN, fifo_out=FIFO_OUT, nop_count=NOP_COUNT,
                   flash_kb=board.flash_kb, ram_kb=board.ram_kb, stack_bytes=board.stack_bytes,
                   structs=c_structs(meta["n_joints"], meta["naux"]))
-    for tpl, out in (("pil_main.c.j2", "pil_main.c"), ("pil_protocol.h.j2", "pil_protocol.h"),
-                     ("link.ld.j2", "link.ld")):
-        (build_dir / out).write_text(env.get_template(tpl).render(**fields))
-    shutil.copyfile(PIL_TEMPLATE_DIR / "startup.c", build_dir / "startup.c")
+    for out in ("startup.c", "pil_main.c", "pil_protocol.h", "link.ld"):
+        (build_dir / out).write_text(env.get_template(out + ".j2").render(**fields))
     return [build_dir / "startup.c", build_dir / "pil_main.c"]
 
 
