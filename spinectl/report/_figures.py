@@ -18,6 +18,7 @@ from __future__ import annotations
 import base64
 import functools
 import io as _io
+import re
 from urllib.parse import quote
 
 import matplotlib
@@ -83,8 +84,9 @@ def save(fig, fmt: str = "png") -> bytes:
         The figure.
     fmt : {"png", "svg"}
         PNG at :data:`DPI`, or SVG with its text as text (the lines drawn
-        ``rasterized`` as an image at :data:`RASTER_DPI`); the same input gives the
-        same bytes.
+        ``rasterized`` as an image at :data:`RASTER_DPI`); the images in
+        :data:`COLORS` colours (a sixth of the bytes); the same input gives the same
+        bytes.
 
     Returns
     -------
@@ -93,12 +95,29 @@ def save(fig, fmt: str = "png") -> bytes:
     buf = _io.BytesIO()
     if fmt == "png":
         fig.savefig(buf, format="png", dpi=DPI)
-    elif fmt == "svg":
-        with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "spinectl"}):
-            fig.savefig(buf, format="svg", dpi=RASTER_DPI, metadata={"Date": None})
-    else:
+        return _few_colours(buf.getvalue())
+    if fmt != "svg":
         raise ValueError(f"figure format {fmt!r}: one of {FORMATS}")
-    return buf.getvalue()
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "spinectl"}):
+        fig.savefig(buf, format="svg", dpi=RASTER_DPI, metadata={"Date": None})
+    return re.sub(rb"data:image/png;base64,([A-Za-z0-9+/=\s]+)",
+                  lambda m: b"data:image/png;base64," + base64.b64encode(
+                      _few_colours(base64.b64decode(m.group(1)))), buf.getvalue())
+
+
+#: Colours of a figure's image (antialiased lines on white: 128 look the same).
+COLORS = 128
+
+
+def _few_colours(png: bytes) -> bytes:
+    """A PNG in at most :data:`COLORS` colours (a palette, its transparency kept)."""
+    from PIL import Image
+
+    im = Image.open(_io.BytesIO(png))
+    im = im.convert("RGBA" if "A" in im.getbands() else "RGB")
+    out = _io.BytesIO()
+    im.quantize(COLORS, method=Image.Quantize.FASTOCTREE).save(out, format="PNG", optimize=True)
+    return out.getvalue() if out.tell() < len(png) else png
 
 
 def mime_type(data: bytes) -> str:
@@ -252,7 +271,7 @@ def draw_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
         wj = worst.get(c)
         if wj and f"theta{wj}_rad" in df:
             e = np.rad2deg(df[f"theta{wj}_rad"] - df[f"ref{wj}_rad"])
-            _line(ax[1], t, e, st, lw=1.0, label=f"j{wj}")
+            _line(ax[1], t, e, st, lw=1.0, label=f"joint {wj}" if len(worst) < 4 else f"j{wj}")
         il, ir = df[f"i_left{j}_A"].to_numpy(), df[f"i_right{j}_A"].to_numpy()
         _line(ax[2], t, il - ir, st, lw=1.0)
         _line(ax[3], t, df[f"duty_left{j}"].to_numpy() - df[f"duty_right{j}"].to_numpy(), st,
@@ -274,8 +293,9 @@ def draw_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
                  borderaxespad=0, fontsize=7, handlelength=2.2)
     ax[1].set_ylabel("worst held\nθ − ref [deg]")
     if ax[1].lines:
-        ax[1].legend(ncol=len(ax[1].lines), loc="upper right", fontsize=7, handlelength=1.6,
-                     columnspacing=0.8, title="worst held joint", title_fontsize=7)
+        ax[1].legend(ncol=len(ax[1].lines), loc="lower right", bbox_to_anchor=(1, 1),
+                     fontsize=7, handlelength=1.6, columnspacing=0.8, frameon=False,
+                     borderaxespad=0.1, borderpad=0.1)
     ax[2].set_ylabel(f"i{j} left − right\n[A]")
     ax[3].set_ylabel(f"duty{j}\nleft − right")
     ax[4].set_ylabel("input\npower [W]")
@@ -283,8 +303,8 @@ def draw_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
     for a in ax:
         a.grid(alpha=0.3)
     rows = -(-(len(series) + 2) // 4)
-    fig.subplots_adjust(left=0.13, right=0.98, top=1 - (0.4 + 0.17 * rows) / 8.8,
-                        bottom=0.055, hspace=0.12)
+    fig.subplots_adjust(left=0.15, right=0.98, top=1 - (0.4 + 0.17 * rows) / 8.8,
+                        bottom=0.055, hspace=0.25)
     return fig
 
 
