@@ -145,6 +145,16 @@ def coefficient_text(fit: FitResult, steps=None) -> str:
     Returns
     -------
     str
+
+    Examples
+    --------
+    >>> import tomllib
+    >>> from identification import coefficient_text, fit_flux
+    >>> from spinectl.io import data_path
+    >>> text = coefficient_text(fit_flux(data_path("sample_flux_fea.csv")))
+    >>> doc = tomllib.loads(text)        # a [flux] table a spine file can name
+    >>> len(doc["flux"]["alpha"]), len(doc["flux"]["beta"])
+    (3, 3)
     """
     d = fit.degree
     comment = (

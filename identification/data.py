@@ -260,6 +260,14 @@ def read_flux_csv(path: str | Path) -> FluxData:
     ------
     DataError
         One line naming the file, row and column of the first problem.
+
+    Examples
+    --------
+    >>> from identification import read_flux_csv
+    >>> from spinectl.io import data_path
+    >>> data = read_flux_csv(data_path("sample_flux_fea.csv"))
+    >>> data.n, data.theta_column                  # read in degrees, held in radians
+    (760, 'theta_deg')
     """
     t = _open(path)
     tcol, tfac = _column(t, "theta")

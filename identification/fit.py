@@ -225,6 +225,18 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
         Too few points or distinct angles for the degree (one line naming file and column).
     SolverError
         No convergence, or a Jacobian that does not determine all coefficients.
+
+    Examples
+    --------
+    >>> from identification import fit_flux
+    >>> from spinectl.io import data_path
+    >>> fit = fit_flux(data_path("sample_flux_fea.csv"))   # synthetic: eq 16 with 1 % noise
+    >>> fit.n_points, fit.n_angles
+    (760, 19)
+    >>> [round(a, 3) for a in fit.coeffs.alpha]            # the paper's 2.5242, -1.1867, 0.1599
+    [2.641, -1.183, 0.159]
+    >>> round(fit.r2, 4), fit.positive
+    (0.9994, True)
     """
     t_start = time.perf_counter()
     if not isinstance(data, FluxData):

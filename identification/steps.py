@@ -369,6 +369,16 @@ def fit_steps(steps: StepsData | str | Path, degree: int = 2, resistance: float 
     -------
     StepsResult
         With ``fit`` set; its coefficient statistics include the resistance.
+
+    Examples
+    --------
+    >>> from identification import fit_steps
+    >>> from spinectl.io import data_path
+    >>> res = fit_steps(data_path("sample_voltage_steps.csv"))   # synthetic, R = 2.5 ohm
+    >>> len(res.experiments), round(res.resistance_ohm, 3)
+    (9, 2.5)
+    >>> [round(b, 1) for b in res.fit.coeffs.beta]               # the paper's 375.9, -123.4, 8.234
+    [362.4, -122.3, 8.2]
     """
     res = flux_points(steps, resistance, voltage_hold, min_fraction)
     res.fit = fit_flux(res.points, degree=degree, **fit_options)

@@ -165,6 +165,15 @@ def table_from_coeffs(coeffs: fx.FluxCoeffs, theta_max_rad: float | None = None,
     DataError
         A non-positive ``theta_max_rad`` or fewer than 2 points; the flux model's
         domain check raises outside its domain.
+
+    Examples
+    --------
+    >>> from spinectl import load_params
+    >>> from identification import table_from_coeffs
+    >>> p = load_params()
+    >>> res = table_from_coeffs(p.flux, p.mechanics.joint_limit_rad, 5)   # 2.25 deg apart
+    >>> [round(t, 4) for t in res.table.torque_Nm_per_A2]                 # N m/A^2
+    [0.0182, 0.0301, 0.0581, 0.1513, 0.9701]
     """
     if theta_max_rad is None:
         if coeffs.theta_range_rad:

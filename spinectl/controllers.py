@@ -8,6 +8,18 @@ This module gathers what a user of the controllers needs: the cascaded PIs
 
 The loops, the coil selection and what the model shows with the default gains are
 described in :mod:`spinectl.cascaded`.
+
+Examples
+--------
+>>> from spinectl import controllers, load_params
+>>> p = load_params()
+>>> controllers.names()[:3]
+('open-loop', 'pi-current', 'pi-torque')
+>>> c = controllers.make("pi-torque", p)      # architecture 2 (Fig 14), [control] gains
+>>> c.name, c.arch
+('pi-torque', 'torque')
+>>> c.outer                                   # the position PI of every joint
+PIGains(kp=[9., 7., 5., 4., 2.], ki=[2.25, 1.75, 1.25, 1.  , 4.  ])
 """
 
 from __future__ import annotations

@@ -35,6 +35,17 @@ class TorqueTable:
     torque_Nm_per_A2 : tuple of float
         tau(theta, 1 A) / (1 A)^2 [N m / A^2], positive.
     source : str
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from spinectl import load_params
+    >>> from spinectl.lookup import TorqueTable
+    >>> table = TorqueTable.for_params(load_params())   # eq 19 at 1 A over the joint range
+    >>> len(table.theta_rad), table.source
+    (37, 'eq 19 at 1 A')
+    >>> round(float(table(0.0)), 4), round(float(table(np.radians(4.0))), 3)   # N m/A^2
+    (0.0581, 0.537)
     """
 
     theta_rad: tuple[float, ...]

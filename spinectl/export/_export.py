@@ -56,6 +56,20 @@ def export_c(controller: ExportableController, model: Spine, out: str | Path, *,
     -------
     ExportResult
         What was written and measured.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from spinectl import Spine, controllers, load_params
+    >>> from spinectl.export import export_c
+    >>> p = load_params()
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     res = export_c(controllers.make("pi-current", p), Spine(p), Path(tmp) / "ctrl",
+    ...                    build=False)           # sources only: no host compiler needed
+    ...     sorted(f.name for f in (Path(tmp) / "ctrl").iterdir())
+    ['README.md', 'export.json', 'spine_ctrl.c', 'spine_ctrl.h', 'spine_ctrl_core.c',
+     'spine_ctrl_core.h']
     """
     out = io.check_writable(out, force)
     cc = require_compiler() if build else None

@@ -118,6 +118,26 @@ def certify_schedule(params: SpineParams, sched, load_kg: float, flux=None,
     pandas.DataFrame
         One row per situation, angle and joint, the columns of ``certificate.csv``; a pose
         no trim holds fails with "no trim".
+
+    Examples
+    --------
+    The shipped ``pi-current`` schedule passes at Table III's load; a per-joint design, fine
+    joint by joint, fails on the coupled spine (its first sway mode grows):
+
+    >>> import numpy as np
+    >>> from spinectl import gains, load_params
+    >>> from spinectl.io import data_path
+    >>> p = load_params()
+    >>> folder = data_path("schedules/pi-current")
+    >>> shipped, _ = gains.read_schedule(folder / "schedule.csv", "current")
+    >>> cert = gains.certify_schedule(p, shipped, 0.458, grid=np.radians([0.0, 2.0]))
+    >>> len(cert), int(cert.passed.sum())      # Fig 16 (each joint) and Table III, 2 angles
+    (12, 12)
+    >>> per_joint = gains.schedule(p, "pi-current", grid=np.radians([-2.0, 0.0, 2.0]),
+    ...                            loads=[0.0], coupled=False, workers=1)
+    >>> cert = gains.certify_schedule(p, per_joint, 0.0)
+    >>> int(cert.passed.sum()), round(float(cert.min_damping.min()), 3)
+    (0, -0.017)
     """
     targets = sched.targets or GainTargets.from_params(params)
     req = Requirements.from_targets(targets, sched.rate)

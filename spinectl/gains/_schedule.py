@@ -525,6 +525,21 @@ def schedule(params: SpineParams, arch: str = "current", targets: GainTargets | 
     GainSchedule
         With its :attr:`GainSchedule.certificate` and :attr:`GainSchedule.envelope`
         (None when not ``coupled``).
+
+    Examples
+    --------
+    The fast per-joint design on three angles (the coupled design of the shipped schedules
+    takes minutes):
+
+    >>> import numpy as np
+    >>> from spinectl import gains, load_params
+    >>> p = load_params()
+    >>> sched = gains.schedule(p, "pi-current", grid=np.radians([-2.0, 0.0, 2.0]), loads=[0.0],
+    ...                        coupled=False, workers=1)
+    >>> sched.table.shape[0], sorted(set(sched.table.theta_deg))      # 5 joints x 3 angles
+    (15, [-2.0, 0.0, 2.0])
+    >>> bool(sched.table.outer_met.all())       # every joint's own loop meets its targets
+    True
     """
     inner_arch, rate = split_arch(arch)
     if rate and not coupled:

@@ -102,6 +102,18 @@ def linearize(model, op: OperatingPoint, disturbance: bool = True,
         flux_right [Wb] per joint (the model's layout); inputs the duty cycles (and
         tau_ext); outputs theta, i_left, i_right [A] and tau_e [N m] per joint. An idle
         coil is linearized on the conducting side of its diode (d/dt i = (V d - R i)/L).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from spinectl import Spine, load_params
+    >>> from spinectl.linearize import linearize, trim
+    >>> model = Spine(load_params())
+    >>> sys = linearize(model, trim(model, np.radians([2.0] * 5), load_kg=0.458))
+    >>> type(sys).__name__, sys.nstates, sys.ninputs, sys.noutputs   # a control.StateSpace
+    ('StateSpace', 20, 15, 20)
+    >>> sys.input_labels[:2], sys.input_labels[-1], sys.output_labels[0]
+    (['duty_left1', 'duty_left2'], 'tau_ext5_Nm', 'theta1_rad')
     """
     model = _as_model(model)
     jac = jacobians(model, [op], params)

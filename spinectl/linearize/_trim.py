@@ -135,6 +135,14 @@ def holding_torque(params: SpineParams, theta, load_kg=0.0, tau_ext=None) -> np.
     -------
     numpy.ndarray
         Torque per joint [N m], the shape of ``theta``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from spinectl import load_params
+    >>> from spinectl.linearize import holding_torque
+    >>> np.round(holding_torque(load_params(), np.radians([2.0] * 5), 0.458), 4)   # N m
+    array([0.0744, 0.0313, 0.0061, 0.0246, 0.0082])
     """
     theta = np.asarray(theta, dtype=float)
     rows = np.atleast_2d(theta)
@@ -284,6 +292,18 @@ def trim(model, theta, load_kg: float = 0.0, tau_ext=None,
         Target at a stop or beyond what the coils give at the current limit.
     SolverError
         The rootfinder failed.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from spinectl import Spine, load_params
+    >>> from spinectl.linearize import trim
+    >>> model = Spine(load_params())
+    >>> op = trim(model, np.radians([2.0] * 5), load_kg=0.458)   # Table III at 2 deg
+    >>> np.round(op.i_left_A, 2)           # the left coils hold the pose [A]
+    array([0.71, 0.44, 0.18, 0.39, 0.22])
+    >>> float(np.max(op.i_right_A))
+    0.0
     """
     return trim_many(model, np.asarray(theta, dtype=float)[None, :], load_kg,
                      None if tau_ext is None else np.asarray(tau_ext, dtype=float)[None, :],

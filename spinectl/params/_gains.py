@@ -82,6 +82,14 @@ class GainTargets:
     governor_ramp_s : float
         The scheduled controllers shape every reference change into a ramp this long
         [s] (at least one period of the loaded chain's sway mode).
+
+    Examples
+    --------
+    >>> from spinectl import load_params
+    >>> from spinectl.gains import GainTargets
+    >>> t = GainTargets.from_params(load_params())   # the [gains] table
+    >>> t.loads_kg, t.grid_points, t.cert_disk_margin
+    ((0.0, 0.458), 21, 0.3)
     """
 
     inner_bandwidth_radps: float = setting(unit="rad/s", gt=0)

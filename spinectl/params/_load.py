@@ -51,6 +51,18 @@ class SpineParams:
         the closed-form description the file also gives.
     source : str
         The file the parameters were read from ("" if built in code).
+
+    Examples
+    --------
+    >>> from spinectl import load_params
+    >>> p = load_params()
+    >>> hot = p.with_(coil_resistance_ohm=3.0)     # a copy, validated again
+    >>> hot.electrical.coil_resistance_ohm, p.electrical.coil_resistance_ohm
+    (3.0, 2.5)
+    >>> p.with_(coil_resistance_ohm=-1.0)          # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+        ...
+    spinectl.errors.ConfigError: ...coil_resistance_ohm...
     """
 
     name: str
@@ -261,6 +273,15 @@ def load_params(path: str | Path | None = None) -> SpineParams:
     ConfigError
         One line naming the file and the field: missing, wrong type, impossible
         value, or a joint range outside the flux model's domain.
+
+    Examples
+    --------
+    >>> from spinectl import load_params
+    >>> p = load_params()                # the shipped P1 spine, data/spine_p1.toml
+    >>> p.n, p.mechanics.module_mass_kg, p.electrical.bus_voltage_V
+    (5, 0.31, 47.6)
+    >>> p.flux.alpha                     # eq 16, highest power of theta first [Wb]
+    (2.5242, -1.1867, 0.1599)
     """
     path = Path(path) if path is not None else data_path(DEFAULT_SPINE)
     where = str(path)

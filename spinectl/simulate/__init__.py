@@ -69,6 +69,18 @@ def run(model: Spine, scenario: Scenario, controller: ControllerProtocol | None 
     ------
     SimulationError
         If ``controller`` is neither kind.
+
+    Examples
+    --------
+    >>> from spinectl import Spine, controllers, load_params, scenarios, simulate
+    >>> p = load_params()
+    >>> res = simulate.run(Spine(p), scenarios.fig16(p.n, step_deg=1.0, duration_s=1.0),
+    ...                    controllers.make("pi-current", p))    # Fig 16: joint 5 to 1 deg
+    >>> print(res)                                  # doctest: +ELLIPSIS +NORMALIZE_WHITESPACE
+    SimResult(pi-current on fig16-1deg-j5: 10000 samples of 0.0001 s,
+              final angles [0.00, 0.00, 0.00, 0.01, 0.81] deg, wall ... s)
+    >>> res.data[["t_s", "theta5_rad"]].shape                  # one row per plant sample
+    (10000, 2)
     """
     if controller is None:
         controller = OpenLoop()
