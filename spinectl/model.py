@@ -2,7 +2,8 @@
 
 State ``x`` (4N): joint angles theta [rad], velocities omega [rad/s], and the flux
 linkages of the left and right coils lam_L, lam_R [Wb] (flux as the state avoids
-dividing by the incremental inductance, DESIGN.md 2.2). Input ``u`` (2N): buck
+dividing by the incremental inductance: the model page, docs/model.md, section "Coil
+electrical dynamics (eq 17)"). Input ``u`` (2N): buck
 converter duty cycles d_L, d_R in [0, 1]. External joint torques ``w`` (N) [N m]
 (disturbances, or the fig9 test torques). Parameters ``p``: see :data:`P_NAMES`;
 they are symbolic so that one compiled Function serves every perturbation, load
@@ -160,6 +161,19 @@ class Spine:
     step : casadi.Function
         ``(x, s, u, w, p, dt) -> (x_next, s_next, tau_c)``: one sample with the
         contact model; tau_c is the stops' reaction torque [N m].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from spinectl import Spine, load_params
+    >>> model = Spine(load_params())
+    >>> model.layout.nx, model.layout.nu    # (theta, omega, flux left, flux right); duties
+    (20, 10)
+    >>> model.layout.x_names()[:2]
+    ['theta1_rad', 'theta2_rad']
+    >>> xdot = model.ode(model.x0(), np.zeros(10), np.zeros(5), model.pvec())
+    >>> float(np.abs(np.asarray(xdot)).max())   # upright and unpowered: at rest
+    0.0
     """
 
     def __init__(self, params: SpineParams):

@@ -299,7 +299,8 @@ def test_table3_input_power_rises_to_2deg_then_falls():
     runs = [sim.run(MODEL, sc, c) for sc in scn.table3_angles(N)]
     power = np.array([metrics.steady_power(r) for r in runs])
     assert power[0] < power[1] < power[2] > power[3] > power[4]
-    # at rest the bus only feeds the copper loss: the static eq 19 check of DESIGN.md 4
+    # at rest the bus only feeds the copper loss: the static eq 19 check of the model page
+    # (docs/model.md, section "What the model must show")
     static = np.array([_static_copper_loss(a) for a in scn.TABLE3_ANGLES_DEG])
     np.testing.assert_allclose(power[1:], static[1:], rtol=0.2)
     assert power[0] == pytest.approx(0.0, abs=1e-6)

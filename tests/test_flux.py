@@ -17,7 +17,8 @@ I = RNG.uniform(0.05, 4.5, 40)
 
 
 def closed_form_torque(theta, i, c):
-    """DESIGN.md 2.3, written out by hand from eq 18."""
+    """Eq 19 as the model page writes it (docs/model.md, section "Co-energy and torque"),
+    by hand from eq 18."""
     a = np.polyval(c.alpha, theta)
     b = np.polyval(c.beta, theta)
     da = np.polyval(np.polyder(c.alpha), theta)
@@ -59,7 +60,7 @@ def test_coenergy_is_integral_of_flux():
 
 
 def test_torque_at_one_amp_check_values():
-    # DESIGN.md 2.3: theta = 0, 2, 4, 4.5 deg -> 0.058, 0.133, 0.537, 0.970 N m
+    # docs/model.md, "Co-energy and torque": 0, 2, 4, 4.5 deg -> 0.058, 0.133, 0.537, 0.970 N m
     tau = fx.torque(np.deg2rad([0, 2, 4, 4.5]), 1.0, C)
     np.testing.assert_allclose(tau, [0.058, 0.133, 0.537, 0.970], atol=6e-4)
 

@@ -431,7 +431,7 @@ def test_table_from_coeffs():
     th = np.asarray(res.table.theta_rad)
     assert th[0] == pytest.approx(-LIMIT) and th[-1] == pytest.approx(LIMIT) and th.size == 37
     np.testing.assert_allclose(res.table.torque_Nm_per_A2, fx.torque(th, 1.0, PAPER), rtol=1e-12)
-    # the design's check values of eq 19 at 1 A (DESIGN.md 2.3)
+    # the check values of eq 19 at 1 A (docs/model.md, section "Co-energy and torque")
     for deg, tau in ((0, 0.058), (2, 0.133), (4, 0.537)):
         assert float(res.table(np.deg2rad(deg))) == pytest.approx(tau, rel=0.03)
 
