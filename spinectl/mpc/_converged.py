@@ -5,7 +5,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ._settings import _IPOPT_STATUS, _OK
+from ._prepared import Attempt, solve_or_relax
+from ._settings import _IPOPT_STATUS, _OK, Status
 
 
 class _Converged:
@@ -54,27 +55,24 @@ class _Converged:
             lam_x0 = ocp.join(np.vstack([lu[1:], lu[-1:]]), np.vstack([lx[1:], lx[-1:]]))
         args = dict(x0=w0, p=prm, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
                     lam_g0=lam_g0, lam_x0=lam_x0)
-        sol = self._solver(**args)
-        st = self._solver.stats()
-        status = _IPOPT_STATUS.get(st.get("return_status", ""), 4)
-        info = {"iterations": st.get("iter_count", 0), "status": status,
-                "solver_status": st.get("return_status", ""), "cost": float(sol["f"])}
-        if status not in (0, 1):
-            # infeasible bounds (e.g. heading into a stop too fast): relax the angle bounds
-            # and the current limit
-            n = ocp.n
-            lbw, ubw = self._lbw.copy(), self._ubw.copy()
-            lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
-            ubg = self._ubg.copy()
-            ubg[ocp.N * ocp.nx:] = np.inf
-            sol2 = self._solver(**dict(args, lbx=lbw, ubx=ubw, ubg=ubg))
-            st2 = self._solver.stats()
-            info["iterations"] += st2.get("iter_count", 0)
-            if _IPOPT_STATUS.get(st2.get("return_status", ""), 4) in (0, 1):
-                sol = sol2
-                info.update(status=6, cost=float(sol["f"]),
-                            message=f"IPOPT: {st.get('return_status')}; solved with the angle "
-                            "bounds and the current limit relaxed")
+        # infeasible bounds (e.g. heading into a stop too fast): the angle bounds and the
+        # current limit relaxed
+        n = ocp.n
+        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+        lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -self.theta_relaxed, self.theta_relaxed
+        ubg = self._ubg.copy()
+        ubg[ocp.N * ocp.nx:] = np.inf
+        made = solve_or_relax([lambda: self._ipopt(args),
+                               lambda: self._ipopt(dict(args, lbx=lbw, ubx=ubw, ubg=ubg))])
+        first, last = made[0], made[-1]
+        sol = last.result if last.ok else first.result
+        st_first = first.status
+        info = {"iterations": sum(a.iterations for a in made),
+                "status": _IPOPT_STATUS.get(st_first, Status.FAILURE),
+                "solver_status": st_first, "cost": float(sol["f"])}
+        if len(made) > 1 and last.ok:
+            info.update(status=Status.RELAXED, message=f"IPOPT: {st_first}; solved with the "
+                        "angle bounds and the current limit relaxed")
         w = np.asarray(sol["x"]).ravel()
         if info["status"] in _OK and np.all(np.isfinite(w)):
             self.w = w
@@ -84,6 +82,16 @@ class _Converged:
             self.cost = info["cost"]
             return w[ocp.iu[0]].copy(), info
         self.w = w0  # keep the (shifted) warm start for the next sample
-        info["message"] = f"IPOPT: {st.get('return_status', 'failed')}"
+        info["message"] = f"IPOPT: {st_first or 'failed'}"
         return None, info
+
+    def _ipopt(self, args) -> Attempt:
+        """IPOPT once: its solution, success (solved or acceptable), return status and
+        iterations."""
+        sol = self._solver(**args)
+        st = self._solver.stats()
+        rs = st.get("return_status", "")
+        return Attempt(sol, _IPOPT_STATUS.get(rs, Status.FAILURE) in (Status.SOLVED,
+                                                                      Status.ACCEPTABLE),
+                       rs, st.get("iter_count", 0))
 

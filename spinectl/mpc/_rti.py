@@ -14,6 +14,8 @@ import casadi as ca
 import numpy as np
 
 from . import _hpipm
+from ._prepared import AheadStep, Attempt, ConicPrepared, DirectPrepared, solve_or_relax
+from ._settings import Status
 
 
 class _RTI:
@@ -75,16 +77,18 @@ class _RTI:
         d = self._direct
         if d is not None:
             d.prepare(w, dz, np.asarray(x_hat, dtype=float).ravel(), num)
-            self._prep = ref_next.ravel()
+            ref_q = ref_next.ravel()
+            ahead = None
             if self.settings.feedback == "sensitivity":  # the QP now, at the prediction
                 info, dz = d.solve_ahead(self._feedback_input(
-                    np.zeros(3 * self._ocp.n), u_now, False, d.x0, self._prep,
-                    self._prep))
+                    np.zeros(3 * self._ocp.n), u_now, False, d.x0, ref_q, ref_q))
                 info.update(cost=d.cost, qp_in_feedback=0)
-                self._ahead = info, dz, d.w_lin.copy()
+                ahead = AheadStep(info, dz, d.w_lin.copy())
+            self._prep = DirectPrepared(ref_q, ahead)
             return
         out = self._prepare_fn(w, self._dz0 if dz is None else dz, x_hat, num)
-        self._prep = (out, ref_next.ravel())  # the QP's data stay CasADi matrices
+        # the QP's data stay CasADi matrices
+        self._prep = ConicPrepared.from_outputs(self._prepare_fn, out, ref_next.ravel())
 
     def _feedback_input(self, meas, u_prev, first, given, ref, ref_q) -> np.ndarray:
         """The feedback Function's numeric input: the measurement, the duty applied, the
@@ -100,31 +104,34 @@ class _RTI:
             x0 = self._estimate_from(meas) if x_given is None else x_given
             self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
-            if x_given is None and self._direct.ahead and (
-                    ref.ravel() == self._prep).all():
+            pr = self._prep
+            if x_given is None and self._direct.ahead and (ref.ravel() == pr.ref).all():
                 return self._feedback_ahead(meas)
             return self._feedback_direct(meas, ref, x_given)
-        (x0q, wq, hq, gq, aq, bq, a0, fmax, f), ref_q = self._prep
-        num = self._feedback_input(meas, self.u_prev, self._first, x_given, ref, ref_q)
-        x_hat, g, ba, lbx, ubx, lbx_r, ubx_r = self._fb(num, self.x_hat, x0q, wq, gq, bq, a0,
-                                                        fmax, self._fb_const)
-        f = float(f)
+        pr = self._prep
+        wq, hq, aq = pr.w_lin, pr.H, pr.A
+        num = self._feedback_input(meas, self.u_prev, self._first, x_given, ref, pr.ref)
+        fb = self._fb.call({"num": num, "x_prev": self.x_hat, "x0": pr.x0, "w_lin": wq,
+                            "grad": pr.grad, "gaps": pr.gaps, "A0": pr.A0,
+                            "flux_max": pr.flux_max, "const": self._fb_const})
+        x_hat, g, ba = fb["x_hat"], fb["g"], fb["ba"]
+        f = float(pr.f)
         t0 = time.perf_counter()
-        dz, ok, rs, iters = self._qp_solve(hq, g, aq, ba, lbx, ubx)
+        # infeasible angle bounds (e.g. heading into a stop too fast): relaxed
+        made = solve_or_relax([lambda lo=lo, hi=hi: self._qp_solve(hq, g, aq, ba, fb[lo], fb[hi])
+                               for lo, hi in (("lbx", "ubx"), ("lbx_relaxed", "ubx_relaxed"))])
         qp_time = time.perf_counter() - t0
-        status = 0 if ok else (2 if rs in (1, "max_iter", "maximum_iterations_reached") else 4)
-        info = {"iterations": iters, "status": status, "solver_status": str(rs), "cost": f,
-                "qp_status": 0 if ok else 1, "qp_retry": 0, "qp_in_feedback": 1}
-        if not ok:  # infeasible angle bounds (e.g. heading into a stop too fast): relax them
-            t0 = time.perf_counter()
-            dz, ok, _, it2 = self._qp_solve(hq, g, aq, ba, lbx_r, ubx_r)
-            qp_time += time.perf_counter() - t0
-            info["iterations"] += it2
-            info["qp_retry"] = 1
-            if ok:
-                info.update(status=6, message=f"{self.qp_path}: return status {rs} "
-                            "with the angle bounds; solved with them relaxed")
-        info["qp_time_s"] = qp_time
+        first, last = made[0], made[-1]
+        rs, ok, dz = first.status, last.ok, last.result
+        status = (Status.SOLVED if first.ok else Status.RELAXED if ok else
+                  Status.ITERATION_LIMIT if rs in (1, "max_iter", "maximum_iterations_reached")
+                  else Status.FAILURE)
+        info = {"iterations": sum(a.iterations for a in made), "status": status,
+                "solver_status": str(rs), "cost": f, "qp_status": 0 if first.ok else 1,
+                "qp_retry": int(len(made) > 1), "qp_in_feedback": 1, "qp_time_s": qp_time}
+        if status == Status.RELAXED:
+            info["message"] = (f"{self.qp_path}: return status {rs} with the angle bounds; "
+                               "solved with them relaxed")
         self._w_lin = wq
         if ok:
             self._dz = dz
@@ -142,7 +149,8 @@ class _RTI:
         """The advanced-step feedback (``feedback = "sensitivity"``): the QP was solved in
         the preparation at the predicted state, for this sample's reference; its first
         duty moves by its gain on the estimate's departure from that prediction."""
-        info, dz, wq = self._ahead
+        ahead = self._prep.ahead
+        info, dz, wq = ahead.info, ahead.dz, ahead.w_lin
         u, x_hat = self._direct.feedback_ahead(meas)
         self._w_lin = wq
         self._dz = dz
@@ -154,7 +162,7 @@ class _RTI:
         """:meth:`_feedback_rti` on numpy buffers (``qp_solver = "hpipm-ocp"``)."""
         d = self._direct
         d.feedback(self._feedback_input(meas, self.u_prev, self._first, x_given, ref,
-                                        self._prep),
+                                        self._prep.ref),
                    np.asarray(self.x_hat, dtype=float).ravel())
         x_hat = d.x_hat.copy()
         f = d.cost
@@ -172,9 +180,10 @@ class _RTI:
         self.w = wq  # keep the shifted plan for the next preparation
         return None, info, x_hat
 
-    def _qp_solve(self, h, g, a, ba, lbx, ubx):
-        """The QP in scaled variables: (step dz as a DM, success, return status, iterations)."""
+    def _qp_solve(self, h, g, a, ba, lbx, ubx) -> Attempt:
+        """The QP in scaled variables: its step dz as a DM, success, return status and
+        iterations."""
         dz = self._qp(h=h, g=g, a=a, lba=ba, uba=ba, lbx=lbx, ubx=ubx)["x"]
         st = self._qp.stats()
         ok = bool(st.get("success", False))  # HPIPM reports NaN in its computations (status 3)
-        return dz, ok, st.get("return_status", -1), int(st.get("iter_count", 0))
+        return Attempt(dz, ok, st.get("return_status", -1), int(st.get("iter_count", 0)))
