@@ -1,47 +1,39 @@
-"""Benchmark: the RTI NMPC's latency per sample, old QP path against new, beside the converged
-NMPC and do-mpc.
+"""Benchmark: the NMPC on the paper's experiments in one run -- the RTI's latency and
+closed-loop cost against the converged NMPC's, and the converged SQP against IPOPT.
 
 One model: the default 5-joint spine, full electromechanical (20 states, 10
 duty-cycle inputs); the horizon, sample time, cost and bounds of the ``[mpc]`` table;
 the same state estimate and closed loop (:func:`spinectl.simulate.run_python`).
-Two scenarios: the Fig 16 3 deg step of joint 5, and a loaded Table III hold (every
-joint ramped to 2 deg with the paper's tip load, then held).
+Scenarios: the Fig 16 1, 2, 3 and 4 deg steps of joint 5 (at 20 ms) and the loaded
+Table III hold (every joint ramped to 2 deg over 50 ms with the paper's 0.458 kg tip
+load, then held), each with and without preview.
 
-Controllers, all in one process, the two RTI paths interleaved run by run:
+Per scenario and preview, one line:
 
-* ``rti-conic``: the RTI with its QP through CasADi's ``conic`` HPIPM, solved after the
-  measurement (the old path, ``qp_solver = "hpipm"``, ``feedback = "qp"``);
-* ``rti-direct-qp``: HPIPM's OCP-QP interface called directly on numpy buffers, the QP
-  still solved after the measurement (``qp_solver = "hpipm-ocp"``, ``feedback = "qp"``);
-* ``rti-direct``: the new path, the defaults (``qp_solver = "hpipm-ocp"``,
-  ``feedback = "sensitivity"``): the QP solved in the preparation at the predicted
-  state, the duty moved by its gain on the state estimate;
-* ``converged``: IPOPT to convergence every sample (the same OCP);
-* ``do-mpc``: do-mpc's MPC as its users write it: the continuous model (the same ODE
-  expression, :attr:`spinectl.model.Spine.ode` with its flux guard), do-mpc's own
-  orthogonal collocation (Radau, degree 2, two elements per sample), IPOPT with the
-  converged NMPC's options, its own warm start, the joint range and the current limit
-  as soft constraints (hard, IPOPT finds the NLP infeasible right after the step when
-  the controller has no preview; the NMPC relaxes its angle bounds there).
+* the RTI (``nmpc-rti``, the defaults) over ``--duration``: sample median and p99,
+  feedback p99 (wall time), CPU-time p99 beside them, HPIPM time per iteration, QP
+  failures (a QP at its iteration limit, retried or failed), stop contacts;
+* over the first ``--converged-duration`` of the same scenario (the converged NMPC is
+  slow): the closed-loop cost of the RTI, of the converged NMPC with IPOPT
+  (``converged_solver = "ipopt"``) and with the SQP (``"sqp"``), the same reference;
+  the SQP's sample median (wall and CPU) and its cost against IPOPT's.
 
-Latency as a control engineer reads it: ``feedback`` is the time from the measurement
-to the duty cycles (what delays the loop), ``prep`` the preparation of the next QP
-after the duty is out, ``sample`` both (must fit in the sample time); p50, p95, p99,
-max and the share of samples over the sample time. Also the QP time per iteration and
-the closed-loop cost (the NMPC's stage cost summed over the run; lower is better).
-
-Whether the controllers preview the reference is said in every line (``--preview``:
-``off``, the ``[mpc]`` default: they see the current reference only; ``on``: the
-reference over the horizon; ``both``).
+And the old ``conic`` path's median on the Fig 16 3 deg step with preview as the
+machine's yardstick; ``os.getloadavg()`` before and after (wall times on a loaded
+machine say little: read the CPU times beside them).
 
 Usage::
 
-    python benchmarks/bench_mpc.py [--duration 1.0] [--hold-duration 0.3] [--repeats 2]
-        [--preview off|on|both] [--dompc-duration 0.06] [--skip-dompc] [--skip-converged]
-        [--skip-fast] [--skip-candidates]
+    python benchmarks/bench_mpc.py [--duration 1.0] [--converged-duration 0.1] [--full]
+        [--skip-converged] [--dompc] [--fast] [--candidates]
 
-Targets (issue 18), 2 ms sample on 2 cores: sample median <= 1.0 ms, p99 <= 2.0 ms,
-feedback p99 <= 0.5 ms; the new path's closed-loop cost within 1 % of the old one's.
+``--full``: the paper's lengths (4 s per step, 2 s of hold) for the RTI and the
+converged NMPC alike (long: IPOPT takes 30-50 ms a sample).
+
+Targets (issue 29), 2 ms sample: RTI sample median <= 1.0 ms, p99 <= 2.0 ms, feedback
+p99 <= 0.5 ms, CPU p99 <= 2.0 ms; no QP failure and no contact without preview; the
+RTI's cost within 10 % of the converged NMPC's; the converged SQP's median <= 5 ms and
+its cost within 0.5 % of IPOPT's.
 """
 
 from __future__ import annotations
@@ -169,14 +161,6 @@ class DoMPC(PyController):
                    "success": int(ok), "fallback": 0}
 
 
-def scenarios(params, a):
-    """(label, scenario, warm-up scenario) for the Fig 16 step and the loaded hold."""
-    n = params.n
-    fig = scn.fig16(n, a.step_deg, t_step_s=0.02, duration_s=a.duration)
-    hold = scn.table3(n, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05, duration_s=a.hold_duration)
-    return [("fig16 3deg", fig), ("table3 hold", hold)]
-
-
 def run(model, ctrl, sc):
     res = run_python(model, sc, ctrl)
     return res, latency_summary(res.stats, ctrl.dt_s, getattr(ctrl, "qp_path", ctrl.name))
@@ -267,93 +251,150 @@ def qp_candidates(params, model, count: int = 12):
               f"{np.abs(np.array(xs) - ref)[:, iu].max() * 0.1:.1e}")
 
 
+def contacts(res) -> int:
+    """Samples with a joint on a stop."""
+    d = res.data
+    return int((d[[c for c in d.columns if c.startswith("contact")]].to_numpy() != 0).sum())
+
+
+def qp_failures(res) -> int:
+    """Samples whose QP was not solved at once (iteration limit, retried or failed)."""
+    st = res.stats
+    return int(((st["qp_status"] != 0) | (st["qp_retry"] != 0) | (st["success"] == 0)).sum())
+
+
+def suite_scenarios(params, duration: float, hold_duration: float):
+    """(label, scenario) for the Fig 16 steps and the loaded Table III hold."""
+    n = params.n
+    out = [(f"fig16 {d:g}deg", scn.fig16(n, d, t_step_s=0.02, duration_s=duration))
+           for d in scn.FIG16_STEPS_DEG]
+    out.append(("table3 hold", scn.table3(n, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05,
+                                          duration_s=hold_duration)))
+    return out
+
+
+SUITE_HEADER = (f"{'scenario':<12} {'prev':<4} | {'RTI p50':>7} {'p99':>6} {'fb99':>6} "
+                f"{'cpu99':>6} {'ms/it':>6} {'qpf':>4} {'cont':>4} | {'RTI cost':>9} "
+                f"{'IPOPT':>9} {'ratio':>6} | {'SQP p50':>7} {'cpu50':>6} {'SQP cost':>9} "
+                f"{'vs IPOPT':>8}")
+
+
+def suite_row(params, model, label, sc, short, prev, a) -> str:
+    """One scenario and preview: the RTI's latency over ``sc``, the costs over ``short``."""
+    s = NMPC(params, "rti").settings
+    lim = params.mechanics.joint_limit_rad
+    res = run_python(model, sc, NMPC(params, "rti", preview=prev))
+    st = latency_summary(res.stats, s.dt_s)
+    ms = 1e3
+    line = (f"{label:<12} {'on' if prev else 'off':<4} | {st['sample_p50_s'] * ms:7.3f} "
+            f"{st['sample_p99_s'] * ms:6.3f} {st['feedback_p99_s'] * ms:6.3f} "
+            f"{st['cpu_p99_s'] * ms:6.3f} {st['qp_time_per_iteration_s'] * ms:6.3f} "
+            f"{qp_failures(res):4d} {contacts(res):4d} | ")
+    c_rti = closed_loop_cost(run_python(model, short, NMPC(params, "rti", preview=prev)), s,
+                             lim)
+    if a.skip_converged:
+        return line + f"{c_rti:9.5f}"
+    costs, sqp = {}, None
+    for solver in ("ipopt", "sqp"):
+        r = run_python(model, short, NMPC(params, "converged", preview=prev,
+                                          converged_solver=solver))
+        costs[solver] = closed_loop_cost(r, s, lim)
+        if solver == "sqp":
+            sqp = latency_summary(r.stats, s.dt_s)
+    c_i, c_s = costs["ipopt"], costs["sqp"]
+    return line + (f"{c_rti:9.5f} {c_i:9.5f} {c_rti / c_i:6.3f} | "
+                   f"{sqp['sample_p50_s'] * ms:7.2f} {sqp['cpu_p50_s'] * ms:6.2f} "
+                   f"{c_s:9.5f} {(c_s / c_i - 1) * 100:+7.2f}%")
+
+
+def yardstick(params, model, duration: float) -> str:
+    """The old path (``conic`` HPIPM, the QP after the measurement) on the Fig 16 3 deg
+    step with preview: the machine's yardstick (0.9-1.0 ms median where the targets hold)."""
+    sc = scn.fig16(params.n, 3.0, t_step_s=0.02, duration_s=duration)
+    out = []
+    for name, kw in PATHS.items():
+        res = run_python(model, sc, NMPC(params, "rti", preview=True, **kw))
+        st = latency_summary(res.stats, 2e-3)
+        out.append(f"{name} median {st['sample_p50_s'] * 1e3:.3f} ms (CPU "
+                   f"{st['cpu_p50_s'] * 1e3:.3f})")
+    return "yardstick, Fig 16 3 deg with preview: " + "; ".join(out)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=1.0,
-                    help="simulated time of the Fig 16 step run [s] (default 1.0: 500 samples)")
-    ap.add_argument("--hold-duration", type=float, default=0.3,
-                    help="simulated time of the loaded Table III hold [s] (default 0.3)")
-    ap.add_argument("--step-deg", type=float, default=3.0, help="Fig 16 step of joint 5 [deg]")
-    ap.add_argument("--repeats", type=int, default=2,
-                    help="interleaved runs of each RTI path per scenario (default 2)")
-    ap.add_argument("--preview", choices=("off", "on", "both"), default="both",
-                    help="reference preview of the controllers (default both)")
-    ap.add_argument("--dompc-duration", type=float, default=0.06,
-                    help="simulated time of the do-mpc run [s] (default 0.06; Fig 16 step)")
-    ap.add_argument("--skip-dompc", action="store_true", help="leave do-mpc out")
+                    help="simulated time of each RTI run [s] (default 1.0: 500 samples)")
+    ap.add_argument("--converged-duration", type=float, default=0.1,
+                    help="simulated time of the cost comparison (RTI, IPOPT, SQP) [s] "
+                    "(default 0.1: the step and 80 ms after it)")
+    ap.add_argument("--full", action="store_true",
+                    help="the paper's lengths (4 s steps, 2 s hold) for every run")
     ap.add_argument("--skip-converged", action="store_true", help="leave the converged NMPC out")
-    ap.add_argument("--skip-fast", action="store_true",
-                    help="leave the 1 ms sample variant out")
-    ap.add_argument("--skip-candidates", action="store_true",
-                    help="leave the QP candidates on recorded QPs out")
+    ap.add_argument("--dompc", action="store_true", help="do-mpc on the Fig 16 3 deg step")
+    ap.add_argument("--fast", action="store_true", help="the 1 ms sample variant")
+    ap.add_argument("--candidates", action="store_true",
+                    help="QP candidates on recorded QPs")
+    ap.add_argument("--step-deg", type=float, default=3.0, help="Fig 16 step for --dompc/--fast")
+    ap.add_argument("--dompc-duration", type=float, default=0.06)
     a = ap.parse_args()
-
+    if a.full:
+        a.duration, a.converged_duration = 4.0, 4.0
+    hold = 2.0 if a.full else a.duration
+    print(f"load average before: {os.getloadavg()} on {os.cpu_count()} cores")
     params = load_params()
     model = Spine(params)
-    lim = params.mechanics.joint_limit_rad
     s = NMPC(params, "rti").settings
-    previews = {"off": [False], "on": [True], "both": [False, True]}[a.preview]
     print(f"model: {params.n} joints, {4 * params.n} states, {2 * params.n} inputs; horizon "
-          f"N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x{s.substeps}, "
-          f"{s.threads} thread(s); preview: {a.preview} ([mpc] default: "
-          f"{'on' if s.preview else 'off'})")
-    # build / compile / load once, outside the timing
-    for kw in PATHS.values():
+          f"N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x{s.substeps}; "
+          f"RTI runs {a.duration:g} s, cost comparison over {a.converged_duration:g} s")
+    for kw in ({}, *PATHS.values()):  # build / compile / load once, outside the timing
         run_python(model, scn.fig16(params.n, 1.0, t_step_s=0.0, duration_s=0.004),
                    NMPC(params, "rti", **kw))
-    results = {}
-    for label, sc in scenarios(params, a):
-        for prev in previews:
-            tag = "on" if prev else "off"
-            print(f"\n{label} ({sc.name}, {sc.duration_s:g} s = "
-                  f"{int(round(sc.duration_s / s.dt_s))} samples), preview {tag}; times in ms")
-            print(HEADER)
-            print(LEGEND)
-            for rep in range(a.repeats):
-                order = list(PATHS.items()) if rep % 2 == 0 else list(PATHS.items())[::-1]
-                for name, kw in order:
-                    ctrl = NMPC(params, "rti", preview=prev, **kw)
-                    res, st = run(model, ctrl, sc)
-                    cost = closed_loop_cost(res, s, lim)
-                    results.setdefault((label, tag, name), []).append((st, cost))
-                    print(fmt_row(name, tag, st, cost))
-            if not a.skip_converged:
-                ctrl = NMPC(params, "converged", preview=prev)
-                res, st = run(model, ctrl, sc)
-                cost = closed_loop_cost(res, s, lim)
-                results[(label, tag, "converged")] = [(st, cost)]
-                print(fmt_row("converged", tag, st, cost))
-            if not a.skip_dompc and label.startswith("fig16"):
-                try:
-                    import do_mpc  # noqa: F401
-                except ImportError:
-                    print("do-mpc is not installed (pip install -e .[dev]); skipping it")
-                else:
-                    sc_d = scn.fig16(params.n, a.step_deg, t_step_s=0.02,
-                                     duration_s=a.dompc_duration)
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore")
-                        dm = DoMPC(params, sc_d, prev)
-                        res = run_python(model, sc_d, dm)
-                    st = latency_summary(res.stats, dm.dt_s, "do-mpc")
-                    cost = closed_loop_cost(res, s, lim)
-                    results[(label, tag, "do-mpc")] = [(st, cost)]
-                    print(fmt_row("do-mpc", tag, st, cost) + f"  ({len(res.stats)} samples, "
-                          f"IPOPT iterations {res.stats['iterations'].mean():.0f})")
-                    # the RTI and converged NMPC on the same short run, for the cost ratio
-                    for name, kw in (("rti-direct", {"mode": "rti"}),
-                                     ("converged", {"mode": "converged"})):
-                        if name == "converged" and a.skip_converged:
-                            continue
-                        r2 = run_python(model, sc_d, NMPC(params, preview=prev, **kw))
-                        results[(label, tag, name + " short")] = [
-                            (latency_summary(r2.stats, s.dt_s), closed_loop_cost(r2, s, lim))]
-    summary(results, s.dt_s)
-    if not a.skip_fast:
-        fast_sample(params, model, a, previews)
-    if not a.skip_candidates:
+    for solver in ("ipopt", "sqp"):
+        run_python(model, scn.fig16(params.n, 1.0, t_step_s=0.0, duration_s=0.004),
+                   NMPC(params, "converged", converged_solver=solver))
+    print(yardstick(params, model, a.duration))
+    print("\ntimes in ms (wall; cpu99/cpu50: CPU time); qpf: QP failures; cont: samples on a "
+          "stop; costs: closed-loop cost over the comparison window")
+    print(SUITE_HEADER)
+    longs = suite_scenarios(params, a.duration, hold)
+    shorts = suite_scenarios(params, a.converged_duration,
+                             min(hold, max(a.converged_duration, 0.1)))
+    for (label, sc), (_, short) in zip(longs, shorts, strict=True):
+        for prev in (False, True):
+            print(suite_row(params, model, label, sc, short, prev, a), flush=True)
+    if a.dompc:
+        dompc(params, model, a)
+    if a.fast:
+        fast_sample(params, model, a, [False, True])
+    if a.candidates:
         qp_candidates(params, model)
-    print(f"\nload average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(f"\nload average after: {os.getloadavg()} on {os.cpu_count()} cores")
+
+
+def dompc(params, model, a):
+    """do-mpc on the Fig 16 step beside the RTI and the converged NMPC (the same run)."""
+    s = NMPC(params, "rti").settings
+    lim = params.mechanics.joint_limit_rad
+    try:
+        import do_mpc  # noqa: F401
+    except ImportError:
+        print("do-mpc is not installed (pip install -e .[dev]); skipping it")
+        return
+    sc = scn.fig16(params.n, a.step_deg, t_step_s=0.02, duration_s=a.dompc_duration)
+    print(f"\ndo-mpc, {sc.name} ({sc.duration_s:g} s); times in ms")
+    print(HEADER)
+    for prev in (False, True):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            dm = DoMPC(params, sc, prev)
+            res = run_python(model, sc, dm)
+        st = latency_summary(res.stats, dm.dt_s, "do-mpc")
+        print(fmt_row("do-mpc", "on" if prev else "off", st, closed_loop_cost(res, s, lim)))
+        for name, kw in (("rti-direct", {"mode": "rti"}), ("converged", {"mode": "converged"})):
+            r2 = run_python(model, sc, NMPC(params, preview=prev, **kw))
+            print(fmt_row(name, "on" if prev else "off", latency_summary(r2.stats, s.dt_s),
+                          closed_loop_cost(r2, s, lim)))
 
 
 def fast_sample(params, model, a, previews):
@@ -374,56 +415,6 @@ def fast_sample(params, model, a, previews):
             print(fmt_row(f"N={horizon}", "on" if prev else "off", st, cost)
                   + f"  feedback p99 <= 0.5 ms {ok(st['feedback_p99_s'] <= 0.5e-3)}, "
                   f"sample p99 <= 1 ms {ok(st['sample_p99_s'] <= 1e-3)}")
-
-
-def summary(results, dt_s):
-    print("\nold path (rti-conic) vs new path (rti-direct), ranges over the interleaved runs:")
-    for (label, tag, name), runs in results.items():
-        if name != "rti-direct":
-            continue
-        old = results[(label, tag, "rti-conic")]
-        new = runs
-
-        def rng(runs, key, scale=1e3):
-            v = [st[key] * scale for st, _ in runs]
-            return f"{min(v):.3f}-{max(v):.3f}"
-
-        c_old = np.mean([c for _, c in old])
-        c_new = np.mean([c for _, c in new])
-        print(f"  {label}, preview {tag}: sample median {rng(old, 'sample_p50_s')} -> "
-              f"{rng(new, 'sample_p50_s')} ms, p99 {rng(old, 'sample_p99_s')} -> "
-              f"{rng(new, 'sample_p99_s')} ms, feedback p99 {rng(old, 'feedback_p99_s')} -> "
-              f"{rng(new, 'feedback_p99_s')} ms, QP per iteration "
-              f"{rng(old, 'qp_time_per_iteration_s')} -> "
-              f"{rng(new, 'qp_time_per_iteration_s')} ms; CPU time per sample median "
-              f"{rng(old, 'cpu_p50_s')} -> {rng(new, 'cpu_p50_s')} ms; cost {c_old:.5f} -> "
-              f"{c_new:.5f} ({(c_new / c_old - 1) * 100:+.2f} %)")
-        med = max(st["sample_p50_s"] for st, _ in new)
-        p99 = max(st["sample_p99_s"] for st, _ in new)
-        fb99 = max(st["feedback_p99_s"] for st, _ in new)
-        print(f"    targets (worst run): median <= 1.0 ms {ok(med <= 1e-3)} ({med * 1e3:.2f}), "
-              f"p99 <= 2.0 ms {ok(p99 <= 2e-3)} ({p99 * 1e3:.2f}), feedback p99 <= 0.5 ms "
-              f"{ok(fb99 <= 0.5e-3)} ({fb99 * 1e3:.2f}), cost within 1 % "
-              f"{ok(abs(c_new / c_old - 1) <= 0.01)}")
-        conv = results.get((label, tag, "converged"))
-        if conv:
-            st_c, c_c = conv[0]
-            print(f"    converged NMPC: median {st_c['sample_p50_s'] * 1e3:.1f} ms "
-                  f"({st_c['sample_p50_s'] / np.median([st['sample_p50_s'] for st, _ in new]):.0f}"
-                  f"x the new RTI), cost {c_c:.5f} (RTI {c_new / c_c:.3f}x)")
-        dm = results.get((label, tag, "do-mpc"))
-        if dm:
-            st_d, c_d = dm[0]
-            short = results.get((label, tag, "rti-direct short"))
-            st_r, c_r = short[0]
-            line = (f"    do-mpc ({st_d['samples']} samples): median "
-                    f"{st_d['sample_p50_s'] * 1e3:.1f} ms = "
-                    f"{st_d['sample_p50_s'] / st_r['sample_p50_s']:.0f}x the new RTI on the same "
-                    f"run; cost {c_d:.5f} vs RTI {c_r:.5f}")
-            conv_s = results.get((label, tag, "converged short"))
-            if conv_s:
-                line += f", converged NMPC {conv_s[0][1]:.5f}"
-            print(line + f"; failures {st_d['failures']}")
 
 
 def ok(flag):
