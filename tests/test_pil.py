@@ -92,6 +92,8 @@ def test_the_image_uses_no_heap_and_fits_the_regions(fixed_run):
     assert img.flash_bytes <= img.board.flash_kb * 1024
     assert img.ram_bytes <= img.board.ram_kb * 1024
     assert 0 < fixed_run.end.stack_peak_bytes < fixed_run.end.stack_bytes
+    # double precision runs in libgcc's software routines on the single-precision FPU
+    assert {"__aeabi_dmul", "__aeabi_dadd"} <= img.controller_needs
 
 
 @needs_pil
@@ -173,6 +175,9 @@ def test_spinectl_pil_runs_the_scheduled_and_current_loop_variants(args, sim_nam
     fig = json.loads((out / "pil.json").read_text())
     assert fig["precision"] == "single"
     assert fig["heap_symbols"] == []
+    # the float export computes in the FPU: no software double routine in the controller
+    assert fig["controller_needs"] and not any(s.startswith("__aeabi_d")
+                                               for s in fig["controller_needs"])
     assert fig["duty_error_vs_host_c"] <= DUTY_TOL
     ins = fig["instructions"]
     assert ins["max"] <= 2 * ins["median"]

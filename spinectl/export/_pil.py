@@ -149,7 +149,7 @@ class PILRun:
 
     @property
     def ticks_per_instruction(self) -> float:
-        """Timer ticks per instruction under ``-icount`` (timer clock x 2**shift ns)."""
+        """Timer ticks per instruction under ``-icount`` (timer clock x ``2**shift`` ns)."""
         return self.image.board.timer_hz * 2.0 ** self.icount_shift * 1e-9
 
     @property
@@ -200,7 +200,7 @@ class PILRun:
 
     @property
     def duty_error(self) -> float | None:
-        """Largest |duty| difference against the host-compiled C on the same measurements
+        """Largest absolute duty difference against the host-compiled C on the same measurements
         [1, of full duty] (None without a host compiler)."""
         if self.duty_host_c is None:
             return None
@@ -264,7 +264,7 @@ def run_pil(folder: str | Path, model: Spine, scenario: Scenario, controller=Non
     tools : Toolchain, optional
         Default :func:`~._pil_build.require_tools`.
     icount_shift : int
-        ``-icount shift`` (2**shift ns per instruction).
+        ``-icount shift`` (``2**shift`` ns per instruction).
     clock_mhz : float
         Clock of the module's microcontroller [MHz], for the time per step.
     progress : bool

@@ -161,6 +161,10 @@ class PILImage:
         Compiler flags of every object.
     linked_symbols : set of str
         Every symbol in the image.
+    controller_needs : set of str
+        What the controller's objects take from the C library and libgcc (``nm -u``):
+        math functions, ``memset``, and the software double routines (``__aeabi_d*``)
+        where it computes in double.
     """
 
     elf: Path
@@ -171,6 +175,7 @@ class PILImage:
     image_bytes: dict
     flags: tuple[str, ...]
     linked_symbols: set[str] = field(default_factory=set, repr=False)
+    controller_needs: set[str] = field(default_factory=set)
 
     @property
     def heap_symbols(self) -> set[str]:
@@ -321,7 +326,14 @@ def build_image(folder: str | Path, build_dir: str | Path, board: Board = MPS2_A
           *objs, *ctrl_objs, "-lm", "-o", elf],
          f"the PIL image of {name} did not link for {board.machine} "
          f"({board.flash_kb} KiB flash, {board.ram_kb} KiB RAM, no heap)")
-    syms = {ln.split()[-1] for ln in _run([tools.nm, elf], "arm-none-eabi-nm").stdout.splitlines()
-            if ln.strip()}
     return PILImage(elf, folder, meta, board, berkeley_size(tools.size, ctrl_objs),
-                    berkeley_size(tools.size, [elf]), flags, syms)
+                    berkeley_size(tools.size, [elf]), flags, _symbols(tools.nm, [elf]),
+                    _symbols(tools.nm, ctrl_objs, "-u") - _symbols(tools.nm, ctrl_objs,
+                                                                   "--defined-only"))
+
+
+def _symbols(nm: str, paths, *opts: str) -> set[str]:
+    """Symbol names ``nm`` lists for ``paths`` (with options such as ``-u``)."""
+    r = _run([nm, *opts, *paths], "arm-none-eabi-nm")
+    return {ln.split()[-1] for ln in r.stdout.splitlines()
+            if ln.strip() and not ln.endswith(":")}

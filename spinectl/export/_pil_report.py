@@ -60,6 +60,7 @@ def figures(run: PILRun) -> dict:
         "flash_bytes": img.flash_bytes, "ram_bytes": img.ram_bytes,
         "state_bytes": run.start.state_bytes, "stack_peak_bytes": run.end.stack_peak_bytes,
         "stack_reserved_bytes": run.end.stack_bytes, "heap_symbols": sorted(img.heap_symbols),
+        "controller_needs": sorted(img.controller_needs),
         "steps": int(run.instructions.size), "instructions": st,
         "icount_shift": run.icount_shift, "ns_per_instruction": 2.0 ** run.icount_shift,
         "timer_hz": img.board.timer_hz, "resolution_instructions": run.resolution_instructions,
@@ -102,6 +103,7 @@ def summary(run: PILRun) -> list[str]:
     f = figures(run)
     c, im, st, tu = (f["controller_object_bytes"], f["image_bytes"], f["instructions"],
                      f["step_time_us_lower_bound"])
+    soft = [s for s in f["controller_needs"] if s.startswith("__aeabi_d")]
     lines = [
         f"{f['title'] or f['controller']} ({f['precision']}) on {f['board']} (QEMU), "
         f"{f['steps']} steps",
@@ -112,6 +114,8 @@ def summary(run: PILRun) -> list[str]:
         f"bss {im['bss']} incl. {f['stack_reserved_bytes']} B stack; stack peak "
         f"{f['stack_peak_bytes']} B); heap: "
         + (", ".join(f["heap_symbols"]) if f["heap_symbols"] else "none"),
+        f"  the controller takes from the C library: {', '.join(f['controller_needs'])} "
+        f"(software double: {', '.join(soft) or 'none'})",
         f"  instructions per step: min {st['min']:.0f}, median {st['median']:.0f}, max "
         f"{st['max']:.0f} (resolution {f['resolution_instructions']:.3g} instructions: "
         f"-icount shift={f['icount_shift']}, {f['timer_hz'] / 1e6:g} MHz timer)",

@@ -3,7 +3,7 @@
 :class:`PILSession` starts ``qemu-system-arm`` on a :class:`~._pil_build.PILImage` with
 semihosting (the firmware opens two host FIFOs, :data:`~._pil_build.FIFO_IN` and
 :data:`~._pil_build.FIFO_OUT`, in QEMU's working folder) and ``-icount shift=N`` (every
-instruction advances the virtual clock by 2**N ns, so the board's timer counts
+instruction advances the virtual clock by ``2**N`` ns, so the board's timer counts
 instructions). Each :meth:`PILSession.step` writes one request and reads one reply.
 """
 
@@ -23,7 +23,7 @@ from ..errors import SpinectlError
 from ._pil_build import FIFO_IN, FIFO_OUT, PILImage, Toolchain, require_tools
 from ._pil_protocol import MAGIC, Op, Status, dtypes
 
-#: Default ``-icount shift``: 2**8 = 256 ns of virtual time per instruction, so the 25 MHz
+#: Default ``-icount shift``: ``2**8`` = 256 ns of virtual time per instruction, so the 25 MHz
 #: timer (40 ns per tick) ticks 6.4 times per instruction.
 ICOUNT_SHIFT = 8
 
@@ -75,7 +75,7 @@ class PILSession:
     tools : Toolchain, optional
         Default :func:`~._pil_build.require_tools`.
     icount_shift : int
-        ``-icount shift``: 2**shift ns of virtual time per instruction (0..10).
+        ``-icount shift``: ``2**shift`` ns of virtual time per instruction (0..10).
     timeout_s : float
         Longest wait for one reply [s] (wall time).
     """
