@@ -26,8 +26,12 @@
 The machine may be shared with other work: the load average is printed with every
 figure, and the figures are indicative when it is above the number of cores.
 
+``--converged-solver sqp`` runs the default spec with the converged NMPC on that solver
+(``[controllers.options.nmpc] converged_solver``): what the comparison costs once it is
+the default.
+
 Usage: ``python benchmarks/bench_compare.py [--skip-throughput] [--skip-default]
-[--repeat 1] [--keep DIR]``
+[--repeat 1] [--keep DIR] [--converged-solver NAME]``
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from pathlib import Path
 import pandas as pd
 
 from spinectl import sweep
+from spinectl.io import data_path
 
 ROOT = Path(__file__).resolve().parents[1]
 COLD_TARGET_S, WARM_TARGET_S = 180.0, 10.0
@@ -128,13 +133,14 @@ def coverage(runs: pd.DataFrame) -> None:
     print("    ran to the end: " + "; ".join(cells))
 
 
-def compare_cli(out: Path, cache_root: Path, result_cache: Path) -> tuple[float, float]:
-    """One `spinectl compare` process: prints what it did; returns its wall time and
-    CPU time (itself and its worker processes) [s]."""
+def compare_cli(out: Path, cache_root: Path, result_cache: Path,
+                spec: Path | None = None) -> tuple[float, float]:
+    """One `spinectl compare` process (the default spec, or ``spec``): prints what it
+    did; returns its wall time and CPU time (itself and its worker processes) [s]."""
     env = {**os.environ, "SPINECTL_CACHE": str(cache_root)}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).strip(os.pathsep)
     cmd = [sys.executable, "-m", "spinectl.cli", "compare", "--out", str(out), "--force",
-           "--quiet", "--cache", str(result_cache)]
+           "--quiet", "--cache", str(result_cache)] + (["--spec", str(spec)] if spec else [])
     before = load()
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
@@ -163,22 +169,35 @@ def verdict(wall: float, target: float) -> str:
     return f"target <= {target:g} s on 2 cores: {'met' if wall <= target else 'NOT met'}"
 
 
-def bench_default(tmp: Path, repeat: int) -> None:
+def default_spec(tmp: Path, converged_solver: str | None) -> Path | None:
+    """The default spec, or a copy of it with the converged NMPC on another solver."""
+    if not converged_solver:
+        return None
+    path = tmp / "compare_sqp.toml"
+    text = data_path(sweep.DEFAULT_SPEC).read_text(encoding="utf-8")
+    path.write_text(text + "\n[controllers.options.nmpc]\n"
+                    f"converged_solver = {converged_solver!r}\n")
+    return path
+
+
+def bench_default(tmp: Path, repeat: int, converged_solver: str | None = None) -> None:
     """Cold, warm-compile and warm runs of the default comparison."""
-    spec = sweep.load_spec()
-    print(f"default compare ({spec.name}: {len(sweep.expand(spec).tasks)} runs), "
+    path = default_spec(tmp, converged_solver)
+    spec = sweep.load_spec(path)
+    what = f", converged NMPC on {converged_solver}" if converged_solver else ""
+    print(f"default compare ({spec.name}: {len(sweep.expand(spec).tasks)} runs{what}), "
           f"{os.cpu_count()} cores, `spinectl compare --out DIR --cache DIR` with "
           f"SPINECTL_CACHE=DIR, {load()}")
     for k in range(repeat):
         cache = tmp / f"cold{k}"
         print("  cold (empty compile + result caches)")
-        cold, _ = compare_cli(tmp / "report", cache, cache / "sweeps")
+        cold, _ = compare_cli(tmp / "report", cache, cache / "sweeps", path)
         print(f"    COLD wall {cold:.1f} s   ({verdict(cold, COLD_TARGET_S)})")
         print("  warm compile cache, empty result cache")
-        warm, _ = compare_cli(tmp / "report", cache, tmp / f"results{k}")
+        warm, _ = compare_cli(tmp / "report", cache, tmp / f"results{k}", path)
         print(f"    wall {warm:.1f} s   ({cold / warm:.2f}x faster than cold)")
         print("  both caches warm")
-        again, _ = compare_cli(tmp / "report", cache, tmp / f"results{k}")
+        again, _ = compare_cli(tmp / "report", cache, tmp / f"results{k}", path)
         print(f"    WARM wall {again:.1f} s   ({verdict(again, WARM_TARGET_S)})")
 
 
@@ -220,13 +239,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="cold/warm default runs")
     ap.add_argument("--keep", type=Path, metavar="DIR",
                     help="work in DIR (must not exist) and keep it: caches and the report")
+    ap.add_argument("--converged-solver", metavar="NAME",
+                    help="the converged NMPC's solver in the default spec (e.g. sqp)")
     a = ap.parse_args()
     if a.keep is not None:
         a.keep.mkdir(parents=True)
     tmp = a.keep or Path(tempfile.mkdtemp(prefix="bench-compare-"))
     try:
         if not a.skip_default:
-            bench_default(tmp, a.repeat)
+            bench_default(tmp, a.repeat, a.converged_solver)
         if not a.skip_throughput:
             bench_throughput(tmp)
     finally:
