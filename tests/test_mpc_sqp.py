@@ -80,7 +80,9 @@ def _solve(solver, x0, u_prev, ref):
 
 _STALLS = pytest.mark.xfail(strict=True, reason="the SQP stops short of IPOPT's optimum on "
                             "the recorded closed-loop problems (duties 7e-3, angles 4e-3 deg "
-                            "off; the line search stalls): converged_solver stays 'ipopt'")
+                            "off): its Gauss-Newton tail converges linearly (the step about "
+                            "halves an iteration, the gaps stall near 1e-4 scaled: the torque's "
+                            "flux^2 curvature is not in the QP); converged_solver stays 'ipopt'")
 
 
 @needs_direct
