@@ -2,9 +2,14 @@
 ``chromium`` package; the test is skipped, saying so, where it is missing).
 
 At 400 px and 1400 px: the page does not scroll sideways and no element outside a
-scroll container is wider than the viewport, the summary tables fit their container
-(no hidden columns), the page logs no console error, every image is decoded and every
-link points at a file of the report folder. Screenshots go to the test's folder
+scroll container is wider than the viewport, every table and every figure ends inside
+its container and the viewport (a wide table scrolls inside its own box), the verdict
+(``id="verdict"``) starts within the first 900 px of the page, no figure is shown at
+less than half its own width at 400 px (a PNG's pixels, an SVG's size: its text stays
+legible), the page logs no console error, every image is decoded and every link points
+at a file of the report folder. Printed, every table has a ``<thead>`` that repeats on
+each page (the print rules' computed styles, and a long table printed to PDF with the
+page's stylesheet: its header on every page). Screenshots go to the test's folder
 (``SPINECTL_SCREENSHOTS`` names another one to keep them).
 
 The checks run in the page: a copy of ``index.html`` with a small script that writes
@@ -34,7 +39,8 @@ WIDTHS = (400, 1400)
 CHECK = """
 <script>
 window.addEventListener("load", function () {
-  var vw = document.documentElement.clientWidth, wide = [], hidden = [], broken = [];
+  var vw = document.documentElement.clientWidth, wide = [], hidden = [], broken = [],
+      small = [], figs = [];
   function scrolled(el) {
     for (var p = el.parentElement; p; p = p.parentElement) {
       var o = getComputedStyle(p).overflowX;
@@ -42,25 +48,65 @@ window.addEventListener("load", function () {
     }
     return false;
   }
+  function name(el) {
+    return el.tagName + (el.id ? "#" + el.id : "") + (el.alt ? "[" + el.alt + "]" : "");
+  }
   document.querySelectorAll("body *").forEach(function (el) {
     var r = el.getBoundingClientRect();
     if (r.width > 0 && r.right > vw + 1 && !scrolled(el))
-      wide.push(el.tagName + (el.id ? "#" + el.id : "") + " " + Math.round(r.right));
+      wide.push(name(el) + " " + Math.round(r.right));
   });
-  document.querySelectorAll("table.summary").forEach(function (t) {
-    var box = t.parentElement.getBoundingClientRect();
-    if (t.getBoundingClientRect().right > box.right + 1) hidden.push(t.id);
+  // every table and figure ends inside its container and the viewport
+  document.querySelectorAll("table, figure, img.plot").forEach(function (t) {
+    var c = t.tagName === "IMG" ? (t.closest("figure") || t.parentElement) : t.parentElement;
+    var r = t.getBoundingClientRect(), box = c.getBoundingClientRect();
+    if (r.width > 0 && (r.right > box.right + 1 || r.right > vw + 1))
+      hidden.push(name(t) + " " + Math.round(r.right) + " > "
+                  + Math.round(Math.min(box.right, vw)));
   });
   document.querySelectorAll("img").forEach(function (im) {
     if (!im.complete || im.naturalWidth === 0) broken.push(im.alt);
   });
+  document.querySelectorAll("img.plot").forEach(function (im) {
+    var src = im.getAttribute("src") || "", svg = /^data:image\\/svg\\+xml|\\.svg$/.test(src);
+    var shown = im.getBoundingClientRect().width, own = im.naturalWidth;
+    figs.push({alt: im.alt, svg: svg, shown: Math.round(shown), own: own});
+    if (own > 0 && shown < own / 2)
+      small.push(im.alt + " " + Math.round(shown) + " of " + own + " px");
+  });
+  var v = document.getElementById("verdict");
   var out = document.createElement("pre");
   out.id = "layout-check";
-  out.textContent = JSON.stringify({viewport: vw, scrollWidth: document.documentElement.scrollWidth,
-                                    wide: wide.slice(0, 20), hidden: hidden, broken: broken,
-                                    images: document.images.length});
+  out.textContent = JSON.stringify({
+    viewport: vw, scrollWidth: document.documentElement.scrollWidth, wide: wide.slice(0, 20),
+    hidden: hidden, broken: broken, images: document.images.length, small: small,
+    figures: figs, verdict: v ? v.getBoundingClientRect().top + window.scrollY : null});
   document.body.appendChild(out);
   if (window.parent !== window) window.parent.postMessage(out.textContent, "*");
+});
+</script>
+"""
+#: The page's print rules read on screen (the test's copy turns ``@media print`` into
+#: ``@media all`` and screen rules off): what each table's parts compute to in print.
+PRINT_CHECK = """
+<script>
+window.addEventListener("load", function () {
+  var bad = [], n = 0;
+  document.querySelectorAll("table").forEach(function (t, k) {
+    var id = t.id || ("table " + (k + 1)), th = t.tHead;
+    n += 1;
+    var d = getComputedStyle(t).display;
+    if (d !== "table") bad.push(id + ": display " + d);
+    if (!th) { bad.push(id + ": no <thead>"); return; }
+    d = getComputedStyle(th).display;
+    if (d !== "table-header-group") bad.push(id + ": thead " + d);
+    var tr = t.querySelector("tbody tr");
+    if (tr && getComputedStyle(tr).breakInside !== "avoid") bad.push(id + ": rows break");
+  });
+  var out = document.createElement("pre");
+  out.id = "layout-check";
+  out.textContent = JSON.stringify({tables: n, bad: bad});
+  document.body.appendChild(out);
 });
 </script>
 """
@@ -131,8 +177,12 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     assert got["viewport"] <= width
     assert got["scrollWidth"] <= got["viewport"], got  # no page-wide sideways scroll
     assert not got["wide"], got["wide"]
-    assert not got["hidden"], f"summary tables with hidden columns: {got['hidden']}"
+    assert not got["hidden"], f"tables or figures wider than their box: {got['hidden']}"
     assert got["images"] > 5 and not got["broken"], got["broken"]
+    # figures drawn for the width they are shown at: their text stays legible on a phone
+    assert len(got["figures"]) > 5
+    if width == min(WIDTHS):
+        assert not got["small"], f"figures shown at under half their width: {got['small']}"
     # the page logs nothing (Chromium's log shows every console message at one level,
     # so any message counts: an error, an uncaught exception, a resource that failed)
     console = [ln for ln in r.stderr.splitlines() if "CONSOLE" in ln]
@@ -140,8 +190,8 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     # every link and image of the page resolves to a file of the report folder
     refs = _Refs()
     refs.feed(html)
-    assert any(x.endswith(".png") for x in refs.refs) and any(x.endswith(".csv")
-                                                              for x in refs.refs)
+    assert any(x.endswith((".png", ".svg")) for x in refs.refs) and any(
+        x.endswith(".csv") for x in refs.refs)
     missing = [x for x in refs.refs if not (default_report / x).is_file()]
     assert not missing, missing[:10]
     # a screenshot of the page, looked at by a person
@@ -158,6 +208,80 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     import matplotlib.image as mpimg
     img = mpimg.imread(shot)
     mpimg.imsave(shot, img[:, :width])  # the viewport's width only
+    # the first screen answers: the verdict table (id="verdict") near the top
+    assert got["verdict"] is not None, 'no element with id="verdict" (the verdict table)'
+    assert got["verdict"] < 900, f"the verdict starts {got['verdict']:.0f} px down the page"
+
+
+def _print_rules(html: str) -> str:
+    """The page with its print rules applied on screen: ``@media print`` read as
+    ``@media all``, the screen-only rules off."""
+    html = re.sub(r"@media\s+screen[^{]*", "@media not all ", html)
+    return re.sub(r"@media\s+print\b", "@media all", html)
+
+
+#: A 1x1 PNG: the mark in a probe table's header that the PDF names on each page it is on.
+_MARK = ("data:image/png;base64,iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAIAAACQd1PeAAAADElEQVR4nGP4"
+         "z8AAAAMBAQDJ/pLvAAAAAElFTkSuQmCC")
+
+
+def _long_table(head: str, thead: bool = True, rows: int = 160) -> str:
+    """A page of ``head`` (e.g. the report's, its stylesheet) and one table longer than a
+    printed page whose header holds :data:`_MARK`."""
+    hdr = f'<tr><th class="l"><img alt="" src="{_MARK}" width="8" height="8"> controller</th>' \
+          "<th>value</th></tr>"
+    body = "".join(f'<tr><th class="l">c{i}</th><td>{i}</td></tr>' for i in range(rows))
+    table = (f"<table><thead>{hdr}</thead><tbody>{body}</tbody></table>" if thead
+             else f"<table><tbody>{hdr}{body}</tbody></table>")
+    return f"<!DOCTYPE html><html>{head}<body>{table}</body></html>"
+
+
+def _printed(page: Path) -> tuple[int, int]:
+    """(pages, pages that show the header's mark) of a page printed to PDF."""
+    pdf = page.with_suffix(".pdf")
+    r = chromium("--no-pdf-header-footer", f"--print-to-pdf={pdf}", page.as_uri(), width=1400)
+    assert r.returncode == 0 and pdf.is_file(), r.stderr[-2000:]
+    data = pdf.read_bytes().decode("latin-1")
+    pdf.unlink()
+    objs = [o.split("endobj")[0] for o in re.split(r"/Type /Page(?![s\w])", data)[1:]]
+    return len(objs), sum("/XObject" in o for o in objs)
+
+
+@pytest.mark.slow
+def test_default_report_printed_keeps_its_table_headers(default_report, tmp_path):
+    html = (default_report / "index.html").read_text()
+    page = default_report / "_print_check.html"
+    page.write_text(_print_rules(html).replace("</body>", PRINT_CHECK + "</body>"))
+    try:
+        r = chromium("--dump-dom", page.as_uri(), width=1400)
+    finally:
+        page.unlink()
+    m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, re.S)
+    assert m, "the check script did not run:\n" + r.stderr[-2000:]
+    got = json.loads(m.group(1).replace("&quot;", '"').replace("&lt;", "<").replace("&gt;", ">")
+                     .replace("&amp;", "&"))
+    assert got["tables"] > 5
+    assert not got["bad"], f"tables whose header would not repeat in print: {got['bad']}"
+    # a table longer than a page, printed with the report's stylesheet: its header on
+    # every page
+    head = re.search(r"<head>.*?</head>", html, re.S)
+    assert head, "the report has no <head>"
+    probe = tmp_path / "long_table.html"
+    probe.write_text(_long_table(head.group(0)))
+    pages, headed = _printed(probe)
+    assert pages >= 2 and headed == pages, (pages, headed)
+
+
+def test_the_print_check_sees_a_header_that_does_not_repeat(tmp_path):
+    page = tmp_path / "no_thead.html"
+    page.write_text(_long_table("<head></head>", thead=False))
+    pages, headed = _printed(page)
+    assert pages >= 2 and headed == 1
+    page.write_text(_long_table("<head></head>", thead=True))
+    assert _printed(page) == (pages, pages)
+    css = "<style>@media print { table { display: block } } @media screen and (max-width: " \
+          "700px) { p { color: red } }</style>"
+    assert "@media all" in _print_rules(css) and "@media not all" in _print_rules(css)
 
 
 def test_the_checks_see_a_wide_element_a_broken_image_and_a_console_error(tmp_path):
