@@ -425,9 +425,11 @@ def _sensitivity_panel(a, sub: pd.DataFrame, m: str, nominal: float, sty: dict) 
         a.axhline(at, color="0.6", lw=0.6, ls=":")
         x0, x1 = a.get_xlim()
         xs = np.array([e[0] for e in edge], dtype=float)
-        for xv in np.unique(xs):  # runs at the same value side by side
+        for xv in np.unique(xs):  # runs at the same value side by side, inside the panel
             k = np.flatnonzero(xs == xv)
-            xs[k] += 0.025 * (x1 - x0) * (np.arange(k.size) - (k.size - 1) / 2)
+            d = xv + 0.025 * (x1 - x0) * (np.arange(k.size) - (k.size - 1) / 2)
+            xlo, xhi = x0 + 0.02 * (x1 - x0), x1 - 0.02 * (x1 - x0)
+            xs[k] = d + max(xlo - d.min(), 0.0) - max(d.max() - xhi, 0.0)
         a.scatter(xs, [at] * len(xs), marker="^", facecolors="none",
                   edgecolors=[e[1] for e in edge], s=30, zorder=3)
         a.set_xlim(x0, x1)
