@@ -43,6 +43,7 @@ ENTRY_POINTS = [
     "spinectl.lookup.TorqueTable", "spinectl.linearize._linear.linearize",
     "spinectl.linearize._trim.trim", "spinectl.gains._schedule.schedule",
     "spinectl.gains._check.certify_schedule", "spinectl.export._export.export_c",
+    "spinectl.mpc._controller.NMPC",
 ]
 #: The spine file's tables that describe the plant and its fixed controllers: every key
 #: is on the model page with its status ([gains] and [mpc] are settings, documented by

@@ -51,7 +51,8 @@ explicit Runge-Kutta scheme (Heun, 3 substeps of 0.67 ms by default; ``rk4``
 optional); :meth:`NMPC.reset` checks that the steps are stable for every mode of the
 model's Jacobian (the fastest, an overdamped alternating-velocity mode of the chain,
 is near 1500 1/s) and names ``mpc.substeps`` otherwise. The
-plant's contact model (Fig 8) is not smooth; as DESIGN.md 2.6 says, the
+plant's contact model (Fig 8) is not smooth; as the model page says (docs/model.md,
+"Contact model (Fig 8)"), the
 optimisation replaces it with a bound on every node's angles, here soft and
 ``angle_margin_rad`` inside the stops: ``|theta| <= theta_max - margin + s`` with a
 slack s >= 0 priced ``soft_l1_weight s + soft_l2_weight s^2 / 2`` per node (an exact

@@ -61,6 +61,19 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
         Recorded failures: ``t_s``, ``status`` (code), ``solver_status``, ``fallback``,
         ``message``.
     settings : MPCSettings
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from spinectl import Spine, load_params, scenarios, simulate
+    >>> from spinectl.mpc import NMPC
+    >>> p = load_params()
+    >>> ctrl = NMPC(p, mode="rti", horizon=10)     # a short horizon keeps the build quick
+    >>> ctrl
+    NMPC(nmpc-rti: N = 10, dt = 2 ms, heun x3, HPIPM-OCP, preview off)
+    >>> res = simulate.run(Spine(p), scenarios.fig16(p.n, step_deg=1.0, duration_s=0.6), ctrl)
+    >>> round(float(np.degrees(res.data["theta5_rad"].iloc[-1])), 1), ctrl.stats["failures"]
+    (1.0, 0)
     """
 
     def __init__(self, params: SpineParams, mode: str = "converged", horizon: int | None = None,
