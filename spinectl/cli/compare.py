@@ -3,12 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import sys
-import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import ConfigError, as_flags
@@ -85,50 +81,7 @@ def add_cli(subparsers) -> None:
     p.add_argument("--keep-going", action="store_true", help="do not stop at the first "
                    "failed run or controller that cannot be built: run everything and write "
                    "the report (the exit status is still 1 when anything failed)")
-    p.set_defaults(func=_cmd_compare)
-
-
-class Terminated(BaseException):
-    """SIGTERM reached ``spinectl compare`` (a BaseException, as KeyboardInterrupt: no
-    ``except Exception`` of a run mistakes it for a failed run)."""
-
-
-@contextmanager
-def _stop_on_signals():
-    """SIGINT raises KeyboardInterrupt and SIGTERM :class:`Terminated` in the main
-    thread, once: a second signal while the sweep cleans up (terminating its workers,
-    removing the half-written report folder) is ignored, so that the cleanup finishes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    hit = []
-
-    def handler(signum, frame):
-        if hit:
-            return
-        hit.append(signum)
-        raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
-def _cmd_compare(a) -> int:
-    try:
-        with _stop_on_signals():
-            return _compare(a)
-    except Terminated:
-        print("spinectl compare: terminated", file=sys.stderr)
-        _leave_now(143)
-        return 143
-    except KeyboardInterrupt:
-        print("spinectl: interrupted", file=sys.stderr)
-        _leave_now(130)
-        return 130
+    p.set_defaults(func=_compare)  # signals: spinectl.cli.main (spinectl._signals)
 
 
 def _confirmed(est, yes: bool) -> bool:
@@ -145,31 +98,11 @@ def _confirmed(est, yes: bool) -> bool:
     return ans.strip().lower() in ("y", "yes")
 
 
-def _leave_now(code: int) -> None:
-    """After a signal, once the workers are gone and the temporary folders removed: end
-    the ``spinectl`` program at once, skipping the interpreter's teardown (over a second
-    of freeing CasADi's and the compiled libraries' memory). Called from Python (not as
-    the program), it returns: the caller gets the exit status."""
-    main = sys.modules.get("__main__")
-    spec = getattr(main, "__spec__", None)
-    program = (spec is not None and spec.name.startswith("spinectl.cli")) or \
-        Path(sys.argv[0] if sys.argv else "").name == "spinectl"
-    if program:
-        for f in (sys.stdout, sys.stderr):
-            try:
-                f.flush()
-            except (OSError, ValueError):
-                pass
-        os._exit(code)
-
-
 def _compare(a) -> int:
     # the library is imported here, not at the top: ``spinectl --help`` stays fast
     from .. import io, report, sweep
 
     io.check_writable(a.out, a.force)
-    if a.workers is not None and a.workers < 1:
-        raise ConfigError(f"--workers: expected an integer >= 1, got {a.workers}")
     t0 = time.perf_counter()
     spec = sweep.load_spec(a.spec)
     try:
