@@ -193,3 +193,41 @@ def table_from_coeffs(coeffs: fx.FluxCoeffs, theta_max_rad: float | None = None,
     table = TorqueTable(table.theta_rad, table.torque_Nm_per_A2,
                         source=f"eq 19 at {current_A:g} A from {src}")
     return TableResult(table, per, coeffs=coeffs)
+
+
+def table_from_spine(params, points: int = 37,
+                     current_A: float = REFERENCE_CURRENT_A) -> TableResult:
+    """The controllers' table of a spine, from its own coil model: the flux map's torque
+    where ``[flux]`` names one, else eq 19 of its coefficients, over its joint range (the
+    same code as :meth:`spinectl.lookup.TorqueTable.for_params`).
+
+    Parameters
+    ----------
+    params : SpineParams
+        The spine (its coil model and ``mechanics.joint_limit_rad``).
+    points : int
+        Number of equally spaced angles (at least 2).
+    current_A : float
+        Current [A] at which tau / i^2 is evaluated (1 A by default).
+
+    Returns
+    -------
+    TableResult
+        The table [N m/A^2]; ``coeffs`` the spine's eq-16 coefficients.
+
+    Examples
+    --------
+    >>> from spinectl import load_params
+    >>> from identification.table import table_from_spine
+    >>> res = table_from_spine(load_params(), points=5)
+    >>> res.table.source, [round(t, 4) for t in res.table.torque_Nm_per_A2]
+    ('eq 19 at 1 A', [0.0182, 0.0301, 0.0581, 0.1513, 0.9701])
+    """
+    if points < 2:
+        raise DataError(f"points: expected at least 2, got {points}")
+    table = TorqueTable.for_params(params, points, current_A)
+    method = "flux map" if params.flux_map is not None else "eq 19"
+    per = pd.DataFrame({"theta_rad": table.theta_rad, "torque_Nm_per_A2": table.torque_Nm_per_A2,
+                        "method": method, "currents_A": f"{current_A:g}", "points": 1})
+    return TableResult(table, per, coeffs=params.flux)
+

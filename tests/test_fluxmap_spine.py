@@ -161,6 +161,39 @@ def test_a_spine_file_takes_a_flux_map(tmp_path, eq16_map):
         load_params(spine)
 
 
+def test_the_table_command_reads_a_map_spine_as_the_controllers_do(tmp_path, fea_map):
+    """``spinectl table --from SPINE`` on a spine whose [flux] names a flux map tabulates
+    the map (held at its floor), exactly as TorqueTable.for_params; a coefficient file
+    naming the map does the same; without a map it stays eq 19."""
+    from spinectl import cli
+
+    (tmp_path / "map.toml").write_text(fea_map.to_toml())
+    text = data_path("spine_p1.toml").read_text()
+    spine = tmp_path / "spine.toml"
+    spine.write_text(text.replace("[flux]\n", '[flux]\nmap = "map.toml"\n', 1))
+    want = TorqueTable.for_params(load_params(spine), points=19)
+    assert "flux map" in want.source
+    assert cli.main(["table", "--from", str(spine), "--points", "19", "--out",
+                     str(tmp_path / "t.csv")]) == 0
+    got = TorqueTable.from_csv(tmp_path / "t.csv")
+    np.testing.assert_allclose(got.theta_rad, want.theta_rad, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.torque_Nm_per_A2, want.torque_Nm_per_A2, rtol=1e-12,
+                               atol=1e-12)
+    eq19 = TorqueTable.for_params(P, points=19)
+    assert np.max(np.abs(np.subtract(got.torque_Nm_per_A2, eq19.torque_Nm_per_A2))) > 1e-3
+    coeffs = tmp_path / "coeffs.toml"
+    coeffs.write_text('[flux]\nalpha = [2.5242, -1.1867, 0.1599]\nbeta = [375.9, -123.4, 8.234]\n'
+                      'map = "map.toml"\n')
+    assert cli.main(["table", "--from", str(coeffs), "--points", "19", "--out",
+                     str(tmp_path / "c.csv")]) == 0
+    np.testing.assert_allclose(TorqueTable.from_csv(tmp_path / "c.csv").torque_Nm_per_A2,
+                               want.torque_Nm_per_A2, rtol=1e-12, atol=1e-12)
+    assert cli.main(["table", "--from", str(data_path("spine_p1.toml")), "--points", "19",
+                     "--out", str(tmp_path / "e.csv")]) == 0
+    np.testing.assert_allclose(TorqueTable.from_csv(tmp_path / "e.csv").torque_Nm_per_A2,
+                               eq19.torque_Nm_per_A2, rtol=1e-12)
+
+
 def test_the_controllers_and_the_gain_design_run_on_the_fea_map(fea_map):
     """The P1 FEA map (whose left coil pulls back at -4.5 deg): the eq-20 table is held at
     its floor there, the fixed-gain cascade tracks a Fig 16 step with every joint held,

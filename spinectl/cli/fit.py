@@ -142,11 +142,13 @@ def add_cli(sub) -> None:
         "table", help="torque lookup table at 1 A (eq 20) from torque data or a flux model",
         description="Build the normalised torque table tau_lookup(theta, 1 A) of eq 20 that "
         "the controllers interpolate: from torque data (tau / i^2 at 1 A per angle) or from "
-        "a flux model (eq 19 at 1 A).",
+        "a flux model (eq 19 at 1 A, or a flux map's torque at 1 A where the file names one).",
         epilog=TABLE_EPILOG, formatter_class=fmt)
     p.add_argument("csv", type=Path, nargs="?", metavar="TORQUE.csv", help="torque data")
     p.add_argument("--from", dest="coeffs", type=Path, metavar="COEFFS.toml",
-                   help="a coefficient file (or any TOML with a [flux] table) instead of data")
+                   help="a coefficient file (or any TOML with a [flux] table) instead of data; "
+                   "where its [flux] names a flux map (map = ...), the map's torque, as the "
+                   "controllers read it")
     p.add_argument("--out", type=Path, required=True, metavar="TABLE.csv", help="table to write")
     p.add_argument("--points", type=int, default=37,
                    help="--from: number of angles (default 37)")
@@ -355,6 +357,28 @@ def cmd_fit_steps(a) -> int:
     return 0
 
 
+def _map_spine(path: Path, theta_max_deg: float | None):
+    """The spine whose coil model a ``--from`` file gives when its ``[flux]`` names a flux
+    map: the file itself when it is a spine file, else the default spine with the file's
+    coefficients and map (over ``theta_max_deg`` when given); None without a map."""
+    from ..io import read_toml
+    from ..params import load_coeffs, load_params
+
+    doc = read_toml(path, "coefficient file")
+    if not isinstance(doc.get("flux"), dict) or "map" not in doc["flux"]:
+        return None
+    if "mechanics" in doc:
+        spine = load_params(path)
+    else:
+        from ..fluxmap import FluxMap
+
+        spine = load_params().with_(flux=load_coeffs(path),
+                                    flux_map=FluxMap.from_toml(path.parent / doc["flux"]["map"]))
+    if theta_max_deg:
+        spine = spine.with_(joint_limit_rad=math.radians(theta_max_deg))
+    return spine
+
+
 def cmd_table(a) -> int:
     """Run ``spinectl table``.
 
@@ -368,7 +392,7 @@ def cmd_table(a) -> int:
     int
         Exit status.
     """
-    from identification.table import table_from_coeffs, table_from_torque
+    from identification.table import table_from_coeffs, table_from_spine, table_from_torque
 
     from ..params import load_coeffs
 
@@ -379,6 +403,8 @@ def cmd_table(a) -> int:
         res = table_from_torque(a.csv, current_tol_A=a.current_tol)
         if a.model is not None:
             res.coeffs = load_coeffs(a.model)
+    elif (spine := _map_spine(a.coeffs, a.theta_max_deg)) is not None:
+        res = table_from_spine(spine, a.points)  # the coil model the controllers read
     else:
         theta_max = math.radians(a.theta_max_deg) if a.theta_max_deg else None
         res = table_from_coeffs(load_coeffs(a.coeffs), theta_max, a.points)
