@@ -505,3 +505,29 @@ def test_cli_simulate_open_loop_still_writes_a_csv(tmp_path):
     out = tmp_path / "fig9.csv"
     assert main(["simulate", "--duration", "0.2", "--out", str(out)]) == 0
     assert pd.read_csv(out)["theta1_rad"].iloc[-1] > 0
+
+
+def test_a_run_as_python_controls_time_response_names_its_signals():
+    """SimResult.to_timeresponse: python-control's TimeResponseData with the run's signals
+    under their own labels; the angle states differentiate into the rate states (the
+    labels name the right rows), the inputs are the duties the plant got, and a column the
+    run lacks is named."""
+    import control
+
+    r = ctl.run(MODEL, scn.fig16(N, step_deg=2.0, duration_s=0.4), ctl.make("pi-torque", P))
+    resp = r.to_timeresponse()
+    assert isinstance(resp, control.TimeResponseData)
+    t = resp.time
+    for j in range(1, N + 1):
+        th = resp.states[resp.state_labels.index(f"theta{j}_rad")]
+        om = resp.states[resp.state_labels.index(f"omega{j}_radps")]
+        np.testing.assert_allclose(np.gradient(th, t)[5:-5], om[5:-5],
+                                   atol=0.02 * np.abs(om).max() + 1e-6)
+        np.testing.assert_array_equal(resp.inputs[resp.input_labels.index(f"duty_left{j}")],
+                                      r.data[f"duty_left{j}"].to_numpy())
+    np.testing.assert_array_equal(resp.outputs[resp.output_labels.index("i_left5_A")],
+                                  r.data["i_left5_A"].to_numpy())
+    own = r.to_timeresponse(outputs=["power_W"])
+    assert own.output_labels == ["power_W"] and own.outputs.shape == (1, t.size)
+    with pytest.raises(SimulationError, match="nowhere_W"):
+        r.to_timeresponse(outputs=["nowhere_W"])

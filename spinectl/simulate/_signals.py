@@ -75,6 +75,54 @@ class SimResult:
         return (f"SimResult({self.controller} on {self.scenario}: {len(self.data)} samples of "
                 f"{self.dt_s:g} s, final angles [{th}] deg, wall {self.wall_s:.2f} s)")
 
+    def to_timeresponse(self, outputs=None):
+        """The run as python-control's ``TimeResponseData``, signals named.
+
+        Parameters
+        ----------
+        outputs : list of str, optional
+            Columns of :attr:`data` to give as outputs (default: the joint angles [rad],
+            then the left and right coil currents [A], the measurement the controllers
+            read).
+
+        Returns
+        -------
+        control.TimeResponseData
+            ``time`` [s]; ``states`` the plant's continuous states (joint angles [rad],
+            rates [rad/s], left and right coil flux linkages [Wb]); ``inputs`` the duty
+            cycles of the left and right coils; ``outputs`` as asked; labels the column
+            names, so ``resp.outputs[resp.output_labels.index("theta5_rad")]`` is joint 5.
+
+        Examples
+        --------
+        >>> from spinectl import Spine, controllers, load_params, scenarios
+        >>> p = load_params()
+        >>> r = controllers.run(Spine(p), scenarios.fig16(p.n, step_deg=1.0, duration_s=0.05),
+        ...                     controllers.make("pi-torque", p))
+        >>> resp = r.to_timeresponse()
+        >>> resp.states.shape, resp.input_labels[:2], resp.output_labels[4]
+        ((20, 500), ['duty_left1', 'duty_left2'], 'theta5_rad')
+        """
+        import control
+
+        d = self.data
+        n = sum(1 for c in d.columns if c.startswith("theta") and c.endswith("_rad"))
+        j = range(1, n + 1)
+        states = ([f"theta{k}_rad" for k in j] + [f"omega{k}_radps" for k in j]
+                  + [f"flux_left{k}_Wb" for k in j] + [f"flux_right{k}_Wb" for k in j])
+        inputs = [f"duty_left{k}" for k in j] + [f"duty_right{k}" for k in j]
+        outputs = list(outputs) if outputs is not None else (
+            [f"theta{k}_rad" for k in j] + [f"i_left{k}_A" for k in j]
+            + [f"i_right{k}_A" for k in j])
+        missing = [c for c in states + inputs + outputs if c not in d.columns]
+        if missing:
+            raise SimulationError(f"to_timeresponse: the run has no column(s) {missing}")
+        return control.TimeResponseData(
+            d["t_s"].to_numpy(), d[outputs].to_numpy().T, states=d[states].to_numpy().T,
+            inputs=d[inputs].to_numpy().T, output_labels=outputs, state_labels=states,
+            input_labels=inputs, title=f"{self.controller} on {self.scenario}",
+            sysname=self.controller)
+
 
 def _log_names(model: Spine, ctrl: RolledController) -> list[str]:
     n = model.n
