@@ -557,6 +557,9 @@ def test_python_side_runs_estimated_too_slow_are_not_run_nor_cached(tmp_path):
     assert py and all(r.error_kind == "too-slow" and r.error.startswith(
         "not run (too slow: estimated") for r in py)
     assert not any(r.error for r in res.results.values() if r.controller == "pi-current")
+    est = sweep.estimate(spec, cache=tmp_path / "c")  # they will not run again: not counted
+    assert (est.runs, est.too_slow, est.seconds) == (0, len(py), 0.0)
+    assert f"{len(py)} not run: estimated too slow" in str(est)
     again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False,
                           allow_plugins=True)
     assert not any(r.key in again.cached for r in py)  # never cached

@@ -91,6 +91,9 @@ class Estimate(NamedTuple):
         rolled controllers, so a Python-side one (NMPC) can take much longer.
     workers : int
         The workers the runs are spread over.
+    too_slow : int
+        Runs that will be left out ("not run") on the estimate of a cached build of
+        their controller (not counted in ``runs`` nor ``seconds``).
     """
 
     seconds: float
@@ -98,13 +101,15 @@ class Estimate(NamedTuple):
     cached: int
     untimed: int
     workers: int
+    too_slow: int = 0
 
     def __str__(self):
         m = self.seconds / 60
         when = f"{m:.0f} min" if m >= 1 else f"{self.seconds:.0f} s"
         s = (f"estimated run time: {when} for {self.runs} run{'s' if self.runs != 1 else ''} "
              f"on {self.workers} "
-             f"worker{'s' if self.workers > 1 else ''} ({self.cached} cached)")
+             f"worker{'s' if self.workers > 1 else ''} ({self.cached} cached"
+             + (f", {self.too_slow} not run: estimated too slow)" if self.too_slow else ")"))
         if self.untimed:
             s += (f"; {self.untimed} runs of controllers not built before are counted as "
                   "rolled ones (Python-side ones take longer)")
@@ -116,7 +121,8 @@ def estimate(spec: SweepSpec | str | Path | None = None, *, workers: int = 1,
              recompute: bool = False) -> Estimate:
     """Estimate a sweep's run time before running it, with the cost estimator the
     scheduler uses (a Python-side controller's steady CPU time per sample, from the
-    cache, x its samples; a rolled run about 0.1 s per simulated second).
+    cache, x its samples; a rolled run about 0.1 s per simulated second). Runs that a
+    cached build's estimate leaves out ("not run", too slow) are counted apart.
 
     Parameters
     ----------
@@ -140,12 +146,18 @@ def estimate(spec: SweepSpec | str | Path | None = None, *, workers: int = 1,
     todo = [t for t in plan.tasks if recompute or t.key not in cache]
     infos = {r.name: cache.get_info(r) for r in plan.requests
              if any(t.controller.name == r.name for t in todo)}
-    total, untimed = 0.0, 0
+    slow: dict = {}
+    for name, info in infos.items():
+        slow.update(_too_slow(spec, [t for t in plan.tasks if t.controller.name == name], info))
+    total, untimed, left = 0.0, 0, 0
     for t in todo:
         info = infos.get(t.controller.name)
+        if t.key in slow:
+            left += 1
+            continue
         if info is None or info.error:
             untimed += 1
             info = ControllerInfo(t.controller.name, kind="rolled")
         total += _cost(t, info)
-    return Estimate(total / max(workers, 1), len(todo), len(plan.tasks) - len(todo),
-                    untimed, max(workers, 1))
+    return Estimate(total / max(workers, 1), len(todo) - left, len(plan.tasks) - len(todo),
+                    untimed, max(workers, 1), left)
