@@ -13,7 +13,7 @@ PACKAGES = ("spinectl", "identification")
 
 #: Layers: a module may import from its own layer or lower ones, never from a higher one.
 LAYERS = {
-    0: ("errors", "io", "fingerprint", "config", "data", "templates", "_watch"),
+    0: ("errors", "io", "fingerprint", "config", "data", "templates", "_watch", "_signals"),
     1: ("params", "flux", "lookup", "mechanics", "fluxmap"),
     2: ("model", "codegen", "scenarios", "scenario_limits", "metrics"),
     3: ("simulate", "linearize"),

@@ -11,13 +11,15 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .. import _signals
 from ..errors import ConfigError, OutputExistsError, SpinectlError, option
 from . import _guard
-from ._csv import Table, cell_problem
-from ._csv import open_csv as _open_csv
 from ._guard import check_regular, guard, session
+
+if TYPE_CHECKING:
+    from ._csv import Table
 
 __all__ = ["Table", "atomic_write", "cell_problem", "check_regular", "check_writable",
            "csv_bytes", "data_path", "guard", "open_table", "output_dir", "read_table",
@@ -245,7 +247,9 @@ def open_table(path: str | Path, allow_empty: bool = False) -> Table:
     DataError
         One line naming the file when it is missing, not UTF-8, empty or has no data row.
     """
-    return _open_csv(path, allow_empty)
+    from ._csv import open_csv  # numpy and pandas: not for `spinectl --help`
+
+    return open_csv(path, allow_empty)
 
 
 def read_table(path: str | Path, numeric=(), text=(), finite: bool = True,
@@ -275,7 +279,9 @@ def read_table(path: str | Path, numeric=(), text=(), finite: bool = True,
         One line naming the file, and the row (its line in the file) and the column of
         the first bad cell, or the missing column.
     """
-    t = _open_csv(path)
+    from ._csv import open_csv
+
+    t = open_csv(path)
     missing = [c for c in (*numeric, *text) if c not in t.raw]
     if missing:
         t.fail(f"missing column '{missing[0]}' (columns are {t.columns})")
@@ -304,3 +310,14 @@ def csv_bytes(df) -> bytes:
     np.savetxt(buf, df.to_numpy(dtype=float), fmt="%.7g", delimiter=",",
                header=",".join(df.columns), comments="")
     return buf.getvalue().encode()
+
+
+def __getattr__(name: str):
+    """The CSV reader's names, imported on first use (numpy and pandas are not needed by
+    ``spinectl --help``)."""
+    if name in ("Table", "cell_problem"):
+        from . import _csv
+
+        return getattr(_csv, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+

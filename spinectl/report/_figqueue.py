@@ -39,11 +39,12 @@ def _canonical(obj):
 
 
 def _job_key(job) -> str:
-    """Hash of a figure job (function, arguments by value, format) and of this module's
-    source."""
-    from . import _figures
+    """Hash of a figure job (function, arguments by value, format) and of the source of
+    the modules that draw and encode it."""
+    from . import _figfile, _figures
 
-    h = hashlib.sha256(Path(_figures.__file__).read_bytes())
+    h = hashlib.sha256(Path(_figures.__file__).read_bytes()
+                       + Path(_figfile.__file__).read_bytes())
     h.update(pickle.dumps(_canonical(job), protocol=pickle.HIGHEST_PROTOCOL))
     return h.hexdigest()[:32]
 
