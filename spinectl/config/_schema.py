@@ -7,13 +7,15 @@ unit from the metadata. :func:`parse` reads one TOML table into such a record an
 raises one :class:`~spinectl.errors.ConfigError` line naming the file, the field and
 what was expected: an unknown key (with the closest valid name), a missing field, a
 wrong type, a non-finite number (also inside lists), a value out of range, a list of
-the wrong length.
+the wrong length. :func:`check` applies the same type and range checks to a record built
+in code (the records call it from ``__post_init__``), with the same message less the file.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import types
 import typing
@@ -271,7 +273,65 @@ def parse(cls, table, where: str, section: str, *, joints: int | None = None,
         value = table[key]
         kw[key] = None if (value is None and optional) else _convert(
             value, kind, f.metadata[_KEY], name, joints)
-    return cls(**kw) if base is None else dataclasses.replace(base, **kw)
+    try:
+        return cls(**kw) if base is None else dataclasses.replace(base, **kw)
+    except ConfigError as e:  # a check of the record's own (__post_init__): name the file
+        raise ConfigError(f"{where}: {e}") from None
+
+
+@functools.cache
+def _settings(cls) -> tuple:
+    """(name, base type, optional, checks) of every field of ``cls`` declared with
+    :func:`setting`."""
+    hints = typing.get_type_hints(cls)
+    return tuple((f.name, *_unwrap(hints[f.name]), f.metadata[_KEY])
+                 for f in dataclasses.fields(cls) if _KEY in f.metadata)
+
+
+def _plain(value):
+    """A value as TOML would give it: numpy scalars and arrays as Python numbers and
+    lists, tuples element by element."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def check(record, section: str) -> None:
+    """Raise on the first field of ``record`` outside its type or range, as :func:`parse`
+    would for the same value read from a file.
+
+    The records of the configuration tables call it from ``__post_init__``, so that a
+    record built by its constructor, by :func:`dataclasses.replace` or from a file
+    refuses the same values with the same message. List lengths that depend on the
+    number of joints are the loader's (:func:`parse` with ``joints``).
+
+    Parameters
+    ----------
+    record : dataclass instance
+        A record whose fields are declared with :func:`setting`.
+    section : str
+        Name of the record's table in a parameter file, e.g. ``"gains"``.
+
+    Raises
+    ------
+    ConfigError
+        One line: ``"field '<section>.<key>': expected ..., got ..."`` (what
+        :func:`parse` says after the file's name).
+
+    Examples
+    --------
+    >>> from spinectl.params import Load
+    >>> Load(mass_kg=0.458, arm_m=0.0)
+    Traceback (most recent call last):
+        ...
+    spinectl.errors.ConfigError: field 'load.arm_m': expected a number > 0, got 0.0
+    """
+    for key, kind, optional, m in _settings(type(record)):
+        value = getattr(record, key)
+        if not (value is None and optional):
+            _convert(_plain(value), kind, m, f"field '{section}.{key}'", None)
 
 
 def check_keys(table: dict, valid, where: str, section: str | None = None) -> None:

@@ -5,15 +5,27 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-from ..config import setting
+from ..config import check, setting, show
 from ..errors import ConfigError
+from ._records import Mechanics
 
-if TYPE_CHECKING:
-    from ._load import SpineParams
+
+class _Spine(Protocol):
+    """What the targets read of a spine (:class:`~spinectl.params.SpineParams` has it):
+    typed by its shape, so that this module does not import the one that builds spines."""
+
+    @property
+    def source(self) -> str: ...
+
+    @property
+    def gains(self) -> GainTargets | None: ...
+
+    @property
+    def mechanics(self) -> Mechanics: ...
 
 
 @dataclass(frozen=True)
@@ -125,8 +137,15 @@ class GainTargets:
     check_load_factor: float = setting(1.2, ge=1, le=3)
     governor_ramp_s: float = setting(0.75, unit="s", gt=0, le=10)
 
+    def __post_init__(self):
+        check(self, "gains")  # the schema's types and ranges, as the file loader's
+        spans, loads = np.size(self.grid_span), np.size(self.loads_kg)
+        if spans not in (1, loads):
+            raise ConfigError(f"field 'gains.grid_span': expected one number or {loads} (one "
+                              f"per load of loads_kg), got {show(self.grid_span)}")
+
     @classmethod
-    def from_params(cls, params: SpineParams) -> GainTargets:
+    def from_params(cls, params: _Spine) -> GainTargets:
         """The ``[gains]`` table of ``params`` (validated when the file was loaded).
 
         Parameters
@@ -150,7 +169,8 @@ class GainTargets:
         return params.gains
 
     def with_(self, **kw) -> GainTargets:
-        """Copy with fields replaced (``outer_crossover_radps`` may be a scalar).
+        """Copy with fields replaced (``outer_crossover_radps`` may be a scalar), checked as
+        the constructor and the file loader check them.
 
         Parameters
         ----------
@@ -161,6 +181,11 @@ class GainTargets:
         Returns
         -------
         GainTargets
+
+        Raises
+        ------
+        ConfigError
+            A value outside its field's range, naming the field (``'gains.<field>'``).
         """
         if "outer_crossover_radps" in kw:
             v = np.atleast_1d(np.asarray(kw["outer_crossover_radps"], dtype=float))
@@ -189,7 +214,7 @@ class GainTargets:
         load = loads[0] if load_kg is None else float(load_kg)
         return float(np.interp(load, loads, np.asarray(self.grid_span)[order]))
 
-    def grid(self, params: SpineParams, load_kg: float | None = None) -> np.ndarray:
+    def grid(self, params: _Spine, load_kg: float | None = None) -> np.ndarray:
         """Schedule grid of joint angles [rad] (symmetric, increasing) at a tip load.
 
         Parameters

@@ -29,8 +29,9 @@ DEFAULT_SPINE = "spine_p1.toml"
 @dataclass(frozen=True)
 class SpineParams:
     """All parameters of one spine, one typed record per table of the parameter file.
-    Use :func:`dataclasses.replace` (or :meth:`with_`) to derive perturbed copies; they
-    stay validated.
+    Use :meth:`with_` to derive perturbed copies: they are validated as a file is. Each
+    record checks its own fields' types and ranges when it is built (also by
+    :func:`dataclasses.replace`); :func:`validate` adds the checks across records.
 
     Attributes
     ----------
@@ -124,8 +125,8 @@ class SpineParams:
             for sub in _RECORDS:
                 rec = getattr(new, sub)
                 if k in {f.name for f in dataclasses.fields(rec)}:
-                    rec = _reparsed(dataclasses.replace(rec, **{k: v}), "parameters", sub,
-                                    new.n if sub != "mechanics" else None)
+                    rec = _reparsed(rec, "parameters", sub,
+                                    new.n if sub != "mechanics" else None, **{k: v})
                     new = dataclasses.replace(new, **{sub: rec})
                     break
             else:
@@ -322,10 +323,11 @@ def _plain(value):
     return value
 
 
-def _reparsed(rec, where: str, section: str, joints: int | None):
-    """``rec`` checked again by the schema (values set in code) and normalised."""
-    table = {f.name: _plain(getattr(rec, f.name)) for f in dataclasses.fields(rec)
-             if getattr(rec, f.name) is not None}
+def _reparsed(rec, where: str, section: str, joints: int | None, **changes):
+    """``rec`` with ``changes`` checked again by the schema as a file's table (the list
+    lengths per joint too) and normalised."""
+    values = {f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)} | changes
+    table = {k: _plain(v) for k, v in values.items() if v is not None}
     return parse(type(rec), table, where, section, joints=joints)
 
 
@@ -351,10 +353,7 @@ def validate(p: SpineParams, where: str | None = None) -> None:
     for sec in (*_RECORDS, "control"):
         _reparsed(getattr(p, sec), where, sec, n)
     if p.gains is not None:
-        g = _reparsed(p.gains, where, "gains", n)
-        if len(g.grid_span) not in (1, len(g.loads_kg)):
-            bad("gains.grid_span", f"one number or {len(g.loads_kg)} (one per load of "
-                "loads_kg)", g.grid_span)
+        _reparsed(p.gains, where, "gains", n)
     m = p.mechanics
     if m.inertia_com_kgm2 < 0:
         ml2 = m.module_mass_kg * m.com_distance_m**2

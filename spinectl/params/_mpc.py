@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-from ..config import parse, setting
+from ..config import check, parse, setting
 from ..errors import ConfigError
-
-if TYPE_CHECKING:
-    from ._load import SpineParams
 
 #: Modes of the NMPC.
 MODES = ("converged", "rti")
@@ -25,6 +22,17 @@ QP_MODES = ("speed_abs", "speed", "balance", "robust")
 CONVERGED_SOLVERS = ("sqp", "ipopt")
 #: What the RTI's feedback phase does between the measurement and the duty.
 FEEDBACKS = ("qp", "sensitivity")
+
+
+class _Spine(Protocol):
+    """What the settings read of a spine (:class:`~spinectl.params.SpineParams` has it):
+    typed by its shape, so that this module does not import the one that builds spines."""
+
+    @property
+    def source(self) -> str: ...
+
+    @property
+    def mpc(self) -> MPCSettings | None: ...
 
 
 @dataclass(frozen=True)
@@ -192,8 +200,11 @@ class MPCSettings:
     compile: bool = setting(True)
     threads: int = setting(1, ge=1, le=64)
 
+    def __post_init__(self):
+        check(self, "mpc")  # the schema's types and ranges, as the file loader's
+
     @classmethod
-    def from_params(cls, params: SpineParams, **overrides) -> MPCSettings:
+    def from_params(cls, params: _Spine, **overrides) -> MPCSettings:
         """Defaults, then the ``[mpc]`` table of ``params``, then ``overrides``.
 
         Parameters

@@ -1,12 +1,13 @@
 """Records of the spine parameter file's tables: ``[mechanics]``, ``[load]``,
 ``[electrical]``, ``[geometry]``, ``[timing]`` and ``[control]``, with each field's
-type, unit and physical range (checked by :func:`spinectl.config.parse`)."""
+type, unit and physical range: checked when a record is built (:func:`spinectl.config.check`,
+from ``__post_init__``) and when a file is read (:func:`spinectl.config.parse`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..config import setting
+from ..config import check, setting
 from ..errors import ConfigError
 
 
@@ -50,6 +51,9 @@ class Mechanics:
     damping_Nms_per_rad: tuple[float, ...] | None = setting(None, unit="N m s/rad", ge=0,
                                                             per_joint=True)
 
+    def __post_init__(self):
+        check(self, "mechanics")  # the schema's types and ranges, as the file loader's
+
     @property
     def inertia_com_kgm2(self) -> float:
         """Rotational inertia about the centre of mass, I_c = I_joint - m l_c^2."""
@@ -71,6 +75,9 @@ class Load:
     mass_kg: float = setting(unit="kg", ge=0)
     arm_m: float = setting(unit="m", gt=0)
 
+    def __post_init__(self):
+        check(self, "load")  # the schema's types and ranges, as the file loader's
+
 
 @dataclass(frozen=True)
 class Electrical:
@@ -90,6 +97,9 @@ class Electrical:
     bus_voltage_V: float = setting(unit="V", gt=0)
     current_limit_A: float = setting(unit="A", gt=0)
 
+    def __post_init__(self):
+        check(self, "electrical")  # the schema's types and ranges, as the file loader's
+
 
 @dataclass(frozen=True)
 class Geometry:
@@ -107,6 +117,9 @@ class Geometry:
     height_m: float = setting(unit="m", gt=0)
     depth_m: float = setting(unit="m", gt=0)
     flexibility_rad: float = setting(unit="rad", gt=0)
+
+    def __post_init__(self):
+        check(self, "geometry")  # the schema's types and ranges, as the file loader's
 
 
 @dataclass(frozen=True)
@@ -126,6 +139,9 @@ class Timing:
     plant_dt_s: float = setting(unit="s", gt=0)
     inner_dt_s: float = setting(unit="s", gt=0)
     outer_dt_s: float = setting(unit="s", gt=0)
+
+    def __post_init__(self):
+        check(self, "timing")  # the schema's types and ranges, as the file loader's
 
 
 @dataclass(frozen=True)
@@ -164,6 +180,9 @@ class ControlSettings:
     encoder_resolution_rad: float = setting(0.0, unit="rad", ge=0)
     current_noise_A: float = setting(0.0, unit="A", ge=0)
     sensor_seed: int = setting(0, ge=0)
+
+    def __post_init__(self):
+        check(self, "control")  # the schema's types and ranges, as the file loader's
 
     def gain(self, key: str, where: str) -> tuple[float, ...]:
         """A gain field that must be present (one value per joint).
