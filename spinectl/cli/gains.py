@@ -10,6 +10,12 @@ from ..errors import ConfigError
 
 #: The --arch choices (spinectl.gains.NAMES, spelled out so that --help imports nothing).
 NAMES = ("pi-current", "pi-torque", "pid-current", "pid-torque")
+#: The [gains] fields the options set: field -> (attribute, option).
+FLAGS = {"grid_points": ("points", "--points"),
+         "outer_crossover_radps": ("crossover", "--crossover"),
+         "outer_phase_margin_deg": ("phase_margin", "--phase-margin"),
+         "inner_bandwidth_radps": ("bandwidth", "--bandwidth"),
+         "loads_kg": ("load_kg", "--loads-kg")}
 
 
 def _cmd_gains(a) -> int:
@@ -19,21 +25,7 @@ def _cmd_gains(a) -> int:
 
     par = load_params(a.params)
     arch = a.arch
-    targets = GainTargets.from_params(par)
-    changes = {}
-    if a.points is not None:
-        changes["grid_points"] = a.points
-    if a.crossover is not None:
-        changes["outer_crossover_radps"] = a.crossover
-    if a.phase_margin is not None:
-        changes["outer_phase_margin_deg"] = a.phase_margin
-    if a.bandwidth is not None:
-        changes["inner_bandwidth_radps"] = a.bandwidth
-    if a.load_kg is not None:
-        changes["loads_kg"] = tuple(a.load_kg)
-    targets = targets.with_(**changes) if changes else targets
-    if targets.grid_points < 3:
-        raise ConfigError("--points: expected an integer >= 3")
+    targets = _targets(GainTargets.from_params(par), a)
     if a.envelope_deg is not None and not 0 < a.envelope_deg < 90:
         raise ConfigError(f"--envelope-deg: expected an angle in (0, 90) deg, got "
                           f"{a.envelope_deg:g}")
@@ -91,6 +83,20 @@ def _cmd_gains(a) -> int:
                   file=sys.stderr)
             code = code or 3
     return code
+
+
+def _targets(targets, a):
+    """The ``[gains]`` targets with the options' values, checked by the targets (an error
+    names the option that set the field)."""
+    given = {field: getattr(a, dest) for field, (dest, _) in FLAGS.items()}
+    changes = {k: tuple(v) if isinstance(v, list) else v
+               for k, v in given.items() if v is not None}
+    try:
+        return targets.with_(**changes) if changes else targets
+    except ConfigError as e:
+        head, sep, rest = str(e).partition(": ")
+        flag = next((f for k, (_, f) in FLAGS.items() if head == f"field 'gains.{k}'"), None)
+        raise (ConfigError(f"{flag}: {rest}") if sep and flag else e) from None
 
 
 def _envelope_verdict(sch, want_deg: float, out) -> int:
