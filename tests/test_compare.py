@@ -620,6 +620,15 @@ def test_default_compare_reports_every_available_controller(default_comparison, 
         assert c in set(default_runs["controller"]) or f"{c}</b> was skipped" in html, c
 
 
+def _left_out_by_the_limits(run, spec) -> bool:
+    """A run left out on its estimate, as the spec's limits say: over the run limit, or
+    in a group that would pass the controller's limit."""
+    why = run["error"]
+    return why.startswith("not run (too slow: estimated") and (
+        run["estimated_s"] > spec.max_estimated_run_s
+        or f"would pass the sweep's {spec.max_estimated_controller_s:g} s" in why)
+
+
 FIG16 = [f"fig16-{s}deg-j5" for s in (1, 2, 3, 4)]
 TABLE3 = [f"table3-{a}deg" for a in (0, 1, 2, 3, 4)]
 
@@ -641,8 +650,7 @@ def test_default_compare_runs_every_controller_in_every_step_and_hold(default_ru
             assert len(mine) == 1, (c, sc)
             (st,) = mine["status"]
             if c == "nmpc" and st == "not run":  # the reference optimum: too slow today
-                assert mine["error"].iloc[0].startswith("not run (too slow: estimated")
-                assert mine["estimated_s"].iloc[0] > spec.max_estimated_run_s
+                assert _left_out_by_the_limits(mine.iloc[0], spec), mine["error"].iloc[0]
                 continue
             assert st == "ok", (c, sc, mine["error"].iloc[0])
 
@@ -668,7 +676,7 @@ def test_default_compare_records_every_nmpc_estimate_beside_its_time(default_run
     assert default_runs.loc[~py, "estimated_s"].isna().all()  # rolled: never left out
     left = default_runs[default_runs.status != "ok"]
     assert set(left["status"]) <= {"not run"} and set(left["controller"]) <= {"nmpc"}
-    assert (left["estimated_s"] > spec.max_estimated_run_s).all()
+    assert all(_left_out_by_the_limits(r, spec) for _, r in left.iterrows())
 
 
 def test_the_sweep_library_does_not_import_the_report_nor_the_cli():
