@@ -151,8 +151,8 @@ def compare_cli(out: Path, cache_root: Path, result_cache: Path,
         raise SystemExit(f"spinectl compare failed (exit status {r.returncode}):\n"
                          f"{r.stderr[-3000:]}")
     cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-    last = [ln for ln in r.stdout.splitlines() if ln.startswith("SweepResult")]
-    print(f"    {last[0] if last else r.stdout.strip()}")
+    for ln in r.stdout.strip().splitlines():  # what the command printed
+        print(f"    | {ln}")
     if r.returncode:
         print(f"    exit status 1: {r.stderr.strip().splitlines()[-1]}")
     runs = pd.read_csv(out / "runs.csv", keep_default_na=False, na_values=[""])
