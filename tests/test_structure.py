@@ -1,5 +1,6 @@
-"""The package's structure: layers that import downwards only, no import circle, no module
-over 600 lines."""
+"""The package's structure: layers that import downwards only, no import circle between
+components nor between modules (imports for type checking and inside functions count), no
+module over 600 lines."""
 
 from __future__ import annotations
 
@@ -34,10 +35,11 @@ def component(module: str) -> str | None:
     return None
 
 
-def modules():
-    for pkg in PACKAGES:
-        for f in sorted((ROOT / pkg).rglob("*.py")):
-            rel = f.relative_to(ROOT).with_suffix("")
+def modules(root: Path = ROOT, packages=PACKAGES):
+    """(dotted name, path) of every module of ``packages`` under ``root``."""
+    for pkg in packages:
+        for f in sorted((root / pkg).rglob("*.py")):
+            rel = f.relative_to(root).with_suffix("")
             parts = list(rel.parts)
             if parts[-1] == "__init__":
                 parts = parts[:-1]
@@ -89,7 +91,112 @@ def test_imports_go_down_the_layers():
     assert not bad, "\n".join(bad)
 
 
+def module_imports(name: str, path: Path, known):
+    """(module, line) of every module of ``known`` that module ``name`` imports: the module
+    an import reads from (``from .a import f``: ``a``; ``from . import a``: ``a``, not the
+    package; ``from . import f``: the package's ``__init__``); every import statement, those
+    under ``if TYPE_CHECKING:`` and inside functions too."""
+    base = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                parts = a.name.split(".")
+                hit = next((".".join(parts[:k]) for k in range(len(parts), 0, -1)
+                            if ".".join(parts[:k]) in known), None)
+                if hit:
+                    yield hit, node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                stem = base[:len(base) - node.level + 1]
+                mod = ".".join(stem + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            for a in node.names:
+                if f"{mod}.{a.name}" in known:
+                    yield f"{mod}.{a.name}", node.lineno
+                elif mod in known:
+                    yield mod, node.lineno
+
+
+def module_graph(root: Path = ROOT, packages=PACKAGES) -> dict[str, dict[str, str]]:
+    """Module -> {module it imports: where (``file:line`` of the first import)}."""
+    found = dict(modules(root, packages))
+    graph: dict[str, dict[str, str]] = {}
+    for name, path in found.items():
+        out = graph.setdefault(name, {})
+        for target, line in module_imports(name, path, found):
+            if target != name:
+                out.setdefault(target, f"{path.relative_to(root)}:{line}")
+    return graph
+
+
+def circles(graph: dict[str, dict[str, str]]) -> list[list[str]]:
+    """The import circles of ``graph``: its strongly connected components of more than one
+    module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found = []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while not comp or comp[-1] != v:
+                comp.append(stack.pop())
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+def describe(graph, circle) -> str:
+    """A circle as the imports that close it: ``a -> b (file:line)``."""
+    inside = set(circle)
+    return "; ".join(f"{a} -> {b} ({where})" for a in circle
+                     for b, where in sorted(graph[a].items()) if b in inside)
+
+
+def test_no_import_circle_between_modules():
+    graph = module_graph()
+    found = [describe(graph, c) for c in circles(graph)]
+    assert not found, "\n".join(found)
+
+
+def test_the_module_circle_check_finds_a_circle_through_type_checking(tmp_path):
+    """Negative control: two modules that import each other, one of them only for type
+    checking, are a circle; importing a sibling through the package (``from . import a``)
+    and the package's ``__init__`` importing its modules are not."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("from .a import A\nfrom .c import C\n")
+    (pkg / "a.py").write_text("from .b import B\n\n\nclass A(B):\n    pass\n")
+    (pkg / "b.py").write_text("from __future__ import annotations\n\n"
+                              "from typing import TYPE_CHECKING\n\n"
+                              "if TYPE_CHECKING:\n    from .a import A\n\n\n"
+                              "class B:\n    def copy(self) -> A: ...\n")
+    (pkg / "c.py").write_text("from . import a\n\n\nclass C(a.A):\n    pass\n")
+    graph = module_graph(tmp_path, ("pkg",))
+    assert graph["pkg.c"] == {"pkg.a": "pkg/c.py:1"}
+    assert circles(graph) == [["pkg.a", "pkg.b"]]
+    assert describe(graph, ["pkg.a", "pkg.b"]) == ("pkg.a -> pkg.b (pkg/a.py:1); "
+                                                   "pkg.b -> pkg.a (pkg/b.py:6)")
+    (pkg / "b.py").write_text("class B:\n    pass\n")
+    assert circles(module_graph(tmp_path, ("pkg",))) == []
+
+
 def test_no_import_circle():
+    """Between components (packages of spinectl, and identification)."""
     graph: dict[str, set] = {}
     for src, dst, _ in edges():
         graph.setdefault(src, set()).add(dst)
