@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from spinectl.config import parse, setting, show
+from spinectl.config import check, parse, setting, show
 from spinectl.errors import ConfigError
 from spinectl.params import MPCSettings, load_params
 
@@ -60,6 +60,35 @@ def test_every_bad_value_is_one_line_naming_the_field(change, expect):
 
 def test_missing_required_field_is_named():
     assert "missing field 'sec.gain'" in err({"n": 2, "springs": [1, 2]})
+
+
+@dataclass(frozen=True)
+class Checked(Rec):
+    """A record that checks itself when built, as the settings records do."""
+
+    def __post_init__(self):
+        check(self, "sec")
+        if self.n > len(self.springs):
+            raise ConfigError(f"field 'sec.n': expected at most one joint per spring, "
+                              f"got {self.n}")
+
+
+def test_a_record_built_in_code_is_refused_as_the_file_is():
+    with pytest.raises(ConfigError) as built:
+        Checked(n=2, gain=0.0, springs=(1.0, 2.0))
+    assert str(built.value) == "field 'sec.gain': expected a number > 0, got 0.0"
+    with pytest.raises(ConfigError) as read:
+        parse(Checked, {**GOOD, "gain": 0.0}, "f.toml", "sec", joints=2)
+    assert str(read.value) == f"f.toml: {built.value}"
+    with pytest.raises(ConfigError, match="expected an integer >= 1, got 0"):
+        Checked(n=0, gain=1.0, springs=(1.0,))
+    assert Checked(n=1, gain=1.0, springs=(0.0,), kp=5.0).kp == 5.0  # stored as given
+
+
+def test_the_file_is_named_in_a_record_s_own_check():
+    with pytest.raises(ConfigError) as e:
+        parse(Checked, {"n": 3, "gain": 1.0, "springs": [1, 2]}, "f.toml", "sec")
+    assert str(e.value) == "f.toml: field 'sec.n': expected at most one joint per spring, got 3"
 
 
 def test_show_gives_plain_numbers():
