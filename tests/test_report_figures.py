@@ -11,6 +11,7 @@ import pytest
 from matplotlib.collections import PathCollection
 from matplotlib.lines import Line2D
 
+from spinectl.report import _figqueue
 from spinectl.report import _figures as F
 
 CTRLS = ["pi-current", "pi-torque", "nmpc-rti"]
@@ -277,19 +278,20 @@ def test_svg_figures_and_their_data_uris():
 
 
 def test_queued_figures_take_the_format_in_their_file_name_and_cache(tmp_path):
-    figs = F.Figures("svg")
+    figs = _figqueue.Figures("svg")
     img = figs.add("table3_power.png", "plot_power", *FIGURES["plot_power"])
-    assert img == {"src": F.Figures.token("table3_power.svg"), "href": "png/table3_power.svg"}
+    assert img == {"src": _figqueue.Figures.token("table3_power.svg"),
+                   "href": "png/table3_power.svg"}
     got = figs.render(cache=tmp_path)
     assert list(got) == ["table3_power.svg"] and F.mime_type(got["table3_power.svg"]) == \
         "image/svg+xml"
     assert [p.suffix for p in tmp_path.iterdir()] == [".svg"]
-    png = F.Figures()
+    png = _figqueue.Figures()
     png.add("table3_power.png", "plot_power", *FIGURES["plot_power"])
     assert F.mime_type(png.render(cache=tmp_path)["table3_power.png"]) == "image/png"
     assert sorted(p.suffix for p in tmp_path.iterdir()) == [".png", ".svg"]
     with pytest.raises(ValueError):
-        F.Figures("gif")
+        _figqueue.Figures("gif")
 
 
 def test_legend_proxies_are_lines_not_data():

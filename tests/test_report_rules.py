@@ -397,7 +397,7 @@ def test_a_figure_key_depends_on_the_values_not_on_how_a_table_sits_in_memory():
     import numpy as np
     import pandas as pd
 
-    from spinectl.report._figures import _job_key
+    from spinectl.report._figqueue import _job_key
 
     t = np.linspace(0, 1, 50)
     a = pd.DataFrame({"t_s": t, "theta1_rad": np.sin(t), "flag": ["x"] * 50})

@@ -548,7 +548,3 @@ def render_figure(job) -> bytes:
     """
     fn, args, *fmt = job
     return save(DRAW[fn](*args), *fmt)
-
-
-# the page's queue of figures (re-exported: the page imports it from here)
-from ._figqueue import Figures, _job_key  # noqa: E402, F401

@@ -20,7 +20,8 @@ from ..sweep import FAILED, NOT_RUN, SweepResult, TaskResult
 from . import _findings as fnd
 from . import _sections as sec
 from . import _verdict as vd
-from ._figures import Figures, styles
+from ._figqueue import Figures
+from ._figures import styles
 from ._format import fmt, label
 from ._tables import PAPER_TABLE3_W, TOLERANCE_DEG, frames, power_col, run_values, summary, table3
 
