@@ -85,7 +85,7 @@ class StepsResult:
         tail_drift_A, tail_noise_A (the settled-tail test, :func:`tail_trend`), note
         (why no R came from it), end_flux_Wb (lambda left at the end with the pooled R).
     points : FluxData
-        (theta, i, lambda) points, one per sample with i >= min_fraction x peak.
+        (theta, i, lambda) points, one per sample with i >= min_current_fraction x peak.
     fit : FitResult or None
     """
 
@@ -227,7 +227,7 @@ def _integrals(t, v, i, hold):
 
 
 def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
-                voltage_hold: str = "zoh", min_fraction: float = MIN_CURRENT_FRACTION,
+                voltage_hold: str = "zoh", min_current_fraction: float = MIN_CURRENT_FRACTION,
                 ) -> StepsResult:
     """Estimate R and turn every experiment into (theta, i, lambda) points.
 
@@ -237,7 +237,7 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
     resistance : float, optional
         Known coil resistance [ohm]; estimated from the data when omitted.
     voltage_hold : {"zoh", "linear"}
-    min_fraction : float
+    min_current_fraction : float
         Points with a current below this fraction of the experiment's peak are dropped.
 
     Raises
@@ -252,6 +252,9 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
         raise DataError(f"voltage_hold: expected one of {HOLDS}, got {voltage_hold!r}")
     if resistance is not None and not (np.isfinite(resistance) and resistance > 0):
         raise DataError(f"resistance: expected a positive number of ohm, got {resistance!r}")
+    if not (np.isfinite(min_current_fraction) and 0 <= min_current_fraction < 1):
+        raise DataError(f"{option('min_current_fraction', 'F')}: expected 0 <= F < 1, got "
+                        f"{min_current_fraction!r}")
     src = steps.source
     rows, series = [], []
     for name, g in steps.frame.groupby("experiment", sort=False):
@@ -326,7 +329,7 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
     for _name, th, i, qv, qi, ln, coil in series:
         lam = qv - r * qi  # eq 17 at blocked rotor: lambda = int (v - R i) dt
         end_flux.append(float(lam[-1]))
-        keep = i >= min_fraction * i.max()
+        keep = i >= min_current_fraction * i.max()
         th_all.append(th[keep])
         i_all.append(i[keep])
         lam_all.append(lam[keep])
@@ -345,7 +348,7 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
 
 
 def fit_steps(steps: StepsData | str | Path, degree: int = 2, resistance: float | None = None,
-              voltage_hold: str = "zoh", min_fraction: float = MIN_CURRENT_FRACTION,
+              voltage_hold: str = "zoh", min_current_fraction: float = MIN_CURRENT_FRACTION,
               **fit_options) -> StepsResult:
     """Voltage steps -> R and flux points (:func:`flux_points`) -> flux fit
     (:func:`identification.fit.fit_flux`, keyword options passed on).
@@ -360,7 +363,7 @@ def fit_steps(steps: StepsData | str | Path, degree: int = 2, resistance: float 
         Coil resistance [ohm]; default: estimated from the settled tails.
     voltage_hold : {"zoh", "linear"}
         How the logged voltage holds between samples.
-    min_fraction : float
+    min_current_fraction : float
         Flux points are kept where the current exceeds this fraction of the peak.
     **fit_options
         Passed to :func:`identification.fit.fit_flux` (loss, f_scale, relative, ...).
@@ -380,7 +383,7 @@ def fit_steps(steps: StepsData | str | Path, degree: int = 2, resistance: float 
     >>> [round(b, 1) for b in res.fit.coeffs.beta]               # the paper's 375.9, -123.4, 8.234
     [362.4, -122.3, 8.2]
     """
-    res = flux_points(steps, resistance, voltage_hold, min_fraction)
+    res = flux_points(steps, resistance, voltage_hold, min_current_fraction)
     res.fit = fit_flux(res.points, degree=degree, **fit_options)
     res.fit.coeffs.stats.update({k: v for k, v in res.stats().items()
                                  if k.startswith("coil_resistance") or k == "resistance_method"})

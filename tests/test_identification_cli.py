@@ -242,3 +242,18 @@ def test_console_exit_code_and_no_traceback(tmp_path):
     assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
     assert "row 3, column 'current_A'" in r.stderr
     assert not (tmp_path / "c.toml").exists()
+
+
+@pytest.mark.parametrize("bad", ["1.0", "-0.1", "nan"])
+def test_the_current_fraction_is_checked_where_the_fit_reads_it(bad, tmp_path, capsys):
+    """fit-steps' --min-current-fraction is refused by the fit itself (the library says
+    min_current_fraction, the command line its flag), before anything is written."""
+    from identification.steps import flux_points
+    from spinectl.errors import DataError
+
+    rc, _, err = run(["fit-steps", data_path(synthetic.STEPS_FILE), "--out",
+                      tmp_path / "s.toml", "--min-current-fraction", bad], capsys)
+    assert_one_line_error(rc, err, "--min-current-fraction", "0 <= F < 1")
+    assert not (tmp_path / "s.toml").exists()
+    with pytest.raises(DataError, match="min_current_fraction"):
+        flux_points(data_path(synthetic.STEPS_FILE), min_current_fraction=float(bad))

@@ -334,11 +334,8 @@ def cmd_fit_steps(a) -> int:
     from identification.steps import fit_steps
 
     _check_outputs([a.out, a.plot, a.points_out], a.force, inputs=[a.csv])
-    if not 0 <= a.min_current_fraction < 1:
-        raise DataError(f"--min-current-fraction: expected 0 <= F < 1, got "
-                        f"{a.min_current_fraction}")
     res = fit_steps(a.csv, degree=a.degree, resistance=a.resistance,
-                    voltage_hold=a.voltage_hold, min_fraction=a.min_current_fraction,
+                    voltage_hold=a.voltage_hold, min_current_fraction=a.min_current_fraction,
                     **_fit_kw(a))
     print(res)
     _domain_warning(res.fit)
