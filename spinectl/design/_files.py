@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import check_keys, parse, setting
+from ..config import check, check_keys, parse, setting
 from ..errors import ConfigError, DataError
 from ..io import cell_problem, read_table, read_toml
 from ..params import data_path
@@ -65,12 +65,18 @@ class _Actuator:
     fill_factor: float = setting(gt=0, le=1)
     saturation_flux_density_T: float = setting(unit="T", gt=0)
 
+    def __post_init__(self):
+        check(self, "actuator")
+
 
 @dataclass(frozen=True)
 class _Copper:
     """``[copper]`` of the settings file."""
 
     resistivity_ohm_m: float = setting(unit="ohm m", gt=0)
+
+    def __post_init__(self):
+        check(self, "copper")
 
 
 @dataclass(frozen=True)
@@ -83,6 +89,9 @@ class _Comparison:
     flexibility_max_rad: float = setting(unit="rad", gt=0, lt=math.pi)
     flexibility_points: int = setting(ge=2)
     torque_points: int = setting(ge=2)
+
+    def __post_init__(self):
+        check(self, "comparison")
 
 
 _TABLES = {"actuator": _Actuator, "copper": _Copper, "comparison": _Comparison}
