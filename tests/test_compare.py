@@ -840,6 +840,9 @@ def test_tampered_cache_entries_are_misses_never_unpickled(tmp_path):
     paths[3].write_bytes(valid)  # a valid entry, of another task
     for p in (tmp_path / "c" / "controllers").glob("*.json"):
         p.write_text("{not json")
+    # the estimate counts them as the sweep will: none cached, four to run
+    est = sweep.estimate(spec, workers=1, cache=tmp_path / "c")
+    assert est.cached == 0, est
     again = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
     assert not trap.exists()
     assert not again.cached and len(again.computed) == 4

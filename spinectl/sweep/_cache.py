@@ -112,7 +112,9 @@ class ResultCache:
                      force=True)
 
     def __contains__(self, key: str) -> bool:
-        return self._path(key).exists()
+        """Whether the task's result is stored and readable, as :meth:`get` reads it (a
+        truncated or damaged entry is not: the sweep recomputes it)."""
+        return self.get(key) is not None
 
     def __repr__(self):
         return f"ResultCache({self.root})"
