@@ -985,3 +985,16 @@ duration_s = 1.0
                      "--angle-deg", "2", "--duration", "1", "--out", str(out)]) == 0
     sim = pd.read_csv(out / "metrics.csv")
     assert np.allclose(sim.held_error_max_rad, direct(0.458), rtol=1e-9, atol=1e-12)
+
+
+def test_a_long_scenario_label_gives_short_file_names(tmp_path):
+    """A 300-character label would make a run's time-series file and its figure names pass
+    the file system's 255-byte limit: their stems are cut and end in a hash, and the
+    report is written."""
+    text = SMALL.replace('kind = "fig16"', f'kind = "fig16"\nlabel = "{"long label " * 30}"')
+    spec = sweep.load_spec(write_spec(tmp_path, text))
+    res = sweep.run_sweep(spec, workers=1, cache=tmp_path / "c", progress=False)
+    rep = report.write(res, tmp_path / "r", figure_files=True)
+    names = [p.name for p in rep.path.rglob("*")]
+    assert any(n.startswith("pi-current") for n in names), names
+    assert max(len(n.encode()) for n in names) <= 120, max(names, key=len)

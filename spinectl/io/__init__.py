@@ -21,7 +21,7 @@ from ._guard import check_regular, guard, session
 if TYPE_CHECKING:
     from ._csv import Table
 
-__all__ = ["Table", "atomic_write", "cell_problem", "check_regular", "check_writable",
+__all__ = ["Table", "atomic_write", "cell_problem", "check_regular", "check_writable", "file_stem",
            "csv_bytes", "data_path", "guard", "open_table", "output_dir", "read_table",
            "read_toml", "session", "write_text"]
 
@@ -310,6 +310,44 @@ def csv_bytes(df) -> bytes:
     np.savetxt(buf, df.to_numpy(dtype=float), fmt="%.7g", delimiter=",",
                header=",".join(df.columns), comments="")
     return buf.getvalue().encode()
+
+
+#: Longest readable stem :func:`file_stem` keeps (a file name is at most 255 bytes, and
+#: a run's or a figure's name adds a prefix, a hash and a suffix).
+STEM_MAX = 80
+
+
+def file_stem(text: str, max_len: int = STEM_MAX) -> str:
+    """A file-name-safe stem of ``text``: runs of other characters than letters, digits,
+    ``.``, ``+`` and ``-`` become ``-``; a longer stem is cut and ends in a hash of the
+    whole text, so that two long labels do not meet in one name.
+
+    Parameters
+    ----------
+    text : str
+        A label (a scenario's name, a group).
+    max_len : int
+        Longest stem returned.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> file_stem("fig16 3deg [non-ideal sensors]")
+    'fig16-3deg-non-ideal-sensors'
+    >>> len(file_stem("x" * 300)), file_stem("x" * 300) != file_stem("x" * 299)
+    (80, True)
+    """
+    import hashlib
+    import re
+
+    stem = re.sub(r"[^A-Za-z0-9.+-]+", "-", text).strip("-")
+    if len(stem) <= max_len:
+        return stem
+    tag = hashlib.sha256(text.encode()).hexdigest()[:8]
+    return stem[:max_len - 9].rstrip("-") + "-" + tag
 
 
 def __getattr__(name: str):

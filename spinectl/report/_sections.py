@@ -4,12 +4,11 @@ the template, with the figures it queues)."""
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pandas as pd
 
 from .. import metrics as mx
+from ..io import file_stem
 from . import _findings as fnd
 from ._format import display, fmt, label
 from ._qualify import steady_hidden
@@ -26,7 +25,8 @@ LIST_COLS = ("reasons",)
 
 
 def slug(s: str) -> str:
-    """A file-name-safe form of ``s``.
+    """A file-name-safe form of ``s``, at most :data:`spinectl.io.STEM_MAX` characters
+    (:func:`spinectl.io.file_stem`).
 
     Parameters
     ----------
@@ -36,7 +36,7 @@ def slug(s: str) -> str:
     -------
     str
     """
-    return re.sub(r"[^A-Za-z0-9.+-]+", "-", s).strip("-")
+    return file_stem(s)
 
 
 def plain(df: pd.DataFrame) -> pd.DataFrame:

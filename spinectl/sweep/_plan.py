@@ -10,7 +10,6 @@ import inspect
 import itertools
 import json
 import math
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +18,7 @@ from .. import controllers
 from .. import scenarios as scn
 from ..errors import ConfigError, SpinectlError
 from ..fingerprint import code_fingerprint
+from ..io import file_stem
 from ..params import SpineParams, load_coeffs, load_params
 from ..scenario_limits import check_scenario
 from ..scenarios import Scenario
@@ -185,12 +185,8 @@ class Task:
     def run_id(self) -> str:
         """Readable, unique file stem for this run."""
         pert = "" if self.perturbation == "nominal" else f"_{self.perturbation}{self.pert_value:g}"
-        return _slug(f"{self.controller.name}_{self.scenario.name}{pert}_s{self.seed}"
-                     ) + "_" + self.key[:8]
-
-
-def _slug(s: str) -> str:
-    return re.sub(r"[^A-Za-z0-9.+-]+", "-", s).strip("-")
+        return file_stem(f"{self.controller.name}_{self.scenario.name}{pert}_s{self.seed}"
+                         ) + "_" + self.key[:8]
 
 
 def _strip(obj):
