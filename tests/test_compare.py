@@ -998,3 +998,11 @@ def test_a_long_scenario_label_gives_short_file_names(tmp_path):
     names = [p.name for p in rep.path.rglob("*")]
     assert any(n.startswith("pi-current") for n in names), names
     assert max(len(n.encode()) for n in names) <= 120, max(names, key=len)
+
+
+@pytest.mark.parametrize("seeds", ["[-1]", "[0, 4294967296]"])
+def test_a_spec_refuses_seeds_numpy_cannot_take(seeds, tmp_path):
+    """Seeds outside 0 .. 2^32 - 1 are a spec error naming the field (not a failed run)."""
+    text = SMALL.replace("seeds = [0]", f"seeds = {seeds}")
+    with pytest.raises(ConfigError, match=r"field 'sweep\.seeds'.*>= 0"):
+        sweep.load_spec(write_spec(tmp_path, text))

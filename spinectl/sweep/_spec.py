@@ -240,6 +240,8 @@ def _check_keys(w: _Where, prefix: str, table: dict, allowed: Iterable[str]):
     check_keys(table, sorted(allowed), w.where, prefix.removesuffix(".") or None)
 
 
+#: Largest seed (numpy's generators take 0 .. 2^32 - 1).
+SEED_MAX = 2**32 - 1
 #: The schema's types of the spec's value kinds.
 _KINDS = {bool: bool, int: int, float: float, str: str, "strs": tuple[str, ...],
           "floats": tuple[float, ...], "ints": tuple[int, ...]}
@@ -301,7 +303,7 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
         if not pp.is_file():
             raise w.err("sweep.params", f"no such parameter file {str(pp)!r}")
         params_path = str(pp.resolve())
-    seeds = _get(w, sw, "seeds", "sweep.", "ints", (0,))
+    seeds = _get(w, sw, "seeds", "sweep.", "ints", (0,), ge=0, le=SEED_MAX)
     max_points = _get(w, sw, "max_points", "sweep.", int, 500, ge=10)
 
     sensors = _parse_sensors(w, _get(w, doc, "sensors", "", dict, {}), "sensors.")
@@ -404,7 +406,7 @@ def _parse_entry(w: _Where, i: int, e: dict, base: Path) -> ScenarioEntry:
         perturb=_get(w, e, "perturb", pre, bool, False),
         rank_by=_get(w, e, "rank_by", pre, str), label=_get(w, e, "label", pre, str, ""),
         sensors=_parse_sensors(w, _get(w, e, "sensors", pre, dict, {}), pre + "sensors."),
-        seeds=_get(w, e, "seeds", pre, "ints") if "seeds" in e else None)
+        seeds=_get(w, e, "seeds", pre, "ints", ge=0, le=SEED_MAX) if "seeds" in e else None)
     return entry
 
 
