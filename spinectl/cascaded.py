@@ -71,9 +71,11 @@ _OUTER_KEYS = ("position_kp_Nm_per_rad", "position_ki_Nm_per_rads")
 #: (``pi-*-sched``, and ``export-c`` of a PI schedule). The eq-20 estimate under-reads
 #: the coil's torque by 10-16 % at the Fig 16 holds (under 1 A the coil gives more than
 #: tau_lookup i^2), so the whole holding torque puts joint 5 past its reference and, on
-#: the limited 4 deg step, onto the stop; 0.7 stays short of every hold and the
-#: integrators close the rest from below.
-SCHEDULED_PI_FEEDFORWARD = 0.7
+#: the limited 4 deg step, onto the stop. 0.6 is the largest share tried (0.5, 0.6, 0.7,
+#: 0.85, 1) with which no run of the default comparison's PI schedules touches a stop
+#: (0.7 puts the base joint on it once in the limited, loaded 4 deg hold): it stays short
+#: of every hold and the integrators close the rest from below.
+SCHEDULED_PI_FEEDFORWARD = 0.6
 
 
 # --------------------------------------------------------------------------- [control] table

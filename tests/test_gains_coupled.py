@@ -288,7 +288,10 @@ def test_scheduled_controllers_hold_the_loaded_table3_poses(arch):
         _judge_holds(r, ref, 6.0, 0.05 if pid else 0.1, what)
         m = mt.compute(r, P)
         assert all(x.reference_limited == limited for x in m), what
-        if not limited:
+        if limited:  # a limited reference is never at a stop, not even on the way
+            contacts = r.data[[f"contact{j}" for j in range(1, N + 1)]].to_numpy()
+            assert not np.any(contacts != 0), what
+        else:
             power = float(_late(r, 10.0).power_W.mean())
             assert power <= 1.5 * paper_w + 0.3, (what, power)
 

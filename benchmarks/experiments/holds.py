@@ -36,6 +36,7 @@ def judge(res, n, ref_deg, t_from, power_limit=None):
     err = np.abs(th[t >= t_from] - ref_deg[None, :]).max(axis=0)
     contact = [c for c in d.columns if c.startswith("contact")]
     touched = bool(contact) and bool(np.any(d.loc[t > 2.0, contact].to_numpy() != 0))
+    ever = bool(contact) and bool(np.any(d[contact].to_numpy() != 0))
     lim = [c for c in d.columns if c.startswith("ref_limited")]
     limited = bool(lim) and bool(np.any(d[lim].to_numpy() > 0.5))
     pw = [c for c in d.columns if c.startswith("p_in") or c == "p_bus_W" or c == "power_W"]
@@ -43,7 +44,8 @@ def judge(res, n, ref_deg, t_from, power_limit=None):
     return {"max_err_deg": float(err.max()), "worst_joint": int(np.argmax(err)) + 1,
             "p2p_last_s_deg": float(p2p.max()), "growing": bool(np.any(p2p > 1.2 * p2p_prev
                                                                        + 1e-3)),
-            "contact_after_2s": touched, "power_W": power, "power_limit_W": power_limit,
+            "contact_after_2s": touched, "contact_ever": ever, "power_W": power,
+            "power_limit_W": power_limit,
             "limited": limited}
 
 

@@ -18,7 +18,7 @@ import pandas as pd
 from ..sweep._describe import DASH
 from ._format import display, fmt, label, unit_of
 
-#: Sourced (README, "Coil coupling" and the flux-model table; the P1 geometry's FEA map):
+#: Sourced (the model page's known limits; the P1 geometry's FEA map):
 #: eq 16's held-out flux error against the FEA map (max, rms) and its torque error at
 #: 1 A (share of the peak), and the share of the driven coil's flux the undriven coil
 #: links.
@@ -262,13 +262,13 @@ def caveats(params, desc: dict, runs: pd.DataFrame, per_run: pd.DataFrame, spec,
                     f"Coils are eq 16 (the Fröhlich fit). Against the P1 FEA map its held-out "
                     f"flux error reaches {e['flux_max_pct']} % near the stop (rms "
                     f"{e['flux_rms_pct']} %) and its torque at 1 A {e['torque_peak_pct']} % of "
-                    "the peak (README, flux model table); the sensitivity set moves the "
+                    "the peak (the model page, docs/model.md); the sensitivity set moves the "
                     "coefficients only within their fit's 95 % bounds."})
     lo, hi = COUPLING_PCT
     out.append({"id": "cav-coupling", "href": "#config", "text":
                 f"No mutual coupling of the coils: each coil has its own flux; in the FEA of "
                 f"the P1 E-core the undriven coil links {lo}–{hi} % of the driven coil's "
-                "flux (README, coil coupling)."})
+                "flux (the model page, docs/model.md)."})
     cert = _certificates(desc, runs, per_run)
     if cert:
         out.append({"id": "cav-cert", "href": "#controllers", "text": cert})
@@ -277,17 +277,22 @@ def caveats(params, desc: dict, runs: pd.DataFrame, per_run: pd.DataFrame, spec,
 
 
 def _certificates(desc: dict, runs, per_run) -> str:
-    """The schedules that are not certified, their envelopes and what their runs did."""
+    """The schedules certified only inside their envelopes (or not at all), the envelopes
+    and what their runs did."""
     nc = {c: d.get("certificate", "") for c, d in desc.items()
-          if str(d.get("certificate", "")).startswith("NOT certified")}
+          if str(d.get("certificate", "")).startswith(("NOT certified",
+                                                       "certified inside its envelope"))}
     if not nc:
         return ""
     pts = [re.search(r"(\d+)/(\d+) check points", t) for t in nc.values()]
     pts = [(int(m.group(1)), int(m.group(2))) for m in pts if m]
     env = re.search(r"certified envelope ([^,;]+)", next(iter(nc.values())))
-    text = (f"Gain schedules NOT certified: {', '.join(nc)}"
+    inside = all(t.startswith("certified inside") for t in nc.values())
+    text = ((f"Gain schedules certified only inside their envelopes: {', '.join(nc)}"
+             if inside else f"Gain schedules NOT certified: {', '.join(nc)}")
             + (f" ({min(p for p, _ in pts)}–{max(p for p, _ in pts)} of {pts[0][1]} check "
-               "points pass)" if pts else "")
+               "points pass" + ("; the others lie outside the envelope" if inside else "")
+               + ")" if pts else "")
             + (f"; certified envelope {env.group(1)}, references beyond it are limited"
                if env else "") + ".")
     if len(per_run) and "why_not" in per_run:

@@ -85,8 +85,11 @@ def describe(c) -> dict:
                         "scheduled in the joint angle", "scheduled in the joint angle and the "
                         "tip load", 1)
             if "certified" in si:
-                d["certificate"] = ("certified" if si["certified"] else "NOT certified") + (
-                    f": {si['certificate']}" if si.get("certificate") else "")
+                # every check point inside the envelope passes, by the envelope's definition
+                verdict = ("certified" if si["certified"] else "certified inside its envelope"
+                           if si.get("envelope_deg") else "NOT certified")
+                d["certificate"] = verdict + (f": {si['certificate']}" if si.get("certificate")
+                                              else "")
         p = getattr(c, "params", None)
         src = getattr(p, "source", None) or getattr(p, "name", None)
         d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
