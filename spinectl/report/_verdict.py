@@ -73,20 +73,28 @@ def _tracking(summ, group: str, per_run: pd.DataFrame, runs: pd.DataFrame, short
         row.update(cost="", caveat=f"no controller qualifies in any of the {len(scen)} "
                    "scenarios")
         return row
-    rank = scen[0][1]
-    vals = [summ.values[(c, s)] for s, _, _ in scen if (c, s) in summ.values
-            and not summ.flags.get((c, s))]
-    sel = _runs_of(runs, per_run, c, {s for s, _, _ in scen})
-    cost = [f"{label(rank).split(' [')[0]} {_range(rank, vals)}"]
-    if len(sel) and "copper_energy_J" in sel:
-        cost.append(f"copper energy {_range('copper_energy_J', sel['copper_energy_J'])}")
-    if len(sel) and "peak_current_A" in sel:
-        cost.append(f"peak current ≤ {fmt(float(sel['peak_current_A'].max()), 3)} A")
+    cost = _costs(summ, scen, c, runs, per_run, energy=True)
     miss = _misses(summ, c, scen, short)
     row.update(cost="; ".join(cost),
                caveat=(f"qualifies in {q} of {len(scen)} (best in {b})"
                        + (f"; not in {miss}" if miss else "")))
     return row
+
+
+def _costs(summ, scen, c: str, runs, per_run, energy: bool = False) -> list[str]:
+    """What controller ``c`` costs over the scenarios ``scen`` of a job: its rank metric's
+    range over the runs without a flag, the copper energy (``energy``) and the peak
+    current of its runs there."""
+    rank = scen[0][1]
+    vals = [summ.values[(c, s)] for s, _, _ in scen if (c, s) in summ.values
+            and not summ.flags.get((c, s))]
+    sel = _runs_of(runs, per_run, c, {s for s, _, _ in scen})
+    cost = [f"{label(rank).split(' [')[0]} {_range(rank, vals)}"]
+    if energy and len(sel) and "copper_energy_J" in sel:
+        cost.append(f"copper energy {_range('copper_energy_J', sel['copper_energy_J'])}")
+    if len(sel) and "peak_current_A" in sel:
+        cost.append(f"peak current ≤ {fmt(float(sel['peak_current_A'].max()), 3)} A")
+    return cost
 
 
 def _holding(summ, group: str, per_run, runs, short) -> dict:
@@ -97,13 +105,7 @@ def _holding(summ, group: str, per_run, runs, short) -> dict:
     if c is None:
         row.update(cost="", caveat=f"no controller qualifies in any hold; {circ}")
         return row
-    rank = scen[0][1]
-    vals = [summ.values[(c, s)] for s, _, _ in scen if (c, s) in summ.values
-            and not summ.flags.get((c, s))]
-    sel = _runs_of(runs, per_run, c, {s for s, _, _ in scen})
-    cost = [f"{label(rank).split(' [')[0]} {_range(rank, vals)}"]
-    if len(sel) and "peak_current_A" in sel:
-        cost.append(f"peak current ≤ {fmt(float(sel['peak_current_A'].max()), 3)} A")
+    cost = _costs(summ, scen, c, runs, per_run)
     miss = _misses(summ, c, scen, short)
     row.update(cost="; ".join(cost),
                caveat=(f"qualifies in {q} of {len(scen)} holds"

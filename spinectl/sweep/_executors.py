@@ -13,8 +13,8 @@ import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-from pathlib import Path
 
+from .._signals import descendants
 from .._watch import worker_init
 from ..errors import ConfigError
 from ._plan import ControllerRequest, Task, request_key
@@ -107,26 +107,11 @@ class SerialExecutor(_Executor):
                 yield fn, item, r, None
 
 
-def _children(pid: int) -> list[int]:
-    """Process ids of the descendants of ``pid`` (Linux ``/proc``; elsewhere none)."""
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        for task in Path(f"/proc/{p}/task").glob("*/children"):
-            try:
-                kids = [int(c) for c in task.read_text().split()]
-            except (OSError, ValueError):
-                continue
-            out += kids
-            todo += kids
-    return out
-
-
 def _terminate(procs, grace_s: float = 0.5) -> None:
     """Stop worker processes now: SIGTERM to them and SIGKILL to their own children
     (e.g. a C compiler), then SIGKILL to any worker still there after ``grace_s``."""
     procs = [p for p in procs if p.is_alive()]
-    kids = [k for p in procs for k in _children(p.pid)]
+    kids = [k for p in procs for k in descendants(p.pid)]
     for p in procs:
         p.terminate()
     for k in kids:
