@@ -126,7 +126,7 @@ class SpineParams:
                 rec = getattr(new, sub)
                 if k in {f.name for f in dataclasses.fields(rec)}:
                     rec = _reparsed(rec, "parameters", sub,
-                                    new.n if sub != "mechanics" else None, **{k: v})
+                                    new.n if sub != "mechanics" else None, {k: v})
                     new = dataclasses.replace(new, **{sub: rec})
                     break
             else:
@@ -323,10 +323,10 @@ def _plain(value):
     return value
 
 
-def _reparsed(rec, where: str, section: str, joints: int | None, **changes):
+def _reparsed(rec, where: str, section: str, joints: int | None, changes: dict | None = None):
     """``rec`` with ``changes`` checked again by the schema as a file's table (the list
     lengths per joint too) and normalised."""
-    values = {f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)} | changes
+    values = {f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)} | (changes or {})
     table = {k: _plain(v) for k, v in values.items() if v is not None}
     return parse(type(rec), table, where, section, joints=joints)
 
