@@ -190,8 +190,7 @@ def test_default_report_in_chromium(default_report, width, tmp_path):
     # every link and image of the page resolves to a file of the report folder
     refs = _Refs()
     refs.feed(html)
-    assert any(x.endswith((".png", ".svg")) for x in refs.refs) and any(
-        x.endswith(".csv") for x in refs.refs)
+    assert any(x.endswith(".csv") for x in refs.refs)  # the figures are embedded only
     missing = [x for x in refs.refs if not (default_report / x).is_file()]
     assert not missing, missing[:10]
     # a screenshot of the page, looked at by a person

@@ -263,7 +263,7 @@ def test_report_is_one_self_contained_page(swept):
     for src in imgs:
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
-    assert len(list((path / "png").glob("*.png"))) == len(imgs)
+    assert not (path / "png").exists()  # the figures are stored once: embedded
     for key in ("Table III", "Parameter sensitivity", "Configuration, versions and seeds",
                 "casadi"):
         assert key in html
@@ -415,10 +415,10 @@ def test_local_process_pool_gives_the_same_metrics(tmp_path):
     assert "2 workers" in pool.executor
     assert _metrics_by_key(pool) == _metrics_by_key(serial)
     # the figures drawn by worker processes are the ones drawn here
-    a = report.write(serial, tmp_path / "r1").path
+    a = report.write(serial, tmp_path / "r1", figure_files=True).path
     ex = sweep.ProcessExecutor(2)
     try:
-        b = report.write(pool, tmp_path / "r2", executor=ex).path
+        b = report.write(pool, tmp_path / "r2", executor=ex, figure_files=True).path
     finally:
         ex.close()
     pa, pb = sorted((a / "png").glob("*.png")), sorted((b / "png").glob("*.png"))
