@@ -258,13 +258,18 @@ def test_two_compares_on_one_output_cannot_both_run(tmp_path):
     import sys
     import time
 
-    (tmp_path / "spec.toml").write_text(SHORT.replace("duration_s = 0.05", "duration_s = 3"))
+    # a run long enough to be still at work when the second starts (it is killed below)
+    (tmp_path / "spec.toml").write_text(SHORT.replace("duration_s = 0.05", "duration_s = 300"))
     cmd = [sys.executable, "-m", "spinectl.cli", "compare", "--spec", "spec.toml",
            "--workers", "1", "--quiet", "--cache", "c", "--out", "r"]
     first = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)
     try:
-        time.sleep(2.5)  # the first holds the lock
+        # the first holds the lock once its sweep has started (its cache folder exists)
+        end = time.monotonic() + 60
+        while not (tmp_path / "c").exists() and first.poll() is None:
+            assert time.monotonic() < end, "the first compare did not start its sweep"
+            time.sleep(0.05)
         second = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True,
                                 timeout=60)
         assert first.poll() is None, "the first ended too early to test the lock"
