@@ -222,6 +222,23 @@ class _Scheduler:
         run_bar.close()
 
 
+def _check_plugins(spec: SweepSpec, allow_plugins: bool) -> None:
+    """Refuse a ``module:Class`` controller of the spec unless ``allow_plugins``."""
+    plugins = [c for c in spec.controllers or () if _is_import_path(c)]
+    if plugins and not allow_plugins:
+        raise ConfigError(f"{spec.source}: key 'controllers.include': {plugins[0]!r} names "
+                          "a Python class (module:Class), whose module would be imported "
+                          f"and run; pass {option('allow_plugins')} to allow it")
+
+
+def _cached_infos(plan, cache: ResultCache, infos: dict) -> None:
+    """Add to ``infos`` the build outcomes of the controllers whose runs all came from the
+    cache (read from the cache, else marked cached)."""
+    for req in plan.requests:
+        if req.name not in infos:
+            infos[req.name] = cache.get_info(req) or ControllerInfo(req.name, kind="cached")
+
+
 def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None = None,
               scheduler=None, cache: ResultCache | str | Path | None = None,
               progress: bool = True, recompute: bool = False, executor=None,
@@ -271,11 +288,7 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
     t0 = time.perf_counter()
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     plan = expand(spec)  # every key checked first
-    plugins = [c for c in spec.controllers or () if _is_import_path(c)]
-    if plugins and not allow_plugins:
-        raise ConfigError(f"{spec.source}: key 'controllers.include': {plugins[0]!r} names "
-                          "a Python class (module:Class), whose module would be imported "
-                          f"and run; pass {option('allow_plugins')} to allow it")
+    _check_plugins(spec, allow_plugins)
     cache = cache if isinstance(cache, ResultCache) else ResultCache(cache)
     results = {} if recompute else _load_cached(plan, cache, keep_going)
     cached = list(results)
@@ -298,10 +311,7 @@ def run_sweep(spec: SweepSpec | str | Path | None = None, *, workers: int | None
     finally:
         if own:
             executor.close()
-    for req in plan.requests:  # controllers whose runs all came from the cache
-        if req.name not in sched.infos:
-            sched.infos[req.name] = (cache.get_info(req)
-                                     or ControllerInfo(req.name, kind="cached"))
+    _cached_infos(plan, cache, sched.infos)
     ordered = {t.key: results[t.key] for t in plan.tasks if t.key in results}
     return SweepResult(plan, ordered, sched.infos, sched.computed, cached,
                        executor.description, time.perf_counter() - t0, sched.prep_s, started)
