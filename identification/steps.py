@@ -226,6 +226,35 @@ def _integrals(t, v, i, hold):
             np.concatenate([[0.0], np.cumsum(i_int)]))
 
 
+def _resistance(ex: pd.DataFrame, resistance: float | None, src: str):
+    """(R [ohm], its standard error, how it was found): given, else from the experiments
+    that return to i = 0 (their summed flux integrals), else from the steady-state ones."""
+    if resistance is not None:
+        return float(resistance), np.nan, "given"
+    fr = ex[ex["method"] == "flux-return"]
+    ss = ex[ex["method"] == "steady-state"]
+    if len(fr):
+        r = float(fr["q_v"].sum() / fr["q_i"].sum())
+        vals, how = fr["R_ohm"].to_numpy(), "flux-return"
+    elif len(ss):
+        vals, how = ss["R_ohm"].to_numpy(), "steady-state"
+        r = float(np.mean(vals))
+    else:
+        e = ex.iloc[0]
+        more = f" (and {len(ex) - 1} more experiment(s) like it)" if len(ex) > 1 else ""
+        raise DataError(
+            f"{src}: rows {e['tail_rows'][0]}-{e['tail_rows'][1]}, column 'current_A': "
+            f"experiment {e['experiment']!r} has not settled: {e['note']}; it does not "
+            f"return to i = 0 either{more}, so the coil resistance cannot be estimated; "
+            "log until the current settles, or pass the resistance "
+            f"({option('resistance', 'OHM')})")
+    r_se = float(np.std(vals, ddof=1) / np.sqrt(vals.size)) if vals.size > 1 else np.nan
+    if not r > 0:
+        raise DataError(f"{src}: column 'voltage_V': the estimated coil resistance is "
+                        f"{r:.3g} ohm (not positive); check the sign of voltage and current")
+    return r, r_se, how
+
+
 def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
                 voltage_hold: str = "zoh", min_current_fraction: float = MIN_CURRENT_FRACTION,
                 ) -> StepsResult:
@@ -300,30 +329,7 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
                      "tail_rows": (int(ln[-tail.window_samples]), int(ln[-1]))})
         series.append((name, th, i, qv, qi, ln, g["coil"].to_numpy()))
     ex = pd.DataFrame(rows)
-    if resistance is not None:
-        r, r_se, how = float(resistance), np.nan, "given"
-    else:
-        fr = ex[ex["method"] == "flux-return"]
-        ss = ex[ex["method"] == "steady-state"]
-        if len(fr):
-            r = float(fr["q_v"].sum() / fr["q_i"].sum())
-            vals, how = fr["R_ohm"].to_numpy(), "flux-return"
-        elif len(ss):
-            vals, how = ss["R_ohm"].to_numpy(), "steady-state"
-            r = float(np.mean(vals))
-        else:
-            e = ex.iloc[0]
-            more = f" (and {len(ex) - 1} more experiment(s) like it)" if len(ex) > 1 else ""
-            raise DataError(
-                f"{src}: rows {e['tail_rows'][0]}-{e['tail_rows'][1]}, column 'current_A': "
-                f"experiment {e['experiment']!r} has not settled: {e['note']}; it does not "
-                f"return to i = 0 either{more}, so the coil resistance cannot be estimated; "
-                "log until the current settles, or pass the resistance "
-                f"({option('resistance', 'OHM')})")
-        r_se = float(np.std(vals, ddof=1) / np.sqrt(vals.size)) if vals.size > 1 else np.nan
-        if not r > 0:
-            raise DataError(f"{src}: column 'voltage_V': the estimated coil resistance is "
-                            f"{r:.3g} ohm (not positive); check the sign of voltage and current")
+    r, r_se, how = _resistance(ex, resistance, src)
     th_all, i_all, lam_all, ln_all, coil_all = [], [], [], [], []
     end_flux = []
     for _name, th, i, qv, qi, ln, coil in series:
