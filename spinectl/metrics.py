@@ -315,6 +315,48 @@ def _limited(d: pd.DataFrame, n: int) -> tuple[np.ndarray, list]:
     return frac, refs
 
 
+def _per_joint_power(d: pd.DataFrame, n: int):
+    """Coil currents [A] and duties (left, right: samples x joints) and the logged copper
+    loss and bus power apportioned to the joints [W]: copper by R (iL^2 + iR^2), bus power
+    by V (dL iL + dR iR)."""
+    il = np.column_stack([d[f"i_left{j}_A"].to_numpy() for j in range(1, n + 1)])
+    ir = np.column_stack([d[f"i_right{j}_A"].to_numpy() for j in range(1, n + 1)])
+    dl = np.column_stack([d[f"duty_left{j}"].to_numpy() for j in range(1, n + 1)])
+    dr = np.column_stack([d[f"duty_right{j}"].to_numpy() for j in range(1, n + 1)])
+    sq = il**2 + ir**2
+    share_cu = sq / np.where(sq.sum(1, keepdims=True) > 0, sq.sum(1, keepdims=True), 1.0)
+    di = dl * il + dr * ir
+    share_p = di / np.where(di.sum(1, keepdims=True) > 0, di.sum(1, keepdims=True), 1.0)
+    return (il, ir, dl, dr, share_cu * d["copper_W"].to_numpy()[:, None],
+            share_p * d["power_W"].to_numpy()[:, None])
+
+
+def _step_response(t, th, ref, dt: float, dwell: float, settle_abs_rad: float):
+    """(step [rad], 10-90 % rise time [s], settling time [s], overshoot [%], did not
+    settle) of one joint's response to its reference's change (NaN where it has none)."""
+    r0, r1 = ref[0], ref[-1]
+    step = r1 - r0
+    rise = settle = over = np.nan
+    unsettled = False
+    moved = np.nonzero(ref != r0)[0]
+    if moved.size and abs(step) > 0:
+        k0 = moved[0]
+        tt, yy = t[k0:], th[k0:]
+        sgn = np.sign(step)
+        t10 = _first_crossing(tt, yy, r0 + 0.1 * step, sgn)
+        t90 = _first_crossing(tt, yy, r0 + 0.9 * step, sgn)
+        rise = t90 - t10
+        band = max(0.02 * abs(step), settle_abs_rad)
+        outside = np.nonzero(np.abs(yy - r1) > band)[0]
+        k_in = 0 if outside.size == 0 else outside[-1] + 1  # enters for good
+        if k_in < yy.size and t[-1] + dt - tt[k_in] >= dwell - 1e-12:
+            settle = tt[k_in] - t[k0]
+        else:
+            unsettled = True
+        over = max(0.0, float(np.max(sgn * (yy - r1)))) / abs(step) * 100.0
+    return step, rise, settle, over, unsettled
+
+
 def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             settle_abs_rad: float = SETTLE_ABS_RAD, osc_tol_rad: float = OSC_TOL_RAD,
             osc_crossings: int = OSC_CROSSINGS,
@@ -363,45 +405,17 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
     run_len = t[-1] - t[0] + dt
     tail = t >= t[0] + (1.0 - tail_fraction) * run_len
     dwell = max(settle_dwell_s, settle_dwell_fraction * run_len)
-    il = np.column_stack([d[f"i_left{j}_A"].to_numpy() for j in range(1, n + 1)])
-    ir = np.column_stack([d[f"i_right{j}_A"].to_numpy() for j in range(1, n + 1)])
-    dl = np.column_stack([d[f"duty_left{j}"].to_numpy() for j in range(1, n + 1)])
-    dr = np.column_stack([d[f"duty_right{j}"].to_numpy() for j in range(1, n + 1)])
+    il, ir, dl, dr, copper_j, power_j = _per_joint_power(d, n)
     sq = il**2 + ir**2
-    # apportion the logged totals: copper R (iL^2 + iR^2), bus power V (dL iL + dR iR)
-    share_cu = sq / np.where(sq.sum(1, keepdims=True) > 0, sq.sum(1, keepdims=True), 1.0)
-    di = dl * il + dr * ir
-    share_p = di / np.where(di.sum(1, keepdims=True) > 0, di.sum(1, keepdims=True), 1.0)
-    copper_j = share_cu * d["copper_W"].to_numpy()[:, None]
-    power_j = share_p * d["power_W"].to_numpy()[:, None]
     frac_lim, refs = _limited(d, n)
     out = []
     for j in range(n):
         th = d[f"theta{j + 1}_rad"].to_numpy()
         has_ref = refs[j] is not None
         ref = refs[j] if has_ref else np.full_like(th, np.nan)
-        rise = settle = over = np.nan
-        step = 0.0
-        unsettled = False
-        if has_ref:
-            r0, r1 = ref[0], ref[-1]
-            step = r1 - r0
-            moved = np.nonzero(ref != r0)[0]
-            if moved.size and abs(step) > 0:
-                k0 = moved[0]
-                tt, yy = t[k0:], th[k0:]
-                sgn = np.sign(step)
-                t10 = _first_crossing(tt, yy, r0 + 0.1 * step, sgn)
-                t90 = _first_crossing(tt, yy, r0 + 0.9 * step, sgn)
-                rise = t90 - t10
-                band = max(0.02 * abs(step), settle_abs_rad)
-                outside = np.nonzero(np.abs(yy - r1) > band)[0]
-                k_in = 0 if outside.size == 0 else outside[-1] + 1  # enters for good
-                if k_in < yy.size and t[-1] + dt - tt[k_in] >= dwell - 1e-12:
-                    settle = tt[k_in] - t[k0]
-                else:
-                    unsettled = True
-                over = max(0.0, float(np.max(sgn * (yy - r1)))) / abs(step) * 100.0
+        step, rise, settle, over, unsettled = (
+            _step_response(t, th, ref, dt, dwell, settle_abs_rad) if has_ref
+            else (0.0, np.nan, np.nan, np.nan, False))
         ess = float(np.mean(ref[tail] - th[tail])) if has_ref else np.nan
         c = d[f"contact{j + 1}"].to_numpy()
         arrivals, alternations = _contacts(c)
