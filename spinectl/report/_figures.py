@@ -149,24 +149,7 @@ def draw_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
     for c, df in series.items():
         st = sty[c]
         t = df["t_s"].to_numpy()
-        others = [k for k in range(1, n + 1) if joint <= 0 and k != j and f"theta{k}_rad" in df]
-        for k in others:
-            _line(ax[0], t, np.rad2deg(df[f"theta{k}_rad"]), st, lw=0.5, alpha=0.5)
-        _line(ax[0], t, np.rad2deg(df[f"theta{j}_rad"]), st, label=c)
-        if not ref_done and f"ref{j}_rad" in df:
-            r = df[f"ref{j}_rad"].to_numpy()
-            ax[0].plot(t, np.rad2deg(r), color="k", lw=0.9, ls=(0, (2, 2)), label="reference")
-            r1 = np.rad2deg(r[-1])
-            b = np.rad2deg(band_rad) if np.ptp(r) > 0 else 0.0
-            if b > 0:
-                ax[0].axhspan(r1 - b, r1 + b, color="0.85", zorder=0, label="settling band")
-            ref_done = True
-        cc = df.get(f"contact{j}")
-        if cc is not None:
-            hit = np.nonzero(np.diff(np.abs(cc.to_numpy())) > 0)[0]
-            if hit.size:
-                ax[0].plot(t[hit + 1], np.sign(cc.to_numpy()[hit + 1]) * np.rad2deg(limit_rad),
-                           "|", color=st["color"], ms=9, mew=1.4)
+        ref_done = _angle_lines(ax[0], df, c, st, j, n, joint, ref_done, band_rad, limit_rad)
         wj = worst.get(c)
         if wj and f"theta{wj}_rad" in df:
             e = np.rad2deg(df[f"theta{wj}_rad"] - df[f"ref{wj}_rad"])
@@ -177,6 +160,40 @@ def draw_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
               lw=0.9)
         if "power_W" in df:
             _line(ax[4], t, df["power_W"], st, lw=1.0)
+    _label_scenario(fig, ax, scenario, series, j, n, joint, limit_rad)
+    return fig
+
+
+def _angle_lines(a, df, c: str, st: dict, j: int, n: int, joint: int, ref_done: bool,
+                 band_rad: float, limit_rad: float) -> bool:
+    """A controller's lines in the angle panel: the shown joint (and thin, the others when
+    every joint moves), the reference and settling band once, its stop contacts. Returns
+    whether the reference is drawn."""
+    t = df["t_s"].to_numpy()
+    others = [k for k in range(1, n + 1) if joint <= 0 and k != j and f"theta{k}_rad" in df]
+    for k in others:
+        _line(a, t, np.rad2deg(df[f"theta{k}_rad"]), st, lw=0.5, alpha=0.5)
+    _line(a, t, np.rad2deg(df[f"theta{j}_rad"]), st, label=c)
+    if not ref_done and f"ref{j}_rad" in df:
+        r = df[f"ref{j}_rad"].to_numpy()
+        a.plot(t, np.rad2deg(r), color="k", lw=0.9, ls=(0, (2, 2)), label="reference")
+        r1 = np.rad2deg(r[-1])
+        b = np.rad2deg(band_rad) if np.ptp(r) > 0 else 0.0
+        if b > 0:
+            a.axhspan(r1 - b, r1 + b, color="0.85", zorder=0, label="settling band")
+        ref_done = True
+    cc = df.get(f"contact{j}")
+    if cc is not None:
+        hit = np.nonzero(np.diff(np.abs(cc.to_numpy())) > 0)[0]
+        if hit.size:
+            a.plot(t[hit + 1], np.sign(cc.to_numpy()[hit + 1]) * np.rad2deg(limit_rad),
+                   "|", color=st["color"], ms=9, mew=1.4)
+    return ref_done
+
+
+def _label_scenario(fig, ax, scenario: str, series: dict, j: int, n: int, joint: int,
+                    limit_rad: float) -> None:
+    """The scenario figure's stops, notes, title, legends, axis labels and layout."""
     note = f"thin: joints {', '.join(map(str, range(1, n)))}; " if joint <= 0 and n > 1 else ""
     if limit_rad:
         for s in (-1, 1):
@@ -204,7 +221,6 @@ def draw_scenario(scenario: str, series: dict, joint: int, n: int, sty: dict,
     rows = -(-(len(series) + 2) // 4)
     fig.subplots_adjust(left=0.15, right=0.98, top=1 - (0.4 + 0.17 * rows) / 8.8,
                         bottom=0.055, hspace=0.25)
-    return fig
 
 
 @_styled
