@@ -16,7 +16,8 @@ Per scenario and preview, one line:
 * over the first ``--converged-duration`` of the same scenario (the converged NMPC is
   slow): the closed-loop cost of the RTI, of the converged NMPC with IPOPT
   (``converged_solver = "ipopt"``) and with the SQP (``"sqp"``), the same reference;
-  the SQP's sample median (wall and CPU) and its cost against IPOPT's.
+  the SQP's sample median (wall and CPU), its cost against IPOPT's and the share of its
+  samples that IPOPT solved (``sqp_fallback_ipopt``: the SQP had not converged).
 
 And the old ``conic`` path's median on the Fig 16 3 deg step with preview as the
 machine's yardstick; ``os.getloadavg()`` before and after (wall times on a loaded
@@ -276,7 +277,7 @@ def suite_scenarios(params, duration: float, hold_duration: float):
 SUITE_HEADER = (f"{'scenario':<12} {'prev':<4} | {'RTI p50':>7} {'p99':>6} {'fb99':>6} "
                 f"{'cpu99':>6} {'ms/it':>6} {'qpf':>4} {'cont':>4} | {'RTI cost':>9} "
                 f"{'IPOPT':>9} {'ratio':>6} | {'SQP p50':>7} {'cpu50':>6} {'SQP cost':>9} "
-                f"{'vs IPOPT':>8}")
+                f"{'vs IPOPT':>8} {'ipopt':>5}")
 
 
 def suite_row(params, model, label, sc, short, prev, a) -> str:
@@ -304,7 +305,8 @@ def suite_row(params, model, label, sc, short, prev, a) -> str:
     c_i, c_s = costs["ipopt"], costs["sqp"]
     return line + (f"{c_rti:9.5f} {c_i:9.5f} {c_rti / c_i:6.3f} | "
                    f"{sqp['sample_p50_s'] * ms:7.2f} {sqp['cpu_p50_s'] * ms:6.2f} "
-                   f"{c_s:9.5f} {(c_s / c_i - 1) * 100:+7.2f}%")
+                   f"{c_s:9.5f} {(c_s / c_i - 1) * 100:+7.2f}% "
+                   f"{sqp['ipopt_fallbacks'] / max(sqp['samples'], 1):5.0%}")
 
 
 def yardstick(params, model, duration: float) -> str:

@@ -79,10 +79,13 @@ def _solve(solver, x0, u_prev, ref):
 
 
 _STALLS = pytest.mark.xfail(strict=True, reason="the SQP stops short of IPOPT's optimum on "
-                            "the recorded closed-loop problems (duties 7e-3, angles 4e-3 deg "
-                            "off): its Gauss-Newton tail converges linearly (the step about "
-                            "halves an iteration, the gaps stall near 1e-4 scaled: the torque's "
-                            "flux^2 curvature is not in the QP); converged_solver stays 'ipopt'")
+                            "the recorded closed-loop problems: from the plan at rest its line "
+                            "search takes 1/128 of the step for some 24 iterations (the QP's "
+                            "torque is linearised at the plan's flux: none in a coil that is "
+                            "off), and where it meets sqp_tol (33 iterations) its cost is 6e-5 "
+                            "above IPOPT's and the duties mid-horizon 7e-3 off: without the "
+                            "torque's flux^2 curvature its tail converges linearly, about 7 % "
+                            "closer an iteration; converged_solver stays 'ipopt'")
 
 
 @needs_direct
@@ -106,3 +109,32 @@ def test_the_sqp_reaches_ipopts_optimum(problem):
     assert np.abs(us - ui).max() < 5e-3
     i_l, i_r, *_ = MODEL.outputs(xi.T, np.zeros(2 * N), MODEL.pvec())
     assert max(np.asarray(i_l).max(), np.asarray(i_r).max()) < IMAX - 0.2  # limit inactive
+
+
+@needs_direct
+def test_a_sample_the_sqp_does_not_converge_in_is_solved_by_ipopt():
+    """At the onset of a step the Gauss-Newton SQP does not converge in ``sqp_max_iter``
+    (its QP linearises the torque at the plan's flux, none in a coil that is off): with
+    ``sqp_fallback_ipopt`` IPOPT solves that sample, and the closed loop costs what
+    IPOPT's own does (0.5 %); without it the sample applies the SQP's last iterate,
+    status ACCEPTABLE."""
+    from spinectl.mpc import closed_loop_cost
+
+    sc = scn.fig16(N, 1.0, t_step_s=0.004, duration_s=0.03)
+    lim = P.mechanics.joint_limit_rad
+    runs = {}
+    for name, kw in {"ipopt": {"converged_solver": "ipopt"},
+                     "sqp": {"converged_solver": "sqp"},
+                     "sqp-alone": {"converged_solver": "sqp", "sqp_fallback_ipopt": False}
+                     }.items():
+        ctrl = NMPC(P, "converged", **kw)
+        res = sim.run_python(MODEL, sc, ctrl)
+        runs[name] = (closed_loop_cost(res, ctrl.settings, lim), ctrl.stats, res.stats)
+    cost_i, _, _ = runs["ipopt"]
+    cost_s, st_s, _ = runs["sqp"]
+    _, st_a, log_a = runs["sqp-alone"]
+    assert st_s["failures"] == 0 and st_s["ipopt_fallbacks"] >= 1, st_s
+    assert st_s["ipopt_fallbacks"] < st_s["samples"]  # the SQP solves the samples at rest
+    assert abs(cost_s - cost_i) <= 5e-3 * cost_i, (cost_s, cost_i)
+    assert st_a["ipopt_fallbacks"] == 0
+    assert (np.asarray(log_a["status"]) == Status.ACCEPTABLE).any()

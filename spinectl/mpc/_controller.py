@@ -329,7 +329,8 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
                "qp_time_s": float(info.get("qp_time_s", 0.0)),
                "qp_status": int(info.get("qp_status", 0)),
                "qp_retry": int(info.get("qp_retry", 0)),
-               "qp_in_feedback": int(info.get("qp_in_feedback", 0))}
+               "qp_in_feedback": int(info.get("qp_in_feedback", 0)),
+               "ipopt_fallback": int(info.get("ipopt_fallback", 0))}
         return u, out
 
     @property

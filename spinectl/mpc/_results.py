@@ -96,7 +96,8 @@ class SolveStats:
 #: Per-sample fields :class:`NMPC` keeps for :attr:`NMPC.stats` (the same columns as
 #: ``SimResult.stats``).
 LOG_FIELDS = ("feedback_time_s", "prep_time_s", "solve_time_s", "cpu_time_s", "qp_time_s",
-              "iterations", "success", "fallback", "qp_retry", "status", "qp_in_feedback")
+              "iterations", "success", "fallback", "qp_retry", "status", "qp_in_feedback",
+              "ipopt_fallback")
 
 
 def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
@@ -128,7 +129,9 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
         duty: all with ``feedback = "qp"``; with ``"sensitivity"`` those whose reference
         changed unforeseen and those whose QP solved ahead failed),
         ``failures`` (samples without a usable solution), ``fallbacks`` (samples that
-        applied the shifted previous plan or the safe duty); ``qp_path``.
+        applied the shifted previous plan or the safe duty), ``ipopt_fallbacks`` (the
+        converged SQP's samples that IPOPT solved: the SQP had not converged in
+        ``sqp_max_iter``); ``qp_path``.
     """
     def col(name):
         return np.asarray(table[name], dtype=float) if name in table else np.zeros(0)
@@ -154,4 +157,5 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
     out["qp_in_feedback"] = int(col("qp_in_feedback").sum())
     out["failures"] = int((col("success") == 0).sum())
     out["fallbacks"] = int((col("fallback") > 0).sum())
+    out["ipopt_fallbacks"] = int(col("ipopt_fallback").sum())
     return out

@@ -1,5 +1,6 @@
 """Converged NMPC on the RTI's machinery: Gauss-Newton SQP with HPIPM to convergence
-(``mode = "converged"``, ``converged_solver = "sqp"``, the default).
+(``mode = "converged"``, ``converged_solver = "sqp"``; experimental, IPOPT is the
+default).
 
 Every sample starts from the previous plan shifted by one sample (and lifted, as the
 RTI's preparation does) and iterates, from the measured state: the RTI's compiled
@@ -21,6 +22,17 @@ measure: the duties, weighted by the rate weight alone, are ill-determined to th
 QP's tolerance). The fixed point is the NLP's optimum where the current limit is
 inactive; where it is active the QP bounds the flux at the current limit and the
 planned angle, which drops the limit's angle dependence from its multiplier.
+
+A sample that has not converged in ``sqp_max_iter`` iterations (or whose QP failed) is
+solved by IPOPT from the same warm start (``sqp_fallback_ipopt``, default): the
+Gauss-Newton QP linearises the torque at the plan's flux, and where a coil must come on
+from none (the onset of a step) or the plan is IPOPT's acceptable one (shooting gaps
+up to 4e-2 scaled) its steps are short and its tail linear (the Hessian lacks the
+torque's flux^2 curvature). Measured (``benchmarks/bench_mpc.py``, the first 0.1 s of
+each run): the closed loop then costs what IPOPT's does (within 0.35 %) on the Fig 16
+steps and the loaded hold, but once IPOPT has solved a sample the SQP seldom converges
+from its plan (IPOPT's, at its tolerance, is 1-4 % dearer than the optimum at 1e-10),
+and IPOPT solves 64-100 % of the samples: the SQP is no faster than IPOPT yet.
 """
 
 from __future__ import annotations
@@ -42,6 +54,9 @@ class _SQP:
 
         ocp, s = self._ocp, self.settings
         n = ocp.n
+        if s.sqp_fallback_ipopt:  # the samples the SQP does not converge in
+            self._setup_ipopt(native)
+            self._ipopt_k = -2
         lbx, ubx = self._lbw.copy(), self._ubw.copy()
         lbx[ocp.ix[:, n:2 * n]], ubx[ocp.ix[:, n:2 * n]] = (-s.omega_bound_radps,
                                                             s.omega_bound_radps)
@@ -102,6 +117,8 @@ class _SQP:
                 break
             mu = max(mu, 1.1 * float(np.abs(d.qp.multipliers()).max()))
             w = self._line_search(w, dz, d.cost, gaps, d.prep.out("grad"), mu)
+        if not converged and s.sqp_fallback_ipopt:
+            return self._fallback_ipopt(x_hat, ref, qp_its, iters, t_qp)
         if dz is None:
             info.update(iterations=qp_its, qp_time_s=t_qp, sqp_iterations=iters)
             return None, info
@@ -115,6 +132,20 @@ class _SQP:
                     qp_retry=retry, cost=f, solver_status="converged" if converged else
                     f"not converged in {iters} SQP iterations", qp_in_feedback=iters)
         return w[ocp.iu[0]].copy(), info
+
+    def _fallback_ipopt(self, x_hat, ref, qp_its, iters, t_qp):
+        """IPOPT from the sample's warm start (the previous plan, shifted), its multipliers
+        those of the last sample when IPOPT solved it, else zero."""
+        if self._ipopt_k != self._k - 1:
+            self._lam_g.fill(0.0)
+            self._lam_x.fill(0.0)
+        t0 = time.perf_counter()
+        u, info = self._feedback_ipopt(x_hat, ref)
+        self._ipopt_k = self._k
+        info.update(iterations=info["iterations"] + qp_its, sqp_iterations=iters,
+                    qp_time_s=t_qp + time.perf_counter() - t0, ipopt_fallback=1,
+                    qp_in_feedback=iters)
+        return u, info
 
     def _fg_eval(self, w) -> tuple[float, np.ndarray]:
         self._fg.inp("x")[:] = w

@@ -96,9 +96,11 @@ class MPCSettings:
     reference_accel_radps2 : float
         Acceleration limit of the internal reference [rad/s^2].
     converged_solver : str
-        Solver of the converged mode: ``sqp`` (default; Gauss-Newton SQP with HPIPM to
-        ``sqp_tol`` on the RTI's compiled calls, a line search on the L1 merit function;
-        needs the ``hpipm-ocp`` path, else IPOPT) or ``ipopt``.
+        Solver of the converged mode: ``ipopt`` (default) or ``sqp`` (experimental:
+        Gauss-Newton SQP with HPIPM to ``sqp_tol`` on the RTI's compiled calls, a line
+        search on the L1 merit function; needs the ``hpipm-ocp`` path, else IPOPT; its
+        tail converges linearly, so it stops short of IPOPT's optimum where it is not
+        handed to IPOPT, see ``sqp_fallback_ipopt``).
     sqp_max_iter : int
         SQP iterations per sample at most (a sample that stops there applies its plan,
         status 1).
@@ -109,6 +111,14 @@ class MPCSettings:
         ... and the shooting gaps, in the same scaled variables, below this.
     sqp_line_search_steps : int
         Halvings of the step the line search tries at most.
+    sqp_fallback_ipopt : bool
+        A sample whose SQP has not converged in ``sqp_max_iter`` iterations is solved by
+        IPOPT from the same warm start (default True: every sample of the converged NMPC
+        converged; ``NMPC.stats["ipopt_fallbacks"]`` counts them). The Gauss-Newton QP
+        linearises the torque at the plan's flux, where a coil that is off has none to
+        give: far from the optimum (a reference that sets off a step, a coil that must
+        come on from zero flux) its steps are short, and IPOPT's interior point gets
+        there in fewer iterations. False: the SQP's last iterate, status 1.
     ipopt_max_iter, ipopt_tol, ipopt_mu_init : int, float, float
         IPOPT options (converged mode).
     ipopt_acceptable_tol : float
@@ -185,6 +195,7 @@ class MPCSettings:
     sqp_tol: float = setting(1e-5, gt=0)
     sqp_gap_tol: float = setting(1e-4, gt=0)
     sqp_line_search_steps: int = setting(8, ge=0)
+    sqp_fallback_ipopt: bool = setting(True)
     ipopt_max_iter: int = setting(600, ge=0)
     ipopt_tol: float = setting(1e-6, gt=0)
     ipopt_mu_init: float = setting(1e-5, gt=0)
