@@ -291,6 +291,50 @@ def test_a_qp_exception_falls_back_on_the_direct_path():
     assert all("injected QP failure" in e["message"] for e in res.events)
 
 
+def _hold_ramp(duration_s):
+    """The loaded Table III 2 deg hold, its reference ramped over 50 ms from t = 0."""
+    return scn.table3(N, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05, duration_s=duration_s)
+
+
+@needs_direct
+def test_a_ramping_reference_is_predicted_from_the_qp_solved_ahead():
+    """Without preview a ramping reference is one the preparation did not foresee at every
+    sample of the ramp (0.08 deg a sample): the feedback predicts the QP's solution from
+    the one solved ahead (one HPIPM Newton step) instead of solving it again. The
+    prediction is that QP's solution (re-solved in the same sample: duties within 5e-3
+    at the median sample), no QP is solved in the feedback, and the closed loop costs what
+    the QP feedback's does (2 %), with no failure and no contact."""
+    ctrl = NMPC(P, "rti")
+    orig = ctrl._feedback_predict
+    diffs = []
+
+    def predict(meas, ref):
+        out = orig(meas, ref)
+        dz_pred = ctrl._dz.copy()
+        dz, _ = ctrl._direct.solve_or_relax()  # the same QP, solved
+        diffs.append(np.abs(dz - dz_pred)[:ctrl._ocp.nu].max() * ctrl._ocp.scale[0])
+        return out
+
+    ctrl._feedback_predict = predict
+    sim.run_python(MODEL, _hold_ramp(0.06), ctrl)
+    assert len(diffs) >= 20  # the ramp's samples
+    assert np.median(diffs) < 5e-3, np.median(diffs)
+    out = {}
+    for fb in ("qp", "sensitivity"):
+        ctrl = NMPC(P, "rti", feedback=fb)
+        res = sim.run_python(MODEL, _hold_ramp(0.1), ctrl)
+        out[fb] = closed_loop_cost(res, ctrl.settings, LIM), ctrl.stats, res
+    (jq, _, _), (js, st, res) = out["qp"], out["sensitivity"]
+    assert st["qp_in_feedback"] == 0 and st["failures"] == 0
+    contact = res.data[[c for c in res.data.columns if c.startswith("contact")]].to_numpy()
+    assert not contact.any()
+    assert abs(js - jq) <= 2e-2 * jq, (js, jq)
+    # with the prediction off, the ramp's QPs are solved in the feedback
+    ctrl = NMPC(P, "rti", predict_reference_rad=0.0)
+    sim.run_python(MODEL, _hold_ramp(0.1), ctrl)
+    assert ctrl.stats["qp_in_feedback"] >= 20
+
+
 @pytest.mark.parametrize("feedback", ["qp", "sensitivity"])
 def test_stats_carry_the_latency_and_qp_fields(feedback):
     ctrl = NMPC(P, "rti", preview=True, feedback=feedback)

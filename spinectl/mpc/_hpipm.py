@@ -59,6 +59,7 @@ def _library() -> ctypes.CDLL | None:
                                _D, _D, _D, _D, _D, _I, _I, _I, _PTR, _PTR, _I]
     lib.spc_qp_gain.argtypes = [_PTR, _PTR]
     lib.spc_qp_pi.argtypes = [_PTR, _PTR]
+    lib.spc_qp_predict.argtypes = [_PTR] * 6
     lib.spc_qp_free.argtypes = [_PTR]
     lib.spc_qp_solve.restype = _I
     lib.spc_qp_solve.argtypes = [_PTR] * 10
@@ -240,6 +241,29 @@ class OcpQP:
         self._lib.spc_qp_solve(self._h, h.ctypes.data, g.ctypes.data, a.ctypes.data,
                                ba.ctypes.data, lbx.ctypes.data, ubx.ctypes.data, *self._out)
         return self.dz, int(self.info[0]), int(self.info[1])
+
+    def predict(self, g, ba, lbx, ubx) -> np.ndarray:
+        """After a solve with ``gain=True``: the solution of the same QP with the new
+        vectors ``g``, ``ba`` and bounds, predicted by one Newton step from the last
+        solution with its factorisation (HPIPM's ``ipm_predict``; the barrier of the bounds
+        as it was at that solution): exact for a change that leaves the active bounds as
+        they were, first order otherwise. ``dz`` is overwritten by the next call.
+
+        Parameters
+        ----------
+        g, ba, lbx, ubx : numpy.ndarray
+            As for :meth:`solve` (dense, float64, contiguous).
+
+        Returns
+        -------
+        numpy.ndarray
+            The predicted step ``dz``.
+        """
+        if self._gain is None:
+            raise RuntimeError("OcpQP.predict needs the solver created with gain=True")
+        self._lib.spc_qp_predict(self._h, g.ctypes.data, ba.ctypes.data, lbx.ctypes.data,
+                                 ubx.ctypes.data, self._out[0])
+        return self.dz
 
     def multipliers(self) -> np.ndarray:
         """After a solve: the multipliers of the dynamics rows, stage after stage (N nx),

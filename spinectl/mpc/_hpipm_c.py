@@ -212,6 +212,30 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
     return status;
 }
 
+/* After a solve (with the factorisation kept at the solution, gain = 1): the solution
+   of the QP with new vectors g, ba and bounds (H and A unchanged) predicted by one
+   Newton step of HPIPM's interior point from that solution, with its factorisation (the
+   barrier of the bounds as it was at the solution): the tangential predictor.
+   out: dz (nw). */
+void spc_qp_predict(spc_qp *m, const double *g, const double *ba, const double *lbx,
+                    const double *ubx, double *dz)
+{
+    int i, N = m->N, nw = m->nw, nb = N * m->nx;
+    for (i = 0; i < nb; i++) m->vec[i] = -ba[i] * m->b_mul[i];
+    memcpy(m->vec + nb, g, nw * sizeof(double));
+    memcpy(m->vec + nb + nw, lbx, nw * sizeof(double));
+    memcpy(m->vec + nb + 2 * nw, ubx, nw * sizeof(double));
+    d_ocp_qp_set_all(m->A, m->B, m->b, m->Q, m->S, m->R, m->q, m->r, m->idxbx, m->lbx,
+                     m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, m->Zl, m->Zl,
+                     m->zl, m->zl, m->idxs, m->idxs_rev, m->ls, m->ls, &m->qp);
+    d_ocp_qp_ipm_predict(&m->qp, &m->sol, &m->arg, &m->ws);
+    for (i = 0; i <= N; i++) {
+        if (m->nus[i]) d_ocp_qp_sol_get_u(i, &m->sol, m->u[i]);
+        if (m->nxs[i]) d_ocp_qp_sol_get_x(i, &m->sol, m->x[i]);
+    }
+    memcpy(dz, m->vec + nb + 3 * nw, nw * sizeof(double));
+}
+
 /* After a solve: the multipliers of the dynamics x_k+1 = A x_k + B u_k + b, stage after
    stage (N nx), in HPIPM's scaling of the rows (divided by the next state's scale). */
 void spc_qp_pi(spc_qp *m, double *pi)

@@ -105,8 +105,12 @@ class _RTI:
             self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
             pr = self._prep
-            if x_given is None and self._direct.ahead and (ref.ravel() == pr.ref).all():
-                return self._feedback_ahead(meas)
+            if x_given is None and self._direct.ahead:
+                change = np.abs(ref.ravel() - pr.ref).max()
+                if change == 0.0:
+                    return self._feedback_ahead(meas)
+                if change <= self.settings.predict_reference_rad:
+                    return self._feedback_predict(meas, ref)
             return self._feedback_direct(meas, ref, x_given)
         pr = self._prep
         wq, hq, aq = pr.w_lin, pr.H, pr.A
@@ -157,6 +161,30 @@ class _RTI:
         self.w = self._plan_w = (wq, dz)
         self.cost = info["cost"]
         return u, info, x_hat
+
+    def _feedback_predict(self, meas, ref):
+        """The advanced-step feedback for a reference the preparation did not foresee (by
+        at most ``predict_reference_rad``): the QP solved ahead, corrected for the
+        estimated state and this reference, predicted by HPIPM from its solution (one
+        Newton step, :meth:`DirectRTI.predict`) instead of solved again."""
+        d = self._direct
+        d.feedback(self._feedback_input(meas, self.u_prev, self._first, None, ref,
+                                        self._prep.ref),
+                   np.asarray(self.x_hat, dtype=float).ravel())
+        t0 = time.perf_counter()
+        dz = d.predict()
+        if dz is None:
+            return self._feedback_direct(meas, ref, None)
+        ahead = self._prep.ahead
+        info = dict(ahead.info, qp_in_feedback=0, qp_time_s=ahead.info["qp_time_s"]
+                    + time.perf_counter() - t0)
+        wq = ahead.w_lin
+        self._w_lin = wq
+        self._dz = dz
+        self.w = self._plan_w = (wq, dz)
+        self.cost = info["cost"]
+        nu = d.nu
+        return wq[:nu] + d.scale_u * dz[:nu], info, d.x_hat.copy()
 
     def _feedback_direct(self, meas, ref, x_given):
         """:meth:`_feedback_rti` on numpy buffers (``qp_solver = "hpipm-ocp"``)."""

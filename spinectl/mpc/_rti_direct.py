@@ -92,7 +92,7 @@ class DirectRTI:
                             **dict(opts, iter_max=s.qp_soft_max_iter),
                             soft=soft_weights(ocp, s))
         self.qps = {Bounds.HARD: hard, Bounds.SOFT: soft, Bounds.RELAXED: soft}
-        self.qp = hard  # the solver of the last successful solve
+        self.qp, self.bounds = hard, Bounds.HARD  # the solver of the last successful solve
         self.nu = ocp.nu
         self.scale_u = ocp.scale[:ocp.nu]
         self._b_mul0 = maps[3][:ocp.nx]
@@ -176,8 +176,21 @@ class DirectRTI:
         out = qp.solve(self.prep.out("H"), self._out("g"), self.prep.out("A"), self._out("ba"),
                        self._out(lo), self._out(hi))
         if out[1] == 0:
-            self.qp = qp
+            self.qp, self.bounds = qp, bounds
         return out
+
+    def predict(self) -> np.ndarray | None:
+        """The QP solved ahead (:meth:`solve_ahead`), for the state and reference of the
+        last :meth:`feedback`, by HPIPM's one-step prediction from its solution (the same
+        bounds as it had): the scaled step ``dz`` (a copy), or None when not finite.
+
+        Returns
+        -------
+        numpy.ndarray or None
+        """
+        lo, hi = _BOUNDS[self.bounds]
+        dz = self.qp.predict(self._out("g"), self._out("ba"), self._out(lo), self._out(hi))
+        return dz.copy() if np.isfinite(dz).all() else None
 
     def solve_or_relax(self) -> tuple[np.ndarray | None, dict]:
         """:meth:`solve` with the bounds of :class:`Bounds` in turn until one is solved.

@@ -145,6 +145,13 @@ class MPCSettings:
         the QP as ``qp`` does (``NMPC.stats["qp_in_feedback"]`` counts them). ``qp``:
         the prepared QP is corrected for the estimated state and solved between the
         measurement and the duty.
+    predict_reference_rad : float
+        With ``feedback = "sensitivity"``: a reference that differs from the one the QP
+        solved ahead was built for by at most this much (any row, any joint) [rad] is
+        not solved for again in the feedback: HPIPM predicts that QP's solution for the
+        new reference and the estimated state by one Newton step from the solution ahead
+        (exact while the active bounds stay; without preview, a ramping reference moves
+        by a few hundredths of a degree a sample). 0: every such QP solved again.
     qp_mode : str
         HPIPM mode: ``speed_abs``, ``speed``, ``balance`` or ``robust``.
     qp_max_iter : int
@@ -203,6 +210,7 @@ class MPCSettings:
     preview: bool = setting(False)
     qp_solver: str = setting("hpipm-ocp", choices=QP_SOLVERS)
     feedback: str = setting("sensitivity", choices=FEEDBACKS)
+    predict_reference_rad: float = setting(0.2 * np.pi / 180, unit="rad", ge=0)
     qp_mode: str = setting("speed_abs", choices=QP_MODES)
     qp_max_iter: int = setting(30, ge=0)
     qp_soft_max_iter: int = setting(80, ge=0)
