@@ -234,8 +234,9 @@ def test_rti_iterated_to_convergence_reaches_the_ipopt_optimum():
     ref[5:, 4] = 1.0 * DEG
     ref[:, 0] = 0.3 * DEG
     plans = {}
-    for mode, kw in (("converged", {"ipopt_tol": 1e-10, "ipopt_acceptable_tol": 1e-10,
-                                    "ipopt_max_iter": 1000}), ("rti", {})):
+    for mode, kw in (("converged", {"converged_solver": "ipopt", "ipopt_tol": 1e-10,
+                                    "ipopt_acceptable_tol": 1e-10, "ipopt_max_iter": 1000}),
+                     ("rti", {})):
         c = NMPC(P, mode, linearization_current_A=0.0, copper_weight=0.01, **kw)
         c.reset(MODEL, x0, MODEL.pvec())
         u, info = c.solve(x0, ref, sqp_iterations=40)
@@ -293,7 +294,7 @@ def _rti_vs_converged(step_deg):
     # both track: the end of the run at the step
     for r in (rc, rr):
         assert abs(r.data["theta5_rad"].to_numpy()[-200:].mean() - step_deg * DEG) < 0.03 * DEG
-    # RTI does one QP per sample, IPOPT several iterations
+    # RTI does one QP per sample, the converged NMPC several
     assert rc.stats["iterations"].mean() > 3
 
 
@@ -349,7 +350,7 @@ def test_perturbed_parameters_reuse_the_compiled_problem():
 
 def test_forced_solver_failure_is_survived_and_recorded():
     """IPOPT allowed no iteration: every call fails; the loop runs on with coils off."""
-    ctrl = NMPC(P, "converged", ipopt_max_iter=0)
+    ctrl = NMPC(P, "converged", converged_solver="ipopt", ipopt_max_iter=0)
     res = sim.run_python(MODEL, fig16(2.0, 10 * ctrl.dt_s), ctrl)
     st = res.stats
     assert len(st) == 10 and len(res.events) == 10

@@ -12,7 +12,10 @@ from ._settings import _IPOPT_STATUS, _OK, Status
 class _Converged:
     """IPOPT's part of :class:`NMPC` (``mode="converged"``)."""
 
-    def _setup_ipopt(self, native: bool):
+    def _setup_ipopt(self, native: bool, obj_scale: float = 1.0):
+        """IPOPT on the NLP, its objective scaled by ``obj_scale`` (IPOPT's tolerances are
+        absolute, and the cost is of order 1e-3: scaled by 1e3 its solution is near the
+        optimum, at 1e-6 it is 1-4 % dearer)."""
         ocp, s = self._ocp, self.settings
         w = ca.MX.sym("w", ocp.nw)
         prm = ca.MX.sym("prm", ocp.nprm)
@@ -22,7 +25,8 @@ class _Converged:
                           "tol": s.ipopt_tol, "mu_init": s.ipopt_mu_init,
                           "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
                           "warm_start_mult_bound_push": 1e-6,
-                          "acceptable_tol": s.ipopt_acceptable_tol, "acceptable_iter": 5},
+                          "acceptable_tol": s.ipopt_acceptable_tol, "acceptable_iter": 5,
+                          "obj_scaling_factor": float(obj_scale)},
                 "print_time": False, "error_on_fail": False, "calc_lam_p": False,
                 "no_nlp_grad": True, "grad_f": ocp.function("grad_f", native),
                 "jac_g": ocp.function("jac_g", native), "hess_lag": ocp.function("hess_l", native)}

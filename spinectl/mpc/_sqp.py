@@ -55,7 +55,7 @@ class _SQP:
         ocp, s = self._ocp, self.settings
         n = ocp.n
         if s.sqp_fallback_ipopt:  # the samples the SQP does not converge in
-            self._setup_ipopt(native)
+            self._setup_ipopt(native, s.sqp_fallback_obj_scale)
             self._ipopt_k = -2
         lbx, ubx = self._lbw.copy(), self._ubw.copy()
         lbx[ocp.ix[:, n:2 * n]], ubx[ocp.ix[:, n:2 * n]] = (-s.omega_bound_radps,

@@ -96,11 +96,10 @@ class MPCSettings:
     reference_accel_radps2 : float
         Acceleration limit of the internal reference [rad/s^2].
     converged_solver : str
-        Solver of the converged mode: ``ipopt`` (default) or ``sqp`` (experimental:
-        Gauss-Newton SQP with HPIPM to ``sqp_tol`` on the RTI's compiled calls, a line
-        search on the L1 merit function; needs the ``hpipm-ocp`` path, else IPOPT; its
-        tail converges linearly, so it stops short of IPOPT's optimum where it is not
-        handed to IPOPT, see ``sqp_fallback_ipopt``).
+        Solver of the converged mode: ``sqp`` (default: Gauss-Newton SQP with HPIPM to
+        ``sqp_tol`` on the RTI's compiled calls, a line search on the L1 merit function,
+        IPOPT in the samples it does not converge in, ``sqp_fallback_ipopt``; needs the
+        ``hpipm-ocp`` path, else IPOPT) or ``ipopt``.
     sqp_max_iter : int
         SQP iterations per sample at most (a sample that stops there applies its plan,
         status 1).
@@ -119,6 +118,12 @@ class MPCSettings:
         give: far from the optimum (a reference that sets off a step, a coil that must
         come on from zero flux) its steps are short, and IPOPT's interior point gets
         there in fewer iterations. False: the SQP's last iterate, status 1.
+    sqp_fallback_obj_scale : float
+        IPOPT's objective scaling in those samples (``obj_scaling_factor``): IPOPT's
+        tolerances are absolute and the cost is of order 1e-3, so unscaled its solution
+        is 1-4 % dearer than the optimum, a plan the SQP's next sample does not converge
+        from in ``sqp_max_iter`` (and IPOPT solves that one too); scaled by 1e3 it is the
+        optimum to 1e-4 and the SQP goes on from it.
     ipopt_max_iter, ipopt_tol, ipopt_mu_init : int, float, float
         IPOPT options (converged mode).
     ipopt_acceptable_tol : float
@@ -197,12 +202,13 @@ class MPCSettings:
     shape_reference: bool = setting(True)
     reference_rate_radps: float = setting(3.0, unit="rad/s", gt=0)
     reference_accel_radps2: float = setting(200.0, unit="rad/s^2", gt=0)
-    converged_solver: str = setting("ipopt", choices=CONVERGED_SOLVERS)
-    sqp_max_iter: int = setting(10, ge=1)
-    sqp_tol: float = setting(1e-5, gt=0)
-    sqp_gap_tol: float = setting(1e-4, gt=0)
+    converged_solver: str = setting("sqp", choices=CONVERGED_SOLVERS)
+    sqp_max_iter: int = setting(20, ge=1)
+    sqp_tol: float = setting(1e-4, gt=0)
+    sqp_gap_tol: float = setting(1e-3, gt=0)
     sqp_line_search_steps: int = setting(8, ge=0)
     sqp_fallback_ipopt: bool = setting(True)
+    sqp_fallback_obj_scale: float = setting(1e3, gt=0)
     ipopt_max_iter: int = setting(600, ge=0)
     ipopt_tol: float = setting(1e-6, gt=0)
     ipopt_mu_init: float = setting(1e-5, gt=0)
