@@ -649,7 +649,7 @@ def test_default_compare_runs_every_controller_in_every_step_and_hold(default_ru
                 continue
             assert len(mine) == 1, (c, sc)
             (st,) = mine["status"]
-            if c == "nmpc" and st == "not run":  # the reference optimum: too slow today
+            if c == "nmpc" and st == "not run":  # a machine slow enough to pass the limits
                 assert _left_out_by_the_limits(mine.iloc[0], spec), mine["error"].iloc[0]
                 continue
             assert st == "ok", (c, sc, mine["error"].iloc[0])

@@ -2,12 +2,13 @@
 
 Two modes share one formulation:
 
-* ``mode="converged"`` (controller name ``nmpc``): every sample, IPOPT solves the
-  optimal control problem to its tolerance, warm started from the previous
-  solution shifted by one sample (primal and dual variables). ``converged_solver =
-  "sqp"`` (experimental, :mod:`spinectl.mpc._sqp`) iterates the RTI's own compiled
-  calls and HPIPM instead: Gauss-Newton SQP with a line search on the L1 merit
-  function, to a KKT tolerance.
+* ``mode="converged"`` (controller name ``nmpc``): every sample, the optimal control
+  problem is solved to a tolerance, warm started from the previous solution shifted
+  by one sample. ``converged_solver = "sqp"`` (default, :mod:`spinectl.mpc._sqp`)
+  iterates the RTI's own compiled calls and HPIPM: Gauss-Newton SQP with a line
+  search on the L1 merit function, to a KKT tolerance, and hands a sample it does not
+  converge in (a step's onset) to IPOPT; ``"ipopt"``: IPOPT alone (primal and dual
+  warm start).
 * ``mode="rti"`` (controller name ``nmpc-rti``): the real-time iteration. Every
   sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM) built
   around the shifted previous plan. The work is

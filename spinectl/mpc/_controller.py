@@ -97,7 +97,7 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
     def __repr__(self):
         s = self.settings
         return (f"NMPC({self.name}: N = {s.horizon}, dt = {s.dt_s * 1e3:g} ms, {s.integrator} x"
-                f"{s.substeps}, {'IPOPT' if self.mode == 'converged' else self.qp_path.upper()}, "
+                f"{s.substeps}, {self.qp_path.upper()}, "
                 f"preview {'on' if s.preview else 'off'})")
 
     # ------------------------------------------------------------------ set-up

@@ -1,6 +1,5 @@
 """Converged NMPC on the RTI's machinery: Gauss-Newton SQP with HPIPM to convergence
-(``mode = "converged"``, ``converged_solver = "sqp"``; experimental, IPOPT is the
-default).
+(``mode = "converged"``, ``converged_solver = "sqp"``, the default).
 
 Every sample starts from the previous plan shifted by one sample (and lifted, as the
 RTI's preparation does) and iterates, from the measured state: the RTI's compiled
@@ -26,13 +25,13 @@ planned angle, which drops the limit's angle dependence from its multiplier.
 A sample that has not converged in ``sqp_max_iter`` iterations (or whose QP failed) is
 solved by IPOPT from the same warm start (``sqp_fallback_ipopt``, default): the
 Gauss-Newton QP linearises the torque at the plan's flux, and where a coil must come on
-from none (the onset of a step) or the plan is IPOPT's acceptable one (shooting gaps
-up to 4e-2 scaled) its steps are short and its tail linear (the Hessian lacks the
-torque's flux^2 curvature). Measured (``benchmarks/bench_mpc.py``, the first 0.1 s of
-each run): the closed loop then costs what IPOPT's does (within 0.35 %) on the Fig 16
-steps and the loaded hold, but once IPOPT has solved a sample the SQP seldom converges
-from its plan (IPOPT's, at its tolerance, is 1-4 % dearer than the optimum at 1e-10),
-and IPOPT solves 64-100 % of the samples: the SQP is no faster than IPOPT yet.
+from none (the onset of a step) its line search takes a hundredth of the step, and its
+tail converges linearly (the Hessian lacks the torque's flux^2 curvature). IPOPT's
+objective is scaled there (``sqp_fallback_obj_scale``): its tolerances are absolute and
+the cost is of order 1e-3, so unscaled its plan is 1-4 % dearer than the optimum, and
+the next sample's SQP, warm started from it, does not converge either. The figures
+(samples IPOPT solves, the sample median, the cost against IPOPT's) are on the
+benchmarks page (``benchmarks/bench_mpc.py``).
 """
 
 from __future__ import annotations

@@ -103,7 +103,10 @@ def describe(c) -> dict:
         d["gains"] = "cost weights"
         d["preview"] = preview_of(c)
         mode = getattr(c, "mode", "")
-        solver = ("IPOPT to convergence" if mode == "converged"
+        conv = ("Gauss-Newton SQP (HPIPM) to convergence, IPOPT where it does not converge"
+                if getattr(c, "qp_path", "") == "sqp"
+                else "IPOPT to convergence")
+        solver = (conv if mode == "converged"
                   else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample"
                   + (", solved ahead at the predicted state; duty by its sensitivity"
                      if getattr(s, "feedback", "qp") == "sensitivity" else ""))
