@@ -335,6 +335,19 @@ def test_a_ramping_reference_is_predicted_from_the_qp_solved_ahead():
     assert ctrl.stats["qp_in_feedback"] >= 20
 
 
+@needs_direct
+def test_a_predicted_step_stays_inside_the_bounds():
+    """The paper's 4 deg Table III hold without preview: its ramp is predicted, and a
+    predicted step past its bounds (the current limit coming on) is clipped to them, or
+    solved again when far past: no QP fails over the first second (a step taken past
+    them, the next linearisation point, failed every QP from 0.73 s on)."""
+    ctrl = NMPC(P, "rti")
+    assert ctrl.settings.predict_reference_rad > 0
+    res = sim.run_python(MODEL, scn.table3(N, angle_deg=4.0, duration_s=1.0), ctrl)
+    assert ctrl.stats["failures"] == 0, res.events[:2]
+    assert (res.stats["qp_in_feedback"].to_numpy()[1:] == 0).mean() > 0.9
+
+
 @pytest.mark.parametrize("feedback", ["qp", "sensitivity"])
 def test_stats_carry_the_latency_and_qp_fields(feedback):
     ctrl = NMPC(P, "rti", preview=True, feedback=feedback)

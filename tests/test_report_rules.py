@@ -407,3 +407,21 @@ def test_a_figure_key_depends_on_the_values_not_on_how_a_table_sits_in_memory():
     c = b.copy()
     c.loc[10, "theta1_rad"] += 1e-12
     assert _job_key(("trace", (c, 0.5, "j1"))) != _job_key(("trace", (a, 0.5, "j1")))
+
+
+def test_a_verdict_pick_that_is_not_real_time_says_so(tmp_path):
+    """The tracking verdict names the best qualifying controller; where that one is a
+    Python-side controller over its sample budget, its caveat says it is not real time,
+    with its p99."""
+    k = 2000
+    slow = np.full(k, 4e-3)
+    st = pd.DataFrame({"t_s": np.arange(k) * 2e-3, "wall_s": slow, "solve_time_s": slow,
+                       "cpu_time_s": slow, "fallback": np.zeros(k), "success": np.ones(k, bool)})
+    out = fair_outcomes()
+    out[("nmpc-rti", 2.0)] = series(first_order(0.02))  # the only run that qualifies
+    out[("pi-torque", 1.0)] = out[("pi-torque", 2.0)] = series(late_settler())
+    path = report.write(fake_sweep(tmp_path, out, stats={"nmpc-rti": st}), tmp_path / "r").path
+    first = (path / "index.html").read_text().split('id="verdict"')[1].split("</table>")[0]
+    track = first.split("Tracking steps")[1].split("</tr>")[0]
+    assert "<b>nmpc-rti</b>" in track, track
+    assert "not real time here (p99 4 ms of a 2 ms sample)" in track, track

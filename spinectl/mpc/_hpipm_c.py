@@ -176,6 +176,32 @@ void spc_qp_free(spc_qp *m)
     free(m);
 }
 
+/* The QP's vectors (dense, in w order) into the stage-wise buffers, and every block
+   (the blocks' buffer as the last solve left it) into HPIPM's QP. */
+static void set_qp(spc_qp *m, const double *g, const double *ba, const double *lbx,
+                   const double *ubx)
+{
+    int i, nw = m->nw, nb = m->N * m->nx;
+    for (i = 0; i < nb; i++) m->vec[i] = -ba[i] * m->b_mul[i];
+    memcpy(m->vec + nb, g, nw * sizeof(double));
+    memcpy(m->vec + nb + nw, lbx, nw * sizeof(double));
+    memcpy(m->vec + nb + 2 * nw, ubx, nw * sizeof(double));
+    d_ocp_qp_set_all(m->A, m->B, m->b, m->Q, m->S, m->R, m->q, m->r, m->idxbx, m->lbx,
+                     m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, m->Zl, m->Zl,
+                     m->zl, m->zl, m->idxs, m->idxs_rev, m->ls, m->ls, &m->qp);
+}
+
+/* HPIPM's solution into dz (nw, w order). */
+static void get_step(spc_qp *m, double *dz)
+{
+    int i, N = m->N, nw = m->nw, nb = N * m->nx;
+    for (i = 0; i <= N; i++) {
+        if (m->nus[i]) d_ocp_qp_sol_get_u(i, &m->sol, m->u[i]);
+        if (m->nxs[i]) d_ocp_qp_sol_get_x(i, &m->sol, m->x[i]);
+    }
+    memcpy(dz, m->vec + nb + 3 * nw, nw * sizeof(double));
+}
+
 /* Solve min 1/2 z'Hz + g'z s.t. A z = ba, lbx <= z <= ubx (CasADi's conic data), the
    first nsx states' bounds softened (lbx - s_l <= z <= ubx + s_u, s >= 0, cost
    1/2 Z s^2 + z s on each side).
@@ -184,16 +210,10 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
                  const double *ba, const double *lbx, const double *ubx, double *dz,
                  int *info, double *res)
 {
-    int i, N = m->N, nw = m->nw, nb = N * m->nx;
+    int i;
     for (i = 0; i < m->nh; i++) m->blk[m->h_dst[i]] = hnz[i];
     for (i = 0; i < m->na; i++) if (m->a_dst[i] >= 0) m->blk[m->a_dst[i]] = anz[i] * m->a_mul[i];
-    for (i = 0; i < nb; i++) m->vec[i] = -ba[i] * m->b_mul[i];
-    memcpy(m->vec + nb, g, nw * sizeof(double));
-    memcpy(m->vec + nb + nw, lbx, nw * sizeof(double));
-    memcpy(m->vec + nb + 2 * nw, ubx, nw * sizeof(double));
-    d_ocp_qp_set_all(m->A, m->B, m->b, m->Q, m->S, m->R, m->q, m->r, m->idxbx, m->lbx,
-                     m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, m->Zl, m->Zl,
-                     m->zl, m->zl, m->idxs, m->idxs_rev, m->ls, m->ls, &m->qp);
+    set_qp(m, g, ba, lbx, ubx);
     d_ocp_qp_ipm_solve(&m->qp, &m->sol, &m->arg, &m->ws);
     int status, iter;
     d_ocp_qp_ipm_get_status(&m->ws, &status);
@@ -202,11 +222,7 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
     d_ocp_qp_ipm_get_max_res_eq(&m->ws, res + 1);
     d_ocp_qp_ipm_get_max_res_ineq(&m->ws, res + 2);
     d_ocp_qp_ipm_get_max_res_comp(&m->ws, res + 3);
-    for (i = 0; i <= N; i++) {
-        if (m->nus[i]) d_ocp_qp_sol_get_u(i, &m->sol, m->u[i]);
-        if (m->nxs[i]) d_ocp_qp_sol_get_x(i, &m->sol, m->x[i]);
-    }
-    memcpy(dz, m->vec + nb + 3 * nw, nw * sizeof(double));
+    get_step(m, dz);
     info[0] = status;
     info[1] = iter;
     return status;
@@ -220,20 +236,9 @@ int spc_qp_solve(spc_qp *m, const double *hnz, const double *g, const double *an
 void spc_qp_predict(spc_qp *m, const double *g, const double *ba, const double *lbx,
                     const double *ubx, double *dz)
 {
-    int i, N = m->N, nw = m->nw, nb = N * m->nx;
-    for (i = 0; i < nb; i++) m->vec[i] = -ba[i] * m->b_mul[i];
-    memcpy(m->vec + nb, g, nw * sizeof(double));
-    memcpy(m->vec + nb + nw, lbx, nw * sizeof(double));
-    memcpy(m->vec + nb + 2 * nw, ubx, nw * sizeof(double));
-    d_ocp_qp_set_all(m->A, m->B, m->b, m->Q, m->S, m->R, m->q, m->r, m->idxbx, m->lbx,
-                     m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, m->Zl, m->Zl,
-                     m->zl, m->zl, m->idxs, m->idxs_rev, m->ls, m->ls, &m->qp);
+    set_qp(m, g, ba, lbx, ubx);
     d_ocp_qp_ipm_predict(&m->qp, &m->sol, &m->arg, &m->ws);
-    for (i = 0; i <= N; i++) {
-        if (m->nus[i]) d_ocp_qp_sol_get_u(i, &m->sol, m->u[i]);
-        if (m->nxs[i]) d_ocp_qp_sol_get_x(i, &m->sol, m->x[i]);
-    }
-    memcpy(dz, m->vec + nb + 3 * nw, nw * sizeof(double));
+    get_step(m, dz);
 }
 
 /* After a solve: the multipliers of the dynamics x_k+1 = A x_k + B u_k + b, stage after

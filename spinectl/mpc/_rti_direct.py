@@ -27,6 +27,9 @@ from ._settings import Bounds, Status
 
 #: The preparation's outputs that the feedback reads, by name (output = input).
 LINKS = ("x0", "w_lin", "grad", "gaps", "A0", "flux_max")
+#: How far past its bounds (in the QP's scaled variables: 0.1 duty, 1 deg, 10 mWb) a
+#: predicted step may be and still be taken (clipped to them); farther: solved again.
+_PREDICT_BOUND_TOL = 1.0
 #: The feedback's outputs that are the QP's bounds, per kind of bounds.
 _BOUNDS = {Bounds.HARD: ("lbx", "ubx"), Bounds.SOFT: ("lbx", "ubx"),
            Bounds.RELAXED: ("lbx_relaxed", "ubx_relaxed")}
@@ -182,15 +185,24 @@ class DirectRTI:
     def predict(self) -> np.ndarray | None:
         """The QP solved ahead (:meth:`solve_ahead`), for the state and reference of the
         last :meth:`feedback`, by HPIPM's one-step prediction from its solution (the same
-        bounds as it had): the scaled step ``dz`` (a copy), or None when not finite.
+        bounds as it had): the scaled step ``dz`` (a copy, within the bounds), or None when
+        not finite or past a bound by more than ``_PREDICT_BOUND_TOL`` (the active bounds
+        have changed: the QP is to be solved).
 
         Returns
         -------
         numpy.ndarray or None
         """
         lo, hi = _BOUNDS[self.bounds]
-        dz = self.qp.predict(self._out("g"), self._out("ba"), self._out(lo), self._out(hi))
-        return dz.copy() if np.isfinite(dz).all() else None
+        lbx, ubx = self._out(lo), self._out(hi)
+        dz = self.qp.predict(self._out("g"), self._out("ba"), lbx, ubx)
+        if not np.isfinite(dz).all():
+            return None
+        # a step past its bounds (the active set has changed): the prediction does not
+        # hold, and a plan past them would be the next linearisation point
+        if max(float((lbx - dz).max()), float((dz - ubx).max())) > _PREDICT_BOUND_TOL:
+            return None
+        return np.minimum(np.maximum(dz, lbx), ubx)
 
     def solve_or_relax(self) -> tuple[np.ndarray | None, dict]:
         """:meth:`solve` with the bounds of :class:`Bounds` in turn until one is solved.

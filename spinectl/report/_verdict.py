@@ -208,6 +208,12 @@ def verdict_rows(summ, runs, per_run, group_anchors: dict, solve: list, short) -
         rob = _robustness(runs, per_run)
         if rob:
             out.append({**rob, "href": "#sensitivity"})
+    slow = {r["controller"]: r for r in solve if not r.get("meets")}
+    for row in out:  # a pick that cannot run in real time says so
+        r = slow.get(row["controller"])
+        if r is not None:
+            row["caveat"] += (f"; not real time here (p99 {_p99(r)} ms of a {r['budget']} ms "
+                              "sample)")
     rt = _realtime(solve)
     if rt:
         out.append({**rt, "href": "#solve"})
