@@ -255,6 +255,45 @@ def _resistance(ex: pd.DataFrame, resistance: float | None, src: str):
     return r, r_se, how
 
 
+def _check_options(voltage_hold, resistance, min_current_fraction) -> None:
+    """The options of :func:`flux_points`, each named where it is wrong."""
+    if voltage_hold not in HOLDS:
+        raise DataError(f"voltage_hold: expected one of {HOLDS}, got {voltage_hold!r}")
+    if resistance is not None and not (np.isfinite(resistance) and resistance > 0):
+        raise DataError(f"resistance: expected a positive number of ohm, got {resistance!r}")
+    if not (np.isfinite(min_current_fraction) and 0 <= min_current_fraction < 1):
+        raise DataError(f"{option('min_current_fraction', 'F')}: expected 0 <= F < 1, got "
+                        f"{min_current_fraction!r}")
+
+
+def _check_experiment(src, name, tcol, t, v, i, th, ln):
+    """One blocked-rotor experiment checked (one angle, increasing times, a current that
+    rises from a de-energised start): (peak current [A], the zero-current tolerance [A],
+    its tail's trend)."""
+    if np.ptp(th) > 0.01:  # blocked rotor: one angle per experiment
+        k = int(np.argmax(np.abs(th - th[0]) > 0.01))
+        raise DataError(f"{src}: row {ln[k]}, column '{tcol}': experiment {name!r}: the "
+                        f"angle moves by {np.ptp(th):.3g} rad; a blocked-rotor experiment "
+                        "holds one angle")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        k = int(np.argmax(dt <= 0)) + 1
+        raise DataError(f"{src}: row {ln[k]}, column 't_s': experiment {name!r}: times must "
+                        "increase strictly")
+    imax = float(i.max())
+    if imax <= 0:
+        raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r}: the "
+                        "current is 0 throughout (no voltage step?)")
+    tol = ZERO_CURRENT_FRACTION * imax
+    tail = tail_trend(t, i, v)
+    # one noisy first sample: allow the noise the tail shows (SETTLED_SIGMAS of it)
+    if i[0] > tol + SETTLED_SIGMAS * tail.noise_A:
+        raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r} starts "
+                        f"at {i[0]:.3g} A; the flux integral needs a de-energised start "
+                        "(i = 0)")
+    return imax, tol, tail
+
+
 def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
                 voltage_hold: str = "zoh", min_current_fraction: float = MIN_CURRENT_FRACTION,
                 ) -> StepsResult:
@@ -277,41 +316,14 @@ def flux_points(steps: StepsData | str | Path, resistance: float | None = None,
     """
     if not isinstance(steps, StepsData):
         steps = read_steps_csv(steps)
-    if voltage_hold not in HOLDS:
-        raise DataError(f"voltage_hold: expected one of {HOLDS}, got {voltage_hold!r}")
-    if resistance is not None and not (np.isfinite(resistance) and resistance > 0):
-        raise DataError(f"resistance: expected a positive number of ohm, got {resistance!r}")
-    if not (np.isfinite(min_current_fraction) and 0 <= min_current_fraction < 1):
-        raise DataError(f"{option('min_current_fraction', 'F')}: expected 0 <= F < 1, got "
-                        f"{min_current_fraction!r}")
+    _check_options(voltage_hold, resistance, min_current_fraction)
     src = steps.source
     rows, series = [], []
     for name, g in steps.frame.groupby("experiment", sort=False):
         t, v, i = (g[c].to_numpy(dtype=float) for c in ("t_s", "voltage_V", "current_A"))
         th = g["theta_rad"].to_numpy(dtype=float)
         ln = g["line"].to_numpy()
-        tcol = steps.theta_column
-        if np.ptp(th) > 0.01:  # blocked rotor: one angle per experiment
-            k = int(np.argmax(np.abs(th - th[0]) > 0.01))
-            raise DataError(f"{src}: row {ln[k]}, column '{tcol}': experiment {name!r}: the "
-                            f"angle moves by {np.ptp(th):.3g} rad; a blocked-rotor experiment "
-                            "holds one angle")
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            k = int(np.argmax(dt <= 0)) + 1
-            raise DataError(f"{src}: row {ln[k]}, column 't_s': experiment {name!r}: times must "
-                            "increase strictly")
-        imax = float(i.max())
-        if imax <= 0:
-            raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r}: the "
-                            "current is 0 throughout (no voltage step?)")
-        tol = ZERO_CURRENT_FRACTION * imax
-        tail = tail_trend(t, i, v)
-        # one noisy first sample: allow the noise the tail shows (SETTLED_SIGMAS of it)
-        if i[0] > tol + SETTLED_SIGMAS * tail.noise_A:
-            raise DataError(f"{src}: row {ln[0]}, column 'current_A': experiment {name!r} starts "
-                            f"at {i[0]:.3g} A; the flux integral needs a de-energised start "
-                            "(i = 0)")
+        imax, tol, tail = _check_experiment(src, name, steps.theta_column, t, v, i, th, ln)
         qv, qi = _integrals(t, v, i, voltage_hold)
         r_k, method, note = np.nan, "none", ""
         if tail.end_A <= tol:  # de-energised at the end (the line: robust to noise)

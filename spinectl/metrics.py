@@ -357,6 +357,30 @@ def _step_response(t, th, ref, dt: float, dwell: float, settle_abs_rad: float):
     return step, rise, settle, over, unsettled
 
 
+def _joints(result, params) -> int:
+    """The run's number of joints (its theta columns), checked against ``params``."""
+    d = result.data
+    n = sum(1 for c in d.columns if c.startswith("theta") and c.endswith("_rad"))
+    if n == 0:
+        raise DataError(f"result {result.scenario}: no theta columns to compute metrics from")
+    if params is not None and params.n != n:
+        raise DataError(f"result {result.scenario}: {n} joints, parameters have {params.n}")
+    return n
+
+
+def _chatter(th, contact, tail, osc_tol_rad, osc_crossings, chatter_alternations):
+    """A joint's stop arrivals, its tail's peak-to-peak [rad] and whether it chatters
+    (stop alternations, an oscillating tail or two arrivals in the tail)."""
+    arrivals, alternations = _contacts(contact)
+    arrivals_tail, _ = _contacts(contact[tail])
+    yt = th[tail]
+    p2p = float(np.ptp(yt)) if yt.size else 0.0
+    crossings = int(np.sum(np.diff(np.sign(yt - yt.mean())) != 0)) if yt.size > 1 else 0
+    oscillating = p2p > osc_tol_rad and crossings >= osc_crossings
+    return arrivals, p2p, bool(alternations >= chatter_alternations or oscillating
+                               or arrivals_tail >= 2)
+
+
 def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             settle_abs_rad: float = SETTLE_ABS_RAD, osc_tol_rad: float = OSC_TOL_RAD,
             osc_crossings: int = OSC_CROSSINGS,
@@ -395,11 +419,7 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
     list of JointMetrics
     """
     d = result.data
-    n = sum(1 for c in d.columns if c.startswith("theta") and c.endswith("_rad"))
-    if n == 0:
-        raise DataError(f"result {result.scenario}: no theta columns to compute metrics from")
-    if params is not None and params.n != n:
-        raise DataError(f"result {result.scenario}: {n} joints, parameters have {params.n}")
+    n = _joints(result, params)
     t = d["t_s"].to_numpy()
     dt = result.dt_s
     run_len = t[-1] - t[0] + dt
@@ -417,15 +437,8 @@ def compute(result, params=None, tail_fraction: float = TAIL_FRACTION,
             _step_response(t, th, ref, dt, dwell, settle_abs_rad) if has_ref
             else (0.0, np.nan, np.nan, np.nan, False))
         ess = float(np.mean(ref[tail] - th[tail])) if has_ref else np.nan
-        c = d[f"contact{j + 1}"].to_numpy()
-        arrivals, alternations = _contacts(c)
-        arrivals_tail, _ = _contacts(c[tail])
-        yt = th[tail]
-        p2p = float(np.ptp(yt)) if yt.size else 0.0
-        crossings = int(np.sum(np.diff(np.sign(yt - yt.mean())) != 0)) if yt.size > 1 else 0
-        oscillating = p2p > osc_tol_rad and crossings >= osc_crossings
-        chatter = bool(alternations >= chatter_alternations or oscillating
-                       or arrivals_tail >= 2)
+        arrivals, p2p, chatter = _chatter(th, d[f"contact{j + 1}"].to_numpy(), tail,
+                                          osc_tol_rad, osc_crossings, chatter_alternations)
         err = (ref - th) if has_ref else th - th[0]
         held = float(np.max(np.abs(err[tail]))) if has_ref and tail.any() else np.nan
         lc = _limit_cycle(err[tail], lc_tol_rad, osc_crossings)

@@ -135,25 +135,7 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
                               f"'mpc.angle_margin_rad': {s.angle_margin_rad} leaves no joint "
                               f"range inside the stops at {lim} rad")
         self._check_stability(model, x0)
-        c, fmap = self.params.flux, self.params.flux_map
-        grid = np.linspace(-lim, lim, 201)
-        # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's
-        # domain; the flux bound: a fraction of the saturation flux alpha (eq 16), or of
-        # the flux map's flux at its largest current
-        if fmap is None:
-            dom = c.domain_half_width(4 * lim)
-            sat = min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())
-        else:
-            dom = min(-fmap.theta_range_rad[0], fmap.theta_range_rad[1])
-            sat = float(fmap.flux_linkage(np.r_[grid, -grid], fmap.current_A[-1]).min())
-        self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
-        cap = s.flux_cap_fraction * sat
-        lbw = np.full(ocp.nw, -np.inf)
-        ubw = np.full(ocp.nw, np.inf)
-        lbw[ocp.iu], ubw[ocp.iu] = 0.0, 1.0
-        lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -lim, lim
-        lbw[ocp.ix[:, 2 * n:]], ubw[ocp.ix[:, 2 * n:]] = 0.0, cap
-        self._lbw, self._ubw = lbw, ubw
+        self._lbw, self._ubw = self._plan_bounds(lim)
         self._shaper = None
         if s.shape_reference:
             self._shaper = ReferenceShaper(n, N + 2, s.reference_rate_radps,
@@ -173,6 +155,37 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
         self.events = []
         self._log = {k: [] for k in LOG_FIELDS}
         self.cost = np.nan
+        self._setup_solver(native)
+
+    def _plan_bounds(self, lim: float) -> tuple[np.ndarray, np.ndarray]:
+        """The plan's bounds: duties in [0, 1], angles within the stops ``lim`` [rad], the
+        flux below a fraction of saturation; sets :attr:`theta_relaxed` (the angle bound
+        of an infeasible QP's retry) on the way."""
+        ocp, s, n = self._ocp, self.settings, self._ocp.n
+        c, fmap = self.params.flux, self.params.flux_map
+        grid = np.linspace(-lim, lim, 201)
+        # relaxed angle bound (infeasible QPs): halfway to the edge of the flux model's
+        # domain; the flux bound: a fraction of the saturation flux alpha (eq 16), or of
+        # the flux map's flux at its largest current
+        if fmap is None:
+            dom = c.domain_half_width(4 * lim)
+            sat = min(c.alpha_at(grid).min(), c.alpha_at(-grid).min())
+        else:
+            dom = min(-fmap.theta_range_rad[0], fmap.theta_range_rad[1])
+            sat = float(fmap.flux_linkage(np.r_[grid, -grid], fmap.current_A[-1]).min())
+        self.theta_relaxed = lim + 0.5 * max(dom - lim, 0.0)
+        cap = s.flux_cap_fraction * sat
+        lbw = np.full(ocp.nw, -np.inf)
+        ubw = np.full(ocp.nw, np.inf)
+        lbw[ocp.iu], ubw[ocp.iu] = 0.0, 1.0
+        lbw[ocp.ix[:, :n]], ubw[ocp.ix[:, :n]] = -lim, lim
+        lbw[ocp.ix[:, 2 * n:]], ubw[ocp.ix[:, 2 * n:]] = 0.0, cap
+        return lbw, ubw
+
+    def _setup_solver(self, native: bool) -> None:
+        """The mode's solver: the RTI, the converged SQP (where HPIPM's OCP interface can
+        be built) or IPOPT."""
+        s = self.settings
         if self.mode == "rti":
             self._setup_rti(native)
         elif s.converged_solver == "sqp" and native and _hpipm.available():

@@ -350,6 +350,42 @@ def expand(spec: SweepSpec) -> Plan:
         cannot be applied (naming the spec file and the entry).
     """
     params = load_params(spec.params_path)
+    names, notes = _controller_names(spec)
+    requests = {c: ControllerRequest(c, tuple(sorted(spec.controller_options.get(c, {}).items())),
+                                     params, spec.native) for c in names}
+    tasks: dict[str, Task] = {}
+    perturbed = {}
+    for pert in spec.perturbations:
+        for v in pert.values:
+            perturbed[(pert.name, v)] = _perturbed(params, pert, v, spec.source)
+    names_seen: dict[str, str] = {}  # scenario name -> key: a name means one scenario
+    for e in spec.scenarios:
+        built = _entry_scenarios(spec, e, params, names_seen)
+        ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
+                 and c not in e.exclude_controllers]
+        ent_sensors = _sensors(spec, params, e)
+        for (sc, labels), c, seed in itertools.product(built, ctrls, e.seeds or spec.seeds):
+            variants = [("nominal", "", None, params)]
+            if e.perturb:
+                variants += [(p.name, p.kind, v, perturbed[(p.name, v)])
+                             for p in spec.perturbations for v in p.values]
+            for pname, pkind, pval, plant in variants:
+                lab = dict(labels)
+                if e.rank_by:
+                    lab["rank_by"] = e.rank_by
+                if e.label:
+                    lab["label"] = e.label
+                if e.perturb:
+                    lab["sensitivity"] = True
+                _add_task(tasks, Task(_for_load(requests[c], sc), sc, plant, seed, ent_sensors,
+                                      spec.max_points, lab, pname, pkind, pval,
+                                      spec.run_time_limit_s))
+    return Plan(spec, params, list(requests.values()), list(tasks.values()), notes)
+
+
+def _controller_names(spec: SweepSpec) -> tuple[list[str], list[str]]:
+    """The controllers the spec compares (in order) and notes on those asked for but
+    not available here; every controller the spec names is checked to exist."""
     notes = []
     avail, registered = list(controllers.available()), list(controllers.names())
     known = set(avail) | set(registered)
@@ -381,53 +417,39 @@ def expand(spec: SweepSpec) -> Plan:
             check(c, f"scenarios[{e.index}].controllers")
         for c in e.exclude_controllers:
             check(c, f"scenarios[{e.index}].exclude_controllers")
-    requests = {c: ControllerRequest(c, tuple(sorted(spec.controller_options.get(c, {}).items())),
-                                     params, spec.native) for c in names}
-    tasks: dict[str, Task] = {}
-    perturbed = {}
-    for pert in spec.perturbations:
-        for v in pert.values:
-            perturbed[(pert.name, v)] = _perturbed(params, pert, v, spec.source)
-    names_seen: dict[str, str] = {}  # scenario name -> key: a name means one scenario
-    for e in spec.scenarios:
-        built = []
-        for sc, labels in _build_scenarios(e, params, spec.source):
-            if e.label or e.sensors:  # a labelled entry (own sensors): its own scenarios
-                sc = dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]")
-            key = sc.key()
-            if names_seen.setdefault(sc.name, key) != key:
-                renamed = f"{sc.name} [{e.label or f'{e.group} {e.index}'}]"
-                sc = dataclasses.replace(sc, name=renamed)
-                if names_seen.setdefault(renamed, sc.key()) != sc.key():
-                    raise ConfigError(f"{spec.source}: scenarios[{e.index}]: two different "
-                                      f"scenarios are named {renamed!r}; give the entry a "
-                                      "distinct label")
-            built.append((sc, labels))
-        ctrls = [c for c in names if (e.controllers is None or c in e.controllers)
-                 and c not in e.exclude_controllers]
-        ent_sensors = _sensors(spec, params, e)
-        for (sc, labels), c, seed in itertools.product(built, ctrls, e.seeds or spec.seeds):
-            variants = [("nominal", "", None, params)]
-            if e.perturb:
-                variants += [(p.name, p.kind, v, perturbed[(p.name, v)])
-                             for p in spec.perturbations for v in p.values]
-            for pname, pkind, pval, plant in variants:
-                lab = dict(labels)
-                if e.rank_by:
-                    lab["rank_by"] = e.rank_by
-                if e.label:
-                    lab["label"] = e.label
-                if e.perturb:
-                    lab["sensitivity"] = True
-                t = Task(_for_load(requests[c], sc), sc, plant, seed, ent_sensors,
-                         spec.max_points, lab, pname, pkind, pval, spec.run_time_limit_s)
-                k = t.key
-                if k in tasks:  # same run asked for twice: merge the labels
-                    old = tasks[k]
-                    merged = {**lab, **old.labels}
-                    if e.perturb or old.labels.get("sensitivity"):
-                        merged["sensitivity"] = True
-                    tasks[k] = dataclasses.replace(old, labels=merged)
-                else:
-                    tasks[k] = t
-    return Plan(spec, params, list(requests.values()), list(tasks.values()), notes)
+    return names, notes
+
+
+def _entry_scenarios(spec: SweepSpec, e: ScenarioEntry, params: SpineParams,
+                     names_seen: dict[str, str]) -> list:
+    """An entry's (scenario, labels), each named uniquely across the spec: a labelled
+    entry's get its label, and a name already taken by a different scenario its
+    entry's label or group (``names_seen``: name -> scenario key, updated)."""
+    built = []
+    for sc, labels in _build_scenarios(e, params, spec.source):
+        if e.label or e.sensors:  # a labelled entry (own sensors): its own scenarios
+            sc = dataclasses.replace(sc, name=f"{sc.name} [{e.label or 'sensors'}]")
+        key = sc.key()
+        if names_seen.setdefault(sc.name, key) != key:
+            renamed = f"{sc.name} [{e.label or f'{e.group} {e.index}'}]"
+            sc = dataclasses.replace(sc, name=renamed)
+            if names_seen.setdefault(renamed, sc.key()) != sc.key():
+                raise ConfigError(f"{spec.source}: scenarios[{e.index}]: two different "
+                                  f"scenarios are named {renamed!r}; give the entry a "
+                                  "distinct label")
+        built.append((sc, labels))
+    return built
+
+
+def _add_task(tasks: dict, t: Task) -> None:
+    """``t`` into ``tasks`` (by key); the same run asked for twice keeps one task with
+    both requests' labels."""
+    k = t.key
+    if k in tasks:
+        old = tasks[k]
+        merged = {**t.labels, **old.labels}
+        if t.labels.get("sensitivity") or old.labels.get("sensitivity"):
+            merged["sensitivity"] = True
+        tasks[k] = dataclasses.replace(old, labels=merged)
+    else:
+        tasks[k] = t

@@ -308,46 +308,16 @@ def parse_spec(doc: dict, where: str = "spec", base: Path | None = None,
 
     sensors = _parse_sensors(w, _get(w, doc, "sensors", "", dict, {}), "sensors.")
 
-    ct = _get(w, doc, "controllers", "", dict, {})
-    _check_keys(w, "controllers.", ct, ("include", "exclude", "options"))
-    include = ct.get("include", "all")
-    if include == "all":
-        names = None
-    else:
-        names = _get(w, ct, "include", "controllers.", "strs")
-        if not names:
-            raise w.err("controllers.include", "expected \"all\" or a non-empty list of names")
-    exclude = _get(w, ct, "exclude", "controllers.", "strs", ())
-    options = _get(w, ct, "options", "controllers.", dict, {})
-    for k, v in options.items():
-        if not isinstance(v, dict):
-            raise w.err(f"controllers.options.{k}", f"expected a table of keyword options, "
-                        f"got {v!r}")
+    names, exclude, options = _parse_controllers(w, doc)
 
     raw = doc.get("scenarios", [])
     if not isinstance(raw, list) or not raw or not all(isinstance(e, dict) for e in raw):
         raise w.err("scenarios", "expected at least one [[scenarios]] table")
     entries = tuple(_parse_entry(w, i, e, base) for i, e in enumerate(raw))
 
-    rawp = doc.get("perturbations", [])
-    if not isinstance(rawp, list) or not all(isinstance(e, dict) for e in rawp):
-        raise w.err("perturbations", "expected [[perturbations]] tables")
-    perts = tuple(_parse_perturbation(w, i, e, base) for i, e in enumerate(rawp))
-    if perts and not any(e.perturb for e in entries):
-        raise w.err("perturbations", "no [[scenarios]] entry has perturb = true, so no run "
-                    "would use them")
-    names_p = [p.name for p in perts]
-    if len(set(names_p)) != len(names_p):
-        raise w.err("perturbations", f"names must be unique, got {names_p}")
+    perts = _parse_perturbations(w, doc, base, entries)
 
-    rep = _get(w, doc, "report", "", dict, {})
-    _check_keys(w, "report.", rep, ("title", "table3_measured_W", "table3_measured_source",
-                                    "sensitivity_metrics", "tolerance_deg"))
-    _get(w, rep, "tolerance_deg", "report.", float, gt=0)
-    if "table3_measured_W" in rep:
-        _get(w, rep, "table3_measured_W", "report.", "floats")
-    if "sensitivity_metrics" in rep:
-        _get(w, rep, "sensitivity_metrics", "report.", "strs")
+    rep = _parse_report(w, doc)
     return SweepSpec(
         name=_get(w, sw, "name", "sweep.", str, Path(where).stem),
         description=_get(w, sw, "description", "sweep.", str, ""),
@@ -443,3 +413,51 @@ def _parse_perturbation(w: _Where, i: int, e: dict, base: Path) -> Perturbation:
         se_file = str(fp.resolve())
     return Perturbation(index=i, name=_get(w, e, "name", pre, str, fld or kind), kind=kind,
                         values=values, field=fld, rel_se=rel_se, se_file=se_file)
+
+
+def _parse_controllers(w: _Where, doc: dict) -> tuple:
+    """The [controllers] table: (names or None for "all", excluded names, options)."""
+    ct = _get(w, doc, "controllers", "", dict, {})
+    _check_keys(w, "controllers.", ct, ("include", "exclude", "options"))
+    include = ct.get("include", "all")
+    if include == "all":
+        names = None
+    else:
+        names = _get(w, ct, "include", "controllers.", "strs")
+        if not names:
+            raise w.err("controllers.include", "expected \"all\" or a non-empty list of names")
+    exclude = _get(w, ct, "exclude", "controllers.", "strs", ())
+    options = _get(w, ct, "options", "controllers.", dict, {})
+    for k, v in options.items():
+        if not isinstance(v, dict):
+            raise w.err(f"controllers.options.{k}", f"expected a table of keyword options, "
+                        f"got {v!r}")
+    return names, exclude, options
+
+
+def _parse_perturbations(w: _Where, doc: dict, base: Path, entries: tuple) -> tuple:
+    """The [[perturbations]] tables (unique names; only where an entry uses them)."""
+    rawp = doc.get("perturbations", [])
+    if not isinstance(rawp, list) or not all(isinstance(e, dict) for e in rawp):
+        raise w.err("perturbations", "expected [[perturbations]] tables")
+    perts = tuple(_parse_perturbation(w, i, e, base) for i, e in enumerate(rawp))
+    if perts and not any(e.perturb for e in entries):
+        raise w.err("perturbations", "no [[scenarios]] entry has perturb = true, so no run "
+                    "would use them")
+    names_p = [p.name for p in perts]
+    if len(set(names_p)) != len(names_p):
+        raise w.err("perturbations", f"names must be unique, got {names_p}")
+    return perts
+
+
+def _parse_report(w: _Where, doc: dict) -> dict:
+    """The [report] table, its keys checked."""
+    rep = _get(w, doc, "report", "", dict, {})
+    _check_keys(w, "report.", rep, ("title", "table3_measured_W", "table3_measured_source",
+                                    "sensitivity_metrics", "tolerance_deg"))
+    _get(w, rep, "tolerance_deg", "report.", float, gt=0)
+    if "table3_measured_W" in rep:
+        _get(w, rep, "table3_measured_W", "report.", "floats")
+    if "sensitivity_metrics" in rep:
+        _get(w, rep, "sensitivity_metrics", "report.", "strs")
+    return rep
