@@ -179,11 +179,11 @@ def test_an_unforeseen_reference_is_fed_back_through_the_qp():
 
 @needs_direct
 def test_direct_path_closed_loop_matches_the_conic_path():
-    """The same closed loop with both QP paths: the same duties to the QP's tolerance and
-    a closed-loop cost within 1 %."""
+    """The same closed loop with both QP paths (no start-up: the conic path has none):
+    the same duties to the QP's tolerance and a closed-loop cost within 1 %."""
     out = {}
     for qs in ("hpipm", "hpipm-ocp"):
-        ctrl = NMPC(P, "rti", qp_solver=qs, preview=True)
+        ctrl = NMPC(P, "rti", qp_solver=qs, preview=True, rti_startup=False)
         res = sim.run_python(MODEL, fig16(3.0, 0.1), ctrl)
         assert ctrl.qp_path == qs
         assert (res.stats["success"] == 1).all()

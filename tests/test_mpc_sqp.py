@@ -67,11 +67,12 @@ def _recorded_problem(k):
     return seen["x"], seen["u"], seen["ref"]
 
 
-def _solve(solver, x0, u_prev, ref):
+def _solve(solver, x0, u_prev, ref, **extra):
     kw = ({"ipopt_tol": 1e-10, "ipopt_acceptable_tol": 1e-10, "ipopt_max_iter": 1000}
           if solver == "ipopt" else {"sqp_max_iter": 60, "sqp_tol": 1e-5, "sqp_gap_tol": 1e-4,
                                      "sqp_fallback_ipopt": False})
-    c = NMPC(P, "converged", converged_solver=solver, linearization_current_A=0.0, **kw)
+    c = NMPC(P, "converged", converged_solver=solver, linearization_current_A=0.0, **kw,
+             **extra)
     c.reset(MODEL, MODEL.x0(), MODEL.pvec())  # the plan from rest
     c.u_prev = np.asarray(u_prev, dtype=float)
     u, info = c.solve(x0, ref)
@@ -80,11 +81,13 @@ def _solve(solver, x0, u_prev, ref):
 
 
 @needs_direct
+@pytest.mark.parametrize("watchdog", [0, None], ids=["monotone", "default"])
 @pytest.mark.parametrize("problem", ["random", "step", "moving"])
-def test_the_sqp_reaches_ipopts_optimum(problem):
+def test_the_sqp_reaches_ipopts_optimum(problem, watchdog):
     """The same NLP, from the same warm start (the plan at rest: far from the optimum for
     the recorded states mid-step), solved by the SQP alone (no IPOPT fallback, sqp_tol
-    1e-5, at most 60 iterations) and by IPOPT to 1e-10: the same cost to 5e-4 relative,
+    1e-5, at most 60 iterations; its full steps, and a monotone line search on the L1
+    merit) and by IPOPT to 1e-10: the same cost to 5e-4 relative,
     angles to 5e-3 deg, the applied duty to 1e-3 and every duty to 1e-2 (mid-horizon
     the duties are weighted by the rate weight alone: the Gauss-Newton tail converges
     linearly there; the recorded 'moving' problem meets these at the iteration limit),
@@ -92,7 +95,8 @@ def test_the_sqp_reaches_ipopts_optimum(problem):
     x0, u_prev, ref = (_random_problem() if problem == "random" else
                        _recorded_problem({"step": 11, "moving": 15}[problem]))
     ui, xi, ii = _solve("ipopt", x0, u_prev, ref)
-    us, xs, si = _solve("sqp", x0, u_prev, ref)
+    us, xs, si = _solve("sqp", x0, u_prev, ref,
+                        **({} if watchdog is None else {"sqp_watchdog": watchdog}))
     assert ii["status"] == Status.SOLVED
     assert si["status"] in (Status.SOLVED, Status.ACCEPTABLE)
     assert si.get("ipopt_fallback", 0) == 0
@@ -106,14 +110,14 @@ def test_the_sqp_reaches_ipopts_optimum(problem):
 
 @needs_direct
 def test_a_sample_the_sqp_does_not_converge_in_is_solved_by_ipopt():
-    """At the onset of a step the Gauss-Newton SQP does not converge in ``sqp_max_iter``
-    (its QP linearises the torque at the plan's flux, none in a coil that is off): with
+    """Early in a 4 deg step one sample's Gauss-Newton SQP does not converge in
+    ``sqp_max_iter`` (its QP linearises the torque at the plan's flux): with
     ``sqp_fallback_ipopt`` IPOPT solves that sample, and the closed loop costs what
     IPOPT's own does (0.5 %); without it the sample applies the SQP's last iterate,
     status ACCEPTABLE."""
     from spinectl.mpc import closed_loop_cost
 
-    sc = scn.fig16(N, 1.0, t_step_s=0.004, duration_s=0.03)
+    sc = scn.fig16(N, 4.0, t_step_s=0.004, duration_s=0.03)
     lim = P.mechanics.joint_limit_rad
     runs = {}
     for name, kw in {"ipopt": {"converged_solver": "ipopt"},
@@ -131,3 +135,51 @@ def test_a_sample_the_sqp_does_not_converge_in_is_solved_by_ipopt():
     assert abs(cost_s - cost_i) <= 5e-3 * cost_i, (cost_s, cost_i)
     assert st_a["ipopt_fallbacks"] == 0
     assert (np.asarray(log_a["status"]) == Status.ACCEPTABLE).any()
+
+
+@needs_direct
+def test_the_plan_returned_meets_the_gap_tolerance():
+    """The SQP's stopping test is made on the plan it returns (the iterate plus the last
+    full step): its shooting gaps, evaluated afresh, are within ``sqp_gap_tol`` (in the
+    QP's scaled variables) at every converged sample of the loaded hold's ramp."""
+    ctrl = NMPC(P, "converged", sqp_fallback_ipopt=False)
+    checked = 0
+    orig = ctrl._feedback_sqp
+
+    def feedback(x_hat, ref):
+        nonlocal checked
+        u, info = orig(x_hat, ref)
+        if info["status"] == Status.SOLVED:
+            gaps = ctrl._fg_eval(ctrl.w)[1] / ctrl._gap_scale
+            assert np.abs(gaps).max() <= ctrl.settings.sqp_gap_tol
+            checked += 1
+        return u, info
+
+    ctrl._feedback_sqp = feedback
+    sim.run_python(MODEL, scn.table3(N, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05,
+                                     duration_s=0.02), ctrl)
+    assert checked >= 8
+
+
+@needs_direct
+def test_the_rti_starts_from_the_converged_plan():
+    """The RTI's start-up (``rti_startup``): its first sample's plan is the SQP's,
+    converged, and on the loaded hold with preview (the ramp starts at once) its closed
+    loop costs what the converged NMPC's does (3 %); without it the RTI builds the
+    coils' flux up over several samples and costs over 10 % more."""
+    from spinectl.mpc import closed_loop_cost
+
+    sc = scn.table3(N, angle_deg=2.0, t_start_s=0.0, ramp_s=0.05, duration_s=0.1)
+    lim = P.mechanics.joint_limit_rad
+    costs = {}
+    for name, mode, kw in (("converged", "converged", {}), ("rti", "rti", {}),
+                           ("cold", "rti", {"rti_startup": False})):
+        ctrl = NMPC(P, mode, preview=True, **kw)
+        res = sim.run_python(MODEL, sc, ctrl)
+        costs[name] = closed_loop_cost(res, ctrl.settings, lim)
+        if name == "rti":
+            assert res.stats["startup_status"][0] == Status.SOLVED
+            assert res.stats["startup_sqp_iterations"][0] >= 2
+            assert not np.isfinite(np.asarray(res.stats["startup_sqp_iterations"])[1:]).any()
+    assert abs(costs["rti"] - costs["converged"]) <= 0.03 * costs["converged"], costs
+    assert costs["cold"] > 1.1 * costs["converged"], costs

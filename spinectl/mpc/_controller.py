@@ -155,6 +155,7 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
         self.events = []
         self._log = {k: [] for k in LOG_FIELDS}
         self.cost = np.nan
+        self._startup, self._startup_info = False, {}
         self._setup_solver(native)
 
     def _plan_bounds(self, lim: float) -> tuple[np.ndarray, np.ndarray]:
@@ -188,8 +189,12 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
         s = self.settings
         if self.mode == "rti":
             self._setup_rti(native)
+            self._startup = s.rti_startup and self._direct is not None
+            if self._startup:  # the first sample's plan, to convergence
+                self._setup_sqp(native, fallback=False)
         elif s.converged_solver == "sqp" and native and _hpipm.available():
-            self._setup_sqp(native)
+            self._setup_sqp(native, s.sqp_fallback_ipopt)
+            self.qp_path = self.feedback_path = "sqp"
         else:
             if s.converged_solver == "sqp":
                 warnings.warn("NMPC: converged_solver 'sqp' needs a C compiler and the CasADi "
@@ -278,6 +283,8 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
         if x_hat is None:  # the call that failed also held the state estimate
             x_hat = self._estimate_from(meas)
         u, info = self._apply(t, u, info)
+        if self._first:
+            info.update(self._startup_info)
         t_fb = time.perf_counter() - t0
         self.x_hat = x_hat
         self.u_prev = u

@@ -90,6 +90,17 @@ class _RTI:
         # the QP's data stay CasADi matrices
         self._prep = ConicPrepared.from_outputs(self._prepare_fn, out, ref_next.ravel())
 
+    def _start(self, x0, ref) -> None:
+        """The start-up (``rti_startup``): the first sample's plan, from rest, iterated by
+        the converged SQP (at most ``sqp_max_iter`` iterations, no IPOPT) before its QP
+        is prepared. A real-time iteration from a plan at rest has the torque linearised
+        at no flux and builds up the coils' flux over several samples; a ramp that starts
+        at once (the loaded hold with preview) is followed late."""
+        u, info = self._feedback_sqp(x0, ref)
+        self._startup_info = {"startup_sqp_iterations": info.get("sqp_iterations", 0),
+                              "startup_status": int(info.get("status", Status.FAILURE))
+                              if u is not None else int(Status.FAILURE)}
+
     def _feedback_input(self, meas, u_prev, first, given, ref, ref_q) -> np.ndarray:
         """The feedback Function's numeric input: the measurement, the duty applied, the
         first-sample flag, the state to use (``given``; None: the estimate from the
@@ -102,6 +113,8 @@ class _RTI:
         """One feedback phase: duty cycles, statistics and the state estimate."""
         if self._prep is None:  # first sample (or after a failed preparation)
             x0 = self._estimate_from(meas) if x_given is None else x_given
+            if self._first and x_given is None and self._startup:
+                self._start(np.asarray(x0, dtype=float).ravel(), ref)
             self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
             pr = self._prep

@@ -5,28 +5,35 @@ Every sample starts from the previous plan shifted by one sample (and lifted, as
 RTI's preparation does) and iterates, from the measured state: the RTI's compiled
 preparation linearises the plan (no shift, no lift), its feedback builds the QP's
 vectors and bounds, HPIPM solves the QP (:class:`spinectl.mpc._rti_direct.DirectRTI`:
-the angle bounds hard, then soft, then the current limit dropped), and a
-backtracking line search on the exact L1 merit function
+the angle bounds hard, then soft, then the current limit dropped), and the step is
+globalised on the exact L1 merit function
 
     phi(w) = f(w) + P(w) + mu sum_i |c_i(w)| / s_i
 
 (``f`` the least-squares cost, ``P`` the soft angle bounds' penalty, ``c`` the
 shooting gaps, ``s`` their scales; ``mu`` above the largest of the QP's scaled
-multipliers of the gaps) takes a step along it. It stops when the NLP's KKT residual
-is below ``sqp_tol`` and the scaled gaps below ``sqp_gap_tol``: the Gauss-Newton QP's
-KKT conditions at a zero step are the NLP's (the Hessian approximation only changes
-the path), so the residual at the iterate is the QP's stationarity residual at zero,
-``H dz`` at the QP's solution (in the QP's scaled variables; the step itself is no
-measure: the duties, weighted by the rate weight alone, are ill-determined to the
-QP's tolerance). The fixed point is the NLP's optimum where the current limit is
-inactive; where it is active the QP bounds the flux at the current limit and the
-planned angle, which drops the limit's angle dependence from its multiplier.
+multipliers of the gaps): a full step the merit accepts (Armijo) is taken, and so are
+up to ``sqp_watchdog`` it rejects in a row; when the merit is still above that before
+them, a backtracking line search starts from there. The default never backtracks
+within a sample (a full-step SQP, IPOPT its safeguard): near the optimum a full step
+raises the merit where the gaps are strongly nonlinear (the Maratos effect) and the
+merit has no term for the current limit, and there the line search's steps are too
+short to converge. It stops when the NLP's KKT residual is below
+``sqp_tol`` and the scaled gaps of the plan after the full step (the plan it returns)
+below ``sqp_gap_tol``: the Gauss-Newton QP's KKT conditions at a zero step are the
+NLP's (the Hessian approximation only changes the path), so the residual at the
+iterate is the QP's stationarity residual at zero, ``H dz`` at the QP's solution (in
+the QP's scaled variables; the step itself is no measure: the duties, weighted by the
+rate weight alone, are ill-determined to the QP's tolerance). The fixed point is the
+NLP's optimum where the current limit is inactive; where it is active the QP bounds
+the flux at the current limit and the planned angle, which drops the limit's angle
+dependence from its multiplier.
 
 A sample that has not converged in ``sqp_max_iter`` iterations (or whose QP failed) is
 solved by IPOPT from the same warm start (``sqp_fallback_ipopt``, default): the
 Gauss-Newton QP linearises the torque at the plan's flux, and where a coil must come on
-from none (the onset of a step) its line search takes a hundredth of the step, and its
-tail converges linearly (the Hessian lacks the torque's flux^2 curvature). IPOPT's
+from none (the onset of a step) its tail converges linearly (the Hessian lacks the
+torque's flux^2 curvature). IPOPT's
 objective is scaled there (``sqp_fallback_obj_scale``): its tolerances are absolute and
 the cost is of order 1e-3, so unscaled its plan is 1-4 % dearer than the optimum, and
 the next sample's SQP, warm started from it, does not converge either. The figures
@@ -37,6 +44,7 @@ benchmarks page (``benchmarks/bench_mpc.py``).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import csc_matrix
@@ -45,15 +53,31 @@ from ._calls import NamedCall
 from ._settings import Status
 
 
+@dataclass
+class _Point:
+    """An SQP iterate with its QP step (scaled), cost, shooting gaps and cost gradient
+    (scaled); as the watchdog's anchor, the full steps taken past it."""
+
+    w: np.ndarray
+    dz: np.ndarray
+    f: float
+    gaps: np.ndarray
+    grad: np.ndarray
+    trials: int = 1
+
+
 class _SQP:
     """The SQP's part of :class:`NMPC` (``mode="converged"``, ``converged_solver="sqp"``)."""
 
-    def _setup_sqp(self, native: bool):
+    def _setup_sqp(self, native: bool, fallback: bool):
+        """The SQP's workspace (and IPOPT's, with ``fallback``, for the samples it does
+        not converge in)."""
         from ._rti_direct import DirectRTI
 
         ocp, s = self._ocp, self.settings
         n = ocp.n
-        if s.sqp_fallback_ipopt:  # the samples the SQP does not converge in
+        self._sqp_fallback = fallback
+        if fallback:
             self._setup_ipopt(native, s.sqp_fallback_obj_scale)
             self._ipopt_k = -2
         lbx, ubx = self._lbw.copy(), self._ubw.copy()
@@ -69,7 +93,6 @@ class _SQP:
         sp = ocp.prepare.sparsity_out("H")
         self._hess = csc_matrix((np.zeros(sp.nnz()), np.array(sp.row()), np.array(sp.colind())),
                                 shape=sp.shape)
-        self.qp_path = self.feedback_path = "sqp"
 
     def _penalty(self, w) -> float:
         """The soft angle bounds' penalty of a plan."""
@@ -92,7 +115,7 @@ class _SQP:
         fb = self._feedback_input(np.zeros(3 * ocp.n), self.u_prev, False, x_hat, ref,
                                   ref.ravel())
         self._fg.inp("p")[:] = prm
-        mu, converged, info = 0.0, False, {}
+        mu, converged, info, anchor = 0.0, False, {}, None
         for _ in range(max(1, s.sqp_max_iter)):
             d.prepare(w, None, x_hat, num)
             d.feedback(fb, x_hat)
@@ -105,24 +128,26 @@ class _SQP:
             if dz is None:
                 break
             w = d.w_lin.copy()
-            gaps = d.prep.out("gaps")
-            # the NLP's KKT residual: the QP's stationarity at a zero step (H dz, scaled)
+            # the NLP's KKT residual: the QP's stationarity at a zero step (H dz, scaled);
+            # the gaps those of the full step's plan, the one returned
             self._hess.data[:] = d.prep.out("H")
             kkt = float(np.abs(self._hess @ dz).max())
-            gap_norm = float(np.abs(gaps / self._gap_scale).max())
-            if kkt <= s.sqp_tol and gap_norm <= s.sqp_gap_tol:
-                converged = True
-                w = w + ocp.scale * dz  # the last (full, tiny) step
+            trial = w + ocp.scale * dz
+            f_full, gaps_full = self._fg_eval(trial)
+            if (kkt <= s.sqp_tol
+                    and float(np.abs(gaps_full / self._gap_scale).max()) <= s.sqp_gap_tol):
+                converged, w = True, trial
                 break
             mu = max(mu, 1.1 * float(np.abs(d.qp.multipliers()).max()))
-            w = self._line_search(w, dz, d.cost, gaps, d.prep.out("grad"), mu)
-        if not converged and s.sqp_fallback_ipopt:
+            pt = _Point(w, dz, d.cost, d.prep.out("gaps"), d.prep.out("grad"))
+            w, anchor = self._next_iterate(pt, (f_full, gaps_full), mu, anchor)
+        if not converged and self._sqp_fallback:
             return self._fallback_ipopt(x_hat, ref, qp_its, iters, t_qp)
         if dz is None:
             info.update(iterations=qp_its, qp_time_s=t_qp, sqp_iterations=iters)
             return None, info
         self.w = self._plan_w = w
-        f = (d.cost if converged else self._fg_eval(w)[0]) + self._penalty(w)
+        f = (f_full if converged else self._fg_eval(w)[0]) + self._penalty(w)
         self.cost = f
         status = Status.SOLVED if converged else Status.ACCEPTABLE
         if info["status"] == Status.RELAXED:
@@ -151,20 +176,49 @@ class _SQP:
         self._fg()
         return float(self._fg.out("f")[0]), self._fg.out("g")[:self._gap_scale.size]
 
-    def _line_search(self, w, dz, f0, gaps0, grad, mu) -> np.ndarray:
-        """Backtracking on the L1 merit along the QP's step (Armijo, halving)."""
-        step = self._ocp.scale * dz
-        phi0 = self._merit(f0, gaps0, w, mu)
-        pen0 = self._penalty(w)
-        # directional derivative (an upper bound: the penalty is convex), the linearised
-        # gaps vanish at the full step
-        slope = (float(grad @ dz) + self._penalty(w + step) - pen0
-                 - mu * float(np.abs(gaps0 / self._gap_scale).sum()))
-        alpha = 1.0
+    def _slope(self, pt: _Point, mu) -> float:
+        """The L1 merit's directional derivative along the QP's step (an upper bound: the
+        penalty is convex; the linearised gaps vanish at the full step)."""
+        return (float(pt.grad @ pt.dz) + self._penalty(pt.w + self._ocp.scale * pt.dz)
+                - self._penalty(pt.w) - mu * float(np.abs(pt.gaps / self._gap_scale).sum()))
+
+    def _next_iterate(self, pt: _Point, full, mu, anchor):
+        """The next iterate from ``pt`` (the iterate, its QP step, cost, gaps and gradient),
+        ``full`` (the cost and gaps after the full step) and the watchdog's anchor:
+        (iterate, anchor or None).
+
+        A full step the merit accepts (Armijo) is taken. One it rejects is taken too, up to
+        ``sqp_watchdog`` in a row, the point before them kept as the anchor; when the
+        merit has not fallen below the anchor's by then, the line search starts again
+        from the anchor along its step (half of it first)."""
+        s = self.settings
+        if anchor is not None:
+            ok = (self._merit(pt.f, pt.gaps, pt.w, mu)
+                  <= self._merit(anchor.f, anchor.gaps, anchor.w, mu)
+                  + 1e-4 * min(self._slope(anchor, mu), 0.0))
+            if not ok and anchor.trials < s.sqp_watchdog:
+                anchor.trials += 1
+                return pt.w + self._ocp.scale * pt.dz, anchor
+            if not ok:
+                return self._line_search(anchor, mu, 0.5), None
+        trial = pt.w + self._ocp.scale * pt.dz
+        if (self._merit(*full, trial, mu) <= self._merit(pt.f, pt.gaps, pt.w, mu)
+                + 1e-4 * min(self._slope(pt, mu), 0.0)):
+            return trial, None
+        if s.sqp_watchdog == 0:
+            return self._line_search(pt, mu, 0.5), None
+        return trial, _Point(pt.w.copy(), pt.dz.copy(), pt.f, pt.gaps.copy(), pt.grad.copy())
+
+    def _line_search(self, pt: _Point, mu, alpha: float = 1.0) -> np.ndarray:
+        """Backtracking on the L1 merit along the QP's step from ``alpha`` (Armijo,
+        halving)."""
+        step = self._ocp.scale * pt.dz
+        phi0 = self._merit(pt.f, pt.gaps, pt.w, mu)
+        slope = self._slope(pt, mu)
         for _ in range(self.settings.sqp_line_search_steps):
-            trial = w + alpha * step
+            trial = pt.w + alpha * step
             f, gaps = self._fg_eval(trial)
             if self._merit(f, gaps, trial, mu) <= phi0 + 1e-4 * alpha * min(slope, 0.0):
                 return trial
             alpha *= 0.5
-        return w + alpha * step
+        return pt.w + alpha * step

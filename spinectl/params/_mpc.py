@@ -100,6 +100,14 @@ class MPCSettings:
         ``sqp_tol`` on the RTI's compiled calls, a line search on the L1 merit function,
         IPOPT in the samples it does not converge in, ``sqp_fallback_ipopt``; needs the
         ``hpipm-ocp`` path, else IPOPT) or ``ipopt``.
+    rti_startup : bool
+        The RTI's first sample (``mode = "rti"``, the direct HPIPM path): the plan from
+        rest iterated to convergence by the converged NMPC's SQP (at most
+        ``sqp_max_iter`` iterations, no IPOPT) before the sample's QP, as a controller
+        is started before its loop runs; the first sample's time includes it. Without
+        it the RTI linearises the torque at no flux and builds the coils' flux up over
+        several samples (the loaded hold with preview then costs 1.16x the converged
+        NMPC's; with it 1.00x).
     sqp_max_iter : int
         SQP iterations per sample at most (a sample that stops there applies its plan,
         status 1).
@@ -110,6 +118,18 @@ class MPCSettings:
         ... and the shooting gaps, in the same scaled variables, below this.
     sqp_line_search_steps : int
         Halvings of the step the line search tries at most.
+    sqp_watchdog : int
+        Full steps the SQP takes although the L1 merit rejects them, in a row, before it
+        returns to where the merit last fell and searches along that step (the
+        watchdog; 0: a monotone line search). The default, as many as ``sqp_max_iter``,
+        never returns within a sample: a full-step SQP, with IPOPT as its safeguard
+        (``sqp_fallback_ipopt``). The merit has no term for the current limit, active
+        at the loaded hold's base joint and wherever a coil starts at its limit, and
+        near the optimum a full step raises it where the gaps are strongly nonlinear
+        (the Maratos effect); there the line search's steps are too short to converge
+        (``benchmarks/experiments/sqp_watchdog.py``: over the loaded hold's first 0.1 s
+        a median of 6 SQP iterations and 3 samples to IPOPT with the monotone search,
+        4 and none with full steps, the same cost).
     sqp_fallback_ipopt : bool
         A sample whose SQP has not converged in ``sqp_max_iter`` iterations is solved by
         IPOPT from the same warm start (default True: every sample of the converged NMPC
@@ -203,10 +223,12 @@ class MPCSettings:
     reference_rate_radps: float = setting(3.0, unit="rad/s", gt=0)
     reference_accel_radps2: float = setting(200.0, unit="rad/s^2", gt=0)
     converged_solver: str = setting("sqp", choices=CONVERGED_SOLVERS)
+    rti_startup: bool = setting(True)
     sqp_max_iter: int = setting(20, ge=1)
     sqp_tol: float = setting(1e-4, gt=0)
     sqp_gap_tol: float = setting(1e-3, gt=0)
     sqp_line_search_steps: int = setting(8, ge=0)
+    sqp_watchdog: int = setting(20, ge=0)
     sqp_fallback_ipopt: bool = setting(True)
     sqp_fallback_obj_scale: float = setting(1e3, gt=0)
     ipopt_max_iter: int = setting(600, ge=0)
