@@ -20,7 +20,10 @@ Per scenario and preview, one line:
   samples that IPOPT solved (``sqp_fallback_ipopt``: the SQP had not converged).
 
 And the old ``conic`` path's median on the Fig 16 3 deg step with preview as the
-machine's yardstick; ``os.getloadavg()`` before and after (wall times on a loaded
+machine's yardstick (the conic path is on the CasADi wheel's HPIPM whatever
+``SPINECTL_HPIPM`` chooses for the direct one: run once with ``SPINECTL_HPIPM=casadi``
+and once after ``spinectl hpipm --fetch`` for HPIPM's time per iteration before and
+after); ``os.getloadavg()`` before and after (wall times on a loaded
 machine say little: read the CPU times beside them).
 
 Usage::
@@ -53,7 +56,7 @@ import numpy as np  # noqa: E402
 
 from spinectl import scenarios as scn  # noqa: E402
 from spinectl.model import Spine  # noqa: E402
-from spinectl.mpc import NMPC, closed_loop_cost, latency_summary  # noqa: E402
+from spinectl.mpc import NMPC, _hpipm, closed_loop_cost, latency_summary  # noqa: E402
 from spinectl.params import load_params  # noqa: E402
 from spinectl.simulate import PyController, run_python  # noqa: E402
 
@@ -355,6 +358,8 @@ def main():
     for solver in ("ipopt", "sqp"):
         run_python(model, scn.fig16(params.n, 1.0, t_step_s=0.0, duration_s=0.004),
                    NMPC(params, "converged", converged_solver=solver))
+    print(f"HPIPM build of the direct path: {_hpipm.build_name()} (SPINECTL_HPIPM; the "
+          "conic path: the CasADi wheel's)")
     print(yardstick(params, model, a.duration))
     print("\ntimes in ms (wall; cpu99/cpu50: CPU time); qpf: QP failures; cont: samples on a "
           "stop; costs: closed-loop cost over the comparison window")

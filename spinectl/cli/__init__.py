@@ -34,6 +34,8 @@ COMMANDS = {
                 "HTML report"),
     "export-c": ("spinectl.cli.export", "export a cascaded PI controller to standalone C99"),
     "fea": ("spinectl.cli.fea", "flux-linkage and torque map of one actuator by 2D nonlinear FEA"),
+    "hpipm": ("spinectl.cli.hpipm", "the HPIPM/BLASFEO build the NMPC's QP runs on; --fetch "
+              "a faster one"),
     "pil": ("spinectl.cli.pil", "run an exported controller on an emulated Cortex-M4F against "
             "the plant (QEMU): flash, RAM, instructions per step"),
 }

@@ -9,21 +9,22 @@ mode, tolerances and barrier start; the tests check them against each other on
 recorded QPs); the data come and go as numpy arrays through ctypes, never through
 Python lists.
 
-Needs a C compiler and the HPIPM/BLASFEO headers and libraries of the CasADi wheel;
-:func:`available` says whether they are there (the controller falls back to
-``conic`` HPIPM otherwise).
+Needs a C compiler and HPIPM/BLASFEO headers and libraries: the CasADi wheel's, or a
+faster build (:mod:`spinectl.mpc._hpipm_lib`, ``SPINECTL_HPIPM``, ``spinectl hpipm
+--fetch``); :func:`available` says whether they are there (the controller falls back
+to ``conic`` HPIPM otherwise).
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from ..codegen import build_library, compile_enabled
+from . import _hpipm_lib
 from ._hpipm_c import SOURCE
 
 #: HPIPM's return codes (``d_ocp_qp_ipm_get_status``).
@@ -34,36 +35,45 @@ _I = ctypes.c_int
 _D = ctypes.c_double
 
 
-def _casadi_dir() -> Path:
-    return Path(ca.__file__).parent
-
-
 @functools.cache
-def _library() -> ctypes.CDLL | None:
-    """The compiled QP library (built once, cached on disk), or None."""
+def _library():
+    """The compiled QP glue (built once, cached on disk) on the HPIPM build
+    ``SPINECTL_HPIPM`` chooses (:mod:`spinectl.mpc._hpipm_lib`), or None."""
     if not compile_enabled():
         return None
-    d = _casadi_dir()
-    if not (d / "include" / "hpipm_d_ocp_qp_ipm.h").exists():
+    build = _hpipm_lib.chosen_build()
+    if build is None:
         return None
-    if not any(d.glob("libhpipm.*")) or not any(d.glob("libblasfeo.*")):
-        return None
-    path = build_library("spinectl_hpipm_ocp", SOURCE, None,
-                         (f"-I{d / 'include'}", f"-L{d}", "-lhpipm", "-lblasfeo",
-                          f"-Wl,-rpath,{d}"))
+    path = build_library("spinectl_hpipm_ocp", SOURCE, None, build.compile_args())
     if path is None:
         return None
-    lib = ctypes.CDLL(str(path))
-    lib.spc_qp_new.restype = _PTR
-    lib.spc_qp_new.argtypes = [_I, _I, _I, _I, _I, _PTR, _PTR, _PTR, _PTR, _I, _I,
-                               _D, _D, _D, _D, _D, _I, _I, _I, _PTR, _PTR, _I]
-    lib.spc_qp_gain.argtypes = [_PTR, _PTR]
-    lib.spc_qp_pi.argtypes = [_PTR, _PTR]
-    lib.spc_qp_predict.argtypes = [_PTR] * 6
-    lib.spc_qp_free.argtypes = [_PTR]
-    lib.spc_qp_solve.restype = _I
-    lib.spc_qp_solve.argtypes = [_PTR] * 10
+    lib = _hpipm_lib.load(path, build)
+    for name, (restype, argtypes) in _SIGNATURES.items():
+        if isinstance(lib, ctypes.CDLL):
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = restype, argtypes
+        else:
+            lib.bind(name, restype, argtypes)
+    lib.build = build
     return lib
+
+
+#: The glue's functions: (return type, argument types).
+_SIGNATURES = {
+    "spc_qp_new": (_PTR, [_I, _I, _I, _I, _I, _PTR, _PTR, _PTR, _PTR, _I, _I,
+                          _D, _D, _D, _D, _D, _I, _I, _I, _PTR, _PTR, _I]),
+    "spc_qp_gain": (None, [_PTR, _PTR]),
+    "spc_qp_pi": (None, [_PTR, _PTR]),
+    "spc_qp_predict": (None, [_PTR] * 6),
+    "spc_qp_free": (None, [_PTR]),
+    "spc_qp_solve": (_I, [_PTR] * 10),
+}
+
+
+def build_name() -> str | None:
+    """The HPIPM build the glue is on (None: no glue here)."""
+    lib = _library()
+    return None if lib is None else lib.build.name
 
 
 def available() -> bool:

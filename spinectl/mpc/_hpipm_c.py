@@ -71,7 +71,11 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
     m->nsx = nsx;
     m->mem[0] = zalloc(d_ocp_qp_dim_memsize(N));
     d_ocp_qp_dim_create(N, &m->dim, m->mem[0]);
+#ifdef SPC_HPIPM_OLD_API  /* soft bounds counted by kind: states, inputs, general */
+    d_ocp_qp_dim_set_all(m->nxs, m->nus, m->nbx, m->nbu, m->ng, m->ns, m->ng, m->ng, &m->dim);
+#else
     d_ocp_qp_dim_set_all(m->nxs, m->nus, m->nbx, m->nbu, m->ng, m->ns, &m->dim);
+#endif
     m->mem[1] = zalloc(d_ocp_qp_memsize(&m->dim));
     d_ocp_qp_create(&m->dim, &m->qp, m->mem[1]);
     m->mem[2] = zalloc(d_ocp_qp_sol_memsize(&m->dim));
@@ -87,7 +91,9 @@ spc_qp *spc_qp_new(int N, int nx, int nu, int nh, int na, const int *h_dst, cons
     d_ocp_qp_ipm_arg_set_tol_comp(&tol_comp, &m->arg);
     d_ocp_qp_ipm_arg_set_warm_start(&warm_start, &m->arg);
     /* gain: the factorisation at the solution, not at the last iterate (spc_qp_gain) */
+#ifndef SPC_HPIPM_OLD_API  /* no such option there: the gain reads the factorisation left */
     d_ocp_qp_ipm_arg_set_update_fact_exit(&gain, &m->arg);
+#endif
     /* dual: the multipliers of the dynamics (spc_qp_pi; speed_abs skips them) */
     if (dual) d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&dual, &m->arg);
     m->mem[4] = zalloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->arg));
@@ -188,7 +194,11 @@ static void set_qp(spc_qp *m, const double *g, const double *ba, const double *l
     memcpy(m->vec + nb + 2 * nw, ubx, nw * sizeof(double));
     d_ocp_qp_set_all(m->A, m->B, m->b, m->Q, m->S, m->R, m->q, m->r, m->idxbx, m->lbx,
                      m->ubx, m->idxbu, m->lbu, m->ubu, NULL, NULL, NULL, NULL, m->Zl, m->Zl,
+#ifdef SPC_HPIPM_OLD_API  /* no reverse slack index */
+                     m->zl, m->zl, m->idxs, m->ls, m->ls, &m->qp);
+#else
                      m->zl, m->zl, m->idxs, m->idxs_rev, m->ls, m->ls, &m->qp);
+#endif
 }
 
 /* HPIPM's solution into dz (nw, w order). */
