@@ -18,9 +18,9 @@ them, a backtracking line search starts from there. The default never backtracks
 within a sample (a full-step SQP, IPOPT its safeguard): near the optimum a full step
 raises the merit where the gaps are strongly nonlinear (the Maratos effect) and the
 merit has no term for the current limit, and there the line search's steps are too
-short to converge. It stops when the NLP's KKT residual is below
-``sqp_tol`` and the scaled gaps of the plan after the full step (the plan it returns)
-below ``sqp_gap_tol``: the Gauss-Newton QP's KKT conditions at a zero step are the
+short to converge. It stops when the NLP's KKT residual is below ``sqp_tol`` and the
+scaled gaps of the plan after the full step (the plan it returns) below
+``sqp_gap_tol``: the Gauss-Newton QP's KKT conditions at a zero step are the
 NLP's (the Hessian approximation only changes the path), so the residual at the
 iterate is the QP's stationarity residual at zero, ``H dz`` at the QP's solution (in
 the QP's scaled variables; the step itself is no measure: the duties, weighted by the
@@ -33,10 +33,10 @@ A sample that has not converged in ``sqp_max_iter`` iterations (or whose QP fail
 solved by IPOPT from the same warm start (``sqp_fallback_ipopt``, default): the
 Gauss-Newton QP linearises the torque at the plan's flux, and where a coil must come on
 from none (the onset of a step) its tail converges linearly (the Hessian lacks the
-torque's flux^2 curvature). IPOPT's
-objective is scaled there (``sqp_fallback_obj_scale``): its tolerances are absolute and
-the cost is of order 1e-3, so unscaled its plan is 1-4 % dearer than the optimum, and
-the next sample's SQP, warm started from it, does not converge either. The figures
+torque's flux^2 curvature). IPOPT's objective is scaled there
+(``sqp_fallback_obj_scale``): its tolerances are absolute and the cost is of order
+1e-3, so unscaled its plan is 1-4 % dearer than the optimum, and the next sample's SQP,
+warm started from it, does not converge either. The figures
 (samples IPOPT solves, the sample median, the cost against IPOPT's) are on the
 benchmarks page (``benchmarks/bench_mpc.py``).
 """
