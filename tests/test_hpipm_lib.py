@@ -2,6 +2,7 @@
 fetching acados's (BLASFEO's AVX2 kernels) and getting the same closed loop from it."""
 
 import os
+import shutil
 import subprocess
 import sys
 
@@ -111,16 +112,15 @@ def test_the_fetched_build_gives_the_same_closed_loop(fetched):
     assert (its_f == its_c).all()
 
 
-def test_a_changed_fetched_library_is_refused(fetched):
+def test_a_changed_fetched_library_is_refused(fetched, tmp_path):
     """A fetched library that is not the one unpacked (its SHA-256 differs) is refused,
-    naming it."""
+    naming it (on a copy of the fetch: the fetched library is loaded in this process)."""
     mp, d = fetched
-    lib = d / "acados" / "install" / "lib" / "libblasfeo.so"
+    shutil.copytree(d, tmp_path / "hpipm")
+    lib = tmp_path / "hpipm" / "acados" / "install" / "lib" / "libblasfeo.so"
     data = lib.read_bytes()
-    try:
-        lib.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
-        mp.setenv("SPINECTL_HPIPM", "auto")
-        with pytest.raises(ConfigError, match="libblasfeo.so: not the file"):
-            _hpipm_lib.chosen_build()
-    finally:
-        lib.write_bytes(data)
+    lib.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
+    mp.setenv("SPINECTL_CACHE", str(tmp_path))
+    mp.setenv("SPINECTL_HPIPM", "auto")
+    with pytest.raises(ConfigError, match="libblasfeo.so: not the file"):
+        _hpipm_lib.chosen_build()
