@@ -1,5 +1,5 @@
-"""The converged NMPC's SQP (Gauss-Newton, HPIPM, L1-merit line search) against IPOPT on
-the same problems: the same optimum."""
+"""The converged NMPC's SQP (Gauss-Newton, HPIPM, full steps or an L1-merit line search)
+against IPOPT on the same problems: the same optimum."""
 
 import numpy as np
 import pytest

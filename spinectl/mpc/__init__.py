@@ -5,10 +5,10 @@ Two modes share one formulation:
 * ``mode="converged"`` (controller name ``nmpc``): every sample, the optimal control
   problem is solved to a tolerance, warm started from the previous solution shifted
   by one sample. ``converged_solver = "sqp"`` (default, :mod:`spinectl.mpc._sqp`)
-  iterates the RTI's own compiled calls and HPIPM: Gauss-Newton SQP with a line
-  search on the L1 merit function, to a KKT tolerance, and hands a sample it does not
-  converge in (a step's onset) to IPOPT; ``"ipopt"``: IPOPT alone (primal and dual
-  warm start).
+  iterates the RTI's own compiled calls and HPIPM: Gauss-Newton SQP with full steps
+  (a watchdog on the L1 merit function, ``sqp_watchdog``), to a KKT tolerance, and
+  hands a sample it does not converge in (a step's onset) to IPOPT; ``"ipopt"``: IPOPT
+  alone (primal and dual warm start).
 * ``mode="rti"`` (controller name ``nmpc-rti``): the real-time iteration. Every
   sample takes ONE Gauss-Newton SQP step: a structure-exploiting QP (HPIPM) built
   around the shifted previous plan. The work is
@@ -24,6 +24,9 @@ Two modes share one formulation:
   persistent workspace (:mod:`spinectl.mpc._hpipm`, :mod:`spinectl.mpc._rti_direct`);
   ``hpipm`` (also ``osqp``, ``qrqp``) calls the CasADi Functions with CasADi matrices
   and the QP through CasADi's ``conic``. Same QP, same numbers to the QP's tolerance.
+  The first sample's plan is the converged SQP's (``rti_startup``, ``hpipm-ocp``), and
+  HPIPM can run on a faster build than the CasADi wheel's (``spinectl hpipm --fetch``,
+  :mod:`spinectl.mpc._hpipm_lib`).
 
 Reference preview (``preview``, default False): without it the controller takes only
 the current reference and holds it over the horizon; with it, row k of the reference

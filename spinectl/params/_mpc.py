@@ -97,7 +97,7 @@ class MPCSettings:
         Acceleration limit of the internal reference [rad/s^2].
     converged_solver : str
         Solver of the converged mode: ``sqp`` (default: Gauss-Newton SQP with HPIPM to
-        ``sqp_tol`` on the RTI's compiled calls, a line search on the L1 merit function,
+        ``sqp_tol`` on the RTI's compiled calls, full steps (``sqp_watchdog``),
         IPOPT in the samples it does not converge in, ``sqp_fallback_ipopt``; needs the
         ``hpipm-ocp`` path, else IPOPT) or ``ipopt``.
     rti_startup : bool
