@@ -181,5 +181,6 @@ def test_the_rti_starts_from_the_converged_plan():
             assert res.stats["startup_status"][0] == Status.SOLVED
             assert res.stats["startup_sqp_iterations"][0] >= 2
             assert not np.isfinite(np.asarray(res.stats["startup_sqp_iterations"])[1:]).any()
+            assert res.stats["startup_time_s"][0] > 0  # logged apart from the sample's
     assert abs(costs["rti"] - costs["converged"]) <= 0.03 * costs["converged"], costs
     assert costs["cold"] > 1.1 * costs["converged"], costs

@@ -283,8 +283,10 @@ class NMPC(_Converged, _SQP, _RTI, PyController):
         if x_hat is None:  # the call that failed also held the state estimate
             x_hat = self._estimate_from(meas)
         u, info = self._apply(t, u, info)
-        if self._first:
+        if self._first and self._startup_info:  # the start-up is not the sample's: apart
             info.update(self._startup_info)
+            t0 += self._startup_info["startup_time_s"]
+            c0 += self._startup_info["startup_cpu_s"]
         t_fb = time.perf_counter() - t0
         self.x_hat = x_hat
         self.u_prev = u

@@ -95,11 +95,16 @@ class _RTI:
         the converged SQP (at most ``sqp_max_iter`` iterations, no IPOPT) before its QP
         is prepared. A real-time iteration from a plan at rest has the torque linearised
         at no flux and builds up the coils' flux over several samples; a ramp that starts
-        at once (the loaded hold with preview) is followed late."""
+        at once (the loaded hold with preview) is followed late. Its time is logged apart
+        (``startup_time_s``, ``startup_cpu_s``), not in the first sample's: it runs
+        before the loop, as a controller started on the actuator would."""
+        t0, c0 = time.perf_counter(), time.process_time()
         u, info = self._feedback_sqp(x0, ref)
         self._startup_info = {"startup_sqp_iterations": info.get("sqp_iterations", 0),
                               "startup_status": int(info.get("status", Status.FAILURE))
-                              if u is not None else int(Status.FAILURE)}
+                              if u is not None else int(Status.FAILURE),
+                              "startup_time_s": time.perf_counter() - t0,
+                              "startup_cpu_s": time.process_time() - c0}
 
     def _feedback_input(self, meas, u_prev, first, given, ref, ref_q) -> np.ndarray:
         """The feedback Function's numeric input: the measurement, the duty applied, the
