@@ -69,6 +69,9 @@ def test_a_failed_fetch_leaves_the_last_one(tmp_path, monkeypatch):
         _hpipm_lib.fetch(str(bad))
     assert keep.read_text() == "{}"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hpipm", "python"]
+    monkeypatch.setenv("SPINECTL_HPIPM", "auto")  # that manifest is no fetch's: named
+    with pytest.raises(ConfigError, match=r"manifest\.json: not a manifest"):
+        _hpipm_lib.chosen_build()
 
 
 @pytest.fixture(scope="module")

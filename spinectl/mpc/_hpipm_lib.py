@@ -148,8 +148,14 @@ def _describe(d: Path) -> str:
 
 def _verify(d: Path) -> None:
     """The fetched libraries are the ones unpacked (their SHA-256 in the manifest)."""
-    m = json.loads((d / _MANIFEST).read_text())
-    for rel, digest in m["sha256"].items():
+    try:
+        m = json.loads((d / _MANIFEST).read_text())
+        digests, _ = dict(m["sha256"]), str(m["wheel"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{d / _MANIFEST}: not a manifest `spinectl hpipm --fetch` wrote "
+                          f"({type(e).__name__}); run it again, or set "
+                          "SPINECTL_HPIPM=casadi") from None
+    for rel, digest in digests.items():
         f = d / rel
         if not f.is_file() or hashlib.sha256(f.read_bytes()).hexdigest() != digest:
             raise ConfigError(f"{f}: not the file `spinectl hpipm fetch` unpacked (missing or "
