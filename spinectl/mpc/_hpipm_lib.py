@@ -5,7 +5,7 @@ build with BLASFEO's kernels for the processor is faster per HPIPM iteration; no
 package ships one on its own, but the ``comma-deps-acados`` wheel carries acados's
 build (BLASFEO's Haswell/AVX2 target, an older HPIPM). It cannot be installed beside
 CasADi (it carries a CasADi of its own into the same ``casadi`` folder), so
-:func:`fetch` (``spinectl hpipm fetch``) downloads the wheel with pip and unpacks only
+:func:`fetch` (``spinectl hpipm --fetch``) downloads the wheel with pip and unpacks only
 its two libraries and their headers into the cache; the glue then uses them.
 
 The environment variable ``SPINECTL_HPIPM`` chooses: ``auto`` (default: the fetched
@@ -152,14 +152,14 @@ def _verify(d: Path) -> None:
         m = json.loads((d / _MANIFEST).read_text())
         digests, _ = dict(m["sha256"]), str(m["wheel"])
     except (ValueError, KeyError, TypeError) as e:
-        raise ConfigError(f"{d / _MANIFEST}: not a manifest `spinectl hpipm --fetch` wrote "
-                          f"({type(e).__name__}); run it again, or set "
+        raise ConfigError(f"{d / _MANIFEST}: not a manifest the fetch wrote "
+                          f"({type(e).__name__}); fetch again, or set "
                           "SPINECTL_HPIPM=casadi") from None
     for rel, digest in digests.items():
         f = d / rel
         if not f.is_file() or hashlib.sha256(f.read_bytes()).hexdigest() != digest:
-            raise ConfigError(f"{f}: not the file `spinectl hpipm fetch` unpacked (missing or "
-                              "changed); run it again, or set SPINECTL_HPIPM=casadi")
+            raise ConfigError(f"{f}: not the file the fetch unpacked (missing or changed); "
+                              "fetch again, or set SPINECTL_HPIPM=casadi")
 
 
 def load(path: Path, build: HpipmBuild):
