@@ -49,11 +49,7 @@ def _library():
         return None
     lib = _hpipm_lib.load(path, build)
     for name, (restype, argtypes) in _SIGNATURES.items():
-        if isinstance(lib, ctypes.CDLL):
-            fn = getattr(lib, name)
-            fn.restype, fn.argtypes = restype, argtypes
-        else:
-            lib.bind(name, restype, argtypes)
+        _hpipm_lib.bind(lib, name, restype, argtypes)
     lib.build = build
     return lib
 

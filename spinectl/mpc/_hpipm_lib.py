@@ -184,17 +184,26 @@ def load(path: Path, build: HpipmBuild):
 
 
 class _Isolated:
-    """A library loaded with ``dlmopen``: ``lib.NAME`` is its function NAME once its
-    ``restype`` and ``argtypes`` are set (as on a ctypes library), through ``bind``."""
+    """A library loaded with ``dlmopen``: ``lib.bind(name, restype, argtypes)`` makes
+    ``lib.NAME`` its function NAME (as a typed function of a ctypes library)."""
 
     def __init__(self, libc, handle):
-        self._libc, self._handle, self._types = libc, handle, {}
+        self._libc, self._handle = libc, handle
 
     def bind(self, name: str, restype, argtypes) -> None:
         addr = self._libc.dlsym(self._handle, name.encode())
         if not addr:
             raise SolverError(f"the QP glue has no function {name}")
         setattr(self, name, ctypes.CFUNCTYPE(restype, *argtypes)(addr))
+
+
+def bind(lib, name: str, restype, argtypes) -> None:
+    """Type the function ``name`` of ``lib`` (a ctypes library or an isolated one)."""
+    if isinstance(lib, _Isolated):
+        lib.bind(name, restype, argtypes)
+    else:
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = restype, argtypes
 
 
 def fetch(python: str = sys.executable) -> Path:
