@@ -209,8 +209,15 @@ def _release_pools() -> None:
         return
     rt = sys.modules["multiprocessing.resource_tracker"]._resource_tracker
     try:
-        os.close(rt._fd)  # end of its pipe: it unlinks what is left and leaves
-        rt._fd = None
+        # /dev/null over our end of its pipe, in one step: the tracker reads the end of
+        # the pipe (it unlinks what is left and leaves), and a finalizer that runs late
+        # in another thread (a pool's semaphore collected) writes to a file that is
+        # still open, never to a closed descriptor
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, rt._fd)
+        finally:
+            os.close(null)
     except (OSError, TypeError):
         pass
     _reap([pid], 0.5)

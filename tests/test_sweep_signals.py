@@ -209,3 +209,31 @@ def test_worker_set_up_runs_before_any_heavy_import():
     out = subprocess.run([sys.executable, "-c", code], input=blob, capture_output=True,
                          check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.stdout.decode().strip() == "[]", out.stdout.decode()
+
+
+
+LATE_FINALIZER = """
+import multiprocessing, sys
+from multiprocessing import resource_tracker
+from spinectl import _signals
+lock = multiprocessing.get_context("spawn").Lock()  # registered with the resource tracker
+assert _signals._tracker_pid() is not None, "no resource tracker started"
+name = lock._semlock.name
+_signals._release_pools()
+# a finalizer already under way in another thread when the pools were released (a
+# pool's thread dropping its queue's semaphore) ends by telling the tracker
+resource_tracker.unregister(name, "semaphore")
+print(len(_signals.descendants()))
+"""
+
+
+def test_a_finalizer_after_the_pools_are_released_is_quiet(tmp_path):
+    """A semaphore's finalizer that finishes after the stop released the pools (in the
+    sweep, a pool's thread drops its queues at any moment) writes nowhere and starts no
+    new tracker: no traceback of a closed descriptor, no process left behind."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    r = subprocess.run([sys.executable, "-c", LATE_FINALIZER], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert r.stdout.split() == ["0"], "a resource tracker was started again"
