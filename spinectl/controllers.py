@@ -33,13 +33,13 @@ from .cascaded import (
 )
 from .gains import PIGains
 from .params import SpineParams
-from .registry import available, make, names, takes_load
+from .registry import available, make, names, takes_load, uses_hpipm
 from .simulate import ControllerProtocol, OpenLoop, PyController, RolledController, Sensors
 from .simulate import run as _simulate_run
 
 __all__ = ["ARCHS", "CascadedPI", "ControllerProtocol", "OpenLoop", "PIGains", "PyController",
            "RolledController", "Sensors", "available", "default_gains",
-           "default_sensors", "lookup_mode", "make", "names", "run", "takes_load"]
+           "default_sensors", "lookup_mode", "make", "names", "run", "takes_load", "uses_hpipm"]
 
 
 def run(model, scenario, controller: ControllerProtocol, params: SpineParams | None = None,

@@ -57,6 +57,10 @@ def _scheduled(name):
 _LOAD_SCHEDULED = ("pi-current-sched", "pi-torque-sched", "pid-current-sched",
                    "pid-torque-sched")
 
+#: Controllers that solve QPs with HPIPM (their solve times, and their numbers to its
+#: tolerances, depend on the build: :func:`uses_hpipm`).
+_HPIPM = ("nmpc", "nmpc-rti")
+
 _REGISTRY = {
     "open-loop": lambda params, **kw: OpenLoop(),
     "pi-current": lambda params, **kw: CascadedPI(params, "current", **kw),
@@ -86,6 +90,22 @@ def takes_load(name: str) -> bool:
         ``load_kg`` [kg] of :func:`make`).
     """
     return name in _LOAD_SCHEDULED
+
+
+def uses_hpipm(name: str) -> bool:
+    """Whether a controller solves its QPs with HPIPM, whose build
+    (:mod:`spinectl.mpc._hpipm_lib`) sets its solve times.
+
+    Parameters
+    ----------
+    name : str
+        Registered controller name.
+
+    Returns
+    -------
+    bool
+    """
+    return name in _HPIPM
 
 
 def names() -> tuple[str, ...]:

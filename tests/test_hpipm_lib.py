@@ -127,3 +127,58 @@ def test_a_changed_fetched_library_is_refused(fetched, tmp_path):
     mp.setenv("SPINECTL_HPIPM", "auto")
     with pytest.raises(ConfigError, match="libblasfeo.so: not the file"):
         _hpipm_lib.chosen_build()
+
+
+def _fake_prefix(root, blasfeo=b"blasfeo"):
+    """An install prefix with the files a build needs (not loadable: for the keys only)."""
+    (root / "lib").mkdir(parents=True)
+    (root / "include").mkdir()
+    (root / "lib" / "libhpipm.so").write_bytes(b"hpipm")
+    (root / "lib" / "libblasfeo.so").write_bytes(blasfeo)
+    (root / "include" / "hpipm_d_ocp_qp.h").write_text(OLD_PROTOTYPE)
+    (root / "include" / "blasfeo.h").write_text("")
+    return root
+
+
+SWEEP_SPEC = """
+[sweep]
+name = "keys"
+seeds = [0]
+
+[controllers]
+include = ["pi-current", "nmpc-rti", "nmpc"]
+
+[[scenarios]]
+kind = "fig16"
+duration_s = 0.4
+step_deg = 1
+"""
+
+
+def test_the_sweep_cache_tells_the_builds_apart(tmp_path, monkeypatch):
+    """A sweep's results of the NMPC are keyed by the HPIPM build (its solve times are
+    the build's): another build, or another BLASFEO under the same name, is another
+    task; a PI's task and build are the same whatever the build."""
+    from spinectl import sweep
+    from spinectl.sweep._plan import request_key
+
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(SWEEP_SPEC)
+    spec = sweep.load_spec(spec_file)
+
+    def keys(choice):
+        monkeypatch.setenv("SPINECTL_HPIPM", str(choice))
+        _hpipm_lib._build_key.cache_clear()
+        plan = sweep.expand(spec)
+        return ({t.controller.name: t.key for t in plan.tasks},
+                {t.controller.name: request_key(t.controller) for t in plan.tasks})
+
+    a = keys(_fake_prefix(tmp_path / "a"))
+    b = keys(_fake_prefix(tmp_path / "b", blasfeo=b"another blasfeo"))
+    again = keys(tmp_path / "a")
+    assert a == again
+    for tasks_or_builds in (0, 1):
+        ka, kb = a[tasks_or_builds], b[tasks_or_builds]
+        assert ka["pi-current"] == kb["pi-current"]
+        assert ka["nmpc-rti"] != kb["nmpc-rti"] and ka["nmpc"] != kb["nmpc"]
+    _hpipm_lib._build_key.cache_clear()

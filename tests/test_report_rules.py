@@ -288,6 +288,40 @@ def test_realtime_meets_only_without_slow_fallback_or_failed_calls(tmp_path, wha
     assert "Real time" in first and "<b>none</b>" in first and words in first
 
 
+def test_a_failing_verdict_names_the_qp_build_and_its_time_per_iteration(tmp_path):
+    """The solve times scale with the QP solver's build: the controllers table names the
+    build an NMPC ran on, and a verdict that fails says it with the time per HPIPM
+    iteration over the calls (total QP time over total iterations); one that meets does
+    not."""
+    k = 2000
+    its = np.where(np.arange(k) % 100 == 0, 40, 3)
+    qp = its * 0.2e-3  # 0.2 ms an iteration
+    cpu = 0.5e-3 + qp  # the 40-iteration calls: 8.5 ms, over 2x the sample
+    st = pd.DataFrame({"t_s": np.arange(k) * 2e-3, "wall_s": cpu, "solve_time_s": cpu,
+                       "cpu_time_s": cpu, "iterations": its, "qp_time_s": qp})
+    out = fair_outcomes()
+    out[("nmpc-rti", 2.0)] = series(first_order(0.1))
+    res = fake_sweep(tmp_path, out, stats={"nmpc-rti": st})
+    from spinectl.sweep._describe import describe
+
+    details = {**describe(None), "architecture": "nonlinear MPC", "preview": "no",
+               "mpc": {"mode": "rti", "horizon": "20", "dt": "2 ms", "weights": "track 1",
+                       "qp_build": "HPIPM, build: a test build"}}
+    res.controllers["nmpc-rti"].details = details
+    path = report.write(res, tmp_path / "r").path
+    html = (path / "index.html").read_text()
+    table = html[html.index('id="controllers-table"'):]
+    assert "QPs: HPIPM, build: a test build" in table[:table.index("</table>")]
+    sec = _realtime_section(path)
+    assert "does NOT meet" in sec
+    assert "its QPs: HPIPM, build: a test build: 0.2 ms an iteration" in sec
+    fast = st.assign(cpu_time_s=0.5e-3, solve_time_s=0.5e-3, wall_s=0.5e-3)
+    res = fake_sweep(tmp_path, out, stats={"nmpc-rti": fast})
+    res.controllers["nmpc-rti"].details = details
+    sec = _realtime_section(report.write(res, tmp_path / "r2").path)
+    assert "meets the 2 ms budget" in sec and "an iteration" not in sec
+
+
 def test_writing_a_report_leaves_the_matplotlib_backend_alone(tmp_path):
     before = matplotlib.get_backend()
     matplotlib.use("svg")

@@ -23,6 +23,7 @@ counted by kind, no reverse slack index) is found in its header and compiled for
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -127,6 +128,40 @@ def chosen_build() -> HpipmBuild | None:
                               "the folder)")
         return prefix_build(d / "acados" / "install", _describe(d))
     return casadi_build()
+
+
+def build_key() -> str:
+    """What identifies the build ``SPINECTL_HPIPM`` chooses, for caches of results that
+    depend on it (the NMPC's solve times; its numbers to HPIPM's tolerances): its name
+    and the SHA-256 of its two libraries; ``"none"`` where there is none, or the one-line
+    reason it cannot be had. Computed once per choice and process.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> from spinectl.mpc import _hpipm_lib
+    >>> _hpipm_lib.build_key() == _hpipm_lib.build_key()
+    True
+    """
+    return _build_key(os.environ.get("SPINECTL_HPIPM", "auto").strip() or "auto")
+
+
+@functools.cache
+def _build_key(choice: str) -> str:
+    try:
+        build = chosen_build()
+    except (ConfigError, OSError) as e:
+        return f"unavailable: {e}"
+    if build is None:
+        return "none"
+    h = hashlib.sha256(build.name.encode())
+    for f in ("libhpipm", "libblasfeo"):
+        for lib in sorted(build.lib_dir.glob(f + ".*")):
+            h.update(lib.name.encode() + lib.read_bytes())
+    return f"{build.name}: {h.hexdigest()[:16]}"
 
 
 def cpu_has_avx2() -> bool:

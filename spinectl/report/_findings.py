@@ -299,12 +299,42 @@ def realtime_verdict(g: pd.DataFrame, b: float) -> tuple[bool, str]:
     return False, v
 
 
-def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
+def qp_speed(g: pd.DataFrame, build: str | None) -> str | None:
+    """The QP solver's build and its time per iteration over a controller's calls, in
+    words (None without a build or without QP statistics).
+
+    Parameters
+    ----------
+    g : DataFrame
+        The controller's calls (``qp_time_s`` [s] and ``iterations``; the calls that
+        IPOPT solved, ``ipopt_fallback``, left out).
+    build : str or None
+        The build (:func:`spinectl.sweep._describe.qp_build`).
+
+    Returns
+    -------
+    str or None
+    """
+    if not build or "qp_time_s" not in g or "iterations" not in g:
+        return None
+    if "ipopt_fallback" in g:  # IPOPT's time is in those calls' QP time
+        g = g[g["ipopt_fallback"].to_numpy(dtype=float) == 0]
+    its = float(g["iterations"].to_numpy(dtype=float).sum())
+    if its <= 0:
+        return None
+    per = float(g["qp_time_s"].to_numpy(dtype=float).sum()) / its
+    return f"{build}: {per * 1e3:.2g} ms an iteration"
+
+
+def realtime_rows(st: pd.DataFrame, budgets: dict, qp_builds: dict | None = None
+                  ) -> list[dict]:
     """The real-time verdict of every Python-side controller.
 
     Per controller: percentiles (p50/p95/p99) of the wall time of a call (total,
     feedback, preparation) [ms], of its CPU time where reported, the share of calls
-    over the sample period and the verdict (:func:`realtime_verdict`).
+    over the sample period and the verdict (:func:`realtime_verdict`); a verdict that
+    fails names the controller's QP build and its time per iteration
+    (:func:`qp_speed`), which the solve times scale with.
 
     Parameters
     ----------
@@ -312,6 +342,8 @@ def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
         One row per call (``controller``, ``run_id``, ``time_s`` [s], ...).
     budgets : dict
         Controller -> sample period [s] (or None).
+    qp_builds : dict, optional
+        Controller -> the build its QPs ran on, in words.
 
     Returns
     -------
@@ -329,6 +361,9 @@ def realtime_rows(st: pd.DataFrame, budgets: dict) -> list[dict]:
         row["over"] = fmt(100 * float(np.mean(g[basis] > b)), 3) if b else DASH
         if b:
             row["meets"], row["verdict"] = realtime_verdict(g, b)
+            qp = qp_speed(g, (qp_builds or {}).get(c))
+            if qp and not row["meets"]:
+                row["verdict"] += f"; its QPs: {qp}"
         else:
             row["meets"], row["verdict"] = None, "no sample period known"
         rows.append(row)

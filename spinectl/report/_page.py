@@ -257,7 +257,7 @@ def _context(res: SweepResult, d: dict, figures: Figures) -> dict:
     ctx["groups"] = sec.groups(summ, runs, per_run, scen, sty, figures) if summ else []
     ctx["scenarios"] = scen
     ctx["table3"] = _table3_context(res, d, sty, labels, figures)
-    ctx["solve"] = _solve_context(res, d, sty, figures)
+    ctx["solve"] = _solve_context(res, d, sty, figures, desc)
     ctx["sensitivity"] = sec.sensitivity(res, runs, per_run, sty, figures)
     ctx["controllers"] = _controller_rows(res, runs, desc)
     ctx["failures"] = (runs[runs["status"] != "ok"][["run_id", "controller", "scenario",
@@ -314,8 +314,9 @@ def _table3_context(res, d, sty, labels, figures) -> dict | None:
                                       "paper Table III (measured, 0.458 kg load)")}
 
 
-def _solve_context(res, d, sty, figures) -> dict | None:
-    """The real-time section of the Python-side controllers (None without any)."""
+def _solve_context(res, d, sty, figures, desc) -> dict | None:
+    """The real-time section of the Python-side controllers (None without any); ``desc``
+    their descriptions (:func:`spinectl.report._findings.describe`: the QP builds)."""
     st = sec.solve_times(d["runs"], d["results"])
     d["st"] = st
     if st is None:
@@ -323,7 +324,8 @@ def _solve_context(res, d, sty, figures) -> dict | None:
     budgets = sec.budgets(res, st)
     img = figures.add("solve_times.png", "plot_solve_times", st, budgets, sty)
     return {"rows": sec.solve_rows(st, d["runs"], d["results"]), "img": img,
-            "verdict": fnd.realtime_rows(st, budgets)}
+            "verdict": fnd.realtime_rows(st, budgets, {
+                c: v["mpc"].get("qp_build") for c, v in desc.items() if v.get("mpc")})}
 
 
 def _figure_cache() -> Path | None:

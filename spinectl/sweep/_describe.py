@@ -41,6 +41,30 @@ def preview_of(ctrl) -> str:
     return f"yes: {ahead} samples ahead" + (f" ({ahead * dt * 1e3:g} ms)" if dt else "")
 
 
+def qp_build(c) -> str | None:
+    """The HPIPM build an NMPC's QPs run on, in words (None: it solves none with HPIPM).
+
+    Parameters
+    ----------
+    c : object
+        A controller; an NMPC has ``qp_path`` (``hpipm-ocp`` and ``sqp``: the direct path,
+        on the build ``SPINECTL_HPIPM`` chooses; ``hpipm``: CasADi's ``conic``).
+
+    Returns
+    -------
+    str or None
+    """
+    path = getattr(c, "qp_path", "")
+    if path == "hpipm":
+        return "HPIPM through CasADi's conic (the CasADi wheel's build)"
+    if path not in ("hpipm-ocp", "sqp"):
+        return None
+    from ..mpc import _hpipm
+
+    name = _hpipm.build_name()
+    return f"HPIPM, build: {name}" if name else None
+
+
 def describe(c) -> dict:
     """What a controller is: its architecture, schedule, design load, gains and their
     source, certificate, and for an NMPC its mode, horizon and weights.
@@ -53,9 +77,9 @@ def describe(c) -> dict:
     Returns
     -------
     dict
-        architecture, schedule, design_load, gains, certificate, mpc (a dict of strings,
-        or None), preview (a string, or None): plain strings, "\u2014" where the
-        controller does not say.
+        architecture, schedule, design_load, gains, certificate, mpc (a dict of strings:
+        mode, horizon, dt, weights and, where it has one, qp_build; or None), preview (a
+        string, or None): plain strings, "\u2014" where the controller does not say.
     """
     d = {"architecture": DASH, "schedule": DASH, "design_load": DASH, "gains": DASH,
          "certificate": DASH, "mpc": None, "preview": None}
@@ -116,6 +140,9 @@ def describe(c) -> dict:
                     f"{s.dt_s * 1e3:g} ms = {s.horizon * s.dt_s * 1e3:g} ms",
                     "dt": f"{s.dt_s * 1e3:g} ms", "weights": ", ".join(
                         f"{k.removesuffix('_weight')} {v:g}" for k, v in w.items())}
+        qp = qp_build(c)
+        if qp:
+            d["mpc"]["qp_build"] = qp
         return d
     d["architecture"] = type(c).__name__
     return d

@@ -201,6 +201,17 @@ def _strip(obj):
     return obj
 
 
+def _solver_build(name: str) -> dict:
+    """The HPIPM build of a controller that solves QPs with it (its solve times, the
+    report's real-time verdict, depend on it: ``spinectl.mpc._hpipm_lib.build_key``);
+    nothing for the others, whose keys stay as they were."""
+    if not controllers.uses_hpipm(name):
+        return {}
+    from ..mpc import _hpipm_lib
+
+    return {"hpipm": _hpipm_lib.build_key()}
+
+
 def request_key(req: ControllerRequest) -> str:
     """Stable hash of a controller request.
 
@@ -211,11 +222,12 @@ def request_key(req: ControllerRequest) -> str:
     Returns
     -------
     str
-        24 hex digits over the name, options, design parameters, ``native`` and the code
-        fingerprint.
+        24 hex digits over the name, options, design parameters, ``native``, the code
+        fingerprint and, for a controller that solves QPs with HPIPM, its build.
     """
     doc = {"controller": req.name, "options": _strip(list(req.options)),
-           "design": _strip(req.design), "native": req.native, "code": code_fingerprint()}
+           "design": _strip(req.design), "native": req.native, "code": code_fingerprint(),
+           **_solver_build(req.name)}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:24]
 
 
@@ -230,12 +242,14 @@ def task_key(t: Task) -> str:
     -------
     str
         24 hex digits over the controller request, scenario, plant parameters, seed,
-        sensors, ``max_points`` and the code fingerprint.
+        sensors, ``max_points``, the code fingerprint and, for a controller that solves
+        QPs with HPIPM, its build.
     """
     doc = {"controller": t.controller.name, "options": _strip(list(t.controller.options)),
            "design": _strip(t.controller.design), "native": t.controller.native,
            "scenario": t.scenario.key(), "plant": _strip(t.plant), "seed": t.seed,
-           "sensors": list(t.sensors), "max_points": t.max_points, "code": code_fingerprint()}
+           "sensors": list(t.sensors), "max_points": t.max_points, "code": code_fingerprint(),
+           **_solver_build(t.controller.name)}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:24]
 
 
