@@ -4,6 +4,21 @@ at its stops) recorded from the closed loop, then solved again by solvers of oth
 ``mu0``, ``mode`` and iteration limits beside those of a quiet stretch, to see which
 setting needs fewer iterations where it matters and no more where it does not.
 
+Columns per case: HPIPM iterations (mean/max), QPs not solved, ms a QP, and the largest
+difference of the first duty from the recorded solution (of a truncated iterate too,
+as taking it would apply).
+
+Found on the default spine (2 cores, the CasADi wheel's HPIPM at about 0.2 ms an
+iteration): the onset's two QPs (the feedback's for the new reference, 12-16
+iterations, and the next one ahead, around the plan it gave, 22) are the whole of the
+slow sample; a larger ``mu0`` (1e-3 to 1) takes the onset's QPs to 15-19 iterations
+but the quiet ones from 3 to 5-6 (the median sample would grow by a third); a QP cut at
+10-15 iterations is up to 0.07-0.26 off in the first duty (of 1) where it matters; in
+the 4 deg hold the soft QP's 61-66 iterations fall to 20 with ``mu0 = 1``, but in the closed
+loop that hold then meets QPs that fail even relaxed (190 iterations a sample for
+10-20 samples at 0.73 s) with any soft ``mu0`` from 1e-4 up: the defaults stay. See
+also ``rti_tail.py`` (the slow samples of the default comparison's scenarios).
+
 Usage::
 
     python benchmarks/experiments/qp_onset.py [--min-iterations 10]
@@ -105,7 +120,7 @@ def main(argv=None):
                 ts.append(time.perf_counter() - t0)
                 its.append(it)
                 fails += st != 0
-                if q["status"] == 0 and st == 0:
+                if q["status"] == 0:  # a truncated iterate too: what taking it would apply
                     dus.append(np.abs(dz[:ocp.nu] - q["dz"][:ocp.nu]).max() * 0.1)
             du = max(dus) if dus else float("nan")
             cells.append(f"{np.mean(its):6.1f}/{max(its):3d} {fails:5d} {np.mean(ts) * 1e3:5.2f} "
