@@ -3,12 +3,36 @@ phases (preparation, feedback) as CasADi Functions."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 import numpy as np
 
 from ..codegen import compile_enabled, compiled, parallel_map
 from ..model import Spine
 from ._settings import _EPS_H, _N_WTS, _QP_SCALE, DEG, MPCSettings
+
+
+@dataclass(frozen=True)
+class _Symbols:
+    """The OCP's symbols, shared by the Functions :meth:`_OCP._assemble` builds: the
+    decision vector ``W`` and parameter vector ``PRM``, the parts of ``PRM`` (the duty
+    applied, model numbers, sample time, weights, reference rows, current limit,
+    linearisation current), the plan's inputs ``U`` and states ``X`` (columns: stages)
+    and ``XS``, each shooting interval's start (x_0, then ``X`` but its last)."""
+
+    W: ca.MX
+    PRM: ca.MX
+    UPREV: ca.MX
+    P: ca.MX
+    DT: ca.MX
+    WTS: ca.MX
+    REF: ca.MX
+    IMAX: ca.MX
+    ILIN: ca.MX
+    U: ca.MX
+    X: ca.MX
+    XS: ca.MX
 
 
 def _on_nonzeros(sp: ca.Sparsity, value) -> ca.DM:
@@ -154,22 +178,40 @@ class _OCP:
             self.scale[self.ix[:, sl]] = _QP_SCALE[j]
 
     def _assemble(self):
-        n, nx, nu, N, nw = self.n, self.nx, self.nu, self.N, self.nw
+        """The problem's Functions: ``fg``, ``grad_f``, ``hess_l`` and ``jac_g`` (IPOPT,
+        the SQP's merit), ``warm`` (the shifted plan) and ``prepare`` (the RTI's QP)."""
+        sy = self._symbols()
+        f, grad, h_qp = self._objective(sy)
+        a_dyn, gaps_s, a0 = self._constraints(sy)
+        self._warm_start(sy)
+        self._preparation(sy, [h_qp, grad, a_dyn, gaps_s, a0, f])
+
+    def _symbols(self) -> _Symbols:
+        """The decision vector and the parameter vector, split into their parts."""
+        n, N, nw = self.n, self.N, self.nw
         W = ca.MX.sym("w", nw)
         PRM = ca.MX.sym("prm", self.nprm)
         X0, UPREV, P, DT, WTS, REF, IMAX, ILIN = ca.vertsplit(
             PRM, np.cumsum([0] + self.prm_sizes).tolist())
-        REF = ca.reshape(REF, n, N + 1)
         U = ca.horzcat(*[W[self.iu[k].tolist()] for k in range(N)])
         X = ca.horzcat(*[W[self.ix[k].tolist()] for k in range(N)])
-        XS = ca.horzcat(X0, X[:, :N - 1])  # shooting start of intervals 0..N-1
+        return _Symbols(W=W, PRM=PRM, UPREV=UPREV, P=P, DT=DT, WTS=WTS,
+                        REF=ca.reshape(REF, n, N + 1), IMAX=IMAX, ILIN=ILIN, U=U, X=X,
+                        XS=ca.horzcat(X0, X[:, :N - 1]))  # XS: shooting start of 0..N-1
+
+    def _objective(self, sy: _Symbols):
+        """The cost, its exact gradient and its Gauss-Newton Hessian (stage-wise blocks
+        for the QP, with the input coupling for IPOPT); sets ``fg``, ``grad_f`` and
+        ``hess_l``. Returns ``(f, grad, h_qp)``."""
+        nx, nu, N, nw = self.nx, self.nu, self.N, self.nw
+        W, PRM, U, X, WTS = sy.W, sy.PRM, sy.U, sy.X, sy.WTS
         mult = (ca.MX(ca.DM(np.r_[np.ones(N - 1), 0.0]).T)
                 + ca.MX(ca.DM(np.r_[np.zeros(N - 1), 1.0]).T) * WTS[1])
         # objective and constraints: gaps F(x_k, u_k) - x_k+1 = 0, node currents <= i_max
-        gaps = self.F.map(N)(XS, U, P, DT) - X
-        cur, cjac = self.node_cur.map(N)(X, P)
-        lc, gc, hc = self.node_cost.map(N)(X, REF[:, 1:], P, DT, WTS, mult)
-        rate = ca.horzcat(U[:, 0] - UPREV, U[:, 1:] - U[:, :N - 1])
+        gaps = self.F.map(N)(sy.XS, U, sy.P, sy.DT) - X
+        cur, _ = self.node_cur.map(N)(X, sy.P)
+        lc, gc, hc = self.node_cost.map(N)(X, sy.REF[:, 1:], sy.P, sy.DT, WTS, mult)
+        rate = ca.horzcat(U[:, 0] - sy.UPREV, U[:, 1:] - U[:, :N - 1])
         f = ca.sum2(lc) + WTS[4] * ca.sumsqr(rate)
         self.fg = ca.Function("mpc_fg", [W, PRM], [f, ca.vertcat(ca.vec(gaps), ca.vec(cur))],
                               ["x", "p"], ["f", "g"])
@@ -200,8 +242,15 @@ class _OCP:
         self.hess_l = ca.Function("mpc_hess_l", [W, PRM, lam_f, lam_g],
                                   [lam_f * ca.triu(h_full)],
                                   ["x", "p", "lam_f", "lam_g"], ["hess"])
-        # constraint Jacobian; the dynamics rows in HPIPM's order (x_0 eliminated)
-        xn, a_s, b_s = parallel_map(self.F_sens, N, self.threads)(XS, U, P, DT)
+        return f, grad, h_qp
+
+    def _constraints(self, sy: _Symbols):
+        """The constraints' Jacobian, the dynamics rows in HPIPM's order (x_0
+        eliminated), and the node currents'; sets ``jac_g``. Returns ``(a_dyn, gaps,
+        A_0)``: the dynamics rows, the shooting gaps and the first interval's A."""
+        n, nx, nu, N, nw = self.n, self.nx, self.nu, self.N, self.nw
+        X = sy.X
+        xn, a_s, b_s = parallel_map(self.F_sens, N, self.threads)(sy.XS, sy.U, sy.P, sy.DT)
         ab, bb = ca.horzsplit(a_s, nx), ca.horzsplit(b_s, nu)
         minus_i = ca.MX(-ca.DM.eye(nx))
         rows = [ca.horzcat(bb[0], minus_i, ca.MX(nx, nw - nu - nx))]
@@ -211,32 +260,41 @@ class _OCP:
                                    ca.MX(nx, nw - c0 - 2 * nx - nu)))
         a_dyn = ca.vertcat(*rows)
         gaps_s = ca.vec(xn - X)
+        cur, cjac = self.node_cur.map(N)(X, sy.P)
         cb = ca.horzsplit(cjac, nx)
         crows = []
         for k in range(1, N + 1):
             c0 = nu + (k - 1) * (nx + nu)
             crows.append(ca.horzcat(ca.MX(2 * n, c0), cb[k - 1], ca.MX(2 * n, nw - c0 - nx)))
-        self.jac_g = ca.Function("mpc_jac_g", [W, PRM],
+        self.jac_g = ca.Function("mpc_jac_g", [sy.W, sy.PRM],
                                  [ca.vertcat(gaps_s, ca.vec(cur)),
                                   ca.vertcat(a_dyn, ca.vertcat(*crows))],
                                  ["x", "p"], ["g", "jac"])
-        # warm start: shift the plan by one sample (the new last node integrated), then lift
-        # the coil flux to that of the linearisation current
+        return a_dyn, gaps_s, ab[0]
+
+    def _warm_start(self, sy: _Symbols) -> None:
+        """``warm``: the plan shifted by one sample (the new last node integrated), the
+        coil flux lifted to that of the linearisation current."""
+        N, U, X = self.N, sy.U, sy.X
         SHIFT = ca.MX.sym("shift")
-        x_end = self.F(X[:, N - 1], U[:, N - 1], P, DT)
+        x_end = self.F(X[:, N - 1], U[:, N - 1], sy.P, sy.DT)
         Us = ca.if_else(SHIFT, ca.horzcat(U[:, 1:], U[:, N - 1]), U)
         Xs = ca.if_else(SHIFT, ca.horzcat(X[:, 1:], x_end), X)
-        Xl = self.node_lift.map(N)(Xs, P, ILIN)
+        Xl = self.node_lift.map(N)(Xs, sy.P, sy.ILIN)
         wl = [Us[:, 0]]
         for k in range(1, N):
             wl += [Xl[:, k - 1], Us[:, k]]
         wl.append(Xl[:, N - 1])
-        w_lift = ca.vertcat(*wl)
-        self.warm = ca.Function("mpc_warm", [W, PRM, SHIFT], [w_lift],
+        self.warm = ca.Function("mpc_warm", [sy.W, sy.PRM, SHIFT], [ca.vertcat(*wl)],
                                 ["w", "p", "shift"], ["w0"])
-        # RTI preparation: the plan after the last QP step (w_lin + S dz), x0 = prediction of
-        # the next state, shifted and lifted plan, QP. The numeric inputs come as one vector
-        # [prm, shift] with u_prev = the duty applied now.
+
+    def _preparation(self, sy: _Symbols, qp: list) -> None:
+        """``prepare``, the RTI's preparation: the plan after the last QP step (w_lin + S
+        dz), x0 = the prediction of the next state, the shifted and lifted plan and the
+        QP there in scaled variables. ``qp``: the QP's data as expressions of the plan,
+        ``[H, grad, A, gaps, A_0, f]``. The numeric inputs come as one vector [prm,
+        shift] with u_prev = the duty applied now."""
+        nx, nu, N, nw = self.nx, self.nu, self.N, self.nw
         sc = ca.DM(self.scale)
         WLIN = ca.MX.sym("w_lin", nw)
         DZ = ca.MX.sym("dz", nw)
@@ -247,9 +305,10 @@ class _OCP:
         x0n = ca.if_else(shift, self.F(XHAT, unow, rest[0], rest[1]), XHAT)
         prm_n = ca.vertcat(x0n, unow, *rest)
         wlin = self.warm(WLIN + sc * DZ, prm_n, shift)
+        h_qp, grad, a_dyn, gaps_s, a0, f = qp
         hq, gq, aq, bq, a0, lmax, fq = ca.Function(
-            "mpc_qp_at", [W, PRM],
-            [h_qp, grad, a_dyn, gaps_s, ab[0], self.node_flux_at.map(N)(X, P, IMAX), f])(
+            "mpc_qp_at", [sy.W, sy.PRM],
+            [h_qp, grad, a_dyn, gaps_s, a0, self.node_flux_at.map(N)(sy.X, sy.P, sy.IMAX), f])(
                 wlin, prm_n)
         # the QP in scaled variables: S H S and A S, elementwise on the nonzeros
         hq = hq * _on_nonzeros(hq.sparsity(), lambda r, c: self.scale[r] * self.scale[c])
