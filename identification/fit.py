@@ -246,72 +246,90 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
     if weighting not in WEIGHTINGS:
         raise DataError(f"weighting: expected one of {WEIGHTINGS}, got {weighting!r}")
     check_fit_size(data, degree)
-    npar = 2 * (degree + 1)
-    th, cur, lam = data.theta_rad, data.current_A, data.flux_Wb
+    per_angle, p0 = _start(data, degree, start, native)
+    w = _weights(data, weighting)
+    obj = Objective(data.theta_rad, data.current_A, data.flux_Wb, w, degree, native)
+    valid = _pole_free(data.groups(), data.current_A, degree)
+
+    def solve(p_init):
+        r = levenberg_marquardt(obj, p_init, max_iter=max_iter, valid=valid)
+        if not r.converged:
+            raise SolverError(f"{data.source}: flux fit (degree {degree}) failed: {r.message}")
+        return r
+
+    try:
+        res = solve(p0)
+    except SolverError:
+        if start is not None:
+            raise
+        # the per-angle start can be poor for nearly linear data: retry from the
+        # constant (degree 0) fit of all points
+        res = solve(np.concatenate([np.zeros(degree), [per_angle["alpha_Wb"].median()],
+                                    np.zeros(degree), [per_angle["beta_A"].median()]]))
+    iters = res.iterations
+    if weighting == "relative":  # weights from the model, not the noisy data
+        obj.set_weights(w := _weights(data, weighting, obj.flux(res.p)))
+        res = solve(res.p)
+        iters += res.iterations
+    scale = None
+    if loss != "linear":
+        res, w, scale, more = _reweighted(obj, solve, res, w, data.flux_Wb, loss, f_scale)
+        iters += more
+    result = _result(data, degree, obj, res, w, per_angle,
+                     dict(loss=loss, f_scale=scale, weighting=weighting, iterations=iters))
+    result.coeffs.stats.update(result.stats())
+    result.wall_s = time.perf_counter() - t_start
+    return result
+
+
+def _start(data: FluxData, degree: int, start, native: bool):
+    """The per-angle Fröhlich fits (None when ``start`` is given) and the starting
+    ``[alpha..., beta...]``."""
     if start is None:
         per_angle = per_angle_start(data, native=native)
         p0 = start_values(per_angle, degree, data.source)
     else:  # given starting values: no per-angle fits
         per_angle = None
         p0 = np.asarray(start, dtype=float).ravel()
-    if p0.size != npar:
-        raise DataError(f"start: expected {npar} values, got {p0.size}")
-    w = _weights(data, weighting)
-    obj = Objective(th, cur, lam, w, degree, native)
-    valid = _pole_free(data.groups(), cur, degree)
+    if p0.size != 2 * (degree + 1):
+        raise DataError(f"start: expected {2 * (degree + 1)} values, got {p0.size}")
+    return per_angle, p0
 
-    def solve(p_init, iters):
-        r = levenberg_marquardt(obj, p_init, max_iter=iters, valid=valid)
-        if not r.converged:
-            raise SolverError(f"{data.source}: flux fit (degree {degree}) failed: {r.message}")
-        return r
 
-    try:
-        res = solve(p0, max_iter)
-    except SolverError:
-        if start is not None:
-            raise
-        # the per-angle start can be poor for nearly linear data: retry from the
-        # constant (degree 0) fit of all points
-        p00 = np.concatenate([np.zeros(degree), [per_angle["alpha_Wb"].median()],
-                              np.zeros(degree), [per_angle["beta_A"].median()]])
-        res = solve(p00, max_iter)
-    iters = res.iterations
-    scale = None
-    if weighting == "relative":  # weights from the model, not the noisy data
-        obj.set_weights(w := _weights(data, weighting, obj.flux(res.p)))
-        res = solve(res.p, max_iter)
+def _reweighted(obj, solve, res, w, lam, loss: str, f_scale: float | None):
+    """Iteratively reweighted least squares for a robust ``loss`` from the fit ``res``:
+    ``(fit, weights, residual scale, LM iterations)``."""
+    z = np.sqrt(w) * (obj.flux(res.p) - lam)
+    scale = f_scale if f_scale is not None else (
+        _LOSS_K[loss] * 1.4826 * float(np.median(np.abs(z[w > 0]))))
+    if not scale > 0:
+        raise DataError(f"f_scale: expected a positive residual scale, got {scale!r}")
+    omega = np.ones_like(w)
+    iters = 0
+    for _ in range(100):
+        u = np.abs(z) / scale
+        new = (np.minimum(1.0, 1.0 / np.maximum(u, 1e-300)) if loss == "huber"
+               else 1.0 / (1.0 + u**2))
+        if np.max(np.abs(new - omega)) < 1e-8:
+            break
+        omega = new
+        obj.set_weights(w * omega)
+        res = solve(res.p)
         iters += res.iterations
-    if loss != "linear":
         z = np.sqrt(w) * (obj.flux(res.p) - lam)
-        scale = f_scale if f_scale is not None else (
-            _LOSS_K[loss] * 1.4826 * float(np.median(np.abs(z[w > 0]))))
-        if not scale > 0:
-            raise DataError(f"f_scale: expected a positive residual scale, got {scale!r}")
-        omega = np.ones_like(w)
-        for _ in range(100):
-            u = np.abs(z) / scale
-            new = (np.minimum(1.0, 1.0 / np.maximum(u, 1e-300)) if loss == "huber"
-                   else 1.0 / (1.0 + u**2))
-            if np.max(np.abs(new - omega)) < 1e-8:
-                break
-            omega = new
-            obj.set_weights(w * omega)
-            res = solve(res.p, max_iter)
-            iters += res.iterations
-            z = np.sqrt(w) * (obj.flux(res.p) - lam)
-        w = w * omega
+    return res, w * omega, scale, iters
 
+
+def _result(data: FluxData, degree: int, obj, res, w, per_angle, how: dict) -> FitResult:
+    """The :class:`FitResult` of the converged fit ``res`` (weights ``w``): the
+    coefficients with their confidence, the residuals and the fit's options ``how``."""
+    th, cur, lam = data.theta_rad, data.current_A, data.flux_Wb
     p = res.p
-    used = w > 0
-    n_used = int(np.count_nonzero(used & (cur > 0)))
-    dof = n_used - npar
+    dof = int(np.count_nonzero((w > 0) & (cur > 0))) - 2 * (degree + 1)
     cov, se, ci, s2, cond = confidence(res.gn, res.cost, p, dof, degree, data.source)
-
     r = obj.flux(p) - lam
     k = int(np.argmax(np.abs(r)))
-    lam_mean = np.mean(lam)
-    r2 = 1.0 - float(np.sum(r**2)) / float(np.sum((lam - lam_mean) ** 2))
+    r2 = 1.0 - float(np.sum(r**2)) / float(np.sum((lam - np.mean(lam)) ** 2))
     t0, t1 = float(th.min()), float(th.max())
     i0, i1 = float(cur.min()), float(cur.max())
     coeffs = fx.FluxCoeffs(
@@ -321,7 +339,7 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
         source=f"fit of {data.source}" + (f" (sha256 {data.sha256[:12]})" if data.sha256 else ""))
     m = max(abs(t0), abs(t1))
     angles, _ = data.groups()
-    result = FitResult(
+    return FitResult(
         coeffs=coeffs, alpha_ci95=ci[:degree + 1], beta_ci95=ci[degree + 1:], covariance=cov,
         rmse_Wb=float(np.sqrt(np.mean(r**2))), r2=r2,
         worst=Worst(float(r[k]), int(data.lines[k]), float(th[k]), float(cur[k])),
@@ -330,10 +348,6 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
             coeffs.alpha_at(t0) > 0 and coeffs.beta_at(t0) > 0),
         positive_both_coils=coeffs.positive_range(-m, m) if m > 0 else bool(
             coeffs.alpha_at(0.0) > 0 and coeffs.beta_at(0.0) > 0),
-        loss=loss, f_scale=scale, weighting=weighting, iterations=iters,
         evaluations=obj.evaluations, cost=res.cost, message=res.message, condition=cond,
-        per_angle=per_angle, residuals_Wb=r, data=data)
-    result.coeffs.stats.update(result.stats())
-    result.wall_s = time.perf_counter() - t_start
-    return result
+        per_angle=per_angle, residuals_Wb=r, data=data, **how)
 
