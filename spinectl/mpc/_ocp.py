@@ -305,10 +305,11 @@ class _OCP:
         x0n = ca.if_else(shift, self.F(XHAT, unow, rest[0], rest[1]), XHAT)
         prm_n = ca.vertcat(x0n, unow, *rest)
         wlin = self.warm(WLIN + sc * DZ, prm_n, shift)
-        h_qp, grad, a_dyn, gaps_s, a0, f = qp
+        h_qp, grad, a_dyn, gaps_s, a_first, f = qp
         hq, gq, aq, bq, a0, lmax, fq = ca.Function(
             "mpc_qp_at", [sy.W, sy.PRM],
-            [h_qp, grad, a_dyn, gaps_s, a0, self.node_flux_at.map(N)(sy.X, sy.P, sy.IMAX), f])(
+            [h_qp, grad, a_dyn, gaps_s, a_first, self.node_flux_at.map(N)(sy.X, sy.P, sy.IMAX),
+             f])(
                 wlin, prm_n)
         # the QP in scaled variables: S H S and A S, elementwise on the nonzeros
         hq = hq * _on_nonzeros(hq.sparsity(), lambda r, c: self.scale[r] * self.scale[c])
