@@ -306,11 +306,10 @@ class _OCP:
         prm_n = ca.vertcat(x0n, unow, *rest)
         wlin = self.warm(WLIN + sc * DZ, prm_n, shift)
         h_qp, grad, a_dyn, gaps_s, a_first, f = qp
+        flux_max = self.node_flux_at.map(N)(sy.X, sy.P, sy.IMAX)
         hq, gq, aq, bq, a0, lmax, fq = ca.Function(
             "mpc_qp_at", [sy.W, sy.PRM],
-            [h_qp, grad, a_dyn, gaps_s, a_first, self.node_flux_at.map(N)(sy.X, sy.P, sy.IMAX),
-             f])(
-                wlin, prm_n)
+            [h_qp, grad, a_dyn, gaps_s, a_first, flux_max, f])(wlin, prm_n)
         # the QP in scaled variables: S H S and A S, elementwise on the nonzeros
         hq = hq * _on_nonzeros(hq.sparsity(), lambda r, c: self.scale[r] * self.scale[c])
         gq = gq * sc
