@@ -306,15 +306,15 @@ def test_a_failing_verdict_names_the_qp_build_and_its_time_per_iteration(tmp_pat
 
     details = {**describe(None), "architecture": "nonlinear MPC", "preview": "no",
                "mpc": {"mode": "rti", "horizon": "20", "dt": "2 ms", "weights": "track 1",
-                       "qp_build": "HPIPM, build: a test build"}}
+                       "qp_build": "HPIPM (a test build)"}}
     res.controllers["nmpc-rti"].details = details
     path = report.write(res, tmp_path / "r").path
     html = (path / "index.html").read_text()
     table = html[html.index('id="controllers-table"'):]
-    assert "QPs: HPIPM, build: a test build" in table[:table.index("</table>")]
+    assert "QPs: HPIPM (a test build)" in table[:table.index("</table>")]
     sec = _realtime_section(path)
     assert "does NOT meet" in sec
-    assert "its QPs: HPIPM, build: a test build: 0.2 ms an iteration" in sec
+    assert "its QPs: HPIPM (a test build), 0.2 ms an iteration" in sec
     fast = st.assign(cpu_time_s=0.5e-3, solve_time_s=0.5e-3, wall_s=0.5e-3)
     res = fake_sweep(tmp_path, out, stats={"nmpc-rti": fast})
     res.controllers["nmpc-rti"].details = details

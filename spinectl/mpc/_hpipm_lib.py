@@ -178,7 +178,7 @@ def cpu_has_avx2() -> bool:
 
 def _describe(d: Path) -> str:
     m = json.loads((d / _MANIFEST).read_text())
-    return f"{m['wheel']} (fetched into {d})"
+    return f"{m['wheel']}, fetched into {d}"
 
 
 def _verify(d: Path) -> None:

@@ -323,7 +323,7 @@ def qp_speed(g: pd.DataFrame, build: str | None) -> str | None:
     if its <= 0:
         return None
     per = float(g["qp_time_s"].to_numpy(dtype=float).sum()) / its
-    return f"{build}: {per * 1e3:.2g} ms an iteration"
+    return f"{build}, {per * 1e3:.2g} ms an iteration"
 
 
 def realtime_rows(st: pd.DataFrame, budgets: dict, qp_builds: dict | None = None

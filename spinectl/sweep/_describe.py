@@ -56,13 +56,13 @@ def qp_build(c) -> str | None:
     """
     path = getattr(c, "qp_path", "")
     if path == "hpipm":
-        return "HPIPM through CasADi's conic (the CasADi wheel's build)"
+        return "HPIPM (CasADi wheel, through conic)"
     if path not in ("hpipm-ocp", "sqp"):
         return None
     from ..mpc import _hpipm
 
     name = _hpipm.build_name()
-    return f"HPIPM, build: {name}" if name else None
+    return f"HPIPM ({name})" if name else None
 
 
 def describe(c) -> dict:
