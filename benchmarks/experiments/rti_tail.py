@@ -7,6 +7,16 @@ The report's real-time rule flags a call over twice the sample; with HPIPM at ab
 0.2 ms an iteration (the CasADi wheel's BLASFEO) a sample of 20 iterations is such a
 call. Iteration counts do not depend on the machine's load: read them first.
 
+Found on the default spine (2 cores, the CasADi wheel's HPIPM): per Fig 16 step
+without preview one sample over 4 ms, the reference's onset, whose feedback solves the
+QP for the new reference (12-16 iterations, not foreseen by the QP solved ahead) and
+whose preparation the next one around the plan it gave (22); a reference limited to
+50 rad/s^2 instead of 200 leaves 10 + 15. The 4 deg Table III hold rides the soft
+angle bound for about 0.1 s after its ramp (13-21 iterations a sample, under 4 ms) and
+once solves the QP hard to its limit (30) and then soft (66). With acados's HPIPM
+(about a third of the time an iteration) every one of them is under 4 ms. What the
+QPs of those samples need under other HPIPM settings: ``qp_onset.py``.
+
 Usage::
 
     python benchmarks/experiments/rti_tail.py [--steps 1 2 3 4] [--holds 0 1 2 3 4]
