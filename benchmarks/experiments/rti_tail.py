@@ -14,7 +14,8 @@ whose preparation the next one around the plan it gave (22); a reference limited
 50 rad/s^2 instead of 200 leaves 10 + 15. The 4 deg Table III hold rides the soft
 angle bound for about 0.1 s after its ramp (13-21 iterations a sample, under 4 ms) and
 once solves the QP hard to its limit (30) and then soft (66). With acados's HPIPM
-(about a third of the time an iteration) every one of them is under 4 ms. What the
+(about a third of the time an iteration) the onsets' 34-38 iterations take about
+2.5 ms, the hold's 96 still about 7 ms. What the
 QPs of those samples need under other HPIPM settings: ``qp_onset.py``.
 
 Usage::
