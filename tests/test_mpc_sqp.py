@@ -184,3 +184,40 @@ def test_the_rti_starts_from_the_converged_plan():
             assert res.stats["startup_time_s"][0] > 0  # logged apart from the sample's
     assert abs(costs["rti"] - costs["converged"]) <= 0.03 * costs["converged"], costs
     assert costs["cold"] > 1.1 * costs["converged"], costs
+
+
+@needs_direct
+def test_the_start_up_prepares_the_first_qp_before_the_loop(monkeypatch):
+    """With the start-up, the first QP is prepared inside it (before the loop, timed
+    apart), so that the first sample's feedback is the advanced step of any other: no
+    preparation and no QP between its measurement and its duty; without the start-up,
+    that first preparation is the first sample's own."""
+    from spinectl.mpc import _rti
+
+    where = []
+    inside = []
+    start, prepare = _rti._RTI._start, _rti._RTI._prepare
+
+    def spy_start(self, *a, **k):
+        inside.append(True)
+        try:
+            return start(self, *a, **k)
+        finally:
+            inside.pop()
+
+    def spy_prepare(self, *a, **k):
+        where.append("start-up" if inside else "sample")
+        return prepare(self, *a, **k)
+
+    monkeypatch.setattr(_rti._RTI, "_start", spy_start)
+    monkeypatch.setattr(_rti._RTI, "_prepare", spy_prepare)
+    meas = np.zeros(3 * N)
+    ref = np.zeros((1, N))
+    for startup, first in ((True, ["start-up", "sample"]), (False, ["sample", "sample"])):
+        where.clear()
+        ctrl = NMPC(P, "rti", rti_startup=startup)
+        ctrl.reset(MODEL, np.zeros(4 * N), MODEL.pvec(P))
+        _, info = ctrl.step(0.0, meas, ref)
+        assert where == first, (startup, where)  # the sample's own: after its duty
+        assert info["qp_in_feedback"] == 0
+        assert ("startup_time_s" in info) == startup

@@ -92,14 +92,16 @@ class _RTI:
 
     def _start(self, x0, ref) -> None:
         """The start-up (``rti_startup``): the first sample's plan, from rest, iterated by
-        the converged SQP (at most ``sqp_max_iter`` iterations, no IPOPT) before its QP
-        is prepared. A real-time iteration from a plan at rest has the torque linearised
-        at no flux and builds up the coils' flux over several samples; a ramp that starts
-        at once (the loaded hold with preview) is followed late. Its time is logged apart
-        (``startup_time_s``, ``startup_cpu_s``), not in the first sample's: it runs
-        before the loop, as a controller started on the actuator would."""
+        the converged SQP (at most ``sqp_max_iter`` iterations, no IPOPT), and the first
+        QP prepared around it. A real-time iteration from a plan at rest has the torque
+        linearised at no flux and builds up the coils' flux over several samples; a ramp
+        that starts at once (the loaded hold with preview) is followed late. Its time is
+        logged apart (``startup_time_s``, ``startup_cpu_s``), not in the first sample's:
+        it runs before the loop, as a controller started on the actuator would, and the
+        first sample's feedback is then that of any other sample."""
         t0, c0 = time.perf_counter(), time.process_time()
         u, info = self._feedback_sqp(x0, ref)
+        self._prepare(x0, self.u_prev, ref, shift=False)
         self._startup_info = {"startup_sqp_iterations": info.get("sqp_iterations", 0),
                               "startup_status": int(info.get("status", Status.FAILURE))
                               if u is not None else int(Status.FAILURE),
@@ -119,8 +121,9 @@ class _RTI:
         if self._prep is None:  # first sample (or after a failed preparation)
             x0 = self._estimate_from(meas) if x_given is None else x_given
             if self._first and x_given is None and self._startup:
-                self._start(np.asarray(x0, dtype=float).ravel(), ref)
-            self._prepare(x0, self.u_prev, ref, shift=False)
+                self._start(np.asarray(x0, dtype=float).ravel(), ref)  # prepares, too
+            else:
+                self._prepare(x0, self.u_prev, ref, shift=False)
         if self._direct is not None:
             pr = self._prep
             if x_given is None and self._direct.ahead:

@@ -103,9 +103,9 @@ class MPCSettings:
     rti_startup : bool
         The RTI's first sample (``mode = "rti"``, the direct HPIPM path): the plan from
         rest iterated to convergence by the converged NMPC's SQP (at most
-        ``sqp_max_iter`` iterations, no IPOPT) before the sample's QP, as a controller
-        is started before its loop runs; its time is logged apart (``startup_time_s``),
-        not in the first sample's. Without
+        ``sqp_max_iter`` iterations, no IPOPT) and the first QP prepared around it, as a
+        controller is started before its loop runs; its time is logged apart
+        (``startup_time_s``), not in the first sample's. Without
         it the RTI linearises the torque at no flux and builds the coils' flux up over
         several samples (the loaded hold with preview then costs 1.16x the converged
         NMPC's; with it 1.00x).
