@@ -5,8 +5,8 @@ Measured on the default spine (2 cores, load average 0.6, the CasADi wheel's HPI
 this script run twice, alternating with a checkout of the code before the start-up
 prepared the first QP: before, the first sample's feedback took 1.6-3.0 ms (the first
 preparation and its QP inside it) and its call 2.7-5.0 ms; since, its feedback takes
-0.3-0.5 ms and its call 1.4-2.6 ms, the start-up 3.1-3.5 ms instead of 1.8-3.5 ms,
-the other samples' median 1.1-2.0 ms either way (the machine's speed drifted by
+0.3-0.5 ms and its call 1.4-2.6 ms, the start-up 3.1-5.4 ms instead of 1.8-3.5 ms,
+the other samples' median 1.1-2.1 ms either way (the machine's speed drifted by
 nearly 2x within minutes).
 
 Usage::
