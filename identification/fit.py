@@ -241,31 +241,12 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
     t_start = time.perf_counter()
     if not isinstance(data, FluxData):
         data = read_flux_csv(data)
-    if loss not in LOSSES:
-        raise DataError(f"loss: expected one of {LOSSES}, got {loss!r}")
-    if weighting not in WEIGHTINGS:
-        raise DataError(f"weighting: expected one of {WEIGHTINGS}, got {weighting!r}")
-    check_fit_size(data, degree)
+    _check_options(data, degree, loss, weighting)
     per_angle, p0 = _start(data, degree, start, native)
     w = _weights(data, weighting)
     obj = Objective(data.theta_rad, data.current_A, data.flux_Wb, w, degree, native)
-    valid = _pole_free(data.groups(), data.current_A, degree)
-
-    def solve(p_init):
-        r = levenberg_marquardt(obj, p_init, max_iter=max_iter, valid=valid)
-        if not r.converged:
-            raise SolverError(f"{data.source}: flux fit (degree {degree}) failed: {r.message}")
-        return r
-
-    try:
-        res = solve(p0)
-    except SolverError:
-        if start is not None:
-            raise
-        # the per-angle start can be poor for nearly linear data: retry from the
-        # constant (degree 0) fit of all points
-        res = solve(np.concatenate([np.zeros(degree), [per_angle["alpha_Wb"].median()],
-                                    np.zeros(degree), [per_angle["beta_A"].median()]]))
+    solve = _solver(obj, data, degree, max_iter)
+    res = _first_fit(solve, p0, per_angle, degree, retry=start is None)
     iters = res.iterations
     if weighting == "relative":  # weights from the model, not the noisy data
         obj.set_weights(w := _weights(data, weighting, obj.flux(res.p)))
@@ -280,6 +261,41 @@ def fit_flux(data: FluxData | str | Path, degree: int = 2, loss: str = "linear",
     result.coeffs.stats.update(result.stats())
     result.wall_s = time.perf_counter() - t_start
     return result
+
+
+def _check_options(data: FluxData, degree: int, loss: str, weighting: str) -> None:
+    """The fit's options and the data's size for ``degree`` (a DataError naming them)."""
+    if loss not in LOSSES:
+        raise DataError(f"loss: expected one of {LOSSES}, got {loss!r}")
+    if weighting not in WEIGHTINGS:
+        raise DataError(f"weighting: expected one of {WEIGHTINGS}, got {weighting!r}")
+    check_fit_size(data, degree)
+
+
+def _solver(obj, data: FluxData, degree: int, max_iter: int):
+    """``solve(p_init)``: Levenberg-Marquardt on ``obj`` from ``p_init`` within the
+    pole-free region, a SolverError naming the data when it does not converge."""
+    valid = _pole_free(data.groups(), data.current_A, degree)
+
+    def solve(p_init):
+        r = levenberg_marquardt(obj, p_init, max_iter=max_iter, valid=valid)
+        if not r.converged:
+            raise SolverError(f"{data.source}: flux fit (degree {degree}) failed: {r.message}")
+        return r
+    return solve
+
+
+def _first_fit(solve, p0, per_angle, degree: int, retry: bool):
+    """The fit from ``p0``; with ``retry`` (``p0`` from the per-angle fits), should it
+    fail, from the constant (degree 0) fit of all points: the per-angle start can be
+    poor for nearly linear data."""
+    try:
+        return solve(p0)
+    except SolverError:
+        if not retry:
+            raise
+    return solve(np.concatenate([np.zeros(degree), [per_angle["alpha_Wb"].median()],
+                                 np.zeros(degree), [per_angle["beta_A"].median()]]))
 
 
 def _start(data: FluxData, degree: int, start, native: bool):
