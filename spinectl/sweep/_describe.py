@@ -85,64 +85,74 @@ def describe(c) -> dict:
          "certificate": DASH, "mpc": None, "preview": None}
     if c is None:
         return d
-    arch = getattr(c, "arch", None)
-    if arch is not None:
-        rate = bool(getattr(getattr(c, "outer", None), "rate", False))
-        pos = "PIDF position loop (rate feedback)" if rate else "PI position loop"
-        d["architecture"] = {"current": f"cascaded: {pos}, inner current PI (Fig 13)",
-                             "torque": f"cascaded: {pos}, inner torque PI (Fig 14)"
-                             }.get(arch, arch)
-        sched = any(getattr(getattr(c, k, None), "scheduled", False) for k in ("outer", "inner"))
-        d["schedule"] = "scheduled in the joint angle" if sched else "fixed gains"
-        gov = getattr(c, "governor", None)
-        if gov is not None:
-            env = ", ".join(f"{np.rad2deg(v):.2f}" for v in gov.envelope_rad)
-            d["schedule"] += (f"; references limited to the certified envelope +-[{env}] deg, "
-                              f"changes ramped over {gov.ramp_s:g} s")
-        si = getattr(c, "schedule_info", None)
-        if isinstance(si, dict):
-            loads = si.get("loads_kg")
-            if loads:
-                d["design_load"] = ", ".join(f"{float(x):g}" for x in loads) + " kg"
-                if len(loads) > 1:
-                    d["schedule"] = d["schedule"].replace(
-                        "scheduled in the joint angle", "scheduled in the joint angle and the "
-                        "tip load", 1)
-            if "certified" in si:
-                # every check point inside the envelope passes, by the envelope's definition
-                verdict = ("certified" if si["certified"] else "certified inside its envelope"
-                           if si.get("envelope_deg") else "NOT certified")
-                d["certificate"] = verdict + (f": {si['certificate']}" if si.get("certificate")
-                                              else "")
-        p = getattr(c, "params", None)
-        src = getattr(p, "source", None) or getattr(p, "name", None)
-        d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
-                      else f"[control] table of {Path(str(src)).name}" if src
-                      else "[control] table")
-        return d
+    if getattr(c, "arch", None) is not None:
+        return _cascaded(c, d)
     s = getattr(c, "settings", None)
     if s is not None and hasattr(s, "horizon"):
-        d["architecture"] = "nonlinear MPC on the full model (duty cycles)"
-        d["schedule"] = DASH
-        d["gains"] = "cost weights"
-        d["preview"] = preview_of(c)
-        mode = getattr(c, "mode", "")
-        conv = ("Gauss-Newton SQP (HPIPM) to convergence, IPOPT where it does not converge"
-                if getattr(c, "qp_path", "") == "sqp"
-                else "IPOPT to convergence")
-        solver = (conv if mode == "converged"
-                  else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample"
-                  + (", solved ahead at the predicted state; duty by its sensitivity"
-                     if getattr(s, "feedback", "qp") == "sensitivity" else ""))
-        w = {k: getattr(s, k) for k in ("track_weight", "terminal_weight", "velocity_weight",
-                                        "copper_weight", "rate_weight") if hasattr(s, k)}
-        d["mpc"] = {"mode": f"{mode} ({solver})", "horizon": f"{s.horizon} × "
-                    f"{s.dt_s * 1e3:g} ms = {s.horizon * s.dt_s * 1e3:g} ms",
-                    "dt": f"{s.dt_s * 1e3:g} ms", "weights": ", ".join(
-                        f"{k.removesuffix('_weight')} {v:g}" for k, v in w.items())}
-        qp = qp_build(c)
-        if qp:
-            d["mpc"]["qp_build"] = qp
-        return d
+        return _nmpc(c, s, d)
     d["architecture"] = type(c).__name__
+    return d
+
+
+def _cascaded(c, d: dict) -> dict:
+    """:func:`describe` of a cascaded PI controller (``c.arch``), filling ``d``."""
+    arch = c.arch
+    rate = bool(getattr(getattr(c, "outer", None), "rate", False))
+    pos = "PIDF position loop (rate feedback)" if rate else "PI position loop"
+    d["architecture"] = {"current": f"cascaded: {pos}, inner current PI (Fig 13)",
+                         "torque": f"cascaded: {pos}, inner torque PI (Fig 14)"
+                         }.get(arch, arch)
+    sched = any(getattr(getattr(c, k, None), "scheduled", False) for k in ("outer", "inner"))
+    d["schedule"] = "scheduled in the joint angle" if sched else "fixed gains"
+    gov = getattr(c, "governor", None)
+    if gov is not None:
+        env = ", ".join(f"{np.rad2deg(v):.2f}" for v in gov.envelope_rad)
+        d["schedule"] += (f"; references limited to the certified envelope +-[{env}] deg, "
+                          f"changes ramped over {gov.ramp_s:g} s")
+    si = getattr(c, "schedule_info", None)
+    if isinstance(si, dict):
+        loads = si.get("loads_kg")
+        if loads:
+            d["design_load"] = ", ".join(f"{float(x):g}" for x in loads) + " kg"
+            if len(loads) > 1:
+                d["schedule"] = d["schedule"].replace(
+                    "scheduled in the joint angle", "scheduled in the joint angle and the "
+                    "tip load", 1)
+        if "certified" in si:
+            # every check point inside the envelope passes, by the envelope's definition
+            verdict = ("certified" if si["certified"] else "certified inside its envelope"
+                       if si.get("envelope_deg") else "NOT certified")
+            d["certificate"] = verdict + (f": {si['certificate']}" if si.get("certificate")
+                                          else "")
+    p = getattr(c, "params", None)
+    src = getattr(p, "source", None) or getattr(p, "name", None)
+    d["gains"] = ("spinectl.gains.default_schedule (designed on the model)" if sched
+                  else f"[control] table of {Path(str(src)).name}" if src
+                  else "[control] table")
+    return d
+
+
+def _nmpc(c, s, d: dict) -> dict:
+    """:func:`describe` of an NMPC (its settings ``s``), filling ``d``."""
+    d["architecture"] = "nonlinear MPC on the full model (duty cycles)"
+    d["schedule"] = DASH
+    d["gains"] = "cost weights"
+    d["preview"] = preview_of(c)
+    mode = getattr(c, "mode", "")
+    conv = ("Gauss-Newton SQP (HPIPM) to convergence, IPOPT where it does not converge"
+            if getattr(c, "qp_path", "") == "sqp"
+            else "IPOPT to convergence")
+    solver = (conv if mode == "converged"
+              else f"RTI: one {str(getattr(s, 'qp_solver', 'qp')).upper()} QP per sample"
+              + (", solved ahead at the predicted state; duty by its sensitivity"
+                 if getattr(s, "feedback", "qp") == "sensitivity" else ""))
+    w = {k: getattr(s, k) for k in ("track_weight", "terminal_weight", "velocity_weight",
+                                    "copper_weight", "rate_weight") if hasattr(s, k)}
+    d["mpc"] = {"mode": f"{mode} ({solver})", "horizon": f"{s.horizon} × "
+                f"{s.dt_s * 1e3:g} ms = {s.horizon * s.dt_s * 1e3:g} ms",
+                "dt": f"{s.dt_s * 1e3:g} ms", "weights": ", ".join(
+                    f"{k.removesuffix('_weight')} {v:g}" for k, v in w.items())}
+    qp = qp_build(c)
+    if qp:
+        d["mpc"]["qp_build"] = qp
     return d
