@@ -193,32 +193,33 @@ class _SQP:
         from the anchor along its step (half of it first)."""
         s = self.settings
         if anchor is not None:
-            ok = (self._merit(pt.f, pt.gaps, pt.w, mu)
-                  <= self._merit(anchor.f, anchor.gaps, anchor.w, mu)
-                  + 1e-4 * min(self._slope(anchor, mu), 0.0))
+            ok = self._armijo(self._merit(pt.f, pt.gaps, pt.w, mu), anchor, mu)
             if not ok and anchor.trials < s.sqp_watchdog:
                 anchor.trials += 1
                 return pt.w + self._ocp.scale * pt.dz, anchor
             if not ok:
                 return self._line_search(anchor, mu, 0.5), None
         trial = pt.w + self._ocp.scale * pt.dz
-        if (self._merit(*full, trial, mu) <= self._merit(pt.f, pt.gaps, pt.w, mu)
-                + 1e-4 * min(self._slope(pt, mu), 0.0)):
+        if self._armijo(self._merit(*full, trial, mu), pt, mu):
             return trial, None
         if s.sqp_watchdog == 0:
             return self._line_search(pt, mu, 0.5), None
         return trial, _Point(pt.w.copy(), pt.dz.copy(), pt.f, pt.gaps.copy(), pt.grad.copy())
 
-    def _line_search(self, pt: _Point, mu, alpha: float = 1.0) -> np.ndarray:
+    def _armijo(self, phi: float, pt: _Point, mu, alpha: float = 1.0) -> bool:
+        """Whether the merit ``phi`` of the point ``alpha`` along ``pt``'s step decreases
+        enough on ``pt``'s own (Armijo, 1e-4 of the slope)."""
+        return (phi <= self._merit(pt.f, pt.gaps, pt.w, mu)
+                + 1e-4 * alpha * min(self._slope(pt, mu), 0.0))
+
+    def _line_search(self, pt: _Point, mu, alpha: float) -> np.ndarray:
         """Backtracking on the L1 merit along the QP's step from ``alpha`` (Armijo,
         halving)."""
         step = self._ocp.scale * pt.dz
-        phi0 = self._merit(pt.f, pt.gaps, pt.w, mu)
-        slope = self._slope(pt, mu)
         for _ in range(self.settings.sqp_line_search_steps):
             trial = pt.w + alpha * step
             f, gaps = self._fg_eval(trial)
-            if self._merit(f, gaps, trial, mu) <= phi0 + 1e-4 * alpha * min(slope, 0.0):
+            if self._armijo(self._merit(f, gaps, trial, mu), pt, mu, alpha):
                 return trial
             alpha *= 0.5
         return pt.w + alpha * step
