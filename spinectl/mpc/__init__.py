@@ -134,7 +134,13 @@ QP's time per iteration, retries, failures and fallbacks (:func:`latency_summary
 
 from ._controller import NMPC, Preview
 from ._ocp import _OCP
-from ._results import LOG_FIELDS, SolveStats, closed_loop_cost, latency_summary
+from ._results import (
+    LOG_FIELDS,
+    SolveStats,
+    closed_loop_cost,
+    latency_summary,
+    qp_time_per_iteration,
+)
 from ._settings import (
     FALLBACK,
     INTEGRATORS,
@@ -149,4 +155,4 @@ from ._settings import (
 
 __all__ = ["FALLBACK", "INTEGRATORS", "LOG_FIELDS", "MODES", "NMPC", "QP_SOLVERS", "STATUS",
            "Bounds", "Fallback", "MPCSettings", "Preview", "SolveStats", "Status",
-           "closed_loop_cost", "latency_summary", "_OCP"]
+           "closed_loop_cost", "latency_summary", "qp_time_per_iteration", "_OCP"]

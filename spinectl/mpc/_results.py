@@ -100,6 +100,36 @@ LOG_FIELDS = ("feedback_time_s", "prep_time_s", "solve_time_s", "cpu_time_s", "q
               "ipopt_fallback")
 
 
+def qp_time_per_iteration(table) -> float:
+    """The QP's time per HPIPM iteration over a closed loop's samples: total QP time over
+    total iterations, the samples IPOPT solved (``ipopt_fallback``, whose QP time holds
+    IPOPT's) left out [s]; NaN without iterations.
+
+    Parameters
+    ----------
+    table : mapping
+        Per-sample columns ``qp_time_s`` and ``iterations`` (``SimResult.stats`` or
+        :attr:`NMPC.stats`'s log), optionally ``ipopt_fallback``.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> per = qp_time_per_iteration({"qp_time_s": [0.6e-3, 5e-3], "iterations": [3, 4],
+    ...                              "ipopt_fallback": [0, 1]})  # IPOPT solved the second
+    >>> round(per * 1e3, 6)  # ms
+    0.2
+    """
+    qp = np.asarray(table["qp_time_s"] if "qp_time_s" in table else [], dtype=float)
+    it = np.asarray(table["iterations"] if "iterations" in table else [], dtype=float)
+    if "ipopt_fallback" in table and qp.size:
+        keep = np.asarray(table["ipopt_fallback"], dtype=float) == 0
+        qp, it = qp[keep], it[keep]
+    return float(qp.sum() / it.sum()) if it.sum() > 0 else float("nan")
+
+
 def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
     """Latency as a control engineer reads it, and the solver's counts.
 
@@ -123,7 +153,7 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
         ``_p95_s``, ``_p99_s``, ``_max_s`` [s]; ``over_sample_share``: share of samples
         whose call took longer than ``dt_s``; ``feedback_over_half_share``: share whose
         feedback took longer than half a sample; ``qp_p50_s`` [s], ``qp_iterations_mean``,
-        ``qp_time_per_iteration_s`` [s] (QP time over iterations, all samples);
+        ``qp_time_per_iteration_s`` [s] (:func:`qp_time_per_iteration`);
         ``qp_retries`` (samples solved again with the angle bounds relaxed),
         ``qp_in_feedback`` (samples whose QP was solved between the measurement and the
         duty: all with ``feedback = "qp"``; with ``"sensitivity"`` those whose reference
@@ -152,7 +182,7 @@ def latency_summary(table, dt_s: float, qp_path: str = "") -> dict:
     qp, it = col("qp_time_s"), col("iterations")
     out["qp_p50_s"] = float(np.median(qp)) if qp.size else np.nan
     out["qp_iterations_mean"] = float(it.mean()) if it.size else np.nan
-    out["qp_time_per_iteration_s"] = float(qp.sum() / it.sum()) if it.sum() > 0 else np.nan
+    out["qp_time_per_iteration_s"] = qp_time_per_iteration(table)
     out["qp_retries"] = int(col("qp_retry").sum())
     out["qp_in_feedback"] = int(col("qp_in_feedback").sum())
     out["failures"] = int((col("success") == 0).sum())

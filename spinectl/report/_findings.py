@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 from markupsafe import escape
 
+from ..mpc import qp_time_per_iteration
 from ..sweep._describe import DASH
 from ..sweep._describe import describe as describe_controller
 from ._format import display, fmt, unit_of
@@ -307,7 +308,7 @@ def qp_speed(g: pd.DataFrame, build: str | None) -> str | None:
     ----------
     g : DataFrame
         The controller's calls (``qp_time_s`` [s] and ``iterations``; the calls that
-        IPOPT solved, ``ipopt_fallback``, left out).
+        IPOPT solved left out: :func:`spinectl.mpc.qp_time_per_iteration`).
     build : str or None
         The build (:func:`spinectl.sweep._describe.qp_build`).
 
@@ -317,13 +318,8 @@ def qp_speed(g: pd.DataFrame, build: str | None) -> str | None:
     """
     if not build or "qp_time_s" not in g or "iterations" not in g:
         return None
-    if "ipopt_fallback" in g:  # IPOPT's time is in those calls' QP time
-        g = g[g["ipopt_fallback"].to_numpy(dtype=float) == 0]
-    its = float(g["iterations"].to_numpy(dtype=float).sum())
-    if its <= 0:
-        return None
-    per = float(g["qp_time_s"].to_numpy(dtype=float).sum()) / its
-    return f"{build}, {per * 1e3:.2g} ms an iteration"
+    per = qp_time_per_iteration(g)
+    return f"{build}, {per * 1e3:.2g} ms an iteration" if np.isfinite(per) else None
 
 
 def realtime_rows(st: pd.DataFrame, budgets: dict, qp_builds: dict | None = None
